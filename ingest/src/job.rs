@@ -1,0 +1,401 @@
+//! The ingest job: expand paths, read sources off the commit path, skip sources
+//! already in the store, and commit each new source atomically.
+
+use crate::batches::{episodes_batch, steps_batch, SourceInfo};
+use crate::error::IngestError;
+use crate::source::{EpisodeData, SourceReader};
+use deltalake::arrow::array::{AsArray, RecordBatch};
+use indicatif::{ProgressBar, ProgressStyle};
+use raid_schemas::columns::episodes as e;
+use raid_schemas::layout::{EPISODES, STEPS};
+use raid_schemas::EpisodeId;
+use raid_store::output::query_read_only;
+use raid_store::session::RAW_STEPS;
+use raid_store::{SessionOptions, Store, StoreError};
+use serde_json::{json, Value};
+use sha2::{Digest, Sha256};
+use std::collections::{HashMap, HashSet};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Options of one ingest run.
+#[derive(Debug, Clone, Default)]
+pub struct IngestOptions {
+    /// Dataset name for every source (inferred from each source when `None`).
+    pub dataset: Option<String>,
+    /// Draw a progress bar (only shown on a terminal).
+    pub progress: bool,
+}
+
+/// What happened to one source file.
+#[derive(Debug)]
+pub enum FileOutcome {
+    /// Committed: new episodes and steps, and the `episodes` table version.
+    Ingested {
+        /// Episodes added.
+        episodes: usize,
+        /// Steps added.
+        steps: usize,
+        /// Version of `episodes` after the commit.
+        version: u64,
+    },
+    /// Its bytes (same sha256) are already in the store; nothing was written.
+    AlreadyIngested {
+        /// sha256 of the file.
+        sha256: String,
+    },
+    /// It failed to read or validate; nothing of it was written.
+    Failed(IngestError),
+}
+
+/// The result of an ingest run.
+#[derive(Debug)]
+pub struct IngestReport {
+    /// Each source with its outcome, in input order.
+    pub files: Vec<(PathBuf, FileOutcome)>,
+    /// Bytes of all source files read.
+    pub bytes: u64,
+    /// Wall time of the run.
+    pub elapsed: Duration,
+}
+
+impl IngestReport {
+    /// Number of sources that failed.
+    pub fn failed(&self) -> usize {
+        self.files
+            .iter()
+            .filter(|(_, o)| matches!(o, FileOutcome::Failed(_)))
+            .count()
+    }
+
+    /// One-line summary: files, episodes, steps, throughput.
+    pub fn summary(&self) -> String {
+        let (mut new, mut skipped, mut eps, mut steps) = (0, 0, 0, 0);
+        for (_, o) in &self.files {
+            match o {
+                FileOutcome::Ingested {
+                    episodes, steps: s, ..
+                } => {
+                    new += 1;
+                    eps += episodes;
+                    steps += s;
+                }
+                FileOutcome::AlreadyIngested { .. } => skipped += 1,
+                FileOutcome::Failed(_) => {}
+            }
+        }
+        let secs = self.elapsed.as_secs_f64().max(1e-9);
+        let mb = self.bytes as f64 / 1e6;
+        format!(
+            "ingested {new} of {} files ({skipped} already in the store, {} failed): {eps} episodes, {steps} steps, {mb:.1} MB in {secs:.2} s ({:.1} MB/s)",
+            self.files.len(),
+            self.failed(),
+            mb / secs
+        )
+    }
+}
+
+/// A source read and converted off the commit path.
+struct Prepared {
+    path: PathBuf,
+    sha256: String,
+    bytes: u64,
+    content: Result<Option<Batches>, IngestError>,
+}
+
+struct Batches {
+    episodes: RecordBatch,
+    steps: Vec<RecordBatch>,
+    episode_ids: Vec<String>,
+    n_steps: usize,
+    uri: String,
+}
+
+/// Ingests every source under `paths` (files, or directories searched for the
+/// reader's extensions) into `store`. Sources fail one by one: a bad file is
+/// reported in the report and leaves no trace; the others still land.
+pub async fn ingest_paths(
+    store: &Store,
+    reader: Arc<dyn SourceReader>,
+    paths: &[PathBuf],
+    opts: &IngestOptions,
+) -> Result<IngestReport, IngestError> {
+    let started = Instant::now();
+    let files = expand(paths, reader.extensions())?;
+    recover_orphans(store).await?;
+    let mut known = ingested_sources(store).await?;
+
+    let total: u64 = files
+        .iter()
+        .map(|f| std::fs::metadata(f).map(|m| m.len()).unwrap_or(0))
+        .sum();
+    let bar = if opts.progress && files.len() > 1 {
+        let b = ProgressBar::new(total);
+        b.set_style(
+            ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {bytes}/{total_bytes} {binary_bytes_per_sec} {msg}")
+                .expect("valid progress template"),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+
+    // Reading and Arrow conversion run on a thread of their own, one source ahead
+    // of the commits, so Parquet encoding overlaps with HDF5 decoding.
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<Prepared>(1);
+    let known_at_start = known.clone();
+    let dataset = opts.dataset.clone();
+    let reader_files = files.clone();
+    let producer = std::thread::spawn(move || {
+        for path in reader_files {
+            let p = prepare(reader.as_ref(), &path, dataset.as_deref(), &known_at_start);
+            if tx.blocking_send(p).is_err() {
+                break;
+            }
+        }
+    });
+
+    let mut report = IngestReport {
+        files: Vec::new(),
+        bytes: 0,
+        elapsed: Duration::ZERO,
+    };
+    while let Some(p) = rx.recv().await {
+        bar.set_message(
+            p.path
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default(),
+        );
+        report.bytes += p.bytes;
+        let outcome = match p.content {
+            Err(err) => FileOutcome::Failed(err),
+            Ok(_) if known.contains(&p.sha256) => FileOutcome::AlreadyIngested { sha256: p.sha256 },
+            Ok(None) => FileOutcome::AlreadyIngested { sha256: p.sha256 },
+            Ok(Some(b)) => match commit(store, &p.sha256, b).await {
+                Ok(o) => {
+                    known.insert(p.sha256);
+                    o
+                }
+                Err(err) => FileOutcome::Failed(err),
+            },
+        };
+        if let FileOutcome::Failed(err) = &outcome {
+            bar.suspend(|| tracing::error!("{err}"));
+        }
+        bar.inc(p.bytes);
+        report.files.push((p.path, outcome));
+    }
+    producer.join().expect("ingest reader thread panicked");
+    bar.finish_and_clear();
+    report.elapsed = started.elapsed();
+    Ok(report)
+}
+
+fn prepare(
+    reader: &dyn SourceReader,
+    path: &Path,
+    dataset: Option<&str>,
+    known: &HashSet<String>,
+) -> Prepared {
+    let file = path.display().to_string();
+    let (sha256, bytes) = match hash_file(path) {
+        Ok(h) => h,
+        Err(e) => {
+            return Prepared {
+                path: path.to_path_buf(),
+                sha256: String::new(),
+                bytes: 0,
+                content: Err(IngestError::Unreadable {
+                    file,
+                    message: e.to_string(),
+                }),
+            }
+        }
+    };
+    let content = if known.contains(&sha256) {
+        Ok(None)
+    } else {
+        reader
+            .read(path, dataset)
+            .and_then(|eps| to_batches(reader.format(), path, &sha256, eps).map(Some))
+    };
+    Prepared {
+        path: path.to_path_buf(),
+        sha256,
+        bytes,
+        content,
+    }
+}
+
+fn to_batches(
+    format: &'static str,
+    path: &Path,
+    sha256: &str,
+    eps: Vec<EpisodeData>,
+) -> Result<Batches, IngestError> {
+    let uri = std::fs::canonicalize(path)
+        .unwrap_or_else(|_| path.to_path_buf())
+        .display()
+        .to_string();
+    let src = SourceInfo {
+        uri: uri.clone(),
+        sha256: sha256.to_string(),
+        format,
+    };
+    let arrow = |e: deltalake::arrow::error::ArrowError| IngestError::Unreadable {
+        file: path.display().to_string(),
+        message: format!("cannot build Arrow batches: {e}"),
+    };
+    let episodes = episodes_batch(&src, &eps).map_err(arrow)?;
+    let episode_ids = eps
+        .iter()
+        .map(|e| EpisodeId::derive(sha256, &e.meta.demo_key).to_string())
+        .collect();
+    let n_steps = eps.iter().map(|e| e.steps.len).sum();
+    let steps = eps
+        .into_iter()
+        .map(|e| steps_batch(&src, e))
+        .collect::<Result<_, _>>()
+        .map_err(arrow)?;
+    Ok(Batches {
+        episodes,
+        steps,
+        episode_ids,
+        n_steps,
+        uri,
+    })
+}
+
+/// Commits one source: its steps first, then its episodes row, which is the commit
+/// point (views show steps only of committed episodes). If the episodes commit
+/// fails, the steps just written are deleted again.
+async fn commit(store: &Store, sha256: &str, b: Batches) -> Result<FileOutcome, IngestError> {
+    let meta: HashMap<String, Value> = HashMap::from([
+        ("raidstore.operation".to_string(), json!("ingest")),
+        ("raidstore.source_sha256".to_string(), json!(sha256)),
+        ("raidstore.source_uri".to_string(), json!(b.uri)),
+        (
+            "raidstore.version".to_string(),
+            json!(env!("CARGO_PKG_VERSION")),
+        ),
+    ]);
+    let n_eps = b.episode_ids.len();
+    store.append(STEPS, b.steps, meta.clone()).await?;
+    match store.append(EPISODES, vec![b.episodes], meta).await {
+        Ok(version) => Ok(FileOutcome::Ingested {
+            episodes: n_eps,
+            steps: b.n_steps,
+            version,
+        }),
+        Err(err) => {
+            store.delete_where(STEPS, &in_list(&b.episode_ids)).await?;
+            Err(err.into())
+        }
+    }
+}
+
+fn in_list(ids: &[String]) -> String {
+    let quoted: Vec<String> = ids.iter().map(|i| format!("'{i}'")).collect();
+    format!("episode_id IN ({})", quoted.join(", "))
+}
+
+/// Removes steps left behind by a run that crashed between its two commits.
+async fn recover_orphans(store: &Store) -> Result<(), StoreError> {
+    let ctx = store.session(SessionOptions::default()).await?;
+    let q = format!(
+        "SELECT DISTINCT episode_id FROM {RAW_STEPS} EXCEPT SELECT episode_id FROM {EPISODES}"
+    );
+    let ids = string_column(&query_read_only(&ctx, &q).await?);
+    if !ids.is_empty() {
+        tracing::warn!(
+            "removing steps of {} episodes left by an interrupted ingest",
+            ids.len()
+        );
+        store.delete_where(STEPS, &in_list(&ids)).await?;
+    }
+    Ok(())
+}
+
+/// sha256 of every source already in the store.
+async fn ingested_sources(store: &Store) -> Result<HashSet<String>, StoreError> {
+    let ctx = store.session(SessionOptions::default()).await?;
+    let q = format!("SELECT DISTINCT {} FROM {EPISODES}", e::SOURCE_SHA256);
+    Ok(string_column(&query_read_only(&ctx, &q).await?)
+        .into_iter()
+        .collect())
+}
+
+fn string_column(batches: &[RecordBatch]) -> Vec<String> {
+    let mut out = Vec::new();
+    for b in batches {
+        let col = deltalake::arrow::compute::cast(
+            b.column(0),
+            &deltalake::arrow::datatypes::DataType::Utf8,
+        )
+        .expect("string column casts to Utf8");
+        out.extend(col.as_string::<i32>().iter().flatten().map(str::to_string));
+    }
+    out
+}
+
+fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
+    let mut f = std::fs::File::open(path)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut n = 0u64;
+    loop {
+        let k = f.read(&mut buf)?;
+        if k == 0 {
+            break;
+        }
+        n += k as u64;
+        h.update(&buf[..k]);
+    }
+    Ok((hex::encode(h.finalize()), n))
+}
+
+/// Files named by `paths`: files as given, directories searched recursively for
+/// `extensions`, in sorted order; duplicates removed.
+pub fn expand(paths: &[PathBuf], extensions: &[&str]) -> Result<Vec<PathBuf>, IngestError> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut found = Vec::new();
+            walk(p, extensions, &mut found).map_err(|e| IngestError::Unreadable {
+                file: p.display().to_string(),
+                message: e.to_string(),
+            })?;
+            found.sort();
+            out.extend(found);
+        } else if p.exists() {
+            out.push(p.clone());
+        } else {
+            return Err(IngestError::Unreadable {
+                file: p.display().to_string(),
+                message: "no such file or directory".into(),
+            });
+        }
+    }
+    let mut seen = HashSet::new();
+    out.retain(|p| seen.insert(p.clone()));
+    Ok(out)
+}
+
+fn walk(dir: &Path, extensions: &[&str], out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if path.is_dir() {
+            walk(&path, extensions, out)?;
+        } else if path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| extensions.contains(&e.to_ascii_lowercase().as_str()))
+        {
+            out.push(path);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,16 @@
+//! Ingest: read robot demonstrations (LIBERO HDF5 today) into the store's
+//! `episodes` and `steps` tables, one atomic commit per source file.
+
+pub mod batches;
+pub mod error;
+pub mod hdf5_attrs;
+pub mod job;
+pub mod libero;
+pub mod source;
+pub mod synth;
+pub mod validate;
+
+pub use error::IngestError;
+pub use job::{ingest_paths, FileOutcome, IngestOptions, IngestReport};
+pub use libero::LiberoReader;
+pub use source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};

@@ -1,0 +1,318 @@
+//! Reader for LIBERO demonstration files (robomimic HDF5 layout): `data/demo_<i>`
+//! groups with `actions`, `states`, `robot_states`, `rewards`, `dones` and `obs/*`.
+
+use crate::error::IngestError;
+use crate::hdf5_attrs::attrs_to_json;
+use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
+use crate::validate::validate_steps;
+use hdf5::types::{IntSize, TypeDescriptor};
+use hdf5::{Dataset, Group};
+use raid_schemas::schema::ACTION_DIM;
+use raid_schemas::tasks;
+use serde_json::{json, Map, Value};
+use std::path::Path;
+
+/// `source_format` of episodes read by [`LiberoReader`].
+pub const FORMAT: &str = "libero_hdf5";
+
+/// LIBERO's control rate (20 Hz) when `env_args` does not say otherwise.
+const DEFAULT_FPS: f64 = 20.0;
+
+/// File attribute with an explicit task index (written by `raidstore synth`), used
+/// when the task is not in a known benchmark list.
+pub const TASK_INDEX_ATTR: &str = "raidstore_task_index";
+
+/// Reads LIBERO / robomimic demo files.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct LiberoReader;
+
+impl SourceReader for LiberoReader {
+    fn format(&self) -> &'static str {
+        FORMAT
+    }
+
+    fn extensions(&self) -> &'static [&'static str] {
+        &["hdf5", "h5"]
+    }
+
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError> {
+        let file = path.display().to_string();
+        let h5 = hdf5::File::open(path).map_err(|e| IngestError::Unreadable {
+            file: file.clone(),
+            message: format!("cannot open as HDF5 (truncated or not an HDF5 file?): {e}"),
+        })?;
+        let data = h5.group("data").map_err(|_| {
+            IngestError::invalid(
+                &file,
+                "data",
+                "missing group `data` (not a LIBERO/robomimic demo file)",
+            )
+        })?;
+        let h5err = |loc: &str, e: hdf5::Error| {
+            IngestError::invalid(&file, loc, format!("cannot read: {e}"))
+        };
+        let file_attrs = attrs_to_json(&data).map_err(|e| h5err("data (attributes)", e))?;
+        let info = FileInfo::from_attrs(path, &file_attrs, dataset);
+
+        let names = data.member_names().map_err(|e| h5err("data", e))?;
+        let keys = demo_keys(names);
+        if keys.is_empty() {
+            return Err(IngestError::invalid(&file, "data", "no `demo_<i>` groups"));
+        }
+        let mut out = Vec::with_capacity(keys.len());
+        for key in keys {
+            let g = data
+                .group(&key)
+                .map_err(|e| h5err(&format!("data/{key}"), e))?;
+            let steps = read_steps(&g, &file, &key)?;
+            validate_steps(&steps, &file, &|f| format!("data/{key}/{f}"))?;
+            let demo_attrs =
+                attrs_to_json(&g).map_err(|e| h5err(&format!("data/{key} (attributes)"), e))?;
+            out.push(EpisodeData {
+                meta: EpisodeMeta {
+                    demo_key: key,
+                    dataset: info.dataset.clone(),
+                    task_index: info.task_index,
+                    task_name: info.task_name.clone(),
+                    language: info.language.clone(),
+                    fps: info.fps,
+                    image_convention: info.image_convention.clone(),
+                    attrs: json!({ "file": Value::Object(file_attrs.clone()), "demo": Value::Object(demo_attrs) }),
+                },
+                steps,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// Demo group names in numeric order (`demo_2` before `demo_10`); other members dropped.
+pub fn demo_keys(names: Vec<String>) -> Vec<String> {
+    let mut keyed: Vec<(u64, String)> = names
+        .into_iter()
+        .filter_map(|n| {
+            n.strip_prefix("demo_")
+                .and_then(|i| i.parse().ok())
+                .map(|i| (i, n))
+        })
+        .collect();
+    keyed.sort();
+    keyed.into_iter().map(|(_, n)| n).collect()
+}
+
+/// Episode facts shared by every demo of one file.
+struct FileInfo {
+    dataset: String,
+    task_index: Option<i32>,
+    task_name: String,
+    language: String,
+    fps: f64,
+    image_convention: String,
+}
+
+impl FileInfo {
+    fn from_attrs(path: &Path, attrs: &Map<String, Value>, dataset: Option<&str>) -> Self {
+        let text = |k: &str| attrs.get(k).and_then(Value::as_str).map(str::to_string);
+        let json_attr = |k: &str| text(k).and_then(|s| serde_json::from_str::<Value>(&s).ok());
+        let bddl = text("bddl_file_name").map(|b| Path::new(&b).to_path_buf());
+        // The suite is the bddl file's folder (`.../bddl_files/libero_spatial/x.bddl`).
+        let suite = bddl
+            .as_ref()
+            .and_then(|b| b.parent()?.file_name()?.to_str().map(str::to_string));
+        let dataset = dataset
+            .map(str::to_string)
+            .or(suite)
+            .or_else(|| path.parent()?.file_name()?.to_str().map(str::to_string))
+            .unwrap_or_else(|| "libero".into());
+        let file_stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("unknown");
+        let task_name = bddl
+            .as_ref()
+            .and_then(|b| b.file_stem()?.to_str().map(str::to_string))
+            .unwrap_or_else(|| file_stem.trim_end_matches("_demo").to_string());
+        let task_index = tasks::task_index(&dataset, &task_name).or_else(|| {
+            attrs
+                .get(TASK_INDEX_ATTR)
+                .and_then(Value::as_i64)
+                .map(|i| i as i32)
+        });
+        let language = json_attr("problem_info")
+            .and_then(|p| p.get("language_instruction")?.as_str().map(str::to_string))
+            .unwrap_or_default();
+        let fps = json_attr("env_args")
+            .and_then(|a| a.pointer("/env_kwargs/control_freq")?.as_f64())
+            .unwrap_or(DEFAULT_FPS);
+        // robosuite renders bottom-up unless its macro says otherwise.
+        let image_convention = text("macros_image_convention").unwrap_or_else(|| "opengl".into());
+        FileInfo {
+            dataset,
+            task_index,
+            task_name,
+            language,
+            fps,
+            image_convention,
+        }
+    }
+}
+
+fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError> {
+    let loc = |f: &str| format!("data/{key}/{f}");
+    let bad = |f: &str, m: String| IngestError::invalid(file, loc(f), m);
+    let h5 = |f: &str, e: hdf5::Error| bad(f, format!("cannot read: {e}"));
+
+    let actions_ds = g
+        .dataset("actions")
+        .map_err(|_| bad("actions", "missing dataset".into()))?;
+    let shape = actions_ds.shape();
+    if shape.len() != 2 || shape[1] != ACTION_DIM as usize {
+        return Err(bad(
+            "actions",
+            format!(
+                "expected shape (T, {ACTION_DIM}), found {}",
+                fmt_shape(&shape)
+            ),
+        ));
+    }
+    let n = shape[0];
+    let actions: Vec<f32> = actions_ds
+        .read_raw::<f64>()
+        .map_err(|e| h5("actions", e))?
+        .into_iter()
+        .map(|v| v as f32)
+        .collect();
+
+    let av = g
+        .dataset("obs/agentview_rgb")
+        .map_err(|_| bad("obs/agentview_rgb", "missing dataset".into()))?;
+    let (height, width) = frame_shape(&av, n, &|m| bad("obs/agentview_rgb", m))?;
+    let agentview = av
+        .read_raw::<u8>()
+        .map_err(|e| h5("obs/agentview_rgb", e))?;
+    let eye_in_hand = match g.dataset("obs/eye_in_hand_rgb") {
+        Err(_) => None,
+        Ok(ds) => {
+            let hw = frame_shape(&ds, n, &|m| bad("obs/eye_in_hand_rgb", m))?;
+            if hw != (height, width) {
+                return Err(bad(
+                    "obs/eye_in_hand_rgb",
+                    format!(
+                        "frame size {}x{} differs from agentview's {height}x{width}",
+                        hw.0, hw.1
+                    ),
+                ));
+            }
+            Some(
+                ds.read_raw::<u8>()
+                    .map_err(|e| h5("obs/eye_in_hand_rgb", e))?,
+            )
+        }
+    };
+    let matrix = |f: &str| -> Result<Option<Matrix>, IngestError> {
+        let Ok(ds) = g.dataset(f) else {
+            return Ok(None);
+        };
+        let shape = ds.shape();
+        let width = match shape.as_slice() {
+            [t] if *t == n => 1,
+            [t, w] if *t == n => *w,
+            _ => {
+                return Err(bad(
+                    f,
+                    format!(
+                        "length mismatch: expected shape ({n}, k) like actions, found {}",
+                        fmt_shape(&shape)
+                    ),
+                ))
+            }
+        };
+        let values = ds.read_raw::<f64>().map_err(|e| h5(f, e))?;
+        Ok(Some(Matrix { width, values }))
+    };
+    let column = |f: &str| -> Result<Option<Vec<f64>>, IngestError> {
+        Ok(matrix(f)?.map(|m| (0..n).map(|i| m.row(i)[0]).collect()))
+    };
+    let rewards = column("rewards")?.unwrap_or_else(|| vec![0.0; n]);
+    // Only the last `dones` entry is 1 in LIBERO files; default to that when absent.
+    let dones = column("dones")?
+        .unwrap_or_else(|| (0..n).map(|i| if i + 1 == n { 1.0 } else { 0.0 }).collect());
+    Ok(StepData {
+        len: n,
+        actions,
+        joint_states: matrix("obs/joint_states")?,
+        gripper_states: matrix("obs/gripper_states")?,
+        ee_pos: matrix("obs/ee_pos")?,
+        ee_ori: matrix("obs/ee_ori")?,
+        ee_states: matrix("obs/ee_states")?,
+        robot_states: matrix("robot_states")?,
+        states: matrix("states")?,
+        rewards: rewards.into_iter().map(|r| r as f32).collect(),
+        dones: dones.into_iter().map(|d| d != 0.0).collect(),
+        height,
+        width,
+        agentview,
+        eye_in_hand,
+    })
+}
+
+/// Checks a frame dataset is (n, H, W, 3) uint8 and returns (H, W).
+fn frame_shape(
+    ds: &Dataset,
+    n: usize,
+    bad: &dyn Fn(String) -> IngestError,
+) -> Result<(usize, usize), IngestError> {
+    let shape = ds.shape();
+    match shape.as_slice() {
+        [t, h, w, 3] if *t == n => {}
+        [t, _, _, 3] => {
+            return Err(bad(format!(
+                "length mismatch: actions has {n} rows, frames have {t}"
+            )))
+        }
+        _ => {
+            return Err(bad(format!(
+                "expected shape (T, H, W, 3), found {}",
+                fmt_shape(&shape)
+            )))
+        }
+    }
+    let dtype = ds
+        .dtype()
+        .and_then(|d| d.to_descriptor())
+        .map_err(|e| bad(format!("cannot read type: {e}")))?;
+    if dtype != TypeDescriptor::Unsigned(IntSize::U1) {
+        return Err(bad(format!("expected uint8 frames, found {dtype}")));
+    }
+    Ok((shape[1], shape[2]))
+}
+
+fn fmt_shape(shape: &[usize]) -> String {
+    let parts: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    format!("({})", parts.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn demo_keys_sort_numerically() {
+        let names = ["demo_10", "demo_2", "mask", "demo_1", "demo_x"]
+            .map(String::from)
+            .to_vec();
+        assert_eq!(demo_keys(names), ["demo_1", "demo_2", "demo_10"]);
+    }
+
+    proptest! {
+        #[test]
+        fn demo_keys_keep_every_demo_in_order(mut ids in proptest::collection::btree_set(0u64..100_000, 0..50)) {
+            let names: Vec<String> = ids.iter().rev().map(|i| format!("demo_{i}")).collect();
+            let keys = demo_keys(names);
+            let back: Vec<u64> = keys.iter().map(|k| k[5..].parse().unwrap()).collect();
+            let expected: Vec<u64> = std::mem::take(&mut ids).into_iter().collect();
+            prop_assert_eq!(back, expected);
+        }
+    }
+}

@@ -1,0 +1,112 @@
+//! The format-independent shape of a source: every reader (LIBERO HDF5, MCAP, ...)
+//! turns one file into a list of episodes with their steps, column by column.
+
+use crate::error::IngestError;
+use std::path::Path;
+
+/// A row-major matrix of `rows x width` f64 values (one row per step).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Matrix {
+    /// Values per row.
+    pub width: usize,
+    /// `rows * width` values.
+    pub values: Vec<f64>,
+}
+
+impl Matrix {
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.values.len().checked_div(self.width).unwrap_or(0)
+    }
+
+    /// Row `i`.
+    pub fn row(&self, i: usize) -> &[f64] {
+        &self.values[i * self.width..(i + 1) * self.width]
+    }
+}
+
+/// What is known about one demonstration besides its steps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeMeta {
+    /// Key of the demo inside its source, e.g. `demo_3`.
+    pub demo_key: String,
+    /// Dataset name.
+    pub dataset: String,
+    /// Task index in the benchmark's order, when known.
+    pub task_index: Option<i32>,
+    /// Task name.
+    pub task_name: String,
+    /// Language instruction.
+    pub language: String,
+    /// Control rate in Hz.
+    pub fps: f64,
+    /// Frame convention as recorded: `opengl` (bottom-up) or `upright`.
+    pub image_convention: String,
+    /// Raw attributes (file and demo level) as JSON.
+    pub attrs: serde_json::Value,
+}
+
+/// The recorded steps of one demonstration, column by column.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepData {
+    /// Number of steps.
+    pub len: usize,
+    /// `len x 7` actions, as recorded (actions[t] was applied before obs[t]).
+    pub actions: Vec<f32>,
+    /// Joint positions.
+    pub joint_states: Option<Matrix>,
+    /// Gripper finger positions.
+    pub gripper_states: Option<Matrix>,
+    /// End-effector position.
+    pub ee_pos: Option<Matrix>,
+    /// End-effector orientation.
+    pub ee_ori: Option<Matrix>,
+    /// End-effector position and orientation.
+    pub ee_states: Option<Matrix>,
+    /// Robot state vector.
+    pub robot_states: Option<Matrix>,
+    /// Flattened simulator state.
+    pub states: Option<Matrix>,
+    /// Reward per step.
+    pub rewards: Vec<f32>,
+    /// Done flag per step.
+    pub dones: Vec<bool>,
+    /// Frame height.
+    pub height: usize,
+    /// Frame width.
+    pub width: usize,
+    /// `len` frames of `height x width x 3` bytes from the third-person camera.
+    pub agentview: Vec<u8>,
+    /// `len` frames from the wrist camera, when recorded.
+    pub eye_in_hand: Option<Vec<u8>>,
+}
+
+impl StepData {
+    /// Bytes of one frame.
+    pub fn frame_bytes(&self) -> usize {
+        self.height * self.width * 3
+    }
+}
+
+/// One demonstration read from a source.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeData {
+    /// Episode-level facts.
+    pub meta: EpisodeMeta,
+    /// The steps.
+    pub steps: StepData,
+}
+
+/// A reader for one input format: a file in, its episodes out (fully validated, or
+/// an error naming file, demo and field).
+pub trait SourceReader: Send + Sync {
+    /// Name recorded in `episodes.source_format`.
+    fn format(&self) -> &'static str;
+
+    /// File extensions (lower case, no dot) picked up when a directory is given.
+    fn extensions(&self) -> &'static [&'static str];
+
+    /// Reads every episode of `path`. `dataset` overrides the dataset name the
+    /// reader would infer.
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError>;
+}

@@ -1,0 +1,92 @@
+//! Column names of the store's tables. They are part of the public interface:
+//! later stages add tables and columns, never rename these.
+
+/// Columns of the `episodes` table (one row per demonstration).
+pub mod episodes {
+    /// Content-derived id: sha256 of the source bytes and the demo key.
+    pub const EPISODE_ID: &str = "episode_id";
+    /// Dataset name, e.g. `libero_spatial` or `synthetic_libero`.
+    pub const DATASET: &str = "dataset";
+    /// Task index in the benchmark's order (null when unknown).
+    pub const TASK_INDEX: &str = "task_index";
+    /// Task name (the bddl file stem for LIBERO).
+    pub const TASK_NAME: &str = "task_name";
+    /// Natural-language instruction.
+    pub const LANGUAGE: &str = "language";
+    /// Where the source file was read from (absolute path or URL).
+    pub const SOURCE_URI: &str = "source_uri";
+    /// sha256 of the source file's bytes.
+    pub const SOURCE_SHA256: &str = "source_sha256";
+    /// Reader that produced the row, e.g. `libero_hdf5`.
+    pub const SOURCE_FORMAT: &str = "source_format";
+    /// Demo key inside the source, e.g. `demo_3`.
+    pub const DEMO_KEY: &str = "demo_key";
+    /// Number of recorded steps.
+    pub const N_STEPS: &str = "n_steps";
+    /// Control rate in Hz.
+    pub const FPS: &str = "fps";
+    /// How frames are stored: `opengl` (bottom-up) or `upright`.
+    pub const IMAGE_CONVENTION: &str = "image_convention";
+    /// Raw file and demo attributes as a JSON object.
+    pub const ATTRS: &str = "attrs";
+}
+
+/// Columns of the `steps` table (one row per recorded step, as recorded).
+pub mod steps {
+    /// Episode the step belongs to.
+    pub const EPISODE_ID: &str = "episode_id";
+    /// Step index within the episode, from 0.
+    pub const STEP: &str = "step";
+    /// The recorded 7-D action `actions[t]` (f32).
+    pub const ACTION: &str = "action";
+    /// Joint positions.
+    pub const JOINT_STATES: &str = "joint_states";
+    /// Gripper finger positions.
+    pub const GRIPPER_STATES: &str = "gripper_states";
+    /// End-effector position.
+    pub const EE_POS: &str = "ee_pos";
+    /// End-effector orientation (axis-angle).
+    pub const EE_ORI: &str = "ee_ori";
+    /// End-effector position and orientation.
+    pub const EE_STATES: &str = "ee_states";
+    /// Gripper qpos (2), eef pos (3), eef quat (4).
+    pub const ROBOT_STATES: &str = "robot_states";
+    /// Flattened simulator state before the step.
+    pub const STATES: &str = "states";
+    /// Reward recorded at the step.
+    pub const REWARD: &str = "reward";
+    /// Done flag recorded at the step.
+    pub const DONE: &str = "done";
+    /// True on the first step of an episode.
+    pub const IS_FIRST: &str = "is_first";
+    /// True on the last step of an episode.
+    pub const IS_LAST: &str = "is_last";
+    /// Third-person camera frame, raw HxWx3 uint8 in the episode's convention.
+    pub const AGENTVIEW_RGB: &str = "agentview_rgb";
+    /// Wrist camera frame, raw HxWx3 uint8 in the episode's convention.
+    pub const EYE_IN_HAND_RGB: &str = "eye_in_hand_rgb";
+    /// Frame height in pixels.
+    pub const IMAGE_HEIGHT: &str = "image_height";
+    /// Frame width in pixels.
+    pub const IMAGE_WIDTH: &str = "image_width";
+}
+
+/// Columns of the `transitions` view (one row per consecutive step pair).
+pub mod transitions {
+    /// Episode of the pair.
+    pub const EPISODE_ID: &str = "episode_id";
+    /// Step t of the pair (frame_t is `steps` row (episode_id, step)).
+    pub const STEP: &str = "step";
+    /// Step t+1 (frame_next is `steps` row (episode_id, next_step)).
+    pub const NEXT_STEP: &str = "next_step";
+    /// Task index of the episode.
+    pub const TASK_INDEX: &str = "task_index";
+    /// Task name of the episode.
+    pub const TASK: &str = "task";
+    /// The action that causes obs[t] -> obs[t+1] under the chosen alignment.
+    pub const ACTION: &str = "action";
+    /// Step whose recorded action was taken (t+1 for `next`, t for `same`).
+    pub const ACTION_STEP: &str = "action_step";
+    /// The alignment used: `next` or `same`.
+    pub const ALIGNMENT: &str = "alignment";
+}

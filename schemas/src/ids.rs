@@ -1,0 +1,51 @@
+//! Content-derived identifiers.
+
+use sha2::{Digest, Sha256};
+use std::fmt;
+
+/// Stable id of one demonstration: derived from the source file's sha256 and the demo
+/// key, so re-ingesting the same bytes yields the same id (and no duplicate).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct EpisodeId(String);
+
+impl EpisodeId {
+    /// Derives the id of `demo_key` inside the source with content hash `source_sha256`.
+    pub fn derive(source_sha256: &str, demo_key: &str) -> Self {
+        let mut h = Sha256::new();
+        h.update(source_sha256.as_bytes());
+        h.update(b"\0");
+        h.update(demo_key.as_bytes());
+        // 128 bits are plenty to avoid collisions and keep ids readable.
+        EpisodeId(hex::encode(&h.finalize()[..16]))
+    }
+
+    /// The id as a hex string.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for EpisodeId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// Hex sha256 of a byte slice.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episode_id_is_stable_and_depends_on_both_parts() {
+        let a = EpisodeId::derive("abc", "demo_0");
+        assert_eq!(a, EpisodeId::derive("abc", "demo_0"));
+        assert_ne!(a, EpisodeId::derive("abc", "demo_1"));
+        assert_ne!(a, EpisodeId::derive("abd", "demo_0"));
+        assert_eq!(a.as_str().len(), 32);
+    }
+}

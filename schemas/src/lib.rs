@@ -1,0 +1,15 @@
+//! Shared vocabulary of raidstore: Arrow schemas, column names, id types, the store
+//! layout and the error types every stage agrees on.
+
+pub mod alignment;
+pub mod columns;
+pub mod error;
+pub mod ids;
+pub mod layout;
+pub mod schema;
+pub mod tasks;
+
+pub use alignment::Alignment;
+pub use deltalake::arrow;
+pub use error::SchemaError;
+pub use ids::EpisodeId;

@@ -1,0 +1,63 @@
+//! Arrow schemas of the store's tables.
+
+use crate::columns::{episodes as e, steps as s};
+use deltalake::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use std::sync::Arc;
+
+/// Width of a LIBERO action: dpos(3), daxis-angle(3), gripper.
+pub const ACTION_DIM: i32 = 7;
+
+fn list_f64() -> DataType {
+    DataType::List(Arc::new(Field::new("item", DataType::Float64, true)))
+}
+
+/// Arrow type of the `action` column: FixedSizeList<f32, 7>.
+pub fn action_type() -> DataType {
+    DataType::FixedSizeList(
+        Arc::new(Field::new("item", DataType::Float32, true)),
+        ACTION_DIM,
+    )
+}
+
+/// Schema of the `episodes` table.
+pub fn episodes_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new(e::EPISODE_ID, DataType::Utf8, false),
+        Field::new(e::DATASET, DataType::Utf8, false),
+        Field::new(e::TASK_INDEX, DataType::Int32, true),
+        Field::new(e::TASK_NAME, DataType::Utf8, false),
+        Field::new(e::LANGUAGE, DataType::Utf8, false),
+        Field::new(e::SOURCE_URI, DataType::Utf8, false),
+        Field::new(e::SOURCE_SHA256, DataType::Utf8, false),
+        Field::new(e::SOURCE_FORMAT, DataType::Utf8, false),
+        Field::new(e::DEMO_KEY, DataType::Utf8, false),
+        Field::new(e::N_STEPS, DataType::Int64, false),
+        Field::new(e::FPS, DataType::Float64, false),
+        Field::new(e::IMAGE_CONVENTION, DataType::Utf8, false),
+        Field::new(e::ATTRS, DataType::Utf8, false),
+    ]))
+}
+
+/// Schema of the `steps` table.
+pub fn steps_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new(s::EPISODE_ID, DataType::Utf8, false),
+        Field::new(s::STEP, DataType::Int64, false),
+        Field::new(s::ACTION, action_type(), false),
+        Field::new(s::JOINT_STATES, list_f64(), true),
+        Field::new(s::GRIPPER_STATES, list_f64(), true),
+        Field::new(s::EE_POS, list_f64(), true),
+        Field::new(s::EE_ORI, list_f64(), true),
+        Field::new(s::EE_STATES, list_f64(), true),
+        Field::new(s::ROBOT_STATES, list_f64(), true),
+        Field::new(s::STATES, list_f64(), true),
+        Field::new(s::REWARD, DataType::Float32, false),
+        Field::new(s::DONE, DataType::Boolean, false),
+        Field::new(s::IS_FIRST, DataType::Boolean, false),
+        Field::new(s::IS_LAST, DataType::Boolean, false),
+        Field::new(s::AGENTVIEW_RGB, DataType::Binary, false),
+        Field::new(s::EYE_IN_HAND_RGB, DataType::Binary, true),
+        Field::new(s::IMAGE_HEIGHT, DataType::Int32, false),
+        Field::new(s::IMAGE_WIDTH, DataType::Int32, false),
+    ]))
+}

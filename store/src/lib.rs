@@ -1,0 +1,16 @@
+//! The raidstore store: one root URL (local folder or `s3://bucket/prefix`) holding
+//! versioned Delta tables, and a DataFusion session over all of them.
+
+pub mod error;
+pub mod location;
+pub mod output;
+pub mod session;
+pub mod tables;
+
+pub use error::StoreError;
+pub use location::Store;
+pub use session::SessionOptions;
+pub use tables::TableInfo;
+
+pub use deltalake;
+pub use deltalake::datafusion;

@@ -1,0 +1,106 @@
+//! Opening a store root: a local path or an `s3://` URL behave the same.
+
+use crate::error::StoreError;
+use std::collections::HashMap;
+use std::sync::Once;
+use url::Url;
+
+/// Default store location when neither `--store` nor `RAIDSTORE_STORE` is given.
+pub const DEFAULT_STORE: &str = "./raidstore-data";
+
+/// A store root. Cheap to clone; holds no open handles.
+#[derive(Debug, Clone)]
+pub struct Store {
+    root: Url,
+    options: HashMap<String, String>,
+}
+
+static REGISTER_S3: Once = Once::new();
+
+impl Store {
+    /// Opens the store at `location`: a filesystem path (created if missing) or
+    /// `s3://bucket/prefix`. S3 endpoint and credentials come from the usual AWS
+    /// environment variables (`AWS_ENDPOINT_URL`, `AWS_ACCESS_KEY_ID`, ...).
+    pub fn open(location: &str) -> Result<Store, StoreError> {
+        let bad = |reason: String| StoreError::Location {
+            location: location.to_string(),
+            reason,
+        };
+        let root = if location.contains("://") {
+            let mut url = Url::parse(location).map_err(|e| bad(e.to_string()))?;
+            match url.scheme() {
+                "s3" | "s3a" => REGISTER_S3.call_once(|| deltalake::aws::register_handlers(None)),
+                "file" | "memory" => {}
+                other => {
+                    return Err(bad(format!(
+                        "unsupported scheme `{other}` (use a path or s3://)"
+                    )))
+                }
+            }
+            if !url.path().ends_with('/') {
+                let p = format!("{}/", url.path());
+                url.set_path(&p);
+            }
+            url
+        } else {
+            std::fs::create_dir_all(location).map_err(|e| bad(e.to_string()))?;
+            let abs = std::fs::canonicalize(location).map_err(|e| bad(e.to_string()))?;
+            Url::from_directory_path(&abs).map_err(|_| bad("not an absolute path".into()))?
+        };
+        Ok(Store {
+            root,
+            options: HashMap::new(),
+        })
+    }
+
+    /// The root URL (always ends with `/`).
+    pub fn root(&self) -> &Url {
+        &self.root
+    }
+
+    /// Storage options passed to every Delta table (empty: the environment decides).
+    pub fn storage_options(&self) -> &HashMap<String, String> {
+        &self.options
+    }
+
+    /// URL of a path relative to the root.
+    pub fn url_of(&self, rel: &str) -> Url {
+        self.root
+            .join(rel)
+            .expect("relative store path is a valid URL")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn local_path_becomes_directory_url() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("nested/store");
+        let s = Store::open(p.to_str().unwrap()).unwrap();
+        assert_eq!(s.root().scheme(), "file");
+        assert!(s.root().path().ends_with("nested/store/"));
+        assert!(p.is_dir());
+        assert!(s
+            .url_of("tables/steps")
+            .path()
+            .ends_with("store/tables/steps"));
+    }
+
+    #[test]
+    fn s3_url_keeps_prefix() {
+        let s = Store::open("s3://bucket/some/prefix").unwrap();
+        assert_eq!(
+            s.url_of("tables/episodes").as_str(),
+            "s3://bucket/some/prefix/tables/episodes"
+        );
+    }
+
+    #[test]
+    fn unknown_scheme_is_refused() {
+        let err = Store::open("ftp://x/y").unwrap_err().to_string();
+        assert!(err.contains("unsupported scheme `ftp`"), "{err}");
+    }
+}
