@@ -171,14 +171,15 @@ fn simulate(rng: &mut ChaCha8Rng, task: usize, len: usize, size: usize) -> Demo 
     let frame = size * size * 3;
     let mut frames = vec![0u8; len * frame];
     let mut wrist = vec![0u8; len * frame];
-    let grasp_at = rng.random_range(len / 2..len.max(len / 2 + 1));
+    // Reach the task's ring, close the gripper there, then carry to the mirrored spot.
+    let grasp_at = rng.random_range(len * 2 / 5..=len / 2);
     for t in 0..len {
         let mut n = || noise.sample(rng);
         let reach = t < grasp_at;
-        let (gx, gy) = if reach { (tx, ty) } else { (s / 2.0, s / 2.0) };
+        let (gx, gy) = if reach { (tx, ty) } else { (s - tx, s - ty) };
         let a = [
-            ((gx - pose.x) / (3.0 * PX_PER_ACTION) + n()).clamp(-1.0, 1.0),
-            ((gy - pose.y) / (3.0 * PX_PER_ACTION) + n()).clamp(-1.0, 1.0),
+            ((gx - pose.x) / (4.0 * PX_PER_ACTION) + n()).clamp(-1.0, 1.0),
+            ((gy - pose.y) / (4.0 * PX_PER_ACTION) + n()).clamp(-1.0, 1.0),
             ((if reach { 0.1 } else { 0.8 } - pose.z) * 2.0 + n()).clamp(-1.0, 1.0),
             (-pose.roll + n()).clamp(-1.0, 1.0),
             (-pose.pitch + n()).clamp(-1.0, 1.0),

@@ -79,10 +79,10 @@ pub mod transitions {
     pub const STEP: &str = "step";
     /// Step t+1 (frame_next is `steps` row (episode_id, next_step)).
     pub const NEXT_STEP: &str = "next_step";
-    /// Task index of the episode.
-    pub const TASK_INDEX: &str = "task_index";
-    /// Task name of the episode.
+    /// Task index of the episode (what a model conditions on).
     pub const TASK: &str = "task";
+    /// Task name of the episode.
+    pub const TASK_NAME: &str = "task_name";
     /// The action that causes obs[t] -> obs[t+1] under the chosen alignment.
     pub const ACTION: &str = "action";
     /// Step whose recorded action was taken (t+1 for `next`, t for `same`).

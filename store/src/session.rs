@@ -73,7 +73,7 @@ pub fn transitions_view_sql(alignment: Alignment) -> String {
     };
     format!(
         "CREATE VIEW {TRANSITIONS} AS \
-         SELECT s.episode_id, s.step, n.step AS next_step, e.task_index, e.task_name AS task, \
+         SELECT s.episode_id, s.step, n.step AS next_step, e.task_index AS task, e.task_name, \
                 {a}.action AS action, {a}.step AS action_step, '{align}' AS alignment \
          FROM {RAW_STEPS} s \
          JOIN {RAW_STEPS} n ON n.episode_id = s.episode_id AND n.step = s.step + 1 \

@@ -1,0 +1,50 @@
+# raidstore: two entry points.
+#   make demo   set up this machine, build, and run the main job end to end on the synthetic dataset
+#   make test   set up this machine and run the whole test suite
+# Both are idempotent: setup steps are skipped when already done.
+
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+STORE ?= ./raidstore-data
+DEMO_DATA ?= ./demo-data/synthetic_libero
+
+.PHONY: setup apt venv build demo test lint bench clean-demo
+
+setup: apt venv
+
+apt:
+	@if ! dpkg -s libhdf5-dev pkg-config >/dev/null 2>&1; then \
+		echo "installing libhdf5-dev pkg-config"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libhdf5-dev pkg-config; \
+	fi
+
+venv: $(VENV)/.installed
+
+$(VENV)/.installed: requirements.txt
+	@test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	@touch $@
+
+build: setup
+	cargo build --release
+
+demo: build
+	./target/release/raidstore synth --out $(DEMO_DATA) --tasks 10 --demos 10 --seed 0
+	./target/release/raidstore --store $(STORE) ingest libero $(DEMO_DATA)
+	./target/release/raidstore --store $(STORE) tables
+	./target/release/raidstore --store $(STORE) sql \
+		"SELECT task, task_name, count(DISTINCT episode_id) AS episodes, count(*) AS transitions FROM transitions GROUP BY 1, 2 ORDER BY 1"
+
+test: setup
+	cargo test --workspace
+
+lint:
+	cargo fmt --all -- --check
+	cargo clippy --workspace --all-targets -- -D warnings
+
+bench: setup
+	bash benches/ingest_vs_h5py.sh
+
+clean-demo:
+	rm -rf $(STORE) ./demo-data

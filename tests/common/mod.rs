@@ -1,0 +1,89 @@
+//! Helpers shared by the end-to-end tests: run the binary, find fixtures and the
+//! project venv, build bad input files from the real fixture.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The real LIBERO file written by LIBERO's own dataset script.
+pub fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/libero_spatial_task0_demo.hdf5")
+}
+
+/// The project's Python (set up by `make setup`).
+pub fn python() -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    assert!(
+        p.exists(),
+        "{} missing: run `make setup` first",
+        p.display()
+    );
+    p
+}
+
+/// Runs `raidstore --store STORE ARGS...` with extra environment.
+pub fn run_env(store: &str, args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_raidstore"));
+    cmd.arg("--store").arg(store).args(args);
+    cmd.env_remove("RAIDSTORE_STORE");
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd.output().expect("raidstore runs")
+}
+
+/// Runs `raidstore --store STORE ARGS...`.
+pub fn run(store: &str, args: &[&str]) -> Output {
+    run_env(store, args, &[])
+}
+
+/// Runs and asserts success; returns stdout.
+pub fn ok(store: &str, args: &[&str]) -> String {
+    let out = run(store, args);
+    assert!(
+        out.status.success(),
+        "raidstore {args:?} failed:\n{}",
+        stderr(&out)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Standard error as text.
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).to_string()
+}
+
+/// Runs a SQL query and returns the rows as JSON objects.
+pub fn sql_json(store: &str, query: &str, extra: &[&str]) -> Vec<serde_json::Value> {
+    let mut args = vec!["sql", query, "--format", "json"];
+    args.extend_from_slice(extra);
+    let text = ok(store, &args);
+    let v: serde_json::Value =
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    v.as_array().unwrap().clone()
+}
+
+/// `raidstore tables` output: what must not change when an ingest is refused.
+pub fn tables(store: &str) -> String {
+    ok(store, &["tables"])
+}
+
+/// Runs a Python script with the venv's interpreter; returns stdout.
+pub fn py(script: &str, args: &[&str]) -> String {
+    let out = Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "python failed:\n{}", stderr(&out));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// A copy of the fixture at `dir/name`, opened read-write for editing.
+pub fn fixture_copy(dir: &Path, name: &str) -> (PathBuf, hdf5::File) {
+    let p = dir.join(name);
+    std::fs::copy(fixture(), &p).unwrap();
+    let f = hdf5::File::open_rw(&p).unwrap();
+    (p, f)
+}

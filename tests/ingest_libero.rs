@@ -1,0 +1,231 @@
+//! End-to-end: ingesting the real LIBERO fixture, idempotence, SQL, alignment.
+
+mod common;
+use common::*;
+
+fn ingested() -> (tempfile::TempDir, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let fx = fixture().display().to_string();
+    let out = ok(&store, &["ingest", "libero", &fx]);
+    assert!(out.contains("2 episodes, 50 steps"), "{out}");
+    (dir, store)
+}
+
+#[test]
+fn fixture_ingests_two_episodes_fifty_steps_48_transitions() {
+    let (_d, store) = ingested();
+    let rows = sql_json(
+        &store,
+        "SELECT (SELECT count(*) FROM episodes) AS e, (SELECT count(*) FROM steps) AS s, (SELECT count(*) FROM transitions) AS t",
+        &[],
+    );
+    assert_eq!(rows[0]["e"], 2);
+    assert_eq!(rows[0]["s"], 50);
+    assert_eq!(rows[0]["t"], 48);
+    let eps = sql_json(&store, "SELECT * FROM episodes ORDER BY demo_key", &[]);
+    assert_eq!(eps[0]["demo_key"], "demo_0");
+    assert_eq!(eps[0]["dataset"], "libero_spatial");
+    assert_eq!(eps[0]["task_index"], 0);
+    assert_eq!(
+        eps[0]["task_name"],
+        "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate"
+    );
+    assert_eq!(
+        eps[0]["language"],
+        "pick the akita black bowl between the plate and the ramekin and place it on the plate"
+    );
+    assert_eq!(eps[0]["image_convention"], "opengl");
+    assert_eq!(eps[0]["fps"], 20.0);
+    assert_eq!(eps[0]["source_format"], "libero_hdf5");
+    let attrs: serde_json::Value = serde_json::from_str(eps[0]["attrs"].as_str().unwrap()).unwrap();
+    assert_eq!(attrs["demo"]["init_state"].as_array().unwrap().len(), 92);
+    assert!(attrs["file"]["env_args"]
+        .as_str()
+        .unwrap()
+        .contains("OSC_POSE"));
+    let flags = sql_json(
+        &store,
+        "SELECT sum(CAST(is_first AS INT)) AS f, sum(CAST(is_last AS INT)) AS l, sum(CAST(done AS INT)) AS d FROM steps",
+        &[],
+    );
+    assert_eq!(
+        (
+            flags[0]["f"].as_i64(),
+            flags[0]["l"].as_i64(),
+            flags[0]["d"].as_i64()
+        ),
+        (Some(2), Some(2), Some(2))
+    );
+}
+
+#[test]
+fn reingest_same_file_adds_nothing() {
+    let (_d, store) = ingested();
+    let before = tables(&store);
+    let out = ok(
+        &store,
+        &["ingest", "libero", &fixture().display().to_string()],
+    );
+    assert!(out.contains("already ingested"), "{out}");
+    assert_eq!(
+        tables(&store),
+        before,
+        "Delta versions and row counts must not change"
+    );
+}
+
+#[test]
+fn changed_file_with_same_name_is_a_new_source() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let (path, f) = fixture_copy(dir.path(), "task0_demo.hdf5");
+    drop(f);
+    let p = path.display().to_string();
+    ok(&store, &["ingest", "libero", &p]);
+    {
+        let f = hdf5::File::open_rw(&path).unwrap();
+        let ds = f.dataset("data/demo_0/rewards").unwrap();
+        let mut r = ds.read_raw::<u8>().unwrap();
+        r[0] = 1;
+        ds.write_raw(&r).unwrap();
+    }
+    ok(&store, &["ingest", "libero", &p]);
+    let rows = sql_json(
+        &store,
+        "SELECT count(DISTINCT source_sha256) AS n, count(*) AS e FROM episodes",
+        &[],
+    );
+    assert_eq!(
+        (rows[0]["n"].as_i64(), rows[0]["e"].as_i64()),
+        (Some(2), Some(4))
+    );
+}
+
+#[test]
+fn actions_and_frames_equal_what_h5py_reads() {
+    let (d, store) = ingested();
+    let out = d.path().join("steps.parquet").display().to_string();
+    ok(
+        &store,
+        &[
+            "sql",
+            "SELECT e.demo_key, s.step, s.action, s.agentview_rgb, s.eye_in_hand_rgb, s.states, s.joint_states, s.reward, s.done \
+             FROM steps s JOIN episodes e USING (episode_id) ORDER BY e.demo_key, s.step",
+            "--format",
+            "parquet",
+            "--output",
+            &out,
+        ],
+    );
+    let script = r#"
+import sys, h5py, numpy as np, pyarrow.parquet as pq
+t = pq.read_table(sys.argv[2]).to_pylist()
+f = h5py.File(sys.argv[1], "r")
+n = 0
+for row in t:
+    g = f["data"][row["demo_key"]]
+    s = row["step"]
+    assert np.allclose(np.array(row["action"], dtype=np.float32), g["actions"][s].astype(np.float32), atol=0, rtol=0), s
+    assert row["agentview_rgb"] == g["obs/agentview_rgb"][s].tobytes()
+    assert row["eye_in_hand_rgb"] == g["obs/eye_in_hand_rgb"][s].tobytes()
+    assert np.array_equal(np.array(row["states"]), g["states"][s])
+    assert np.array_equal(np.array(row["joint_states"]), g["obs/joint_states"][s])
+    assert row["reward"] == float(g["rewards"][s]) and row["done"] == bool(g["dones"][s])
+    n += 1
+print(n)
+"#;
+    let n = py(script, &[&fixture().display().to_string(), &out]);
+    assert_eq!(n.trim(), "50");
+}
+
+#[test]
+fn pyarrow_reads_the_delta_tables_parquet_files_directly() {
+    let (_d, store) = ingested();
+    let script = r#"
+import sys, glob, pyarrow.parquet as pq, pyarrow as pa
+root = sys.argv[1]
+steps = pa.concat_tables([pq.read_table(p) for p in glob.glob(root + "/tables/steps/*.parquet")])
+eps = pa.concat_tables([pq.read_table(p) for p in glob.glob(root + "/tables/episodes/*.parquet")])
+assert steps.num_rows == 50 and eps.num_rows == 2, (steps.num_rows, eps.num_rows)
+for c in ["episode_id", "step", "action", "agentview_rgb", "image_height", "is_first"]:
+    assert c in steps.column_names, c
+assert len(steps.column("action")[0].as_py()) == 7
+assert len(steps.column("agentview_rgb")[0].as_py()) == 128 * 128 * 3
+print("ok")
+"#;
+    assert_eq!(py(script, &[&store]).trim(), "ok");
+}
+
+#[test]
+fn transitions_pair_obs_t_with_the_next_action_by_default() {
+    let (_d, store) = ingested();
+    let q = "SELECT t.step, t.next_step, t.action_step, t.alignment, t.action = s.action AS matches \
+             FROM transitions t JOIN steps s ON s.episode_id = t.episode_id AND s.step = t.action_step \
+             ORDER BY t.episode_id, t.step LIMIT 5";
+    let next = sql_json(&store, q, &[]);
+    for r in &next {
+        assert_eq!(r["action_step"], r["next_step"]);
+        assert_eq!(r["alignment"], "next");
+        assert_eq!(r["matches"], true);
+    }
+    let same = sql_json(&store, q, &["--alignment", "same"]);
+    for r in &same {
+        assert_eq!(r["action_step"], r["step"]);
+        assert_eq!(r["alignment"], "same");
+    }
+    let last = sql_json(&store, "SELECT max(step) AS m FROM transitions", &[]);
+    assert_eq!(
+        last[0]["m"], 23,
+        "no terminal row: T-1 transitions per 25-step demo"
+    );
+}
+
+#[test]
+fn sql_refuses_statements_that_write() {
+    let (d, store) = ingested();
+    let before = tables(&store);
+    let target = d.path().join("x.parquet").display().to_string();
+    for q in [
+        "INSERT INTO episodes SELECT * FROM episodes".to_string(),
+        format!("COPY (SELECT * FROM episodes) TO '{target}'"),
+        format!("CREATE EXTERNAL TABLE t STORED AS PARQUET LOCATION '{target}'"),
+        "CREATE TABLE t AS SELECT 1".to_string(),
+        "DROP VIEW transitions".to_string(),
+    ] {
+        let out = run(&store, &["sql", &q]);
+        assert!(!out.status.success(), "{q} was accepted");
+        assert!(stderr(&out).contains("read-only"), "{q}: {}", stderr(&out));
+    }
+    assert!(!std::path::Path::new(&target).exists());
+    assert_eq!(tables(&store), before);
+}
+
+#[test]
+fn sql_writes_csv_json_and_parquet() {
+    let (d, store) = ingested();
+    let q = "SELECT episode_id, step, action FROM steps ORDER BY episode_id, step";
+    let csv = ok(&store, &["sql", q, "--format", "csv"]);
+    assert_eq!(csv.lines().count(), 51);
+    assert!(csv.starts_with("episode_id,step,action"));
+    let table = ok(&store, &["sql", "SELECT agentview_rgb FROM steps LIMIT 1"]);
+    assert!(table.contains("<49152 bytes>"), "{table}");
+    let out = d.path().join("o.parquet").display().to_string();
+    ok(&store, &["sql", q, "--format", "parquet", "--output", &out]);
+    let n = py(
+        "import sys, pyarrow.parquet as pq; print(pq.read_table(sys.argv[1]).num_rows)",
+        &[&out],
+    );
+    assert_eq!(n.trim(), "50");
+    let err = run(&store, &["sql", q, "--format", "parquet"]);
+    assert!(!err.status.success() && stderr(&err).contains("--output"));
+}
+
+#[test]
+fn empty_store_answers_sql_with_empty_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("s").display().to_string();
+    let rows = sql_json(&store, "SELECT count(*) AS n FROM transitions", &[]);
+    assert_eq!(rows[0]["n"], 0);
+    assert!(tables(&store).contains("episodes"));
+}
