@@ -183,7 +183,7 @@ pub async fn ingest_paths(
             },
         };
         if let FileOutcome::Failed(err) = &outcome {
-            bar.suspend(|| tracing::error!("{err}"));
+            tracing::debug!("{err}");
         }
         bar.inc(p.bytes);
         report.files.push((p.path, outcome));

@@ -1,0 +1,106 @@
+//! End-to-end: the same ingest + SQL against an S3-compatible server (moto_server,
+//! started on 127.0.0.1 by this test) behaves as on a local folder.
+
+mod common;
+use common::*;
+use std::net::{TcpListener, TcpStream};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A moto_server on a free loopback port, killed on drop.
+struct Moto {
+    child: Child,
+    endpoint: String,
+}
+
+impl Moto {
+    fn start() -> Moto {
+        let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let bin = python().parent().unwrap().join("moto_server");
+        let child = Command::new(&bin)
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(Instant::now() < deadline, "moto_server did not start");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        Moto {
+            child,
+            endpoint: format!("http://127.0.0.1:{port}"),
+        }
+    }
+
+    fn env(&self) -> Vec<(&'static str, String)> {
+        vec![
+            ("AWS_ENDPOINT_URL", self.endpoint.clone()),
+            ("AWS_ACCESS_KEY_ID", "testing".into()),
+            ("AWS_SECRET_ACCESS_KEY", "testing".into()),
+            ("AWS_REGION", "us-east-1".into()),
+            ("AWS_ALLOW_HTTP", "true".into()),
+        ]
+    }
+
+    fn create_bucket(&self, name: &str) {
+        let script = "import sys, boto3\n\
+            boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
+            aws_secret_access_key='testing', region_name='us-east-1').create_bucket(Bucket=sys.argv[2])";
+        py(script, &[&self.endpoint, name]);
+    }
+
+    fn run(&self, store: &str, args: &[&str]) -> std::process::Output {
+        let env = self.env();
+        let pairs: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
+        run_env(store, args, &pairs)
+    }
+
+    fn ok(&self, store: &str, args: &[&str]) -> String {
+        let out = self.run(store, args);
+        assert!(out.status.success(), "raidstore {args:?} on S3 failed:\n{}", stderr(&out));
+        String::from_utf8(out.stdout).unwrap()
+    }
+}
+
+impl Drop for Moto {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[test]
+fn ingest_and_sql_work_the_same_on_s3() {
+    let moto = Moto::start();
+    moto.create_bucket("raidstore-test");
+    let store = "s3://raidstore-test/stores/one";
+    let fx = fixture().display().to_string();
+
+    let out = moto.ok(store, &["ingest", "libero", &fx]);
+    assert!(out.contains("2 episodes, 50 steps"), "{out}");
+    let csv = moto.ok(store, &["sql", "SELECT task_name, count(*) AS n FROM transitions GROUP BY 1", "--format", "csv"]);
+    assert!(csv.contains("pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate,48"), "{csv}");
+
+    let before = moto.ok(store, &["tables"]);
+    let again = moto.ok(store, &["ingest", "libero", &fx]);
+    assert!(again.contains("already ingested"), "{again}");
+    assert_eq!(moto.ok(store, &["tables"]), before);
+
+    // A bad file on S3 leaves the S3 store unchanged too.
+    let d = tempfile::tempdir().unwrap();
+    let bad = d.path().join("bad_demo.hdf5");
+    std::fs::write(&bad, "nope").unwrap();
+    let out = moto.run(store, &["ingest", "libero", &bad.display().to_string()]);
+    assert!(!out.status.success());
+    assert_eq!(moto.ok(store, &["tables"]), before);
+
+    // Local and S3 stores give the same rows.
+    let local = d.path().join("local").display().to_string();
+    ok(&local, &["ingest", "libero", &fx]);
+    let q = "SELECT episode_id, step, action FROM transitions ORDER BY episode_id, step";
+    assert_eq!(moto.ok(store, &["sql", q, "--format", "csv"]), ok(&local, &["sql", q, "--format", "csv"]));
+    assert!(!Path::new(&local).join("tables/steps/_delta_log").read_dir().unwrap().next().is_none());
+}
