@@ -8,7 +8,10 @@ use std::path::{Path, PathBuf};
 /// A store that already holds the good fixture, so "unchanged" is a real check.
 fn store_with_fixture(dir: &Path) -> String {
     let store = dir.join("store").display().to_string();
-    ok(&store, &["ingest", "libero", &fixture().display().to_string()]);
+    ok(
+        &store,
+        &["ingest", "libero", &fixture().display().to_string()],
+    );
     store
 }
 
@@ -20,7 +23,10 @@ fn refused(dir: &Path, bad: &Path, expect: &[&str]) {
     let out = run(&store, &["ingest", "libero", &bad.display().to_string()]);
     assert!(!out.status.success(), "bad file accepted");
     let err = stderr(&out);
-    assert!(err.contains(&bad.display().to_string()), "error does not name the file:\n{err}");
+    assert!(
+        err.contains(&bad.display().to_string()),
+        "error does not name the file:\n{err}"
+    );
     for e in expect {
         assert!(err.contains(e), "error lacks `{e}`:\n{err}");
     }
@@ -40,7 +46,12 @@ fn replace<T: hdf5::H5Type>(f: &hdf5::File, path: &str, shape: &[usize], values:
     let (parent, name) = path.rsplit_once('/').unwrap();
     let g = f.group(parent).unwrap();
     g.unlink(name).unwrap();
-    g.new_dataset::<T>().shape(shape.to_vec()).create(name).unwrap().write_raw(values).unwrap();
+    g.new_dataset::<T>()
+        .shape(shape.to_vec())
+        .create(name)
+        .unwrap()
+        .write_raw(values)
+        .unwrap();
 }
 
 #[test]
@@ -64,53 +75,100 @@ fn not_an_hdf5_file_is_refused() {
 fn missing_data_group_is_refused() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("nodata_demo.hdf5");
-    hdf5::File::create(&p).unwrap().create_group("mask").unwrap();
+    hdf5::File::create(&p)
+        .unwrap()
+        .create_group("mask")
+        .unwrap();
     refused(d.path(), &p, &["data: missing group `data`"]);
 }
 
 #[test]
 fn demo_missing_actions_is_refused() {
     let d = tempfile::tempdir().unwrap();
-    let p = edit(d.path(), "noact_demo.hdf5", |f| f.group("data/demo_1").unwrap().unlink("actions").unwrap());
+    let p = edit(d.path(), "noact_demo.hdf5", |f| {
+        f.group("data/demo_1").unwrap().unlink("actions").unwrap()
+    });
     refused(d.path(), &p, &["data/demo_1/actions: missing dataset"]);
 }
 
 #[test]
 fn demo_missing_agentview_is_refused() {
     let d = tempfile::tempdir().unwrap();
-    let p = edit(d.path(), "noimg_demo.hdf5", |f| f.group("data/demo_0/obs").unwrap().unlink("agentview_rgb").unwrap());
-    refused(d.path(), &p, &["data/demo_0/obs/agentview_rgb: missing dataset"]);
+    let p = edit(d.path(), "noimg_demo.hdf5", |f| {
+        f.group("data/demo_0/obs")
+            .unwrap()
+            .unlink("agentview_rgb")
+            .unwrap()
+    });
+    refused(
+        d.path(),
+        &p,
+        &["data/demo_0/obs/agentview_rgb: missing dataset"],
+    );
 }
 
 #[test]
 fn length_mismatch_between_actions_and_obs_is_refused() {
     let d = tempfile::tempdir().unwrap();
-    let p = edit(d.path(), "short_demo.hdf5", |f| replace(f, "data/demo_1/obs/joint_states", &[24, 7], &[0.0f64; 24 * 7]));
-    refused(d.path(), &p, &["data/demo_1/obs/joint_states: length mismatch"]);
-    let p = edit(d.path(), "shortimg_demo.hdf5", |f| {
-        replace(f, "data/demo_1/obs/agentview_rgb", &[24, 128, 128, 3], &vec![0u8; 24 * 128 * 128 * 3])
+    let p = edit(d.path(), "short_demo.hdf5", |f| {
+        replace(
+            f,
+            "data/demo_1/obs/joint_states",
+            &[24, 7],
+            &[0.0f64; 24 * 7],
+        )
     });
-    refused(d.path(), &p, &["data/demo_1/obs/agentview_rgb: length mismatch: actions has 25 rows, frames have 24"]);
+    refused(
+        d.path(),
+        &p,
+        &["data/demo_1/obs/joint_states: length mismatch"],
+    );
+    let p = edit(d.path(), "shortimg_demo.hdf5", |f| {
+        replace(
+            f,
+            "data/demo_1/obs/agentview_rgb",
+            &[24, 128, 128, 3],
+            &vec![0u8; 24 * 128 * 128 * 3],
+        )
+    });
+    refused(
+        d.path(),
+        &p,
+        &["data/demo_1/obs/agentview_rgb: length mismatch: actions has 25 rows, frames have 24"],
+    );
 }
 
 #[test]
 fn wrong_action_width_is_refused() {
     let d = tempfile::tempdir().unwrap();
-    let p = edit(d.path(), "width_demo.hdf5", |f| replace(f, "data/demo_0/actions", &[25, 6], &[0.0f64; 25 * 6]));
-    refused(d.path(), &p, &["data/demo_0/actions: expected shape (T, 7), found (25, 6)"]);
+    let p = edit(d.path(), "width_demo.hdf5", |f| {
+        replace(f, "data/demo_0/actions", &[25, 6], &[0.0f64; 25 * 6])
+    });
+    refused(
+        d.path(),
+        &p,
+        &["data/demo_0/actions: expected shape (T, 7), found (25, 6)"],
+    );
 }
 
 #[test]
 fn nan_or_inf_in_actions_is_refused() {
     let d = tempfile::tempdir().unwrap();
-    for (name, bad) in [("nan_demo.hdf5", f64::NAN), ("inf_demo.hdf5", f64::INFINITY)] {
+    for (name, bad) in [
+        ("nan_demo.hdf5", f64::NAN),
+        ("inf_demo.hdf5", f64::INFINITY),
+    ] {
         let p = edit(d.path(), name, |f| {
             let ds = f.dataset("data/demo_1/actions").unwrap();
             let mut a = ds.read_raw::<f64>().unwrap();
             a[3 * 7 + 2] = bad;
             ds.write_raw(&a).unwrap();
         });
-        refused(d.path(), &p, &["data/demo_1/actions: non-finite value", "at step 3, dim 2"]);
+        refused(
+            d.path(),
+            &p,
+            &["data/demo_1/actions: non-finite value", "at step 3, dim 2"],
+        );
     }
 }
 
@@ -121,8 +179,16 @@ fn empty_demo_is_refused() {
     {
         let f = hdf5::File::create(&p).unwrap();
         let g = f.create_group("data/demo_0").unwrap();
-        g.new_dataset::<f64>().shape([0, 7]).create("actions").unwrap();
-        g.create_group("obs").unwrap().new_dataset::<u8>().shape([0, 128, 128, 3]).create("agentview_rgb").unwrap();
+        g.new_dataset::<f64>()
+            .shape([0, 7])
+            .create("actions")
+            .unwrap();
+        g.create_group("obs")
+            .unwrap()
+            .new_dataset::<u8>()
+            .shape([0, 128, 128, 3])
+            .create("agentview_rgb")
+            .unwrap();
     }
     refused(d.path(), &p, &["data/demo_0/actions: empty demo: 0 steps"]);
 }
@@ -136,11 +202,17 @@ fn good_files_land_and_bad_ones_are_reported() {
     std::fs::copy(fixture(), src.join("a_good_demo.hdf5")).unwrap();
     std::fs::write(src.join("b_bad_demo.hdf5"), "garbage").unwrap();
     let out = run(&store, &["ingest", "libero", &src.display().to_string()]);
-    assert!(!out.status.success(), "exit code must be non-zero when a file fails");
+    assert!(
+        !out.status.success(),
+        "exit code must be non-zero when a file fails"
+    );
     let err = stderr(&out);
     assert!(err.contains("b_bad_demo.hdf5"), "{err}");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("ingested 1 of 2 files") && stdout.contains("1 failed"), "{stdout}");
+    assert!(
+        stdout.contains("ingested 1 of 2 files") && stdout.contains("1 failed"),
+        "{stdout}"
+    );
     let n = sql_json(&store, "SELECT count(*) AS n FROM episodes", &[]);
     assert_eq!(n[0]["n"], 2);
 }

@@ -16,7 +16,11 @@ struct Moto {
 
 impl Moto {
     fn start() -> Moto {
-        let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let port = TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
         let bin = python().parent().unwrap().join("moto_server");
         let child = Command::new(&bin)
             .args(["-H", "127.0.0.1", "-p", &port.to_string()])
@@ -60,7 +64,11 @@ impl Moto {
 
     fn ok(&self, store: &str, args: &[&str]) -> String {
         let out = self.run(store, args);
-        assert!(out.status.success(), "raidstore {args:?} on S3 failed:\n{}", stderr(&out));
+        assert!(
+            out.status.success(),
+            "raidstore {args:?} on S3 failed:\n{}",
+            stderr(&out)
+        );
         String::from_utf8(out.stdout).unwrap()
     }
 }
@@ -81,8 +89,21 @@ fn ingest_and_sql_work_the_same_on_s3() {
 
     let out = moto.ok(store, &["ingest", "libero", &fx]);
     assert!(out.contains("2 episodes, 50 steps"), "{out}");
-    let csv = moto.ok(store, &["sql", "SELECT task_name, count(*) AS n FROM transitions GROUP BY 1", "--format", "csv"]);
-    assert!(csv.contains("pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate,48"), "{csv}");
+    let csv = moto.ok(
+        store,
+        &[
+            "sql",
+            "SELECT task_name, count(*) AS n FROM transitions GROUP BY 1",
+            "--format",
+            "csv",
+        ],
+    );
+    assert!(
+        csv.contains(
+            "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate,48"
+        ),
+        "{csv}"
+    );
 
     let before = moto.ok(store, &["tables"]);
     let again = moto.ok(store, &["ingest", "libero", &fx]);
@@ -101,6 +122,14 @@ fn ingest_and_sql_work_the_same_on_s3() {
     let local = d.path().join("local").display().to_string();
     ok(&local, &["ingest", "libero", &fx]);
     let q = "SELECT episode_id, step, action FROM transitions ORDER BY episode_id, step";
-    assert_eq!(moto.ok(store, &["sql", q, "--format", "csv"]), ok(&local, &["sql", q, "--format", "csv"]));
-    assert!(!Path::new(&local).join("tables/steps/_delta_log").read_dir().unwrap().next().is_none());
+    assert_eq!(
+        moto.ok(store, &["sql", q, "--format", "csv"]),
+        ok(&local, &["sql", q, "--format", "csv"])
+    );
+    assert!(!Path::new(&local)
+        .join("tables/steps/_delta_log")
+        .read_dir()
+        .unwrap()
+        .next()
+        .is_none());
 }

@@ -399,3 +399,87 @@ fn walk(dir: &Path, extensions: &[&str], out: &mut Vec<PathBuf>) -> std::io::Res
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::source::{EpisodeMeta, StepData};
+
+    fn episode(key: &str) -> EpisodeData {
+        EpisodeData {
+            meta: EpisodeMeta {
+                demo_key: key.into(),
+                dataset: "t".into(),
+                task_index: Some(0),
+                task_name: "task".into(),
+                language: "do it".into(),
+                fps: 20.0,
+                image_convention: "upright".into(),
+                attrs: json!({}),
+            },
+            steps: StepData {
+                len: 3,
+                actions: vec![0.5; 21],
+                rewards: vec![0.0; 3],
+                dones: vec![false, false, true],
+                height: 2,
+                width: 2,
+                agentview: vec![7; 36],
+                ..Default::default()
+            },
+        }
+    }
+
+    async fn count(store: &Store, table: &str) -> i64 {
+        let ctx = store.session(SessionOptions::default()).await.unwrap();
+        let b = query_read_only(&ctx, &format!("SELECT count(*) FROM {table}"))
+            .await
+            .unwrap();
+        b[0].column(0)
+            .as_primitive::<deltalake::arrow::datatypes::Int64Type>()
+            .value(0)
+    }
+
+    #[tokio::test]
+    async fn crash_between_commits_leaves_no_visible_half_and_is_recovered() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        // A run that died after committing steps but before its episodes row.
+        let src = SourceInfo {
+            uri: "mem".into(),
+            sha256: "abc".into(),
+            format: "test",
+        };
+        let b = steps_batch(&src, episode("demo_0")).unwrap();
+        store.append(STEPS, vec![b], HashMap::new()).await.unwrap();
+        assert_eq!(count(&store, RAW_STEPS).await, 3);
+        assert_eq!(count(&store, STEPS).await, 0, "orphan steps are invisible");
+        assert_eq!(count(&store, "transitions").await, 0);
+        recover_orphans(&store).await.unwrap();
+        assert_eq!(
+            count(&store, RAW_STEPS).await,
+            0,
+            "orphans removed by the next ingest"
+        );
+        recover_orphans(&store).await.unwrap();
+    }
+
+    #[test]
+    fn expand_finds_sources_in_sorted_order() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        for f in ["b.hdf5", "a.HDF5", "sub/c.h5", "notes.txt"] {
+            std::fs::write(dir.path().join(f), "x").unwrap();
+        }
+        let found = expand(&[dir.path().to_path_buf()], &["hdf5", "h5"]).unwrap();
+        let names: Vec<_> = found
+            .iter()
+            .map(|p| p.strip_prefix(dir.path()).unwrap().display().to_string())
+            .collect();
+        assert_eq!(names, ["a.HDF5", "b.hdf5", "sub/c.h5"]);
+        let missing = expand(&[dir.path().join("nope")], &["hdf5"])
+            .unwrap_err()
+            .to_string();
+        assert!(missing.contains("no such file"), "{missing}");
+    }
+}
