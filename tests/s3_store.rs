@@ -126,10 +126,10 @@ fn ingest_and_sql_work_the_same_on_s3() {
         moto.ok(store, &["sql", q, "--format", "csv"]),
         ok(&local, &["sql", q, "--format", "csv"])
     );
-    assert!(!Path::new(&local)
+    assert!(Path::new(&local)
         .join("tables/steps/_delta_log")
         .read_dir()
         .unwrap()
         .next()
-        .is_none());
+        .is_some());
 }

@@ -20,11 +20,11 @@ pub enum StoreError {
         table: String,
         /// The underlying error.
         #[source]
-        source: deltalake::DeltaTableError,
+        source: Box<deltalake::DeltaTableError>,
     },
     /// A SQL query failed to plan or run.
     #[error("{0}")]
-    Sql(#[from] deltalake::datafusion::error::DataFusionError),
+    Sql(Box<deltalake::datafusion::error::DataFusionError>),
     /// A statement that would write was refused.
     #[error("`raidstore sql` is read-only, statement refused ({0}); use the raidstore subcommands to change the store")]
     ReadOnly(String),
@@ -38,7 +38,13 @@ impl StoreError {
     pub fn delta(table: &str, source: deltalake::DeltaTableError) -> Self {
         StoreError::Delta {
             table: table.to_string(),
-            source,
+            source: Box::new(source),
         }
+    }
+}
+
+impl From<deltalake::datafusion::error::DataFusionError> for StoreError {
+    fn from(e: deltalake::datafusion::error::DataFusionError) -> Self {
+        StoreError::Sql(Box::new(e))
     }
 }

@@ -67,7 +67,7 @@ pub async fn query_read_only(
             {
                 StoreError::ReadOnly(msg)
             }
-            other => StoreError::Sql(other),
+            other => StoreError::from(other),
         })?;
     Ok(df.collect().await?)
 }
