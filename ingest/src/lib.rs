@@ -2,10 +2,12 @@
 //! `episodes` and `steps` tables, one atomic commit per source file.
 
 pub mod batches;
+pub mod cdr;
 pub mod error;
 pub mod hdf5_attrs;
 pub mod job;
 pub mod libero;
+pub mod ros2msg;
 pub mod source;
 pub mod synth;
 pub mod validate;
