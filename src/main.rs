@@ -4,7 +4,9 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use raid_ingest::synth::{write_dataset, SynthOptions};
-use raid_ingest::{ingest_paths, FileOutcome, IngestOptions, LiberoReader};
+use raid_ingest::{
+    ingest_paths, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader, TopicMapping,
+};
 use raid_schemas::Alignment;
 use raid_store::output::{query_read_only, write_batches, OutputFormat};
 use raid_store::{SessionOptions, Store};
@@ -46,6 +48,73 @@ enum IngestSource {
         #[arg(long)]
         dataset: Option<String>,
     },
+    /// ROS 2 MCAP logs (files or directories); one episode per file unless --split-on-gap.
+    Mcap(McapArgs),
+}
+
+#[derive(Args)]
+struct McapArgs {
+    /// Files or directories to ingest.
+    #[arg(required = true)]
+    paths: Vec<PathBuf>,
+    /// TOML file with the same settings (flags override it).
+    #[arg(long)]
+    mapping: Option<PathBuf>,
+    /// Third-person camera topic (sensor_msgs/Image or CompressedImage); its stamps are the clock.
+    #[arg(long)]
+    image_topic: Option<String>,
+    /// Wrist camera topic.
+    #[arg(long)]
+    wrist_image_topic: Option<String>,
+    /// Action topic: 7-D Float32/64MultiArray, or Twist(Stamped) with --gripper-topic.
+    #[arg(long)]
+    action_topic: Option<String>,
+    /// Joint state topic.
+    #[arg(long)]
+    joint_topic: Option<String>,
+    /// Gripper topic (first value is the 7th action dim for Twist actions).
+    #[arg(long)]
+    gripper_topic: Option<String>,
+    /// Resample at a fixed rate (Hz) instead of the image clock.
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Oldest a sample may be at a step, in seconds (default: one period).
+    #[arg(long)]
+    tolerance: Option<f64>,
+    /// Split into episodes where the action stream pauses longer than this (seconds).
+    #[arg(long)]
+    split_on_gap: Option<f64>,
+    /// Dataset name (default `mcap`).
+    #[arg(long)]
+    dataset: Option<String>,
+    /// Task name (default: the file stem).
+    #[arg(long)]
+    task_name: Option<String>,
+    /// Language instruction.
+    #[arg(long)]
+    language: Option<String>,
+}
+
+impl McapArgs {
+    fn mapping(&self) -> Result<TopicMapping> {
+        let base = match &self.mapping {
+            Some(p) => TopicMapping::from_toml_file(p).map_err(anyhow::Error::msg)?,
+            None => TopicMapping::default(),
+        };
+        Ok(base.overlay(TopicMapping {
+            image_topic: self.image_topic.clone(),
+            wrist_image_topic: self.wrist_image_topic.clone(),
+            action_topic: self.action_topic.clone(),
+            joint_topic: self.joint_topic.clone(),
+            gripper_topic: self.gripper_topic.clone(),
+            rate: self.rate,
+            tolerance: self.tolerance,
+            split_on_gap: self.split_on_gap,
+            dataset: self.dataset.clone(),
+            task_name: self.task_name.clone(),
+            language: self.language.clone(),
+        }))
+    }
 }
 
 #[derive(Args)]
@@ -112,7 +181,11 @@ fn run(cli: Cli) -> Result<()> {
                     .with_context(|| format!("opening store {}", cli.store))?;
                 match command {
                     Command::Ingest(IngestSource::Libero { paths, dataset }) => {
-                        ingest(&store, paths, dataset).await
+                        ingest(&store, Arc::new(LiberoReader), paths, dataset).await
+                    }
+                    Command::Ingest(IngestSource::Mcap(a)) => {
+                        let reader = McapReader::new(a.mapping()?).map_err(anyhow::Error::msg)?;
+                        ingest(&store, Arc::new(reader), a.paths, None).await
                     }
                     Command::Sql(a) => sql(&store, a).await,
                     Command::Tables => tables(&store).await,
@@ -123,12 +196,17 @@ fn run(cli: Cli) -> Result<()> {
     })
 }
 
-async fn ingest(store: &Store, paths: Vec<PathBuf>, dataset: Option<String>) -> Result<()> {
+async fn ingest(
+    store: &Store,
+    reader: Arc<dyn SourceReader>,
+    paths: Vec<PathBuf>,
+    dataset: Option<String>,
+) -> Result<()> {
     let opts = IngestOptions {
         dataset,
         progress: true,
     };
-    let report = ingest_paths(store, Arc::new(LiberoReader), &paths, &opts).await?;
+    let report = ingest_paths(store, reader, &paths, &opts).await?;
     for (path, outcome) in &report.files {
         match outcome {
             FileOutcome::AlreadyIngested { sha256 } => {

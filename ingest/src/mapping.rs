@@ -1,0 +1,113 @@
+//! Which MCAP topics feed which step fields: from flags or a TOML file a lab writes
+//! once for its robot.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Topic layout and resampling settings of an MCAP log.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TopicMapping {
+    /// Third-person camera (Image or CompressedImage); its stamps are the default clock.
+    pub image_topic: Option<String>,
+    /// Wrist camera.
+    pub wrist_image_topic: Option<String>,
+    /// 7-D action (MultiArray, JointState) or 6-D Twist(Stamped) plus `gripper_topic`.
+    pub action_topic: Option<String>,
+    /// Joint positions (JointState or MultiArray).
+    pub joint_topic: Option<String>,
+    /// Gripper command or state (Float32/64, MultiArray, JointState; first value).
+    pub gripper_topic: Option<String>,
+    /// Fixed step rate in Hz instead of the image clock.
+    pub rate: Option<f64>,
+    /// How old a sample may be at a step, in seconds (default: one period).
+    pub tolerance: Option<f64>,
+    /// Split into episodes where the action stream pauses longer than this (seconds).
+    pub split_on_gap: Option<f64>,
+    /// Dataset name (default `mcap`).
+    pub dataset: Option<String>,
+    /// Task name (default: the file stem).
+    pub task_name: Option<String>,
+    /// Language instruction.
+    pub language: Option<String>,
+}
+
+impl TopicMapping {
+    /// Reads a mapping from a TOML file (same keys as the flags, snake_case).
+    pub fn from_toml_file(path: &Path) -> Result<TopicMapping, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// `self` with every setting that `over` gives replaced by it.
+    pub fn overlay(self, over: TopicMapping) -> TopicMapping {
+        TopicMapping {
+            image_topic: over.image_topic.or(self.image_topic),
+            wrist_image_topic: over.wrist_image_topic.or(self.wrist_image_topic),
+            action_topic: over.action_topic.or(self.action_topic),
+            joint_topic: over.joint_topic.or(self.joint_topic),
+            gripper_topic: over.gripper_topic.or(self.gripper_topic),
+            rate: over.rate.or(self.rate),
+            tolerance: over.tolerance.or(self.tolerance),
+            split_on_gap: over.split_on_gap.or(self.split_on_gap),
+            dataset: over.dataset.or(self.dataset),
+            task_name: over.task_name.or(self.task_name),
+            language: over.language.or(self.language),
+        }
+    }
+
+    /// Checks the required topics are given and the numbers make sense.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.image_topic.is_none() {
+            return Err(
+                "an image topic is required (--image-topic or image_topic in the mapping)".into(),
+            );
+        }
+        if self.action_topic.is_none() {
+            return Err(
+                "an action topic is required (--action-topic or action_topic in the mapping)"
+                    .into(),
+            );
+        }
+        for (name, v) in [
+            ("rate", self.rate),
+            ("tolerance", self.tolerance),
+            ("split_on_gap", self.split_on_gap),
+        ] {
+            if v.is_some_and(|v| !(v.is_finite() && v > 0.0)) {
+                return Err(format!("{name} must be a positive number"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_override_the_file() {
+        let file: TopicMapping =
+            toml::from_str("image_topic = \"/cam\"\naction_topic = \"/act\"\nrate = 10.0\n")
+                .unwrap();
+        let flags = TopicMapping {
+            action_topic: Some("/cmd".into()),
+            ..Default::default()
+        };
+        let m = file.overlay(flags);
+        assert_eq!(m.image_topic.as_deref(), Some("/cam"));
+        assert_eq!(m.action_topic.as_deref(), Some("/cmd"));
+        assert_eq!(m.rate, Some(10.0));
+        m.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_keys_and_missing_topics_are_refused() {
+        assert!(toml::from_str::<TopicMapping>("image_topik = \"/x\"").is_err());
+        assert!(TopicMapping::default()
+            .validate()
+            .unwrap_err()
+            .contains("image topic"));
+    }
+}

@@ -1,0 +1,420 @@
+//! Reader for ROS 2 MCAP logs: decodes the mapped topics by their schemas (CDR with
+//! `ros2msg` definitions, or JSON), resamples them onto one clock and yields one
+//! episode per file (or per run of actions, with `split_on_gap`).
+
+use crate::cdr;
+use crate::error::IngestError;
+use crate::mapping::TopicMapping;
+use crate::resample::{fixed_clock, median_period, split_on_gap, Stream};
+use crate::ros2msg::{self, normalise};
+use crate::ros_types::{self, Frame};
+use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
+use crate::validate::validate_steps;
+use mcap::read::Options;
+use serde_json::json;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::Path;
+
+/// `source_format` of episodes read by [`McapReader`].
+pub const FORMAT: &str = "ros2_mcap";
+
+/// Reads MCAP logs with a fixed topic mapping.
+#[derive(Debug, Clone)]
+pub struct McapReader {
+    mapping: TopicMapping,
+}
+
+impl McapReader {
+    /// A reader for `mapping` (checked: image and action topics are required).
+    pub fn new(mapping: TopicMapping) -> Result<McapReader, String> {
+        mapping.validate()?;
+        Ok(McapReader { mapping })
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
+enum Role {
+    Image,
+    Wrist,
+    Action,
+    Joint,
+    Gripper,
+}
+
+enum Decoder {
+    Cdr(ros2msg::Schema),
+    Json,
+}
+
+struct Channel {
+    role: Role,
+    type_name: String,
+    decoder: Decoder,
+}
+
+/// Everything decoded from the mapped topics.
+#[derive(Default)]
+struct Decoded {
+    images: Vec<(u64, Frame)>,
+    wrist: Vec<(u64, Frame)>,
+    vectors: HashMap<Role, Vec<(u64, Vec<f64>, u64)>>,
+    counts: BTreeMap<String, u64>,
+}
+
+impl SourceReader for McapReader {
+    fn format(&self) -> &'static str {
+        FORMAT
+    }
+
+    fn extensions(&self) -> &'static [&'static str] {
+        &["mcap"]
+    }
+
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError> {
+        let file = path.display().to_string();
+        let unreadable = |m: String| IngestError::Unreadable {
+            file: file.clone(),
+            message: m,
+        };
+        let f = std::fs::File::open(path).map_err(|e| unreadable(e.to_string()))?;
+        // Memory-mapped: pages are read as the stream reaches them, never the file at once.
+        let buf = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| unreadable(e.to_string()))?;
+        let summary = mcap::read::Summary::read(&buf)
+            .map_err(|e| unreadable(format!("not a readable MCAP file: {e}")))?;
+        let roles = self.roles();
+        if let Some(s) = &summary {
+            let present: BTreeSet<&str> = s.channels.values().map(|c| c.topic.as_str()).collect();
+            for topic in roles.keys() {
+                if !present.contains(topic.as_str()) {
+                    return Err(absent(&file, topic, &present));
+                }
+            }
+        }
+        let decoded = self.decode_all(&file, &buf, &roles)?;
+        let episodes = self.assemble(&file, path, dataset, decoded, summary.is_some())?;
+        Ok(episodes)
+    }
+}
+
+fn absent(file: &str, topic: &str, present: &BTreeSet<&str>) -> IngestError {
+    let list: Vec<&str> = present.iter().copied().collect();
+    IngestError::invalid(
+        file,
+        format!("topic {topic}"),
+        format!(
+            "mapped topic is absent from the file (topics: {})",
+            list.join(", ")
+        ),
+    )
+}
+
+fn at(topic: &str, index: u64, field: &str) -> String {
+    if field.is_empty() {
+        format!("topic {topic}, message {index}")
+    } else {
+        format!("topic {topic}, message {index}, field {field}")
+    }
+}
+
+impl McapReader {
+    fn roles(&self) -> BTreeMap<String, Role> {
+        let m = &self.mapping;
+        [
+            (&m.image_topic, Role::Image),
+            (&m.wrist_image_topic, Role::Wrist),
+            (&m.action_topic, Role::Action),
+            (&m.joint_topic, Role::Joint),
+            (&m.gripper_topic, Role::Gripper),
+        ]
+        .into_iter()
+        .filter_map(|(t, r)| t.clone().map(|t| (t, r)))
+        .collect()
+    }
+
+    fn decode_all(
+        &self,
+        file: &str,
+        buf: &[u8],
+        roles: &BTreeMap<String, Role>,
+    ) -> Result<Decoded, IngestError> {
+        let stream = mcap::MessageStream::new_with_options(buf, Options::ValidateChunkCrcs.into())
+            .map_err(|e| IngestError::Unreadable {
+                file: file.to_string(),
+                message: format!("not a readable MCAP file: {e}"),
+            })?;
+        let mut channels: HashMap<u16, Option<Channel>> = HashMap::new();
+        let mut out = Decoded::default();
+        let mut seen = 0u64;
+        for msg in stream {
+            let msg = msg.map_err(|e| {
+                IngestError::invalid(
+                    file,
+                    format!("after message {seen}"),
+                    format!("corrupt MCAP data: {e}"),
+                )
+            })?;
+            seen += 1;
+            let topic = msg.channel.topic.as_str();
+            let entry = channels.entry(msg.channel.id).or_insert_with(|| None);
+            if entry.is_none() {
+                let Some(role) = roles.get(topic) else {
+                    continue;
+                };
+                *entry = Some(channel_for(file, &msg.channel, *role)?);
+            }
+            let Some(ch) = entry.as_ref() else { continue };
+            let index = out.counts.entry(topic.to_string()).or_default();
+            let i = *index;
+            *index += 1;
+            let value = match &ch.decoder {
+                Decoder::Cdr(schema) => cdr::decode(schema, &msg.data).map_err(|e| {
+                    IngestError::invalid(file, at(topic, i, ""), format!("cannot decode CDR: {e}"))
+                })?,
+                Decoder::Json => {
+                    let j: serde_json::Value = serde_json::from_slice(&msg.data).map_err(|e| {
+                        IngestError::invalid(file, at(topic, i, ""), format!("invalid JSON: {e}"))
+                    })?;
+                    ros_types::from_json(&j)
+                }
+            };
+            let stamp = ros_types::header_stamp(&value).unwrap_or(msg.log_time);
+            let bad =
+                |(field, m): (String, String)| IngestError::invalid(file, at(topic, i, &field), m);
+            match ch.role {
+                Role::Image | Role::Wrist => {
+                    let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
+                    let list = if ch.role == Role::Image {
+                        &mut out.images
+                    } else {
+                        &mut out.wrist
+                    };
+                    if let Some((_, first)) = list.first() {
+                        if (first.height, first.width) != (frame.height, frame.width) {
+                            return Err(bad((
+                                "height".into(),
+                                format!(
+                                    "frame is {}x{}, earlier frames are {}x{}",
+                                    frame.height, frame.width, first.height, first.width
+                                ),
+                            )));
+                        }
+                    }
+                    list.push((stamp, frame));
+                }
+                role => {
+                    let v = ros_types::vector(&ch.type_name, &value).map_err(bad)?;
+                    out.vectors.entry(role).or_default().push((stamp, v, i));
+                }
+            }
+        }
+        for topic in roles.keys() {
+            if !out.counts.contains_key(topic) {
+                let present: BTreeSet<&str> = BTreeSet::new();
+                return Err(absent(file, topic, &present));
+            }
+        }
+        Ok(out)
+    }
+
+    fn assemble(
+        &self,
+        file: &str,
+        path: &Path,
+        dataset: Option<&str>,
+        d: Decoded,
+        indexed: bool,
+    ) -> Result<Vec<EpisodeData>, IngestError> {
+        let m = &self.mapping;
+        let action_topic = m.action_topic.as_deref().unwrap_or_default();
+        let gripper = d.vectors.get(&Role::Gripper).map(|v| {
+            Stream::from_unsorted(
+                v.iter()
+                    .map(|(t, x, _)| (*t, x.first().copied().unwrap_or(0.0)))
+                    .collect(),
+            )
+        });
+        let actions_raw = d.vectors.get(&Role::Action).cloned().unwrap_or_default();
+        for (_, a, i) in &actions_raw {
+            let ok = a.len() == 7 || (a.len() == 6 && gripper.is_some());
+            if !ok {
+                let field = if a.len() == 6 { "gripper" } else { "data" };
+                return Err(IngestError::invalid(
+                    file,
+                    at(action_topic, *i, field),
+                    format!(
+                        "action has {} values, expected 7 (or 6 from a Twist plus --gripper-topic)",
+                        a.len()
+                    ),
+                ));
+            }
+        }
+        let actions =
+            Stream::from_unsorted(actions_raw.into_iter().map(|(t, a, _)| (t, a)).collect());
+        let images = Stream::from_unsorted(d.images);
+        let wrist = (!d.wrist.is_empty()).then(|| Stream::from_unsorted(d.wrist));
+        let joints = d
+            .vectors
+            .get(&Role::Joint)
+            .map(|v| Stream::from_unsorted(v.iter().map(|(t, x, _)| (*t, x.clone())).collect()));
+
+        let period = match m.rate {
+            Some(hz) => (1e9 / hz) as u64,
+            None => median_period(&images.stamps).unwrap_or(50_000_000),
+        };
+        let tolerance = m.tolerance.map(|s| (s * 1e9) as u64).unwrap_or(period);
+        let clock = match m.rate {
+            Some(_) => {
+                let start = images.stamps[0].max(actions.stamps.first().copied().unwrap_or(0));
+                fixed_clock(start, *images.stamps.last().unwrap_or(&start), period)
+            }
+            None => images.stamps.clone(),
+        };
+        let runs = match m.split_on_gap {
+            Some(gap) => split_on_gap(&actions.stamps, (gap * 1e9) as u64),
+            None => vec![(0, u64::MAX - tolerance)],
+        };
+        let stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("log")
+            .to_string();
+        let dataset = dataset
+            .map(str::to_string)
+            .or_else(|| m.dataset.clone())
+            .unwrap_or_else(|| "mcap".into());
+        let task_name = m.task_name.clone().unwrap_or_else(|| stem.clone());
+        let mut episodes = Vec::new();
+        for (k, (start, end)) in runs.into_iter().enumerate() {
+            let mut steps = StepData::default();
+            let mut joint_rows = Vec::new();
+            let mut wrist_bytes = Vec::new();
+            let mut dropped = 0u64;
+            for &t in clock
+                .iter()
+                .filter(|t| **t + tolerance >= start && **t <= end + tolerance)
+            {
+                let img = images.latest_at(t, tolerance);
+                let act = actions.latest_at(t, tolerance);
+                let wr = wrist.as_ref().map(|w| w.latest_at(t, tolerance));
+                let jt = joints.as_ref().map(|j| j.latest_at(t, tolerance));
+                let (Some(img), Some(act)) = (img, act) else {
+                    dropped += 1;
+                    continue;
+                };
+                if matches!(wr, Some(None)) || matches!(jt, Some(None)) {
+                    dropped += 1;
+                    continue;
+                }
+                let a = &actions.values[act];
+                let grip = if a.len() == 6 {
+                    match gripper
+                        .as_ref()
+                        .and_then(|g| g.latest_at(t, tolerance).map(|i| g.values[i]))
+                    {
+                        Some(g) => g,
+                        None => {
+                            dropped += 1;
+                            continue;
+                        }
+                    }
+                } else {
+                    a[6]
+                };
+                steps.actions.extend(a[..6].iter().map(|x| *x as f32));
+                steps.actions.push(grip as f32);
+                let frame = &images.values[img];
+                steps.height = frame.height;
+                steps.width = frame.width;
+                steps.agentview.extend_from_slice(&frame.rgb);
+                if let (Some(w), Some(Some(i))) = (&wrist, wr) {
+                    wrist_bytes.extend_from_slice(&w.values[i].rgb);
+                }
+                if let (Some(j), Some(Some(i))) = (&joints, jt) {
+                    joint_rows.push(j.values[i].clone());
+                }
+                steps.len += 1;
+            }
+            if steps.len == 0 {
+                continue;
+            }
+            if dropped > 0 {
+                tracing::warn!("{file}: episode {k}: dropped {dropped} steps with a mapped topic missing within {} ms", tolerance / 1_000_000);
+            }
+            let n = steps.len;
+            steps.rewards = vec![0.0; n];
+            steps.dones = (0..n).map(|i| i + 1 == n).collect();
+            steps.eye_in_hand = wrist.is_some().then_some(wrist_bytes);
+            if let Some(width) = joint_rows.first().map(Vec::len) {
+                if joint_rows.iter().any(|r| r.len() != width) {
+                    return Err(IngestError::invalid(
+                        file,
+                        format!("topic {}", m.joint_topic.as_deref().unwrap_or_default()),
+                        "joint vectors change length between messages",
+                    ));
+                }
+                steps.joint_states = Some(Matrix {
+                    width,
+                    values: joint_rows.concat(),
+                });
+            }
+            let demo_key = format!("episode_{k}");
+            validate_steps(&steps, file, &|f| format!("{demo_key} ({f})"))?;
+            let attrs = json!({
+                "mapping": &self.mapping,
+                "alignment": {
+                    "clock": if m.rate.is_some() { "fixed_rate" } else { "image_topic" },
+                    "period_s": period as f64 / 1e9,
+                    "tolerance_s": tolerance as f64 / 1e9,
+                    "pairing": "latest sample at or before each step time (header stamp, else log time)",
+                    "dropped_steps": dropped,
+                },
+                "messages": &d.counts,
+                "indexed": indexed,
+            });
+            episodes.push(EpisodeData {
+                meta: EpisodeMeta {
+                    demo_key,
+                    dataset: dataset.clone(),
+                    task_index: raid_schemas::tasks::task_index(&dataset, &task_name),
+                    task_name: task_name.clone(),
+                    language: m.language.clone().unwrap_or_default(),
+                    fps: 1e9 / period as f64,
+                    image_convention: "upright".into(),
+                    attrs,
+                },
+                steps,
+            });
+        }
+        if episodes.is_empty() {
+            return Err(IngestError::invalid(
+                file,
+                format!("topic {action_topic}"),
+                "no step has every mapped topic within the tolerance",
+            ));
+        }
+        Ok(episodes)
+    }
+}
+
+fn channel_for(file: &str, ch: &mcap::Channel, role: Role) -> Result<Channel, IngestError> {
+    let topic = &ch.topic;
+    let bad = |m: String| IngestError::invalid(file, format!("topic {topic}"), m);
+    let schema = ch
+        .schema
+        .as_ref()
+        .ok_or_else(|| bad("channel has no schema".into()))?;
+    let type_name = normalise(&schema.name);
+    let decoder = match (ch.message_encoding.as_str(), schema.encoding.as_str()) {
+        ("cdr", "ros2msg") => {
+            let text = std::str::from_utf8(&schema.data).map_err(|_| bad("schema is not UTF-8".into()))?;
+            Decoder::Cdr(ros2msg::parse(&schema.name, text).map_err(|e| bad(format!("bad ros2msg schema: {e}")))?)
+        }
+        ("json", _) => Decoder::Json,
+        (m, s) => return Err(bad(format!("unknown schema: message encoding `{m}` with schema encoding `{s}` (supported: cdr + ros2msg, json)"))),
+    };
+    Ok(Channel {
+        role,
+        type_name,
+        decoder,
+    })
+}

@@ -1,0 +1,239 @@
+//! What the mapped ROS 2 message types mean for a step: frames, vectors, stamps.
+//! Dispatch is by the channel's schema name; fields are read by name from the
+//! decoded message, never by byte offset.
+
+use crate::cdr::Value;
+use base64::Engine;
+
+/// An upright RGB frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Rows.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// `height * width * 3` bytes, row 0 at the top.
+    pub rgb: Vec<u8>,
+}
+
+/// The message's own time (`header.stamp`) in nanoseconds, when it has a header.
+pub fn header_stamp(v: &Value) -> Option<u64> {
+    let sec = v.get("header.stamp.sec")?.as_f64()?;
+    let nsec = v
+        .get("header.stamp.nanosec")
+        .or_else(|| v.get("header.stamp.nsec"))?
+        .as_f64()?;
+    (sec >= 0.0).then(|| sec as u64 * 1_000_000_000 + nsec as u64)
+}
+
+/// Decodes an image message (`sensor_msgs/Image` or `sensor_msgs/CompressedImage`).
+/// Errors are `(field, message)`.
+pub fn frame(type_name: &str, v: &Value) -> Result<Frame, (String, String)> {
+    match type_name {
+        "sensor_msgs/Image" => raw_image(v),
+        "sensor_msgs/CompressedImage" => compressed_image(v),
+        other => Err(("".into(), format!("unsupported image message type `{other}` (expected sensor_msgs/msg/Image or CompressedImage)"))),
+    }
+}
+
+fn field<'a>(v: &'a Value, name: &str) -> Result<&'a Value, (String, String)> {
+    v.get(name)
+        .ok_or_else(|| (name.to_string(), "missing field".to_string()))
+}
+
+fn bytes(v: &Value, name: &str) -> Result<Vec<u8>, (String, String)> {
+    match field(v, name)? {
+        Value::Bytes(b) => Ok(b.clone()),
+        Value::Str(s) => base64::engine::general_purpose::STANDARD
+            .decode(s)
+            .map_err(|e| (name.to_string(), format!("not base64: {e}"))),
+        Value::Array(a) => a
+            .iter()
+            .map(|x| x.as_u64().filter(|b| *b < 256).map(|b| b as u8))
+            .collect::<Option<Vec<u8>>>()
+            .ok_or_else(|| (name.to_string(), "expected an array of bytes".into())),
+        _ => Err((name.to_string(), "expected bytes".into())),
+    }
+}
+
+fn uint(v: &Value, name: &str) -> Result<usize, (String, String)> {
+    field(v, name)?
+        .as_u64()
+        .map(|x| x as usize)
+        .ok_or_else(|| (name.to_string(), "expected an unsigned integer".into()))
+}
+
+fn raw_image(v: &Value) -> Result<Frame, (String, String)> {
+    let (height, width, step) = (uint(v, "height")?, uint(v, "width")?, uint(v, "step")?);
+    let encoding = field(v, "encoding")?
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    let data = bytes(v, "data")?;
+    let (channels, order): (usize, [usize; 3]) = match encoding.as_str() {
+        "rgb8" => (3, [0, 1, 2]),
+        "bgr8" => (3, [2, 1, 0]),
+        "rgba8" => (4, [0, 1, 2]),
+        "bgra8" => (4, [2, 1, 0]),
+        "mono8" | "8UC1" => (1, [0, 0, 0]),
+        other => {
+            return Err((
+                "encoding".into(),
+                format!("unsupported encoding `{other}` (rgb8, bgr8, rgba8, bgra8, mono8)"),
+            ))
+        }
+    };
+    if step < width * channels {
+        return Err((
+            "step".into(),
+            format!("step {step} is less than width {width} x {channels} channels"),
+        ));
+    }
+    if data.len() != height * step {
+        return Err((
+            "data".into(),
+            format!(
+                "length {} does not match height x step = {height} x {step} = {}",
+                data.len(),
+                height * step
+            ),
+        ));
+    }
+    let mut rgb = Vec::with_capacity(height * width * 3);
+    for row in data.chunks_exact(step) {
+        for px in row[..width * channels].chunks_exact(channels) {
+            rgb.extend_from_slice(&[px[order[0]], px[order[1]], px[order[2]]]);
+        }
+    }
+    Ok(Frame { height, width, rgb })
+}
+
+fn compressed_image(v: &Value) -> Result<Frame, (String, String)> {
+    let format = field(v, "format")?
+        .as_str()
+        .unwrap_or_default()
+        .to_ascii_lowercase();
+    let data = bytes(v, "data")?;
+    let fmt = if format.contains("jpeg") || format.contains("jpg") {
+        image::ImageFormat::Jpeg
+    } else if format.contains("png") {
+        image::ImageFormat::Png
+    } else {
+        return Err((
+            "format".into(),
+            format!("unsupported compressed format `{format}` (jpeg, png)"),
+        ));
+    };
+    let img = image::load_from_memory_with_format(&data, fmt)
+        .map_err(|e| ("data".to_string(), format!("corrupt {fmt:?} image: {e}")))?
+        .to_rgb8();
+    Ok(Frame {
+        height: img.height() as usize,
+        width: img.width() as usize,
+        rgb: img.into_raw(),
+    })
+}
+
+/// The numbers a vector-like message carries: MultiArray `data`, JointState
+/// `position`, Twist(Stamped) linear then angular, Float32/Float64 `data`.
+pub fn vector(type_name: &str, v: &Value) -> Result<Vec<f64>, (String, String)> {
+    let nums = |name: &str| -> Result<Vec<f64>, (String, String)> {
+        field(v, name)?
+            .as_f64_vec()
+            .ok_or_else(|| (name.to_string(), "expected a numeric array".into()))
+    };
+    let num = |name: &str| -> Result<f64, (String, String)> {
+        field(v, name)?
+            .as_f64()
+            .ok_or_else(|| (name.to_string(), "expected a number".into()))
+    };
+    match type_name {
+        "std_msgs/Float32MultiArray" | "std_msgs/Float64MultiArray" => nums("data"),
+        "sensor_msgs/JointState" => nums("position"),
+        "std_msgs/Float32" | "std_msgs/Float64" => Ok(vec![num("data")?]),
+        "geometry_msgs/Twist" => ["linear.x", "linear.y", "linear.z", "angular.x", "angular.y", "angular.z"].iter().map(|f| num(f)).collect(),
+        "geometry_msgs/TwistStamped" => {
+            ["twist.linear.x", "twist.linear.y", "twist.linear.z", "twist.angular.x", "twist.angular.y", "twist.angular.z"]
+                .iter()
+                .map(|f| num(f))
+                .collect()
+        }
+        other => Err((
+            "".into(),
+            format!("unsupported message type `{other}` (Float32/64MultiArray, JointState, Twist, TwistStamped, Float32/64)"),
+        )),
+    }
+}
+
+/// A JSON message as a [`Value`] (objects become structs, in key order).
+pub fn from_json(j: &serde_json::Value) -> Value {
+    match j {
+        serde_json::Value::Null => Value::Struct(vec![]),
+        serde_json::Value::Bool(b) => Value::Bool(*b),
+        serde_json::Value::Number(n) => match (n.as_u64(), n.as_i64()) {
+            (Some(u), _) => Value::UInt(u),
+            (None, Some(i)) => Value::Int(i),
+            _ => Value::Float(n.as_f64().unwrap_or(f64::NAN)),
+        },
+        serde_json::Value::String(s) => Value::Str(s.clone()),
+        serde_json::Value::Array(a) => Value::Array(a.iter().map(from_json).collect()),
+        serde_json::Value::Object(o) => {
+            Value::Struct(o.iter().map(|(k, v)| (k.clone(), from_json(v))).collect())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn image(encoding: &str, w: usize, h: usize, step: usize, data: Vec<u8>) -> Value {
+        from_json(
+            &json!({"header": {"stamp": {"sec": 1, "nanosec": 5}}, "height": h, "width": w,
+                          "encoding": encoding, "is_bigendian": 0, "step": step, "data": data}),
+        )
+    }
+
+    #[test]
+    fn bgr_with_row_padding_becomes_rgb() {
+        // 2x2 bgr8 with 2 bytes of padding per row.
+        let data = vec![1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9, 10, 11, 12, 0, 0];
+        let f = frame("sensor_msgs/Image", &image("bgr8", 2, 2, 8, data)).unwrap();
+        assert_eq!(f.rgb, vec![3, 2, 1, 6, 5, 4, 9, 8, 7, 12, 11, 10]);
+        assert_eq!(
+            header_stamp(&image("mono8", 1, 1, 1, vec![9])),
+            Some(1_000_000_005)
+        );
+    }
+
+    #[test]
+    fn mono_and_rgba_expand_to_rgb() {
+        let f = frame("sensor_msgs/Image", &image("mono8", 2, 1, 2, vec![10, 20])).unwrap();
+        assert_eq!(f.rgb, vec![10, 10, 10, 20, 20, 20]);
+        let f = frame(
+            "sensor_msgs/Image",
+            &image("rgba8", 1, 1, 4, vec![1, 2, 3, 255]),
+        )
+        .unwrap();
+        assert_eq!(f.rgb, vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn data_length_must_match_height_times_step() {
+        let e = frame("sensor_msgs/Image", &image("rgb8", 2, 2, 6, vec![0; 11])).unwrap_err();
+        assert_eq!(e.0, "data");
+        assert!(e.1.contains("height x step = 2 x 6 = 12"), "{}", e.1);
+    }
+
+    #[test]
+    fn twist_maps_to_six_dims() {
+        let v = from_json(
+            &json!({"linear": {"x": 1.0, "y": 2.0, "z": 3.0}, "angular": {"x": 4.0, "y": 5.0, "z": 6.0}}),
+        );
+        assert_eq!(
+            vector("geometry_msgs/Twist", &v).unwrap(),
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+        );
+    }
+}
