@@ -49,7 +49,7 @@ enum IngestSource {
         dataset: Option<String>,
     },
     /// ROS 2 MCAP logs (files or directories); one episode per file unless --split-on-gap.
-    Mcap(McapArgs),
+    Mcap(Box<McapArgs>),
 }
 
 #[derive(Args)]

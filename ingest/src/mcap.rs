@@ -144,8 +144,7 @@ impl McapReader {
             })?;
         let mut channels: HashMap<u16, Option<Channel>> = HashMap::new();
         let mut out = Decoded::default();
-        let mut seen = 0u64;
-        for msg in stream {
+        for (seen, msg) in stream.enumerate() {
             let msg = msg.map_err(|e| {
                 IngestError::invalid(
                     file,
@@ -153,7 +152,6 @@ impl McapReader {
                     format!("corrupt MCAP data: {e}"),
                 )
             })?;
-            seen += 1;
             let topic = msg.channel.topic.as_str();
             let entry = channels.entry(msg.channel.id).or_insert_with(|| None);
             if entry.is_none() {

@@ -1,0 +1,431 @@
+//! End-to-end: ROS 2 MCAP logs written by the official writers (Python `mcap` +
+//! `mcap-ros2-support`, and the Rust `mcap` crate for JSON channels) ingest into the
+//! same tables as LIBERO files, with the same guarantees.
+
+mod common;
+use common::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+const TOPICS: &[&str] = &[
+    "--image-topic",
+    "/agentview/image",
+    "--wrist-image-topic",
+    "/wrist/image",
+    "--action-topic",
+    "/action",
+    "--joint-topic",
+    "/joint_states",
+];
+
+/// Writes the MCAP log of `demo` of the LIBERO fixture with the Python writers.
+fn log_of(dir: &Path, name: &str, demo: &str, extra: &[&str]) -> PathBuf {
+    let out = dir.join(name);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/libero_to_mcap.py");
+    let status = std::process::Command::new(python())
+        .arg(&script)
+        .arg(fixture())
+        .arg(demo)
+        .arg(&out)
+        .args(extra)
+        .status()
+        .unwrap();
+    assert!(status.success(), "libero_to_mcap.py failed");
+    out
+}
+
+fn ingest_mcap(store: &str, file: &Path, extra: &[&str]) -> std::process::Output {
+    let f = file.display().to_string();
+    let mut args = vec!["ingest", "mcap", &f];
+    args.extend_from_slice(TOPICS);
+    args.extend_from_slice(extra);
+    run(store, &args)
+}
+
+/// Compares the MCAP episode with the HDF5 demo_0 episode: same step count, actions
+/// to 1e-6, and frames equal up to the vertical flip (or within `jpeg_tol`).
+fn compare_with_hdf5(dir: &Path, store: &str, jpeg_tol: f64) {
+    let out = dir.join("both.parquet").display().to_string();
+    ok(
+        store,
+        &[
+            "sql",
+            "SELECT e.source_format, e.demo_key, s.step, s.action, s.agentview_rgb, s.eye_in_hand_rgb, s.joint_states \
+             FROM steps s JOIN episodes e USING (episode_id) WHERE e.demo_key IN ('demo_0', 'episode_0') ORDER BY 1, 3",
+            "--format",
+            "parquet",
+            "--output",
+            &out,
+        ],
+    );
+    let script = r#"
+import sys, numpy as np, pyarrow.parquet as pq
+rows = pq.read_table(sys.argv[1]).to_pylist()
+tol = float(sys.argv[2])
+h = [r for r in rows if r["source_format"] == "libero_hdf5"]
+m = [r for r in rows if r["source_format"] == "ros2_mcap"]
+assert len(h) == len(m) == 25, (len(h), len(m))
+worst = 0.0
+for a, b in zip(h, m):
+    assert a["step"] == b["step"]
+    assert np.max(np.abs(np.array(a["action"]) - np.array(b["action"]))) <= 1e-6
+    fa = np.frombuffer(a["agentview_rgb"], np.uint8).reshape(128, 128, 3)[::-1].astype(float)
+    fb = np.frombuffer(b["agentview_rgb"], np.uint8).reshape(128, 128, 3).astype(float)
+    wa = np.frombuffer(a["eye_in_hand_rgb"], np.uint8).reshape(128, 128, 3)[::-1]
+    wb = np.frombuffer(b["eye_in_hand_rgb"], np.uint8).reshape(128, 128, 3)
+    assert np.array_equal(wa, wb), "wrist frame (bgr8 on the wire) differs"
+    assert np.allclose(a["joint_states"], b["joint_states"])
+    worst = max(worst, np.abs(fa - fb).mean())
+if tol == 0:
+    assert worst == 0, worst
+else:
+    assert worst <= tol, worst
+print(worst)
+"#;
+    py(script, &[&out, &jpeg_tol.to_string()]);
+}
+
+#[test]
+fn mcap_log_of_demo_0_matches_the_hdf5_ingest() {
+    let d = tempfile::tempdir().unwrap();
+    let store = d.path().join("store").display().to_string();
+    let log = log_of(d.path(), "demo0.mcap", "demo_0", &["--pad", "5"]);
+    ok(
+        &store,
+        &["ingest", "libero", &fixture().display().to_string()],
+    );
+    let out = ingest_mcap(&store, &log, &["--dataset", "libero_spatial"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    compare_with_hdf5(d.path(), &store, 0.0);
+    // The MCAP episode sits next to the LIBERO ones in episodes and transitions.
+    let rows = sql_json(
+        &store,
+        "SELECT e.source_format, e.image_convention, count(*) AS n FROM transitions t JOIN episodes e USING (episode_id) GROUP BY 1, 2 ORDER BY 1",
+        &[],
+    );
+    assert_eq!(rows.len(), 2);
+    assert_eq!(
+        (rows[1]["source_format"].as_str(), rows[1]["n"].as_i64()),
+        (Some("ros2_mcap"), Some(24))
+    );
+    assert_eq!(rows[1]["image_convention"], "upright");
+    let attrs = sql_json(
+        &store,
+        "SELECT attrs FROM episodes WHERE source_format = 'ros2_mcap'",
+        &[],
+    );
+    let a: serde_json::Value = serde_json::from_str(attrs[0]["attrs"].as_str().unwrap()).unwrap();
+    assert_eq!(a["alignment"]["clock"], "image_topic");
+    assert_eq!(a["alignment"]["dropped_steps"], 0);
+    // Idempotent like LIBERO ingest.
+    let before = tables(&store);
+    let again = ingest_mcap(&store, &log, &[]);
+    assert!(String::from_utf8_lossy(&again.stdout).contains("already ingested"));
+    assert_eq!(tables(&store), before);
+}
+
+#[test]
+fn jpeg_log_decodes_within_jpeg_tolerance() {
+    let d = tempfile::tempdir().unwrap();
+    let store = d.path().join("store").display().to_string();
+    let log = log_of(d.path(), "jpeg.mcap", "demo_0", &["--jpeg"]);
+    ok(
+        &store,
+        &["ingest", "libero", &fixture().display().to_string()],
+    );
+    let out = ingest_mcap(&store, &log, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    compare_with_hdf5(d.path(), &store, 4.0);
+}
+
+#[test]
+fn mapping_file_gives_the_topics_once() {
+    let d = tempfile::tempdir().unwrap();
+    let store = d.path().join("store").display().to_string();
+    let log = log_of(d.path(), "m.mcap", "demo_1", &[]);
+    let mapping = d.path().join("robot.toml");
+    std::fs::write(
+        &mapping,
+        "image_topic = \"/agentview/image\"\naction_topic = \"/action\"\njoint_topic = \"/joint_states\"\n\
+         dataset = \"lab_robot\"\ntask_name = \"stack\"\nlanguage = \"stack the cups\"\n",
+    )
+    .unwrap();
+    let m = mapping.display().to_string();
+    ok(
+        &store,
+        &[
+            "ingest",
+            "mcap",
+            &log.display().to_string(),
+            "--mapping",
+            &m,
+            "--rate",
+            "10",
+        ],
+    );
+    let e = sql_json(
+        &store,
+        "SELECT dataset, task_name, language, fps, n_steps, attrs FROM episodes",
+        &[],
+    );
+    assert_eq!(
+        (e[0]["dataset"].as_str(), e[0]["task_name"].as_str()),
+        (Some("lab_robot"), Some("stack"))
+    );
+    assert_eq!(e[0]["fps"], 10.0);
+    let n = e[0]["n_steps"].as_i64().unwrap();
+    assert!(
+        (12..=13).contains(&n),
+        "25 frames at 20 Hz resampled to 10 Hz: {n}"
+    );
+    let a: serde_json::Value = serde_json::from_str(e[0]["attrs"].as_str().unwrap()).unwrap();
+    assert_eq!(a["alignment"]["clock"], "fixed_rate");
+}
+
+/// A JSON-encoded log written with the Rust `mcap` writer: two runs of actions with
+/// a pause between them, images as base64 `data`.
+fn json_log(path: &Path) {
+    use base64_free::encode;
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(path).unwrap(),
+    ))
+    .unwrap();
+    let img_schema = w
+        .add_schema(
+            "sensor_msgs/msg/Image",
+            "jsonschema",
+            b"{\"type\": \"object\"}",
+        )
+        .unwrap();
+    let act_schema = w
+        .add_schema(
+            "geometry_msgs/msg/TwistStamped",
+            "jsonschema",
+            b"{\"type\": \"object\"}",
+        )
+        .unwrap();
+    let grip_schema = w
+        .add_schema(
+            "std_msgs/msg/Float32",
+            "jsonschema",
+            b"{\"type\": \"object\"}",
+        )
+        .unwrap();
+    let meta = BTreeMap::new();
+    let img = w.add_channel(img_schema, "/cam", "json", &meta).unwrap();
+    let act = w
+        .add_channel(act_schema, "/cmd_vel", "json", &meta)
+        .unwrap();
+    let grip = w
+        .add_channel(grip_schema, "/gripper", "json", &meta)
+        .unwrap();
+    let ms = 1_000_000u64;
+    let mut seq = 0;
+    for (run, start) in [(0u64, 1_000 * ms), (1, 5_000 * ms)] {
+        for k in 0..10u64 {
+            let t = start + k * 100 * ms;
+            let stamp = serde_json::json!({"sec": t / 1_000_000_000, "nanosec": t % 1_000_000_000});
+            let v = (run * 10 + k) as f64;
+            let twist = serde_json::json!({"header": {"stamp": stamp, "frame_id": "base"},
+                "twist": {"linear": {"x": v, "y": 0.5, "z": -0.5}, "angular": {"x": 0.0, "y": 0.1, "z": 0.2}}});
+            let g = serde_json::json!({"data": if k < 5 { -1.0 } else { 1.0 }});
+            let pixels: Vec<u8> = (0..4 * 4 * 3)
+                .map(|i| (i as u64 + v as u64) as u8)
+                .collect();
+            let image = serde_json::json!({"header": {"stamp": {"sec": (t + 2 * ms) / 1_000_000_000, "nanosec": (t + 2 * ms) % 1_000_000_000}, "frame_id": "cam"},
+                "height": 4, "width": 4, "encoding": "rgb8", "is_bigendian": 0, "step": 12, "data": encode(&pixels)});
+            for (ch, msg, time) in [(act, twist, t), (grip, g, t), (img, image, t + 2 * ms)] {
+                seq += 1;
+                let h = mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: seq,
+                    log_time: time,
+                    publish_time: time,
+                };
+                w.write_to_known_channel(&h, msg.to_string().as_bytes())
+                    .unwrap();
+            }
+        }
+    }
+    w.finish().unwrap();
+}
+
+/// Base64 without pulling a crate into the tests: the reader must accept it.
+mod base64_free {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    pub fn encode(b: &[u8]) -> String {
+        let mut s = String::new();
+        for c in b.chunks(3) {
+            let n = (c[0] as u32) << 16
+                | (*c.get(1).unwrap_or(&0) as u32) << 8
+                | *c.get(2).unwrap_or(&0) as u32;
+            for i in 0..4 {
+                if i <= c.len() {
+                    s.push(A[(n >> (18 - 6 * i) & 63) as usize] as char);
+                } else {
+                    s.push('=');
+                }
+            }
+        }
+        s
+    }
+}
+
+#[test]
+fn json_channels_from_the_rust_writer_ingest_and_split_on_gap() {
+    let d = tempfile::tempdir().unwrap();
+    let store = d.path().join("store").display().to_string();
+    let log = d.path().join("json.mcap");
+    json_log(&log);
+    let f = log.display().to_string();
+    let args = [
+        "ingest",
+        "mcap",
+        &f,
+        "--image-topic",
+        "/cam",
+        "--action-topic",
+        "/cmd_vel",
+        "--gripper-topic",
+        "/gripper",
+        "--split-on-gap",
+        "1.0",
+    ];
+    ok(&store, &args);
+    let e = sql_json(
+        &store,
+        "SELECT demo_key, n_steps FROM episodes ORDER BY demo_key",
+        &[],
+    );
+    assert_eq!(e.len(), 2, "{e:?}");
+    assert_eq!(
+        (e[0]["n_steps"].as_i64(), e[1]["n_steps"].as_i64()),
+        (Some(10), Some(10))
+    );
+    let s = sql_json(
+        &store,
+        "SELECT e.demo_key, s.step, s.action, s.image_height FROM steps s JOIN episodes e USING (episode_id) ORDER BY 1, 2",
+        &[],
+    );
+    let a0: Vec<f64> = serde_json::from_value(s[3]["action"].clone()).unwrap();
+    assert_eq!(a0, vec![3.0, 0.5, -0.5, 0.0, 0.1, 0.2, -1.0]);
+    let a1: Vec<f64> = serde_json::from_value(s[17]["action"].clone()).unwrap();
+    assert_eq!(a1, vec![17.0, 0.5, -0.5, 0.0, 0.1, 0.2, 1.0]);
+    assert_eq!(s[0]["image_height"], 4);
+}
+
+/// Ingesting `log` fails naming the file and every `expect`, and leaves the store as it was.
+fn refused(dir: &Path, log: &Path, extra: &[&str], expect: &[&str]) {
+    let store = dir.join("store").display().to_string();
+    ok(
+        &store,
+        &["ingest", "libero", &fixture().display().to_string()],
+    );
+    let before = tables(&store);
+    let out = ingest_mcap(&store, log, extra);
+    assert!(!out.status.success(), "bad log accepted");
+    let err = stderr(&out);
+    assert!(
+        err.contains(&log.display().to_string()),
+        "error does not name the file:\n{err}"
+    );
+    for e in expect {
+        assert!(err.contains(e), "error lacks `{e}`:\n{err}");
+    }
+    assert_eq!(tables(&store), before, "store changed");
+}
+
+#[test]
+fn truncated_mcap_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(d.path(), "full.mcap", "demo_0", &[]);
+    let bytes = std::fs::read(&log).unwrap();
+    let cut = d.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    refused(d.path(), &cut, &[], &["MCAP"]);
+}
+
+#[test]
+fn bad_chunk_crc_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(d.path(), "crc.mcap", "demo_0", &["--no-compression"]);
+    let mut bytes = std::fs::read(&log).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xff;
+    std::fs::write(&log, &bytes).unwrap();
+    refused(d.path(), &log, &[], &["corrupt MCAP data", "CRC"]);
+}
+
+#[test]
+fn unknown_schema_on_a_mapped_topic_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(d.path(), "pb.mcap", "demo_0", &["--protobuf-action"]);
+    refused(
+        d.path(),
+        &log,
+        &[],
+        &["topic /action", "unknown schema", "protobuf"],
+    );
+}
+
+#[test]
+fn absent_mapped_topic_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(d.path(), "ok.mcap", "demo_0", &[]);
+    refused(
+        d.path(),
+        &log,
+        &["--gripper-topic", "/gripper_cmd"],
+        &["topic /gripper_cmd", "absent"],
+    );
+}
+
+#[test]
+fn image_data_length_mismatch_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(d.path(), "short.mcap", "demo_0", &["--short-image-at", "3"]);
+    refused(
+        d.path(),
+        &log,
+        &[],
+        &[
+            "topic /agentview/image, message 3, field data",
+            "height x step",
+        ],
+    );
+}
+
+#[test]
+fn corrupt_jpeg_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(
+        d.path(),
+        "badjpeg.mcap",
+        "demo_0",
+        &["--jpeg", "--corrupt-jpeg-at", "2"],
+    );
+    refused(
+        d.path(),
+        &log,
+        &[],
+        &[
+            "topic /agentview/image, message 2, field data",
+            "corrupt Jpeg",
+        ],
+    );
+}
+
+#[test]
+fn action_array_of_wrong_length_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(d.path(), "act5.mcap", "demo_0", &["--action-dims", "5"]);
+    refused(
+        d.path(),
+        &log,
+        &[],
+        &[
+            "topic /action, message 0, field data",
+            "5 values, expected 7",
+        ],
+    );
+}
