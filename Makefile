@@ -45,6 +45,7 @@ lint:
 
 bench: setup
 	bash benches/ingest_vs_h5py.sh
+	bash benches/mcap_vs_python.sh
 
 clean-demo:
 	rm -rf $(STORE) ./demo-data

@@ -1,4 +1,4 @@
-//! Ingest: read robot demonstrations (LIBERO HDF5 today) into the store's
+//! Ingest: read robot demonstrations (LIBERO HDF5, ROS 2 MCAP) into the store's
 //! `episodes` and `steps` tables, one atomic commit per source file.
 
 pub mod batches;
