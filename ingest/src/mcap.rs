@@ -90,7 +90,9 @@ impl SourceReader for McapReader {
                 }
             }
         }
-        let decoded = self.decode_all(&file, &buf, &roles)?;
+        let messages = messages(&buf, summary.as_ref(), &roles)
+            .map_err(|e| unreadable(format!("not a readable MCAP file: {e}")))?;
+        let decoded = self.decode_all(&file, messages, &roles)?;
         let episodes = self.assemble(&file, path, dataset, decoded, summary.is_some())?;
         Ok(episodes)
     }
@@ -131,19 +133,15 @@ impl McapReader {
         .collect()
     }
 
-    fn decode_all(
+    fn decode_all<'a>(
         &self,
         file: &str,
-        buf: &[u8],
+        stream: impl Iterator<Item = mcap::McapResult<mcap::Message<'a>>>,
         roles: &BTreeMap<String, Role>,
     ) -> Result<Decoded, IngestError> {
-        let stream = mcap::MessageStream::new_with_options(buf, Options::ValidateChunkCrcs.into())
-            .map_err(|e| IngestError::Unreadable {
-                file: file.to_string(),
-                message: format!("not a readable MCAP file: {e}"),
-            })?;
         let mut channels: HashMap<u16, Option<Channel>> = HashMap::new();
         let mut out = Decoded::default();
+        let mut seen_topics = BTreeSet::new();
         for (seen, msg) in stream.enumerate() {
             let msg = msg.map_err(|e| {
                 IngestError::invalid(
@@ -153,6 +151,9 @@ impl McapReader {
                 )
             })?;
             let topic = msg.channel.topic.as_str();
+            if !seen_topics.contains(topic) {
+                seen_topics.insert(topic.to_string());
+            }
             let entry = channels.entry(msg.channel.id).or_insert_with(|| None);
             if entry.is_none() {
                 let Some(role) = roles.get(topic) else {
@@ -207,7 +208,7 @@ impl McapReader {
         }
         for topic in roles.keys() {
             if !out.counts.contains_key(topic) {
-                let present: BTreeSet<&str> = BTreeSet::new();
+                let present: BTreeSet<&str> = seen_topics.iter().map(String::as_str).collect();
                 return Err(absent(file, topic, &present));
             }
         }
@@ -392,6 +393,47 @@ impl McapReader {
         }
         Ok(episodes)
     }
+}
+
+type Messages<'a> = Box<dyn Iterator<Item = mcap::McapResult<mcap::Message<'a>>> + 'a>;
+
+/// The messages of the file in order: through the chunk index when the file has
+/// one (skipping chunks without a mapped channel), else by streaming every record.
+/// Chunk CRCs are checked either way.
+fn messages<'a>(
+    buf: &'a [u8],
+    summary: Option<&'a mcap::read::Summary>,
+    roles: &BTreeMap<String, Role>,
+) -> mcap::McapResult<Messages<'a>> {
+    let Some(s) = summary.filter(|s| !s.chunk_indexes.is_empty()) else {
+        let stream = mcap::MessageStream::new_with_options(buf, Options::ValidateChunkCrcs.into())?;
+        return Ok(Box::new(
+            stream.map(|r| r.map(|m| -> mcap::Message<'a> { m })),
+        ));
+    };
+    let wanted: BTreeSet<u16> = s
+        .channels
+        .values()
+        .filter(|c| roles.contains_key(&c.topic))
+        .map(|c| c.id)
+        .collect();
+    let mut chunks: Vec<_> = s
+        .chunk_indexes
+        .iter()
+        .filter(|c| {
+            c.message_index_offsets.is_empty()
+                || c.message_index_offsets.keys().any(|k| wanted.contains(k))
+        })
+        .collect();
+    chunks.sort_by_key(|c| c.chunk_start_offset);
+    Ok(Box::new(chunks.into_iter().flat_map(
+        move |c| -> Messages<'a> {
+            match s.stream_chunk(buf, c) {
+                Ok(it) => Box::new(it),
+                Err(e) => Box::new(std::iter::once(Err(e))),
+            }
+        },
+    )))
 }
 
 fn channel_for(file: &str, ch: &mcap::Channel, role: Role) -> Result<Channel, IngestError> {
