@@ -395,6 +395,11 @@ impl McapReader {
     }
 }
 
+/// A message owning its data, seen as one that may borrow from the file.
+fn borrowed<'a>(m: mcap::Message<'static>) -> mcap::Message<'a> {
+    m
+}
+
 type Messages<'a> = Box<dyn Iterator<Item = mcap::McapResult<mcap::Message<'a>>> + 'a>;
 
 /// The messages of the file in order: through the chunk index when the file has
@@ -407,9 +412,7 @@ fn messages<'a>(
 ) -> mcap::McapResult<Messages<'a>> {
     let Some(s) = summary.filter(|s| !s.chunk_indexes.is_empty()) else {
         let stream = mcap::MessageStream::new_with_options(buf, Options::ValidateChunkCrcs.into())?;
-        return Ok(Box::new(
-            stream.map(|r| r.map(|m| -> mcap::Message<'a> { m })),
-        ));
+        return Ok(Box::new(stream.map(|r| r.map(borrowed))));
     };
     let wanted: BTreeSet<u16> = s
         .channels
