@@ -5,32 +5,11 @@ mod common;
 use common::*;
 use std::path::{Path, PathBuf};
 
-/// A store that already holds the good fixture, so "unchanged" is a real check.
-fn store_with_fixture(dir: &Path) -> String {
-    let store = dir.join("store").display().to_string();
-    ok(
-        &store,
-        &["ingest", "libero", &fixture().display().to_string()],
-    );
-    store
-}
-
-/// Ingests `bad`, expects failure whose message contains every part of `expect`,
-/// and checks the store did not change.
+/// Ingesting `bad` is refused with every part of `expect`; the store is unchanged.
 fn refused(dir: &Path, bad: &Path, expect: &[&str]) {
     let store = store_with_fixture(dir);
-    let before = tables(&store);
-    let out = run(&store, &["ingest", "libero", &bad.display().to_string()]);
-    assert!(!out.status.success(), "bad file accepted");
-    let err = stderr(&out);
-    assert!(
-        err.contains(&bad.display().to_string()),
-        "error does not name the file:\n{err}"
-    );
-    for e in expect {
-        assert!(err.contains(e), "error lacks `{e}`:\n{err}");
-    }
-    assert_eq!(tables(&store), before, "store changed");
+    let b = bad.display().to_string();
+    assert_refused(&store, &["ingest", "libero", &b], bad, expect);
     let n = sql_json(&store, "SELECT count(*) AS n FROM steps", &[]);
     assert_eq!(n[0]["n"], 50);
 }

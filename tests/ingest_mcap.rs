@@ -316,23 +316,12 @@ fn json_channels_from_the_rust_writer_ingest_and_split_on_gap() {
 
 /// Ingesting `log` fails naming the file and every `expect`, and leaves the store as it was.
 fn refused(dir: &Path, log: &Path, extra: &[&str], expect: &[&str]) {
-    let store = dir.join("store").display().to_string();
-    ok(
-        &store,
-        &["ingest", "libero", &fixture().display().to_string()],
-    );
-    let before = tables(&store);
-    let out = ingest_mcap(&store, log, extra);
-    assert!(!out.status.success(), "bad log accepted");
-    let err = stderr(&out);
-    assert!(
-        err.contains(&log.display().to_string()),
-        "error does not name the file:\n{err}"
-    );
-    for e in expect {
-        assert!(err.contains(e), "error lacks `{e}`:\n{err}");
-    }
-    assert_eq!(tables(&store), before, "store changed");
+    let store = store_with_fixture(dir);
+    let f = log.display().to_string();
+    let mut args = vec!["ingest", "mcap", &f];
+    args.extend_from_slice(TOPICS);
+    args.extend_from_slice(extra);
+    assert_refused(&store, &args, log, expect);
 }
 
 #[test]

@@ -87,3 +87,35 @@ pub fn fixture_copy(dir: &Path, name: &str) -> (PathBuf, hdf5::File) {
     let f = hdf5::File::open_rw(&p).unwrap();
     (p, f)
 }
+
+/// A store under `dir` that already holds the good fixture, so "unchanged" is a real check.
+pub fn store_with_fixture(dir: &Path) -> String {
+    let store = dir.join("store").display().to_string();
+    ok(
+        &store,
+        &["ingest", "libero", &fixture().display().to_string()],
+    );
+    store
+}
+
+/// Runs the ingest `args` of the bad file `bad` against `store` and checks the promise
+/// for bad input: failure, an error naming the file and every part of `expect`, and
+/// the store exactly as it was (same Delta versions, same row counts).
+pub fn assert_refused(store: &str, args: &[&str], bad: &Path, expect: &[&str]) {
+    let before = tables(store);
+    let out = run(store, args);
+    assert!(
+        !out.status.success(),
+        "bad input {} accepted",
+        bad.display()
+    );
+    let err = stderr(&out);
+    assert!(
+        err.contains(&bad.display().to_string()),
+        "error does not name the file:\n{err}"
+    );
+    for e in expect {
+        assert!(err.contains(e), "error lacks `{e}`:\n{err}");
+    }
+    assert_eq!(tables(store), before, "store changed");
+}
