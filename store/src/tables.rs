@@ -151,3 +151,80 @@ fn row_count(table: &DeltaTable) -> Result<u64, DeltaTableError> {
     }
     Ok(rows)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use deltalake::arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, StringArray};
+    use raid_schemas::schema::episodes_schema;
+    use std::sync::Arc;
+
+    fn episodes(ids: &[&str]) -> RecordBatch {
+        let n = ids.len();
+        let s = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v; n])) };
+        RecordBatch::try_new(
+            episodes_schema(),
+            vec![
+                Arc::new(StringArray::from(ids.to_vec())),
+                s("d"),
+                Arc::new(Int32Array::from(vec![Some(0); n])),
+                s("t"),
+                s("l"),
+                s("u"),
+                s("sha"),
+                s("f"),
+                s("demo_0"),
+                Arc::new(Int64Array::from(vec![3; n])),
+                Arc::new(Float64Array::from(vec![20.0; n])),
+                s("opengl"),
+                s("{}"),
+            ],
+        )
+        .unwrap()
+    }
+
+    #[tokio::test]
+    async fn appends_are_versioned_commits_and_deletes_only_commit_when_matching() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        assert!(store.load_table(layout::EPISODES).await.unwrap().is_none());
+        let v0 = store
+            .append(
+                layout::EPISODES,
+                vec![episodes(&["a", "b"])],
+                HashMap::new(),
+            )
+            .await
+            .unwrap();
+        let v1 = store
+            .append(layout::EPISODES, vec![episodes(&["c"])], HashMap::new())
+            .await
+            .unwrap();
+        assert_eq!((v0, v1), (0, 1));
+        let info = store.table_info().await.unwrap();
+        assert_eq!(
+            info[0],
+            TableInfo {
+                name: "episodes".into(),
+                version: Some(1),
+                rows: 3
+            }
+        );
+        assert_eq!(info[1].version, None);
+        assert_eq!(
+            store
+                .delete_where(layout::EPISODES, "episode_id = 'zzz'")
+                .await
+                .unwrap(),
+            None
+        );
+        assert_eq!(
+            store
+                .delete_where(layout::EPISODES, "episode_id = 'a'")
+                .await
+                .unwrap(),
+            Some(2)
+        );
+        assert_eq!(store.table_info().await.unwrap()[0].rows, 2);
+    }
+}
