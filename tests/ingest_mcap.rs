@@ -418,3 +418,14 @@ fn action_array_of_wrong_length_is_refused() {
         ],
     );
 }
+
+#[test]
+fn one_topic_can_feed_two_roles() {
+    let d = tempfile::tempdir().unwrap();
+    let store = d.path().join("store").display().to_string();
+    let log = log_of(d.path(), "two.mcap", "demo_0", &[]);
+    let out = ingest_mcap(&store, &log, &["--gripper-topic", "/joint_states"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let e = sql_json(&store, "SELECT n_steps FROM episodes", &[]);
+    assert_eq!(e[0]["n_steps"], 25);
+}

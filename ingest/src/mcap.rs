@@ -47,7 +47,7 @@ enum Decoder {
 }
 
 struct Channel {
-    role: Role,
+    roles: Vec<Role>,
     type_name: String,
     decoder: Decoder,
 }
@@ -119,25 +119,30 @@ fn at(topic: &str, index: u64, field: &str) -> String {
 }
 
 impl McapReader {
-    fn roles(&self) -> BTreeMap<String, Role> {
+    /// What each mapped topic feeds; one topic may feed several roles (a
+    /// JointState topic for both joints and gripper, say).
+    fn roles(&self) -> BTreeMap<String, Vec<Role>> {
         let m = &self.mapping;
-        [
+        let mut out: BTreeMap<String, Vec<Role>> = BTreeMap::new();
+        for (t, r) in [
             (&m.image_topic, Role::Image),
             (&m.wrist_image_topic, Role::Wrist),
             (&m.action_topic, Role::Action),
             (&m.joint_topic, Role::Joint),
             (&m.gripper_topic, Role::Gripper),
-        ]
-        .into_iter()
-        .filter_map(|(t, r)| t.clone().map(|t| (t, r)))
-        .collect()
+        ] {
+            if let Some(t) = t {
+                out.entry(t.clone()).or_default().push(r);
+            }
+        }
+        out
     }
 
     fn decode_all<'a>(
         &self,
         file: &str,
         stream: impl Iterator<Item = mcap::McapResult<mcap::Message<'a>>>,
-        roles: &BTreeMap<String, Role>,
+        roles: &BTreeMap<String, Vec<Role>>,
     ) -> Result<Decoded, IngestError> {
         let mut channels: HashMap<u16, Option<Channel>> = HashMap::new();
         let mut out = Decoded::default();
@@ -156,10 +161,10 @@ impl McapReader {
             }
             let entry = channels.entry(msg.channel.id).or_insert_with(|| None);
             if entry.is_none() {
-                let Some(role) = roles.get(topic) else {
+                let Some(topic_roles) = roles.get(topic) else {
                     continue;
                 };
-                *entry = Some(channel_for(file, &msg.channel, *role)?);
+                *entry = Some(channel_for(file, &msg.channel, topic_roles.clone())?);
             }
             let Some(ch) = entry.as_ref() else { continue };
             let index = out.counts.entry(topic.to_string()).or_default();
@@ -179,30 +184,32 @@ impl McapReader {
             let stamp = ros_types::header_stamp(&value).unwrap_or(msg.log_time);
             let bad =
                 |(field, m): (String, String)| IngestError::invalid(file, at(topic, i, &field), m);
-            match ch.role {
-                Role::Image | Role::Wrist => {
-                    let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
-                    let list = if ch.role == Role::Image {
-                        &mut out.images
-                    } else {
-                        &mut out.wrist
-                    };
-                    if let Some((_, first)) = list.first() {
-                        if (first.height, first.width) != (frame.height, frame.width) {
-                            return Err(bad((
-                                "height".into(),
-                                format!(
-                                    "frame is {}x{}, earlier frames are {}x{}",
-                                    frame.height, frame.width, first.height, first.width
-                                ),
-                            )));
+            for &role in &ch.roles {
+                match role {
+                    Role::Image | Role::Wrist => {
+                        let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
+                        let list = if role == Role::Image {
+                            &mut out.images
+                        } else {
+                            &mut out.wrist
+                        };
+                        if let Some((_, first)) = list.first() {
+                            if (first.height, first.width) != (frame.height, frame.width) {
+                                return Err(bad((
+                                    "height".into(),
+                                    format!(
+                                        "frame is {}x{}, earlier frames are {}x{}",
+                                        frame.height, frame.width, first.height, first.width
+                                    ),
+                                )));
+                            }
                         }
+                        list.push((stamp, frame));
                     }
-                    list.push((stamp, frame));
-                }
-                role => {
-                    let v = ros_types::vector(&ch.type_name, &value).map_err(bad)?;
-                    out.vectors.entry(role).or_default().push((stamp, v, i));
+                    role => {
+                        let v = ros_types::vector(&ch.type_name, &value).map_err(bad)?;
+                        out.vectors.entry(role).or_default().push((stamp, v, i));
+                    }
                 }
             }
         }
@@ -408,7 +415,7 @@ type Messages<'a> = Box<dyn Iterator<Item = mcap::McapResult<mcap::Message<'a>>>
 fn messages<'a>(
     buf: &'a [u8],
     summary: Option<&'a mcap::read::Summary>,
-    roles: &BTreeMap<String, Role>,
+    roles: &BTreeMap<String, Vec<Role>>,
 ) -> mcap::McapResult<Messages<'a>> {
     let Some(s) = summary.filter(|s| !s.chunk_indexes.is_empty()) else {
         let stream = mcap::MessageStream::new_with_options(buf, Options::ValidateChunkCrcs.into())?;
@@ -439,7 +446,7 @@ fn messages<'a>(
     )))
 }
 
-fn channel_for(file: &str, ch: &mcap::Channel, role: Role) -> Result<Channel, IngestError> {
+fn channel_for(file: &str, ch: &mcap::Channel, roles: Vec<Role>) -> Result<Channel, IngestError> {
     let topic = &ch.topic;
     let bad = |m: String| IngestError::invalid(file, format!("topic {topic}"), m);
     let schema = ch
@@ -456,7 +463,7 @@ fn channel_for(file: &str, ch: &mcap::Channel, role: Role) -> Result<Channel, In
         (m, s) => return Err(bad(format!("unknown schema: message encoding `{m}` with schema encoding `{s}` (supported: cdr + ros2msg, json)"))),
     };
     Ok(Channel {
-        role,
+        roles,
         type_name,
         decoder,
     })
