@@ -2,7 +2,7 @@
 
 use crate::error::StoreError;
 use std::collections::HashMap;
-use std::sync::Once;
+use std::sync::{Arc, Mutex, Once};
 use url::Url;
 
 /// Default store location when neither `--store` nor `RAIDSTORE_STORE` is given.
@@ -13,6 +13,9 @@ pub const DEFAULT_STORE: &str = "./raidstore-data";
 pub struct Store {
     root: Url,
     options: HashMap<String, String>,
+    /// Tables this handle has written, kept so the next write reads only the commits
+    /// made since (re-reading the whole log per commit makes long runs quadratic).
+    pub(crate) written: Arc<Mutex<HashMap<String, deltalake::DeltaTable>>>,
 }
 
 static REGISTER_S3: Once = Once::new();
@@ -50,6 +53,7 @@ impl Store {
         Ok(Store {
             root,
             options: HashMap::new(),
+            written: Arc::default(),
         })
     }
 

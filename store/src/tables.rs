@@ -63,6 +63,28 @@ impl Store {
         Ok(Some(table))
     }
 
+    /// Table `name` at its latest version: the handle kept from this store's last
+    /// write brought up to date (reading only newer commits), else loaded afresh.
+    async fn latest_table(&self, name: &str) -> Result<Option<DeltaTable>, StoreError> {
+        let kept = self.written.lock().expect("table cache lock").remove(name);
+        match kept {
+            Some(mut t) => {
+                t.update_incremental(None)
+                    .await
+                    .map_err(|e| StoreError::delta(name, e))?;
+                Ok(Some(t))
+            }
+            None => self.load_table(name).await,
+        }
+    }
+
+    fn remember(&self, name: &str, table: DeltaTable) {
+        self.written
+            .lock()
+            .expect("table cache lock")
+            .insert(name.to_string(), table);
+    }
+
     /// An unloaded handle on table `name` (which may not exist yet).
     fn table_handle(&self, name: &str) -> Result<DeltaTable, StoreError> {
         let url = self.url_of(&layout::table_path(name));
@@ -82,7 +104,7 @@ impl Store {
         batches: Vec<RecordBatch>,
         metadata: HashMap<String, Value>,
     ) -> Result<u64, StoreError> {
-        let table = match self.load_table(name).await? {
+        let table = match self.latest_table(name).await? {
             Some(t) => t,
             None => self.table_handle(name)?,
         };
@@ -95,7 +117,9 @@ impl Store {
             write = write.with_configuration([("delta.dataSkippingStatsColumns", Some(cols))]);
         }
         let table = write.await.map_err(|e| StoreError::delta(name, e))?;
-        Ok(table.version().unwrap_or(0))
+        let version = table.version().unwrap_or(0);
+        self.remember(name, table);
+        Ok(version)
     }
 
     /// Deletes the rows of table `name` matching the SQL `predicate` in one commit.
@@ -105,7 +129,7 @@ impl Store {
         name: &str,
         predicate: &str,
     ) -> Result<Option<u64>, StoreError> {
-        let Some(table) = self.load_table(name).await? else {
+        let Some(table) = self.latest_table(name).await? else {
             return Ok(None);
         };
         let before = table.version();
@@ -114,10 +138,12 @@ impl Store {
             .with_predicate(predicate)
             .await
             .map_err(|e| StoreError::delta(name, e))?;
+        let after = table.version();
+        self.remember(name, table);
         if metrics.num_deleted_rows.unwrap_or(0) == 0 {
             return Ok(None);
         }
-        Ok(table.version().filter(|v| Some(*v) != before))
+        Ok(after.filter(|v| Some(*v) != before))
     }
 
     /// Version and row count of every table of the store.
