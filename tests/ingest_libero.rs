@@ -106,17 +106,11 @@ fn changed_file_with_same_name_is_a_new_source() {
 fn actions_and_frames_equal_what_h5py_reads() {
     let (d, store) = ingested();
     let out = d.path().join("steps.parquet").display().to_string();
-    ok(
+    sql_to_parquet(
         &store,
-        &[
-            "sql",
-            "SELECT e.demo_key, s.step, s.action, s.agentview_rgb, s.eye_in_hand_rgb, s.states, s.joint_states, s.reward, s.done \
+        "SELECT e.demo_key, s.step, s.action, s.agentview_rgb, s.eye_in_hand_rgb, s.states, s.joint_states, s.reward, s.done \
              FROM steps s JOIN episodes e USING (episode_id) ORDER BY e.demo_key, s.step",
-            "--format",
-            "parquet",
-            "--output",
-            &out,
-        ],
+        &out,
     );
     let script = r#"
 import sys, h5py, numpy as np, pyarrow.parquet as pq

@@ -46,17 +46,11 @@ fn ingest_mcap(store: &str, file: &Path, extra: &[&str]) -> std::process::Output
 /// to 1e-6, and frames equal up to the vertical flip (or within `jpeg_tol`).
 fn compare_with_hdf5(dir: &Path, store: &str, jpeg_tol: f64) {
     let out = dir.join("both.parquet").display().to_string();
-    ok(
+    sql_to_parquet(
         store,
-        &[
-            "sql",
-            "SELECT e.source_format, e.demo_key, s.step, s.action, s.agentview_rgb, s.eye_in_hand_rgb, s.joint_states \
+        "SELECT e.source_format, e.demo_key, s.step, s.action, s.agentview_rgb, s.eye_in_hand_rgb, s.joint_states \
              FROM steps s JOIN episodes e USING (episode_id) WHERE e.demo_key IN ('demo_0', 'episode_0') ORDER BY 1, 3",
-            "--format",
-            "parquet",
-            "--output",
-            &out,
-        ],
+        &out,
     );
     let script = r#"
 import sys, numpy as np, pyarrow.parquet as pq

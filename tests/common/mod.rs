@@ -119,3 +119,11 @@ pub fn assert_refused(store: &str, args: &[&str], bad: &Path, expect: &[&str]) {
     }
     assert_eq!(tables(store), before, "store changed");
 }
+
+/// Runs `query` and writes its result to the Parquet file `out` (read back with pyarrow).
+pub fn sql_to_parquet(store: &str, query: &str, out: &str) {
+    ok(
+        store,
+        &["sql", query, "--format", "parquet", "--output", out],
+    );
+}
