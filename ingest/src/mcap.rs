@@ -227,7 +227,7 @@ impl McapReader {
         file: &str,
         path: &Path,
         dataset: Option<&str>,
-        d: Decoded,
+        mut d: Decoded,
         indexed: bool,
     ) -> Result<Vec<EpisodeData>, IngestError> {
         let m = &self.mapping;
@@ -239,7 +239,7 @@ impl McapReader {
                     .collect(),
             )
         });
-        let actions_raw = d.vectors.get(&Role::Action).cloned().unwrap_or_default();
+        let actions_raw = d.vectors.remove(&Role::Action).unwrap_or_default();
         for (_, a, i) in &actions_raw {
             let ok = a.len() == 7 || (a.len() == 6 && gripper.is_some());
             if !ok {
@@ -260,8 +260,8 @@ impl McapReader {
         let wrist = (!d.wrist.is_empty()).then(|| Stream::from_unsorted(d.wrist));
         let joints = d
             .vectors
-            .get(&Role::Joint)
-            .map(|v| Stream::from_unsorted(v.iter().map(|(t, x, _)| (*t, x.clone())).collect()));
+            .remove(&Role::Joint)
+            .map(|v| Stream::from_unsorted(v.into_iter().map(|(t, x, _)| (t, x)).collect()));
 
         let period = match m.rate {
             Some(hz) => (1e9 / hz) as u64,
