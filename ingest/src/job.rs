@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::episodes as e;
 use raid_schemas::layout::{EPISODES, STEPS};
 use raid_schemas::EpisodeId;
+use raid_store::datafusion::prelude::SessionContext;
 use raid_store::output::query_read_only;
 use raid_store::session::RAW_STEPS;
 use raid_store::{SessionOptions, Store, StoreError};
@@ -124,8 +125,11 @@ pub async fn ingest_paths(
 ) -> Result<IngestReport, IngestError> {
     let started = Instant::now();
     let files = expand(paths, reader.extensions())?;
-    recover_orphans(store).await?;
-    let mut known = ingested_sources(store).await?;
+    // One session answers both start-up questions; deleting orphan steps does not
+    // change the `episodes` snapshot it holds.
+    let ctx = store.session(SessionOptions::default()).await?;
+    recover_orphans(store, &ctx).await?;
+    let mut known = ingested_sources(&ctx).await?;
 
     let total: u64 = files
         .iter()
@@ -303,12 +307,11 @@ fn in_list(ids: &[String]) -> String {
 }
 
 /// Removes steps left behind by a run that crashed between its two commits.
-async fn recover_orphans(store: &Store) -> Result<(), StoreError> {
-    let ctx = store.session(SessionOptions::default()).await?;
+async fn recover_orphans(store: &Store, ctx: &SessionContext) -> Result<(), StoreError> {
     let q = format!(
         "SELECT DISTINCT episode_id FROM {RAW_STEPS} EXCEPT SELECT episode_id FROM {EPISODES}"
     );
-    let ids = string_column(&query_read_only(&ctx, &q).await?);
+    let ids = string_column(&query_read_only(ctx, &q).await?);
     if !ids.is_empty() {
         tracing::warn!(
             "removing steps of {} episodes left by an interrupted ingest",
@@ -320,10 +323,9 @@ async fn recover_orphans(store: &Store) -> Result<(), StoreError> {
 }
 
 /// sha256 of every source already in the store.
-async fn ingested_sources(store: &Store) -> Result<HashSet<String>, StoreError> {
-    let ctx = store.session(SessionOptions::default()).await?;
+async fn ingested_sources(ctx: &SessionContext) -> Result<HashSet<String>, StoreError> {
     let q = format!("SELECT DISTINCT {} FROM {EPISODES}", e::SOURCE_SHA256);
-    Ok(string_column(&query_read_only(&ctx, &q).await?)
+    Ok(string_column(&query_read_only(ctx, &q).await?)
         .into_iter()
         .collect())
 }
@@ -455,13 +457,15 @@ mod tests {
         assert_eq!(count(&store, RAW_STEPS).await, 3);
         assert_eq!(count(&store, STEPS).await, 0, "orphan steps are invisible");
         assert_eq!(count(&store, "transitions").await, 0);
-        recover_orphans(&store).await.unwrap();
+        let ctx = store.session(SessionOptions::default()).await.unwrap();
+        recover_orphans(&store, &ctx).await.unwrap();
         assert_eq!(
             count(&store, RAW_STEPS).await,
             0,
             "orphans removed by the next ingest"
         );
-        recover_orphans(&store).await.unwrap();
+        let ctx = store.session(SessionOptions::default()).await.unwrap();
+        recover_orphans(&store, &ctx).await.unwrap();
     }
 
     #[test]
