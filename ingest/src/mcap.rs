@@ -12,6 +12,7 @@ use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
 use crate::validate::validate_steps;
 use mcap::read::Options;
 use serde_json::json;
+use std::collections::hash_map::Entry;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 
@@ -79,8 +80,11 @@ impl SourceReader for McapReader {
         let f = std::fs::File::open(path).map_err(|e| unreadable(e.to_string()))?;
         // Memory-mapped: pages are read as the stream reaches them, never the file at once.
         let buf = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| unreadable(e.to_string()))?;
-        let summary = mcap::read::Summary::read(&buf)
-            .map_err(|e| unreadable(format!("not a readable MCAP file: {e}")))?;
+        let summary = mcap::read::Summary::read(&buf).map_err(|e| {
+            unreadable(format!(
+                "not a readable MCAP file (truncated, or not MCAP?): {e}"
+            ))
+        })?;
         let roles = self.roles();
         if let Some(s) = &summary {
             let present: BTreeSet<&str> = s.channels.values().map(|c| c.topic.as_str()).collect();
@@ -159,14 +163,17 @@ impl McapReader {
             if !seen_topics.contains(topic) {
                 seen_topics.insert(topic.to_string());
             }
-            let entry = channels.entry(msg.channel.id).or_insert_with(|| None);
-            if entry.is_none() {
-                let Some(topic_roles) = roles.get(topic) else {
-                    continue;
-                };
-                *entry = Some(channel_for(file, &msg.channel, topic_roles.clone())?);
-            }
-            let Some(ch) = entry.as_ref() else { continue };
+            // Decided once per channel: unmapped channels stay `None` and are skipped.
+            let ch = match channels.entry(msg.channel.id) {
+                Entry::Occupied(e) => e.into_mut(),
+                Entry::Vacant(e) => e.insert(
+                    roles
+                        .get(topic)
+                        .map(|r| channel_for(file, &msg.channel, r.clone()))
+                        .transpose()?,
+                ),
+            };
+            let Some(ch) = ch.as_ref() else { continue };
             let index = out.counts.entry(topic.to_string()).or_default();
             let i = *index;
             *index += 1;
@@ -288,7 +295,7 @@ impl McapReader {
             .map(str::to_string)
             .or_else(|| m.dataset.clone())
             .unwrap_or_else(|| "mcap".into());
-        let task_name = m.task_name.clone().unwrap_or_else(|| stem.clone());
+        let task_name = m.task_name.clone().unwrap_or(stem);
         let mut episodes = Vec::new();
         for (k, (start, end)) in runs.into_iter().enumerate() {
             let mut steps = StepData::default();
