@@ -89,4 +89,49 @@ pub mod transitions {
     pub const ACTION_STEP: &str = "action_step";
     /// The alignment used: `next` or `same`.
     pub const ALIGNMENT: &str = "alignment";
+    /// Feature of frame t under the session's encoder (present when one is chosen).
+    pub const FEAT_T: &str = "feat_t";
+    /// Feature of frame t+1 under the session's encoder.
+    pub const FEAT_NEXT: &str = "feat_next";
+}
+
+/// Columns of the `features` table (one row per step, encoder and camera).
+pub mod features {
+    /// Episode of the featurised step.
+    pub const EPISODE_ID: &str = "episode_id";
+    /// Step index within the episode.
+    pub const STEP: &str = "step";
+    /// Encoder that produced the vector (see `encoders/<id>.json`).
+    pub const ENCODER_ID: &str = "encoder_id";
+    /// Camera whose frame was encoded, e.g. `agentview`.
+    pub const CAMERA: &str = "camera";
+    /// The feature vector, D f32 values.
+    pub const FEAT: &str = "feat";
+}
+
+/// Columns of the `episode_stats` table: mergeable moments and a fixed-edge
+/// histogram per (episode, field, dimension).
+pub mod episode_stats {
+    /// Episode the statistics summarise.
+    pub const EPISODE_ID: &str = "episode_id";
+    /// Step column summarised, e.g. `action` or `joint_states`.
+    pub const FIELD: &str = "field";
+    /// Dimension index within the field.
+    pub const DIM: &str = "dim";
+    /// Number of values.
+    pub const COUNT: &str = "count";
+    /// Mean of the values.
+    pub const MEAN: &str = "mean";
+    /// Sum of squared deviations from the mean (Welford's M2).
+    pub const M2: &str = "m2";
+    /// Smallest value.
+    pub const MIN: &str = "min";
+    /// Largest value.
+    pub const MAX: &str = "max";
+    /// Name of the fixed bin-edge scheme the histogram uses.
+    pub const HIST_SCHEME: &str = "hist_scheme";
+    /// Indices of the non-empty histogram bins, ascending.
+    pub const HIST_BINS: &str = "hist_bins";
+    /// Counts of those bins.
+    pub const HIST_COUNTS: &str = "hist_counts";
 }

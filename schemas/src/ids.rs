@@ -31,6 +31,36 @@ impl fmt::Display for EpisodeId {
     }
 }
 
+/// Id of an encoder: a hash of everything that changes its output (model bytes,
+/// preprocessing, orientation, camera). A changed encoder is a new id, never an
+/// overwrite of old features.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct EncoderId(String);
+
+impl EncoderId {
+    /// Derives the id from a canonical description of the encoder (its bytes).
+    pub fn derive(canonical: &[u8]) -> Self {
+        // 64 bits: ids stay short in SQL and file names; a store holds a handful.
+        EncoderId(format!("enc-{}", &sha256_hex(canonical)[..16]))
+    }
+
+    /// Wraps an id read back from the store.
+    pub fn from_stored(id: &str) -> Self {
+        EncoderId(id.to_string())
+    }
+
+    /// The id as text, e.g. `enc-1a2b3c4d5e6f7a8b`.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for EncoderId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
 /// Hex sha256 of a byte slice.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))

@@ -12,4 +12,4 @@ pub mod tasks;
 pub use alignment::Alignment;
 pub use deltalake::arrow;
 pub use error::SchemaError;
-pub use ids::EpisodeId;
+pub use ids::{EncoderId, EpisodeId};

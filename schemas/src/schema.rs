@@ -1,6 +1,6 @@
 //! Arrow schemas of the store's tables.
 
-use crate::columns::{episodes as e, steps as s};
+use crate::columns::{episode_stats as st, episodes as e, features as f, steps as s};
 use deltalake::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use std::sync::Arc;
 
@@ -59,5 +59,55 @@ pub fn steps_schema() -> SchemaRef {
         Field::new(s::EYE_IN_HAND_RGB, DataType::Binary, true),
         Field::new(s::IMAGE_HEIGHT, DataType::Int32, false),
         Field::new(s::IMAGE_WIDTH, DataType::Int32, false),
+    ]))
+}
+
+/// Arrow type of a `D`-dim feature vector: FixedSizeList<f32, D>.
+pub fn feature_type(dim: i32) -> DataType {
+    DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, true)), dim)
+}
+
+/// Schema of the `features` table for vectors of `dim` values. Delta stores the
+/// vector as a list, so encoders of different widths share one table.
+pub fn features_schema(dim: i32) -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new(f::EPISODE_ID, DataType::Utf8, false),
+        Field::new(f::STEP, DataType::Int64, false),
+        Field::new(f::ENCODER_ID, DataType::Utf8, false),
+        Field::new(f::CAMERA, DataType::Utf8, false),
+        Field::new(f::FEAT, feature_type(dim), false),
+    ]))
+}
+
+/// Schema of the `features` table as read back (vectors as lists).
+pub fn features_read_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new(f::EPISODE_ID, DataType::Utf8, false),
+        Field::new(f::STEP, DataType::Int64, false),
+        Field::new(f::ENCODER_ID, DataType::Utf8, false),
+        Field::new(f::CAMERA, DataType::Utf8, false),
+        Field::new(
+            f::FEAT,
+            DataType::List(Arc::new(Field::new("item", DataType::Float32, true))),
+            false,
+        ),
+    ]))
+}
+
+/// Schema of the `episode_stats` table.
+pub fn episode_stats_schema() -> SchemaRef {
+    let list = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
+    Arc::new(Schema::new(vec![
+        Field::new(st::EPISODE_ID, DataType::Utf8, false),
+        Field::new(st::FIELD, DataType::Utf8, false),
+        Field::new(st::DIM, DataType::Int32, false),
+        Field::new(st::COUNT, DataType::Int64, false),
+        Field::new(st::MEAN, DataType::Float64, false),
+        Field::new(st::M2, DataType::Float64, false),
+        Field::new(st::MIN, DataType::Float64, false),
+        Field::new(st::MAX, DataType::Float64, false),
+        Field::new(st::HIST_SCHEME, DataType::Utf8, false),
+        Field::new(st::HIST_BINS, list(DataType::Int32), false),
+        Field::new(st::HIST_COUNTS, list(DataType::Int64), false),
     ]))
 }
