@@ -28,6 +28,9 @@ pub enum StoreError {
     /// A statement that would write was refused.
     #[error("`raidstore sql` is read-only, statement refused ({0}); use the raidstore subcommands to change the store")]
     ReadOnly(String),
+    /// Reading or writing a named object failed.
+    #[error("object store: {0}")]
+    Object(String),
     /// Writing query output failed.
     #[error("writing output: {0}")]
     Output(String),

@@ -3,6 +3,7 @@
 
 pub mod error;
 pub mod location;
+pub mod objects;
 pub mod output;
 pub mod session;
 pub mod tables;

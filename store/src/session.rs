@@ -6,8 +6,10 @@ use deltalake::arrow::datatypes::SchemaRef;
 use deltalake::datafusion::catalog::MemTable;
 use deltalake::datafusion::datasource::TableProvider;
 use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
-use raid_schemas::layout::{EPISODES, STEPS, TRANSITIONS};
-use raid_schemas::schema::{episodes_schema, steps_schema};
+use raid_schemas::layout::{EPISODES, EPISODE_STATS, FEATURES, STEPS, TRANSITIONS};
+use raid_schemas::schema::{
+    episode_stats_schema, episodes_schema, features_read_schema, steps_schema,
+};
 use raid_schemas::Alignment;
 use std::sync::Arc;
 
@@ -16,31 +18,54 @@ use std::sync::Arc;
 /// their episodes row, so a crash between the two commits never shows a half source.
 pub const RAW_STEPS: &str = "raw_steps";
 
+/// Camera whose features `transitions` carries unless told otherwise.
+pub const DEFAULT_CAMERA: &str = "agentview";
+
 /// Choices that shape the views of a session; each is recorded wherever it is used.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct SessionOptions {
     /// Which recorded action a transition carries.
     pub alignment: Alignment,
+    /// Encoder id whose features `transitions` carries as `feat_t`/`feat_next`
+    /// (`None`: no feature columns).
+    pub encoder: Option<String>,
+    /// Camera of those features (`None`: [`DEFAULT_CAMERA`]).
+    pub camera: Option<String>,
+    /// Rows per record batch (`None`: DataFusion's default). Jobs that stream frames
+    /// keep it small so a batch of frames stays a few megabytes.
+    pub batch_size: Option<usize>,
 }
 
 impl Store {
     /// A DataFusion session over the store: `episodes`, `steps`, `raw_steps` and the
     /// `transitions` view. Tables not written yet appear empty with their schema.
     pub async fn session(&self, opts: SessionOptions) -> Result<SessionContext, StoreError> {
-        let config = SessionConfig::new()
+        let mut config = SessionConfig::new()
             .with_information_schema(true)
             .with_default_catalog_and_schema("raidstore", "public");
+        if let Some(n) = opts.batch_size {
+            config = config.with_batch_size(n);
+        }
         let ctx = SessionContext::new_with_config(config);
         self.register(&ctx, EPISODES, EPISODES, episodes_schema())
             .await?;
         self.register(&ctx, STEPS, RAW_STEPS, steps_schema())
+            .await?;
+        self.register(&ctx, FEATURES, FEATURES, features_read_schema())
+            .await?;
+        self.register(&ctx, EPISODE_STATS, EPISODE_STATS, episode_stats_schema())
             .await?;
         ctx.sql(&format!(
             "CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS} \
              WHERE episode_id IN (SELECT episode_id FROM {EPISODES})"
         ))
         .await?;
-        ctx.sql(&transitions_view_sql(opts.alignment)).await?;
+        let features = opts.encoder.as_deref().map(|id| FeatureChoice {
+            encoder_id: id,
+            camera: opts.camera.as_deref().unwrap_or(DEFAULT_CAMERA),
+        });
+        ctx.sql(&transitions_view_sql(opts.alignment, features))
+            .await?;
         Ok(ctx)
     }
 
@@ -64,20 +89,53 @@ impl Store {
     }
 }
 
+/// Which features the `transitions` view pairs with each transition.
+#[derive(Debug, Clone, Copy)]
+pub struct FeatureChoice<'a> {
+    /// Encoder id (already resolved from a name).
+    pub encoder_id: &'a str,
+    /// Camera the features were computed from.
+    pub camera: &'a str,
+}
+
 /// SQL of the `transitions` view: one row per consecutive pair (t, t+1) within an
-/// episode, carrying the action chosen by `alignment` (see [`Alignment`]).
-pub fn transitions_view_sql(alignment: Alignment) -> String {
+/// episode, carrying the action chosen by `alignment` (see [`Alignment`]) and, when
+/// `features` is given, `feat_t`/`feat_next` (null where a step has no feature yet).
+pub fn transitions_view_sql(alignment: Alignment, features: Option<FeatureChoice>) -> String {
     let a = match alignment {
         Alignment::Next => "n",
         Alignment::Same => "s",
     };
+    let (feat_cols, feat_joins) = match features {
+        None => (String::new(), String::new()),
+        Some(f) => {
+            let sel = format!(
+                "(SELECT episode_id, step, feat FROM {FEATURES} \
+                 WHERE encoder_id = '{}' AND camera = '{}')",
+                sql_literal(f.encoder_id),
+                sql_literal(f.camera)
+            );
+            (
+                ", ft.feat AS feat_t, fn.feat AS feat_next".to_string(),
+                format!(
+                    " LEFT JOIN {sel} ft ON ft.episode_id = s.episode_id AND ft.step = s.step \
+                      LEFT JOIN {sel} fn ON fn.episode_id = n.episode_id AND fn.step = n.step"
+                ),
+            )
+        }
+    };
     format!(
         "CREATE VIEW {TRANSITIONS} AS \
          SELECT s.episode_id, s.step, n.step AS next_step, e.task_index AS task, e.task_name, \
-                {a}.action AS action, {a}.step AS action_step, '{align}' AS alignment \
+                {a}.action AS action, {a}.step AS action_step, '{align}' AS alignment{feat_cols} \
          FROM {RAW_STEPS} s \
          JOIN {RAW_STEPS} n ON n.episode_id = s.episode_id AND n.step = s.step + 1 \
-         JOIN {EPISODES} e ON e.episode_id = s.episode_id",
+         JOIN {EPISODES} e ON e.episode_id = s.episode_id{feat_joins}",
         align = alignment.as_str()
     )
+}
+
+/// `s` with single quotes doubled, for use inside a SQL string literal.
+pub fn sql_literal(s: &str) -> String {
+    s.replace('\'', "''")
 }

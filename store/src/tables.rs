@@ -10,7 +10,7 @@ use deltalake::parquet::file::properties::{EnabledStatistics, WriterProperties};
 use deltalake::parquet::schema::types::ColumnPath;
 use deltalake::protocol::SaveMode;
 use deltalake::{DeltaTable, DeltaTableBuilder, DeltaTableError};
-use raid_schemas::columns::steps as s;
+use raid_schemas::columns::{features as f, steps as s};
 use raid_schemas::layout;
 use serde_json::Value;
 use std::collections::HashMap;
@@ -26,14 +26,17 @@ pub struct TableInfo {
     pub rows: u64,
 }
 
-/// Columns that hold raw frames: no dictionary, no min/max statistics (megabytes of
-/// useless stats otherwise), and no data-skipping stats in the Delta log.
-const FRAME_COLUMNS: &[&str] = &[s::AGENTVIEW_RGB, s::EYE_IN_HAND_RGB];
+/// Columns that hold raw frames or feature vectors: no dictionary, no min/max
+/// statistics (megabytes of useless stats otherwise), and no data-skipping stats in
+/// the Delta log.
+const FRAME_COLUMNS: &[&str] = &[s::AGENTVIEW_RGB, s::EYE_IN_HAND_RGB, f::FEAT];
 
 /// Columns that get Delta data-skipping statistics in each table.
 fn stats_columns(table: &str) -> Option<&'static str> {
     match table {
         layout::STEPS => Some("episode_id,step"),
+        layout::FEATURES => Some("episode_id,step,encoder_id,camera"),
+        layout::EPISODE_STATS => Some("episode_id,field,dim"),
         _ => None,
     }
 }

@@ -1,0 +1,110 @@
+//! Small named objects beside the tables (encoder descriptions, manifests), read
+//! and written through the same object store as the tables.
+
+use crate::error::StoreError;
+use crate::location::Store;
+use deltalake::logstore::store_for;
+use deltalake::ObjectStore;
+use object_store::path::Path as ObjectPath;
+use object_store::{ObjectStoreExt, PutMode, PutOptions, PutPayload};
+use std::sync::Arc;
+
+impl Store {
+    /// The object store scoped to the root (`store_for` prefixes the URL's path).
+    fn objects(&self) -> Result<Arc<dyn ObjectStore>, StoreError> {
+        store_for(self.root(), self.storage_options().clone())
+            .map_err(|e| StoreError::delta("objects", e))
+    }
+
+    fn object_path(rel: &str) -> ObjectPath {
+        rel.split('/')
+            .filter(|p| !p.is_empty())
+            .fold(ObjectPath::default(), |p, part| p.join(part))
+    }
+
+    /// Writes `bytes` at `rel` unless an object is already there. Returns `false`
+    /// when it existed (its content is left untouched).
+    pub async fn put_if_absent(&self, rel: &str, bytes: Vec<u8>) -> Result<bool, StoreError> {
+        let store = self.objects()?;
+        let path = Self::object_path(rel);
+        let opts = PutOptions {
+            mode: PutMode::Create,
+            ..Default::default()
+        };
+        let payload = PutPayload::from(bytes);
+        match store.put_opts(&path, payload.clone(), opts).await {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::AlreadyExists { .. }) => Ok(false),
+            // Stores without conditional writes: check, then write. Objects written
+            // this way are content-addressed, so a lost race writes the same bytes.
+            Err(object_store::Error::NotImplemented { .. }) => match store.head(&path).await {
+                Ok(_) => Ok(false),
+                Err(object_store::Error::NotFound { .. }) => {
+                    store.put(&path, payload).await.map_err(obj_err)?;
+                    Ok(true)
+                }
+                Err(e) => Err(obj_err(e)),
+            },
+            Err(e) => Err(obj_err(e)),
+        }
+    }
+
+    /// Reads the object at `rel`; `Ok(None)` when there is none.
+    pub async fn get_object(&self, rel: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        let store = self.objects()?;
+        let path = Self::object_path(rel);
+        match store.get(&path).await {
+            Ok(r) => Ok(Some(r.bytes().await.map_err(obj_err)?.to_vec())),
+            Err(object_store::Error::NotFound { .. }) => Ok(None),
+            Err(e) => Err(obj_err(e)),
+        }
+    }
+
+    /// Names (relative to `dir`) of the objects directly under folder `dir`, sorted.
+    pub async fn list_objects(&self, dir: &str) -> Result<Vec<String>, StoreError> {
+        let store = self.objects()?;
+        let path = Self::object_path(dir);
+        let listed = store
+            .list_with_delimiter(Some(&path))
+            .await
+            .map_err(obj_err)?;
+        let mut names: Vec<String> = listed
+            .objects
+            .into_iter()
+            .filter_map(|m| m.location.filename().map(str::to_string))
+            .collect();
+        names.sort();
+        Ok(names)
+    }
+}
+
+fn obj_err(e: impl std::fmt::Display) -> StoreError {
+    StoreError::Object(e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn objects_round_trip_and_are_never_overwritten() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        assert_eq!(store.get_object("encoders/a.json").await.unwrap(), None);
+        assert!(store.list_objects("encoders").await.unwrap().is_empty());
+        assert!(store
+            .put_if_absent("encoders/a.json", b"one".to_vec())
+            .await
+            .unwrap());
+        assert!(!store
+            .put_if_absent("encoders/a.json", b"two".to_vec())
+            .await
+            .unwrap());
+        assert_eq!(
+            store.get_object("encoders/a.json").await.unwrap().unwrap(),
+            b"one"
+        );
+        assert!(dir.path().join("encoders/a.json").is_file());
+        assert_eq!(store.list_objects("encoders").await.unwrap(), ["a.json"]);
+    }
+}
