@@ -1,0 +1,26 @@
+//! raidstore's features stage: encoders (ONNX Runtime through `ort`, and a
+//! weight-free built-in one), the featurisation job that fills the `features`
+//! table, and the normalisation statistics every later stage uses.
+
+pub mod area;
+pub mod arrow_util;
+pub mod builtin;
+pub mod camera;
+pub mod encoder;
+pub mod error;
+pub mod frame;
+pub mod job;
+pub mod onnx;
+pub mod preprocess;
+pub mod registry;
+pub mod runtime;
+pub mod spec;
+pub mod stats;
+
+pub use builtin::BuiltinEncoder;
+pub use encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
+pub use error::FeatureError;
+pub use frame::{Frame, Orientation};
+pub use job::{featurise, FeatureOptions, FeatureReport};
+pub use onnx::{Device, OnnxEncoder};
+pub use spec::EncoderSpec;

@@ -1,0 +1,73 @@
+//! Finding and loading ONNX Runtime (`ort` with `load-dynamic`).
+//!
+//! The library is looked up, in order: `ORT_DYLIB_PATH` (ort's own variable), the
+//! path baked in at build time from the project venv (`make setup` installs
+//! onnxruntime 1.32.0 there), then a `.venv` beside the executable or the working
+//! directory, walking up.
+
+use crate::error::FeatureError;
+use ort::environment::Environment;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
+
+/// The process-wide ONNX Runtime environment, loading the library on first use.
+pub fn environment() -> Result<&'static Environment, FeatureError> {
+    ENV.get_or_init(|| {
+        let path = locate().ok_or_else(|| {
+            "libonnxruntime not found: run `make setup` (installs onnxruntime 1.32.0 into .venv) \
+             or set ORT_DYLIB_PATH to a libonnxruntime.so"
+                .to_string()
+        })?;
+        tracing::debug!(path = %path.display(), "loading ONNX Runtime");
+        ort::init_from(&path)
+            .map_err(|e| format!("loading {}: {e}", path.display()))?
+            .with_name("raidstore")
+            .build()
+            .map_err(|e| format!("starting ONNX Runtime from {}: {e}", path.display()))
+    })
+    .as_ref()
+    .map_err(|e| FeatureError::Runtime(e.clone()))
+}
+
+/// Where the ONNX Runtime library is, if anywhere.
+pub fn locate() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return Some(PathBuf::from(p));
+    }
+    if let Some(p) = option_env!("RAIDSTORE_ORT_DYLIB_BUILD").map(PathBuf::from) {
+        if p.is_file() {
+            return Some(p);
+        }
+    }
+    let starts = [
+        std::env::current_exe().ok(),
+        std::env::current_dir().ok(),
+    ];
+    starts
+        .into_iter()
+        .flatten()
+        .find_map(|s| s.ancestors().find_map(|d| in_venv(&d.join(".venv"))))
+}
+
+fn in_venv(venv: &Path) -> Option<PathBuf> {
+    for py in std::fs::read_dir(venv.join("lib")).ok()?.flatten() {
+        let capi = py.path().join("site-packages/onnxruntime/capi");
+        let mut libs: Vec<PathBuf> = std::fs::read_dir(&capi)
+            .ok()?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("libonnxruntime.so."))
+            })
+            .collect();
+        libs.sort();
+        if let Some(p) = libs.pop() {
+            return Some(p);
+        }
+    }
+    None
+}
