@@ -13,6 +13,8 @@ use raid_store::{SessionOptions, Store};
 use std::path::PathBuf;
 use std::sync::Arc;
 
+mod features_cli;
+
 /// Data pipeline and feature store for retrieval-augmented inverse dynamics.
 #[derive(Parser)]
 #[command(name = "raidstore", version, about)]
@@ -29,6 +31,12 @@ enum Command {
     /// Ingest demonstrations into the `episodes` and `steps` tables.
     #[command(subcommand)]
     Ingest(IngestSource),
+    /// Add feature columns: encode every step's frame that has no feature for the encoder yet.
+    Features(features_cli::FeaturesArgs),
+    /// Print normalisation statistics (computing those of new episodes first).
+    Stats(features_cli::StatsArgs),
+    /// List the encoders registered in the store.
+    Encoders,
     /// Run a read-only SQL query over the store's tables and views.
     Sql(SqlArgs),
     /// List the store's tables with their Delta version and row count.
@@ -124,6 +132,13 @@ struct SqlArgs {
     /// Which action a transition carries: `next` (actions[t+1], correct for LIBERO) or `same` (actions[t]).
     #[arg(long, default_value = "next")]
     alignment: Alignment,
+    /// Encoder whose features `transitions` carries as feat_t/feat_next: `builtin`, a name,
+    /// an id or a spec file (default: the only registered encoder, if there is one).
+    #[arg(long)]
+    encoder: Option<String>,
+    /// Camera of those features.
+    #[arg(long, default_value = raid_store::session::DEFAULT_CAMERA)]
+    camera: String,
     /// Output format: table, csv, json, parquet.
     #[arg(long, default_value = "table")]
     format: OutputFormat,
@@ -187,6 +202,9 @@ fn run(cli: Cli) -> Result<()> {
                         let reader = McapReader::new(a.mapping()?).map_err(anyhow::Error::msg)?;
                         ingest(&store, Arc::new(reader), a.paths, None).await
                     }
+                    Command::Features(a) => features_cli::features(&store, a).await,
+                    Command::Stats(a) => features_cli::stats(&store, a).await,
+                    Command::Encoders => features_cli::encoders(&store).await,
                     Command::Sql(a) => sql(&store, a).await,
                     Command::Tables => tables(&store).await,
                     Command::Synth(_) => unreachable!("handled above"),
@@ -221,6 +239,12 @@ async fn ingest(
         }
     }
     println!("{}", report.summary());
+    // Normalisation statistics of the new episodes (a crash here is repaired by the
+    // next ingest or `raidstore stats`: episodes without statistics get them then).
+    let added = raid_features::stats::fill_missing(store).await?;
+    if added > 0 {
+        println!("episode_stats: statistics of {added} new episode(s)");
+    }
     if report.failed() > 0 {
         bail!(
             "{} of {} files failed; nothing of them was written",
@@ -235,6 +259,9 @@ async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
     let ctx = store
         .session(SessionOptions {
             alignment: a.alignment,
+            encoder: features_cli::session_encoder(store, a.encoder.as_deref(), &a.camera).await?,
+            camera: Some(a.camera.clone()),
+            ..Default::default()
         })
         .await?;
     let batches = query_read_only(&ctx, &a.query).await?;
@@ -251,13 +278,13 @@ async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
 }
 
 async fn tables(store: &Store) -> Result<()> {
-    println!("{:<12} {:>8} {:>10}", "table", "version", "rows");
+    println!("{:<14} {:>8} {:>10}", "table", "version", "rows");
     for t in store.table_info().await? {
         let v = t
             .version
             .map(|v| v.to_string())
             .unwrap_or_else(|| "-".into());
-        println!("{:<12} {:>8} {:>10}", t.name, v, t.rows);
+        println!("{:<14} {:>8} {:>10}", t.name, v, t.rows);
     }
     Ok(())
 }
