@@ -14,9 +14,9 @@ fn find_onnxruntime(venv: &Path) -> Option<PathBuf> {
             .flatten()
             .map(|e| e.path())
             .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("libonnxruntime.so.") || n == "libonnxruntime.dylib")
+                p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                    n.starts_with("libonnxruntime.so.") || n == "libonnxruntime.dylib"
+                })
             })
             .collect();
         found.sort();
@@ -32,7 +32,10 @@ fn main() {
     let venv = manifest.join("../.venv");
     // The stamp `make setup` touches after installing the venv (not the venv itself:
     // cargo would walk gigabytes of site-packages on every build).
-    println!("cargo:rerun-if-changed={}", venv.join(".installed").display());
+    println!(
+        "cargo:rerun-if-changed={}",
+        venv.join(".installed").display()
+    );
     println!("cargo:rerun-if-changed=build.rs");
     if let Some(p) = find_onnxruntime(&venv) {
         let p = p.canonicalize().unwrap_or(p);

@@ -87,17 +87,27 @@ pub async fn stats(store: &Store, a: StatsArgs) -> Result<()> {
 
 /// Runs `raidstore encoders`: the registered encoders.
 pub async fn encoders(store: &Store) -> Result<()> {
-    println!("{:<22} {:<12} {:<6} {:>5} {:<12}", "id", "name", "kind", "dim", "camera");
+    println!(
+        "{:<22} {:<12} {:<6} {:>5} {:<12}",
+        "id", "name", "kind", "dim", "camera"
+    );
     for e in list(store).await? {
         let i = e.info;
-        println!("{:<22} {:<12} {:<6} {:>5} {:<12}", i.id, i.name, i.kind, i.dim, i.camera);
+        println!(
+            "{:<22} {:<12} {:<6} {:>5} {:<12}",
+            i.id, i.name, i.kind, i.dim, i.camera
+        );
     }
     Ok(())
 }
 
 /// The encoder id `transitions` should carry features of: the one named, else the
 /// only registered encoder for the camera, else none.
-pub async fn session_encoder(store: &Store, arg: Option<&str>, camera: &str) -> Result<Option<String>> {
+pub async fn session_encoder(
+    store: &Store,
+    arg: Option<&str>,
+    camera: &str,
+) -> Result<Option<String>> {
     if let Some(arg) = arg {
         return Ok(Some(resolve_id(store, arg, camera).await?));
     }

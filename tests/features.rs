@@ -27,7 +27,12 @@ fn count(store: &str, query: &str) -> i64 {
 fn store_with_fixture_and_synth(dir: &Path) -> String {
     let store = store_with_fixture(dir);
     let synth = dir.join("synth").display().to_string();
-    ok(&store, &["synth", "--out", &synth, "--tasks", "2", "--demos", "2", "--seed", "3"]);
+    ok(
+        &store,
+        &[
+            "synth", "--out", &synth, "--tasks", "2", "--demos", "2", "--seed", "3",
+        ],
+    );
     ok(&store, &["ingest", "libero", &synth]);
     store
 }
@@ -49,7 +54,10 @@ fn builtin_features_fill_every_step_once_and_feed_transitions() {
     // A second run finds nothing to do and commits nothing.
     let before = tables(&store);
     let out = ok(&store, &["features"]);
-    assert!(out.contains("0 steps encoded") && out.contains(&format!("{steps} already present")), "{out}");
+    assert!(
+        out.contains("0 steps encoded") && out.contains(&format!("{steps} already present")),
+        "{out}"
+    );
     assert_eq!(tables(&store), before);
 
     // transitions pairs f_t with f_{t+1}: feat_next of step t is feat_t of step t+1.
@@ -67,7 +75,10 @@ fn builtin_features_fill_every_step_once_and_feed_transitions() {
     }
     // With one encoder registered, it is the default.
     let n = count(&store, "SELECT count(feat_t) AS n FROM transitions");
-    assert_eq!(n, steps - count(&store, "SELECT count(*) AS n FROM episodes"));
+    assert_eq!(
+        n,
+        steps - count(&store, "SELECT count(*) AS n FROM episodes")
+    );
     let enc = ok(&store, &["encoders"]);
     assert!(enc.contains("builtin") && enc.contains("384"), "{enc}");
 }
@@ -76,8 +87,14 @@ fn builtin_features_fill_every_step_once_and_feed_transitions() {
 fn onnx_features_equal_onnxruntime_python_on_the_same_frames() {
     let dir = tempfile::tempdir().unwrap();
     let store = store_with_fixture_and_synth(dir.path());
-    let out = ok(&store, &["features", "--encoder", &tiny_spec(), "--batch", "7"]);
-    assert!(out.contains("encoder tiny") && out.contains("32 dims"), "{out}");
+    let out = ok(
+        &store,
+        &["features", "--encoder", &tiny_spec(), "--batch", "7"],
+    );
+    assert!(
+        out.contains("encoder tiny") && out.contains("32 dims"),
+        "{out}"
+    );
     // Builtin features of another width live in the same table.
     ok(&store, &["features"]);
     let rows = dir.path().join("rows.parquet").display().to_string();
@@ -102,9 +119,16 @@ fn onnx_features_equal_onnxruntime_python_on_the_same_frames() {
     let steps = count(&store, "SELECT count(*) AS n FROM steps");
     assert_eq!(v["rows"].as_i64().unwrap(), steps);
     let diff = v["max_abs_diff"].as_f64().unwrap();
-    assert!(diff <= 1e-5, "ort (Rust) vs onnxruntime (Python): max |diff| {diff}");
+    assert!(
+        diff <= 1e-5,
+        "ort (Rust) vs onnxruntime (Python): max |diff| {diff}"
+    );
     // The transitions view follows the chosen encoder, by name.
-    let r = sql_json(&store, "SELECT array_length(feat_t) AS d FROM transitions LIMIT 1", &["--encoder", "tiny"]);
+    let r = sql_json(
+        &store,
+        "SELECT array_length(feat_t) AS d FROM transitions LIMIT 1",
+        &["--encoder", "tiny"],
+    );
     assert_eq!(r[0]["d"], 32);
 }
 
@@ -114,24 +138,46 @@ fn a_killed_run_resumes_without_duplicates() {
     let store = store_with_fixture_and_synth(dir.path());
     let steps = count(&store, "SELECT count(*) AS n FROM steps");
     let args = ["features", "--batch", "16", "--commit-every", "32"];
-    let out = run_env(&store, &args, &[("RAIDSTORE_FAULT_ABORT_AFTER_COMMITS", "2")]);
-    assert!(!out.status.success(), "the fault hook should have aborted the run");
+    let out = run_env(
+        &store,
+        &args,
+        &[("RAIDSTORE_FAULT_ABORT_AFTER_COMMITS", "2")],
+    );
+    assert!(
+        !out.status.success(),
+        "the fault hook should have aborted the run"
+    );
     assert_eq!(count(&store, "SELECT count(*) AS n FROM features"), 64);
     let out = ok(&store, &args);
-    assert!(out.contains(&format!("{} steps encoded", steps - 64)), "{out}");
+    assert!(
+        out.contains(&format!("{} steps encoded", steps - 64)),
+        "{out}"
+    );
     assert!(out.contains("64 already present"), "{out}");
     assert_eq!(count(&store, "SELECT count(*) AS n FROM features"), steps);
     assert_eq!(
-        count(&store, "SELECT count(*) AS n FROM (SELECT DISTINCT episode_id, step FROM features)"),
+        count(
+            &store,
+            "SELECT count(*) AS n FROM (SELECT DISTINCT episode_id, step FROM features)"
+        ),
         steps
     );
     // --limit stops early too, and a later run continues.
     let other = dir.path().join("other").display().to_string();
-    ok(&other, &["ingest", "libero", &fixture().display().to_string()]);
+    ok(
+        &other,
+        &["ingest", "libero", &fixture().display().to_string()],
+    );
     let out = ok(&other, &["features", "--limit", "10", "--batch", "4"]);
-    assert!(out.contains("10 steps encoded") && out.contains("40 remaining"), "{out}");
+    assert!(
+        out.contains("10 steps encoded") && out.contains("40 remaining"),
+        "{out}"
+    );
     let out = ok(&other, &["features"]);
-    assert!(out.contains("40 steps encoded") && out.contains("0 remaining"), "{out}");
+    assert!(
+        out.contains("40 steps encoded") && out.contains("0 remaining"),
+        "{out}"
+    );
 }
 
 /// Writes a spec like tiny_convnet.toml with `edit` applied, pointing at `model`.
@@ -171,30 +217,64 @@ fn bad_models_and_specs_are_refused_before_anything_is_written() {
     let missing = spec_variant(d, "missing.toml", "no_such_model.onnx", &[]);
     assert_features_refused(&store, &missing, &["no_such_model.onnx", "file not found"]);
 
-    let input = spec_variant(d, "input.toml", "tiny_convnet.onnx", &[("input = \"image\"", "input = \"pixels\"")]);
+    let input = spec_variant(
+        d,
+        "input.toml",
+        "tiny_convnet.onnx",
+        &[("input = \"image\"", "input = \"pixels\"")],
+    );
     assert_features_refused(&store, &input, &["has no input `pixels`", "inputs: image"]);
 
-    let output = spec_variant(d, "output.toml", "tiny_convnet.onnx", &[("output = \"feature\"", "output = \"logits\"")]);
+    let output = spec_variant(
+        d,
+        "output.toml",
+        "tiny_convnet.onnx",
+        &[("output = \"feature\"", "output = \"logits\"")],
+    );
     assert_features_refused(&store, &output, &["has no output `logits`"]);
 
-    let dim = spec_variant(d, "dim.toml", "tiny_convnet.onnx", &[("dim = 32", "dim = 16")]);
-    assert_features_refused(&store, &dim, &["output `feature` has width 32", "expects 16"]);
+    let dim = spec_variant(
+        d,
+        "dim.toml",
+        "tiny_convnet.onnx",
+        &[("dim = 32", "dim = 16")],
+    );
+    assert_features_refused(
+        &store,
+        &dim,
+        &["output `feature` has width 32", "expects 16"],
+    );
 
-    let size = spec_variant(d, "size.toml", "tiny_convnet.onnx", &[("size = [64, 64]", "size = [96, 96]")]);
+    let size = spec_variant(
+        d,
+        "size.toml",
+        "tiny_convnet.onnx",
+        &[("size = [64, 64]", "size = [96, 96]")],
+    );
     assert_features_refused(&store, &size, &["input `image` has shape", "96x96"]);
 
     let nan = spec_variant(d, "nan.toml", "nan_convnet.onnx", &[]);
-    assert_features_refused(&store, &nan, &["episode ", "step ", "feat[0]", "not finite"]);
+    assert_features_refused(
+        &store,
+        &nan,
+        &["episode ", "step ", "feat[0]", "not finite"],
+    );
 
     let pooled = spec_variant(
         d,
         "tokens.toml",
         "tiny_tokens.onnx",
-        &[("output = \"feature\"", "output = \"tokens\""), ("dim = 32", "dim = 16")],
+        &[
+            ("output = \"feature\"", "output = \"tokens\""),
+            ("dim = 32", "dim = 16"),
+        ],
     );
     assert_features_refused(&store, &pooled, &["rank 3", "pooling `None` needs rank 2"]);
 
-    let cuda = run(&store, &["features", "--encoder", &tiny_spec(), "--device", "cuda"]);
+    let cuda = run(
+        &store,
+        &["features", "--encoder", &tiny_spec(), "--device", "cuda"],
+    );
     assert!(!cuda.status.success());
     assert!(stderr(&cuda).contains("CUDA"), "{}", stderr(&cuda));
 }
@@ -208,20 +288,27 @@ fn token_outputs_are_pooled() {
         "tokens.toml",
         "tiny_tokens.onnx",
         &[
-            ("output = \"feature\"", "output = \"tokens\"\npooling = \"mean\""),
+            (
+                "output = \"feature\"",
+                "output = \"tokens\"\npooling = \"mean\"",
+            ),
             ("dim = 32", "dim = 16"),
             ("name = \"tiny\"", "name = \"tokens\""),
         ],
     );
     let out = ok(&store, &["features", "--encoder", &spec]);
-    assert!(out.contains("50 steps encoded") && out.contains("16 dims"), "{out}");
+    assert!(
+        out.contains("50 steps encoded") && out.contains("16 dims"),
+        "{out}"
+    );
 }
 
 #[test]
 fn stats_merge_per_episode_statistics_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let store = store_with_fixture(dir.path());
-    let report: serde_json::Value = serde_json::from_str(&ok(&store, &["stats", "--json"])).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&ok(&store, &["stats", "--json"])).unwrap();
     assert_eq!(report["episodes"], 2);
     // The same numbers straight from the HDF5 file with numpy.
     let expect = py(
@@ -239,16 +326,36 @@ fn stats_merge_per_episode_statistics_exactly() {
     for (d, s) in dims.iter().enumerate() {
         assert_eq!(s["count"], expect["n"]);
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
-        assert!(close(s["mean"].as_f64().unwrap(), expect["mean"][d].as_f64().unwrap()), "mean {d}");
-        assert!(close(s["std"].as_f64().unwrap(), expect["std"][d].as_f64().unwrap()), "std {d}");
+        assert!(
+            close(
+                s["mean"].as_f64().unwrap(),
+                expect["mean"][d].as_f64().unwrap()
+            ),
+            "mean {d}"
+        );
+        assert!(
+            close(
+                s["std"].as_f64().unwrap(),
+                expect["std"][d].as_f64().unwrap()
+            ),
+            "std {d}"
+        );
         for (i, q) in s["quantiles"].as_array().unwrap().iter().enumerate() {
             let (got, want) = (q.as_f64().unwrap(), expect["q"][i][d].as_f64().unwrap());
             // Within one histogram bin: 2^(1/32) relative, or the zero bin.
-            assert!((got - want).abs() <= want.abs() * 0.0219 + 1e-6, "dim {d} q{i}: {got} vs {want}");
+            assert!(
+                (got - want).abs() <= want.abs() * 0.0219 + 1e-6,
+                "dim {d} q{i}: {got} vs {want}"
+            );
         }
     }
     for field in ["joint_states", "gripper_states", "ee_states"] {
-        assert!(report["fields"][field].as_array().is_some_and(|a| !a.is_empty()), "{field}");
+        assert!(
+            report["fields"][field]
+                .as_array()
+                .is_some_and(|a| !a.is_empty()),
+            "{field}"
+        );
     }
     // A filter over episodes selects a subset; the text form prints tables.
     let one: serde_json::Value = serde_json::from_str(&ok(
@@ -259,7 +366,16 @@ fn stats_merge_per_episode_statistics_exactly() {
     assert_eq!(one["episodes"], 1);
     assert_eq!(one["fields"]["action"][0]["count"], 25);
     let text = ok(&store, &["stats", "--dataset", "libero_spatial"]);
-    assert!(text.contains("statistics of 2 episode(s), dataset libero_spatial") && text.contains("q99"), "{text}");
+    assert!(
+        text.contains("statistics of 2 episode(s), dataset libero_spatial") && text.contains("q99"),
+        "{text}"
+    );
     // Statistics are written once per episode.
-    assert_eq!(count(&store, "SELECT count(DISTINCT episode_id) AS n FROM episode_stats"), 2);
+    assert_eq!(
+        count(
+            &store,
+            "SELECT count(DISTINCT episode_id) AS n FROM episode_stats"
+        ),
+        2
+    );
 }

@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("features/export").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("features/export")
+        .join(name)
 }
 
 fn checkpoints(dir: &Path, extra: &[&str]) {
@@ -54,16 +56,37 @@ fn exported_gr1_encoder_matches_torch_and_runs_through_raidstore() {
 
     let spec = out_dir.join("gr1_encoder.json").display().to_string();
     let store = store_with_fixture(dir.path());
-    let out = ok(&store, &["features", "--encoder", &spec, "--limit", "4", "--batch", "2"]);
-    assert!(out.contains("encoder gr1") && out.contains("384 dims") && out.contains("4 steps encoded"), "{out}");
+    let out = ok(
+        &store,
+        &[
+            "features",
+            "--encoder",
+            &spec,
+            "--limit",
+            "4",
+            "--batch",
+            "2",
+        ],
+    );
+    assert!(
+        out.contains("encoder gr1") && out.contains("384 dims") && out.contains("4 steps encoded"),
+        "{out}"
+    );
     let rows = sql_json(
         &store,
         "SELECT count(*) AS n, min(array_length(feat)) AS d FROM features",
         &[],
     );
-    assert_eq!((rows[0]["n"].as_i64(), rows[0]["d"].as_i64()), (Some(4), Some(384)));
+    assert_eq!(
+        (rows[0]["n"].as_i64(), rows[0]["d"].as_i64()),
+        (Some(4), Some(384))
+    );
     // Registered under its name: `--encoder gr1` finds it again.
-    let r = sql_json(&store, "SELECT count(feat_t) AS n FROM transitions", &["--encoder", "gr1"]);
+    let r = sql_json(
+        &store,
+        "SELECT count(feat_t) AS n FROM transitions",
+        &["--encoder", "gr1"],
+    );
     assert!(r[0]["n"].as_i64().unwrap() >= 2, "{r:?}");
 }
 
@@ -71,13 +94,22 @@ fn exported_gr1_encoder_matches_torch_and_runs_through_raidstore() {
 fn renamed_or_missing_checkpoint_keys_fail_loudly() {
     let dir = tempfile::tempdir().unwrap();
     let renamed = dir.path().join("renamed");
-    checkpoints(&renamed, &["--rename", "blocks.3.attn.qkv.weight=blocks.3.attn.qkv_w"]);
+    checkpoints(
+        &renamed,
+        &["--rename", "blocks.3.attn.qkv.weight=blocks.3.attn.qkv_w"],
+    );
     let out = export(&renamed, &dir.path().join("o1"));
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
     assert!(err.contains("mae_pretrain_vit_base.pth"), "{err}");
-    assert!(err.contains("missing keys: blocks.3.attn.qkv.weight"), "{err}");
-    assert!(err.contains("unexpected keys: blocks.3.attn.qkv_w"), "{err}");
+    assert!(
+        err.contains("missing keys: blocks.3.attn.qkv.weight"),
+        "{err}"
+    );
+    assert!(
+        err.contains("unexpected keys: blocks.3.attn.qkv_w"),
+        "{err}"
+    );
     assert!(!dir.path().join("o1/gr1_encoder.onnx").exists());
 
     let no_embed = dir.path().join("no_embed");
@@ -85,5 +117,8 @@ fn renamed_or_missing_checkpoint_keys_fail_loudly() {
     let out = export(&no_embed, &dir.path().join("o2"));
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
-    assert!(err.contains("snapshot_ABCD.pt: missing key embed_img.bias"), "{err}");
+    assert!(
+        err.contains("snapshot_ABCD.pt: missing key embed_img.bias"),
+        "{err}"
+    );
 }

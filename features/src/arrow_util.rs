@@ -2,7 +2,9 @@
 //! (`Utf8View`, `BinaryView`, `LargeList`...): each column is cast to one type.
 
 use crate::error::FeatureError;
-use deltalake::arrow::array::{Array, ArrayRef, AsArray, BinaryArray, Int64Array, ListArray, StringArray};
+use deltalake::arrow::array::{
+    Array, ArrayRef, AsArray, BinaryArray, Int64Array, ListArray, StringArray,
+};
 use deltalake::arrow::compute::cast;
 use deltalake::arrow::datatypes::{DataType, Field, Float64Type, Int64Type};
 use deltalake::arrow::record_batch::RecordBatch;
@@ -17,17 +19,23 @@ fn column_as(batch: &RecordBatch, name: &str, ty: &DataType) -> Result<ArrayRef,
 
 /// Column `name` as UTF-8 strings.
 pub fn strings(batch: &RecordBatch, name: &str) -> Result<StringArray, FeatureError> {
-    Ok(column_as(batch, name, &DataType::Utf8)?.as_string::<i32>().clone())
+    Ok(column_as(batch, name, &DataType::Utf8)?
+        .as_string::<i32>()
+        .clone())
 }
 
 /// Column `name` as i64.
 pub fn i64s(batch: &RecordBatch, name: &str) -> Result<Int64Array, FeatureError> {
-    Ok(column_as(batch, name, &DataType::Int64)?.as_primitive::<Int64Type>().clone())
+    Ok(column_as(batch, name, &DataType::Int64)?
+        .as_primitive::<Int64Type>()
+        .clone())
 }
 
 /// Column `name` as binary.
 pub fn binaries(batch: &RecordBatch, name: &str) -> Result<BinaryArray, FeatureError> {
-    Ok(column_as(batch, name, &DataType::Binary)?.as_binary::<i32>().clone())
+    Ok(column_as(batch, name, &DataType::Binary)?
+        .as_binary::<i32>()
+        .clone())
 }
 
 /// Column `name` as a list of f64 (from any numeric list or fixed-size list).

@@ -172,7 +172,10 @@ mod tests {
         let px: Vec<u8> = (0..32 * 32 * 3).map(|i| (i * 7 % 251) as u8).collect();
         let a = encode_frames(&mut e, &[frame(&px, false)]).unwrap();
         assert_eq!(a.len(), DIM);
-        assert_eq!(a, encode_frames(&mut BuiltinEncoder::new("agentview"), &[frame(&px, false)]).unwrap());
+        assert_eq!(
+            a,
+            encode_frames(&mut BuiltinEncoder::new("agentview"), &[frame(&px, false)]).unwrap()
+        );
         // The same pixels stored bottom-up are a different (flipped) image...
         let b = encode_frames(&mut e, &[frame(&px, true)]).unwrap();
         assert_ne!(a, b);
@@ -186,7 +189,11 @@ mod tests {
         let mut e = BuiltinEncoder::new("agentview");
         let grey = |v: u8| vec![v; 32 * 32 * 3];
         let (a, b, c) = (grey(100), grey(110), grey(250));
-        let f = encode_frames(&mut e, &[frame(&a, false), frame(&b, false), frame(&c, false)]).unwrap();
+        let f = encode_frames(
+            &mut e,
+            &[frame(&a, false), frame(&b, false), frame(&c, false)],
+        )
+        .unwrap();
         let d = |i: usize, j: usize| -> f32 {
             f[i * DIM..(i + 1) * DIM]
                 .iter()
@@ -200,14 +207,21 @@ mod tests {
 
     #[test]
     fn id_depends_on_camera() {
-        assert_ne!(BuiltinEncoder::new("agentview").info().id, BuiltinEncoder::new("eye_in_hand").info().id);
+        assert_ne!(
+            BuiltinEncoder::new("agentview").info().id,
+            BuiltinEncoder::new("eye_in_hand").info().id
+        );
     }
 
     #[test]
     fn inconsistent_frame_is_refused() {
         let e = BuiltinEncoder::new("agentview");
         let px = vec![0u8; 10];
-        let err = e.preprocessor().prepare(&[frame(&px, false)]).unwrap_err().to_string();
+        let err = e
+            .preprocessor()
+            .prepare(&[frame(&px, false)])
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("not 32x32x3"), "{err}");
     }
 }

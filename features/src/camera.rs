@@ -18,7 +18,11 @@ pub fn frame_column(camera: &str) -> Result<&'static str, FeatureError> {
         .ok_or_else(|| {
             FeatureError::Invalid(format!(
                 "unknown camera `{camera}` (expected {})",
-                CAMERAS.iter().map(|(c, _)| *c).collect::<Vec<_>>().join(", ")
+                CAMERAS
+                    .iter()
+                    .map(|(c, _)| *c)
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ))
         })
 }

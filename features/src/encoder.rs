@@ -55,7 +55,8 @@ pub struct EncoderInfo {
 impl EncoderInfo {
     /// Builds the info of an encoder whose canonical description is `spec`.
     pub fn new(name: &str, kind: &str, dim: usize, camera: &str, spec: serde_json::Value) -> Self {
-        let canonical = serde_json::json!({ "kind": kind, "dim": dim, "camera": camera, "spec": spec });
+        let canonical =
+            serde_json::json!({ "kind": kind, "dim": dim, "camera": camera, "spec": spec });
         let id = EncoderId::derive(canonical.to_string().as_bytes());
         EncoderInfo {
             id: id.as_str().to_string(),
@@ -95,10 +96,19 @@ mod tests {
     fn id_depends_on_spec_and_camera_but_not_name() {
         let spec = serde_json::json!({"model_sha256": "ab"});
         let a = EncoderInfo::new("x", "onnx", 4, "agentview", spec.clone());
-        assert_eq!(a.id, EncoderInfo::new("y", "onnx", 4, "agentview", spec.clone()).id);
-        assert_ne!(a.id, EncoderInfo::new("x", "onnx", 4, "eye_in_hand", spec).id);
+        assert_eq!(
+            a.id,
+            EncoderInfo::new("y", "onnx", 4, "agentview", spec.clone()).id
+        );
+        assert_ne!(
+            a.id,
+            EncoderInfo::new("x", "onnx", 4, "eye_in_hand", spec).id
+        );
         let other = serde_json::json!({"model_sha256": "ac"});
-        assert_ne!(a.id, EncoderInfo::new("x", "onnx", 4, "agentview", other).id);
+        assert_ne!(
+            a.id,
+            EncoderInfo::new("x", "onnx", 4, "agentview", other).id
+        );
         assert!(a.id.starts_with("enc-"));
     }
 }

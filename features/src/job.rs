@@ -14,7 +14,9 @@ use crate::error::FeatureError;
 use crate::frame::{is_bottom_up, Frame};
 use crate::registry::register;
 use crate::spec::EncoderSpec;
-use deltalake::arrow::array::{Array, ArrayRef, FixedSizeListArray, Float32Array, Int64Array, StringArray};
+use deltalake::arrow::array::{
+    Array, ArrayRef, FixedSizeListArray, Float32Array, Int64Array, StringArray,
+};
 use deltalake::arrow::datatypes::{DataType, Field};
 use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::datafusion::prelude::SessionContext;
@@ -157,7 +159,10 @@ pub async fn featurise(
     }
 
     let bar = progress_bar(opts.progress, want);
-    let ids: Vec<String> = todo.keys().map(|id| format!("'{}'", sql_literal(id))).collect();
+    let ids: Vec<String> = todo
+        .keys()
+        .map(|id| format!("'{}'", sql_literal(id)))
+        .collect();
     let query = format!(
         "SELECT {ep}, {st}, {column} AS frame, {h}, {w} FROM {RAW_STEPS} WHERE {ep} IN ({})",
         ids.join(", "),
@@ -167,11 +172,19 @@ pub async fn featurise(
         w = s::IMAGE_WIDTH,
     );
     let stream = ctx.sql(&query).await?.execute_stream().await?;
-    let bottom_up: HashMap<String, bool> = todo.into_iter().map(|(k, t)| (k, t.bottom_up)).collect();
+    let bottom_up: HashMap<String, bool> =
+        todo.into_iter().map(|(k, t)| (k, t.bottom_up)).collect();
 
     // Reader -> preprocessing -> inference -> writer, each link holding two batches.
     let (chunk_tx, mut chunk_rx) = tokio::sync::mpsc::channel::<Result<Chunk, FeatureError>>(2);
-    let reader = tokio::spawn(read_frames(stream, done, bottom_up, batch, want as usize, chunk_tx));
+    let reader = tokio::spawn(read_frames(
+        stream,
+        done,
+        bottom_up,
+        batch,
+        want as usize,
+        chunk_tx,
+    ));
     let (prep_tx, prep_rx) = std::sync::mpsc::sync_channel::<Result<Prepared, FeatureError>>(2);
     let pre = encoder.preprocessor();
     let preprocess = std::thread::spawn(move || {
@@ -180,10 +193,18 @@ pub async fn featurise(
                 let frames: Vec<Frame<'_>> = c
                     .frames
                     .iter()
-                    .map(|(px, h, w, b)| Frame { pixels: px, height: *h, width: *w, bottom_up: *b })
+                    .map(|(px, h, w, b)| Frame {
+                        pixels: px,
+                        height: *h,
+                        width: *w,
+                        bottom_up: *b,
+                    })
                     .collect();
                 let batch = pre.prepare(&frames)?;
-                Ok(Prepared { keys: c.keys, batch })
+                Ok(Prepared {
+                    keys: c.keys,
+                    batch,
+                })
             });
             let stop = r.is_err();
             if prep_tx.send(r).is_err() || stop {
@@ -197,7 +218,10 @@ pub async fn featurise(
         for p in prep_rx {
             let r = p.and_then(|p| {
                 let feats = encoder.encode(&p.batch)?;
-                Ok(Encoded { keys: p.keys, feats })
+                Ok(Encoded {
+                    keys: p.keys,
+                    feats,
+                })
             });
             let stop = r.is_err();
             if enc_tx.blocking_send(r).is_err() || stop {
@@ -308,7 +332,10 @@ async fn read_frames(
     want: usize,
     tx: tokio::sync::mpsc::Sender<Result<Chunk, FeatureError>>,
 ) {
-    let mut chunk = Chunk { keys: Vec::new(), frames: Vec::new() };
+    let mut chunk = Chunk {
+        keys: Vec::new(),
+        frames: Vec::new(),
+    };
     let mut sent = 0usize;
     while let Some(rb) = stream.next().await {
         let rows = match rb.map_err(FeatureError::from).and_then(|rb| frames_of(&rb)) {
@@ -327,7 +354,13 @@ async fn read_frames(
             chunk.frames.push((px, h, w, flip));
             if chunk.keys.len() == batch {
                 sent += batch;
-                let full = std::mem::replace(&mut chunk, Chunk { keys: Vec::new(), frames: Vec::new() });
+                let full = std::mem::replace(
+                    &mut chunk,
+                    Chunk {
+                        keys: Vec::new(),
+                        frames: Vec::new(),
+                    },
+                );
                 if tx.send(Ok(full)).await.is_err() {
                     return;
                 }
@@ -376,8 +409,6 @@ fn frames_of(rb: &RecordBatch) -> Result<Vec<FrameRow>, FeatureError> {
     Ok(out)
 }
 
-
-
 /// The writer: validates each encoded batch and commits every `commit_every` rows.
 async fn write_features(
     store: &Store,
@@ -418,7 +449,10 @@ async fn write_features(
         }
         let rb = features_batch(info, &pending)?;
         let meta = HashMap::from([
-            ("operation".to_string(), serde_json::json!("raidstore features")),
+            (
+                "operation".to_string(),
+                serde_json::json!("raidstore features"),
+            ),
             ("encoder_id".to_string(), serde_json::json!(info.id)),
             ("camera".to_string(), serde_json::json!(info.camera)),
         ]);
@@ -429,7 +463,10 @@ async fn write_features(
         pending.clear();
         pending_rows = 0;
         if fault_after == Some(report.commits) {
-            eprintln!("{FAULT_ABORT_AFTER_COMMITS}: aborting after commit {}", report.commits);
+            eprintln!(
+                "{FAULT_ABORT_AFTER_COMMITS}: aborting after commit {}",
+                report.commits
+            );
             std::process::abort();
         }
         if finished {
@@ -470,13 +507,23 @@ fn features_batch(info: &EncoderInfo, rows: &[Encoded]) -> Result<RecordBatch, F
     let n = keys.len();
     let values: Vec<f32> = rows.iter().flat_map(|r| r.feats.iter().copied()).collect();
     let item = Arc::new(Field::new("item", DataType::Float32, true));
-    let feat = FixedSizeListArray::try_new(item, info.dim as i32, Arc::new(Float32Array::from(values)), None)?;
+    let feat = FixedSizeListArray::try_new(
+        item,
+        info.dim as i32,
+        Arc::new(Float32Array::from(values)),
+        None,
+    )?;
     let cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(keys.iter().map(|k| k.0.as_str()))),
+        Arc::new(StringArray::from_iter_values(
+            keys.iter().map(|k| k.0.as_str()),
+        )),
         Arc::new(Int64Array::from_iter_values(keys.iter().map(|k| k.1))),
         Arc::new(StringArray::from(vec![info.id.as_str(); n])),
         Arc::new(StringArray::from(vec![info.camera.as_str(); n])),
         Arc::new(feat),
     ];
-    Ok(RecordBatch::try_new(features_schema(info.dim as i32), cols)?)
+    Ok(RecordBatch::try_new(
+        features_schema(info.dim as i32),
+        cols,
+    )?)
 }

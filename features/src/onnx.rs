@@ -85,7 +85,11 @@ impl OnnxEncoder {
                 return Err(model_err(format!(
                     "output `{}` has width {w}, but the spec expects {width_after_pool}{}",
                     spec.output,
-                    if projection.is_some() { " (the projection's rows)" } else { " (`dim`)" }
+                    if projection.is_some() {
+                        " (the projection's rows)"
+                    } else {
+                        " (`dim`)"
+                    }
                 )));
             }
         }
@@ -113,12 +117,21 @@ fn check_input(session: &Session, spec: &EncoderSpec) -> Result<(), String> {
         .inputs()
         .iter()
         .find(|i| i.name() == spec.input)
-        .ok_or_else(|| format!("has no input `{}` (inputs: {})", spec.input, names.join(", ")))?;
+        .ok_or_else(|| {
+            format!(
+                "has no input `{}` (inputs: {})",
+                spec.input,
+                names.join(", ")
+            )
+        })?;
     let ValueType::Tensor { ty, shape, .. } = input.dtype() else {
         return Err(format!("input `{}` is not a tensor", spec.input));
     };
     if *ty != TensorElementType::Float32 {
-        return Err(format!("input `{}` is {ty:?}, expected float32", spec.input));
+        return Err(format!(
+            "input `{}` is {ty:?}, expected float32",
+            spec.input
+        ));
     }
     let [h, w] = spec.resize.size;
     let want: [i64; 4] = match spec.layout {
@@ -126,7 +139,11 @@ fn check_input(session: &Session, spec: &EncoderSpec) -> Result<(), String> {
         Layout::Nhwc => [-1, h as i64, w as i64, 3],
     };
     let ok = shape.len() == 4
-        && shape.iter().zip(want).skip(1).all(|(d, want)| *d < 0 || *d == want);
+        && shape
+            .iter()
+            .zip(want)
+            .skip(1)
+            .all(|(d, want)| *d < 0 || *d == want);
     if !ok {
         return Err(format!(
             "input `{}` has shape {:?}, but the spec gives {:?} images ({} {}x{})",
@@ -148,12 +165,21 @@ fn check_output(session: &Session, spec: &EncoderSpec) -> Result<Option<usize>, 
         .outputs()
         .iter()
         .find(|o| o.name() == spec.output)
-        .ok_or_else(|| format!("has no output `{}` (outputs: {})", spec.output, names.join(", ")))?;
+        .ok_or_else(|| {
+            format!(
+                "has no output `{}` (outputs: {})",
+                spec.output,
+                names.join(", ")
+            )
+        })?;
     let ValueType::Tensor { ty, shape, .. } = out.dtype() else {
         return Err(format!("output `{}` is not a tensor", spec.output));
     };
     if *ty != TensorElementType::Float32 {
-        return Err(format!("output `{}` is {ty:?}, expected float32", spec.output));
+        return Err(format!(
+            "output `{}` is {ty:?}, expected float32",
+            spec.output
+        ));
     }
     let rank = match spec.pooling {
         Pooling::None => 2,
@@ -225,7 +251,9 @@ impl Encoder for OnnxEncoder {
             None => pooled,
             Some((c, m)) => {
                 if width != *c {
-                    return Err(fail(format!("pooled width {width} does not match the projection's {c} rows")));
+                    return Err(fail(format!(
+                        "pooled width {width} does not match the projection's {c} rows"
+                    )));
                 }
                 project(&pooled, *c, m, self.spec.dim)
             }
@@ -265,7 +293,9 @@ fn pool(pooling: Pooling, dims: &[usize], data: &[f32], n: usize) -> Result<Vec<
             }
             Ok(out)
         }
-        _ => Err(format!("output shape {dims:?} does not fit pooling `{pooling:?}`")),
+        _ => Err(format!(
+            "output shape {dims:?} does not fit pooling `{pooling:?}`"
+        )),
     }
 }
 
@@ -290,10 +320,18 @@ mod tests {
     fn pooling_and_projection() {
         // 1 frame, 2 tokens, 2 channels.
         let data = [1.0, 2.0, 3.0, 6.0];
-        assert_eq!(pool(Pooling::Cls, &[1, 2, 2], &data, 1).unwrap(), vec![1.0, 2.0]);
-        assert_eq!(pool(Pooling::Mean, &[1, 2, 2], &data, 1).unwrap(), vec![2.0, 4.0]);
+        assert_eq!(
+            pool(Pooling::Cls, &[1, 2, 2], &data, 1).unwrap(),
+            vec![1.0, 2.0]
+        );
+        assert_eq!(
+            pool(Pooling::Mean, &[1, 2, 2], &data, 1).unwrap(),
+            vec![2.0, 4.0]
+        );
         assert!(pool(Pooling::None, &[1, 2, 2], &data, 1).is_err());
-        assert!(pool(Pooling::None, &[2, 2], &data, 1).unwrap_err().contains("batch of 1"));
+        assert!(pool(Pooling::None, &[2, 2], &data, 1)
+            .unwrap_err()
+            .contains("batch of 1"));
         let m = [1.0, 0.0, 1.0, 0.0, 1.0, 1.0]; // (2, 3)
         assert_eq!(project(&[2.0, 3.0], 2, &m, 3), vec![2.0, 3.0, 5.0]);
     }

@@ -130,6 +130,7 @@ impl Preprocess for ImagePreprocess {
 mod tests {
     use super::*;
     use crate::spec::{Pooling, Resize};
+    use proptest::prelude::*;
 
     fn spec(size: [usize; 2], filter: Filter, layout: Layout) -> EncoderSpec {
         EncoderSpec {
@@ -154,7 +155,12 @@ mod tests {
         // 2x2 frame stored bottom-up: stored row 0 (bottom) = 255s, row 1 (top) = 0s.
         let px = [0u8, 0, 0, 0, 0, 0, 255, 255, 255, 255, 255, 255];
         let stored = [&px[6..], &px[..6]].concat();
-        let f = Frame { pixels: &stored, height: 2, width: 2, bottom_up: true };
+        let f = Frame {
+            pixels: &stored,
+            height: 2,
+            width: 2,
+            bottom_up: true,
+        };
         let p = ImagePreprocess::new(&spec([2, 2], Filter::Bicubic, Layout::Nchw));
         let b = p.prepare(&[f]).unwrap();
         assert_eq!(b.shape, vec![1, 3, 2, 2]);
@@ -171,19 +177,59 @@ mod tests {
     #[test]
     fn area_resize_is_block_mean_and_cubic_keeps_constants() {
         let px: Vec<u8> = (0..4 * 4 * 3).map(|i| (i * 5) as u8).collect();
-        let f = Frame { pixels: &px, height: 4, width: 4, bottom_up: false };
+        let f = Frame {
+            pixels: &px,
+            height: 4,
+            width: 4,
+            bottom_up: false,
+        };
         let mut s = spec([2, 2], Filter::Area, Layout::Nhwc);
         s.mean = [0.0; 3];
         s.std = [1.0; 3];
         s.scale = 1.0;
         let b = ImagePreprocess::new(&s).prepare(&[f]).unwrap();
         let mean = |idx: [usize; 4]| idx.iter().map(|i| px[*i] as f32).sum::<f32>() / 4.0;
-        assert!((b.data[0] - mean([0, 3, 12, 15])).abs() < 1e-3, "{}", b.data[0]);
+        assert!(
+            (b.data[0] - mean([0, 3, 12, 15])).abs() < 1e-3,
+            "{}",
+            b.data[0]
+        );
         let grey = vec![77u8; 4 * 4 * 3];
         let g = Frame { pixels: &grey, ..f };
-        s.resize = Resize { size: [7, 9], filter: Filter::Bicubic };
+        s.resize = Resize {
+            size: [7, 9],
+            filter: Filter::Bicubic,
+        };
         let b = ImagePreprocess::new(&s).prepare(&[g]).unwrap();
         assert_eq!(b.shape, vec![1, 7, 9, 3]);
         assert!(b.data.iter().all(|v| (v - 77.0).abs() < 1e-3));
+    }
+
+    proptest! {
+        /// Whatever the stored bytes and claimed size, preprocessing gives a batch of
+        /// the model's shape with finite values, or an error: never a panic.
+        #[test]
+        fn any_frame_gives_a_batch_or_an_error(
+            h in 0usize..24, w in 0usize..24, extra in -3i64..3, bottom_up: bool,
+            out in (1usize..12, 1usize..12), filter in 0usize..5, seed: u8,
+        ) {
+            let len = ((h * w * 3) as i64 + extra).max(0) as usize;
+            let px: Vec<u8> = (0..len).map(|i| (i as u8).wrapping_mul(31).wrapping_add(seed)).collect();
+            let f = Frame { pixels: &px, height: h, width: w, bottom_up };
+            let filter = [Filter::Nearest, Filter::Bilinear, Filter::Bicubic, Filter::Lanczos3, Filter::Area][filter];
+            let p = ImagePreprocess::new(&spec([out.0, out.1], filter, Layout::Nchw));
+            match p.prepare(&[f, f]) {
+                Ok(b) => {
+                    prop_assert!(f.is_consistent());
+                    prop_assert_eq!(b.shape, vec![2, 3, out.0, out.1]);
+                    prop_assert_eq!(b.data.len(), 2 * 3 * out.0 * out.1);
+                    prop_assert!(b.data.iter().all(|v| v.is_finite()));
+                }
+                Err(e) => {
+                    prop_assert!(!f.is_consistent());
+                    prop_assert!(e.to_string().contains("is not"), "{}", e);
+                }
+            }
+        }
     }
 }

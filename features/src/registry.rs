@@ -47,9 +47,8 @@ pub async fn list(store: &Store) -> Result<Vec<Registered>, FeatureError> {
             .get_object(&encoder_path(id))
             .await?
             .unwrap_or_default();
-        let entry: Registered = serde_json::from_slice(&bytes).map_err(|e| {
-            FeatureError::Invalid(format!("{}: {e}", encoder_path(id)))
-        })?;
+        let entry: Registered = serde_json::from_slice(&bytes)
+            .map_err(|e| FeatureError::Invalid(format!("{}: {e}", encoder_path(id))))?;
         out.push(entry);
     }
     Ok(out)
@@ -71,7 +70,10 @@ async fn find(store: &Store, key: &str, camera: &str) -> Result<Option<Registere
         [one] => Ok(Some((*one).clone())),
         many => Err(FeatureError::Invalid(format!(
             "encoder name `{key}` is ambiguous for camera {camera}: ids {}; pass an id",
-            many.iter().map(|e| e.info.id.as_str()).collect::<Vec<_>>().join(", ")
+            many.iter()
+                .map(|e| e.info.id.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         ))),
     }
 }

@@ -41,10 +41,7 @@ pub fn locate() -> Option<PathBuf> {
             return Some(p);
         }
     }
-    let starts = [
-        std::env::current_exe().ok(),
-        std::env::current_dir().ok(),
-    ];
+    let starts = [std::env::current_exe().ok(), std::env::current_dir().ok()];
     starts
         .into_iter()
         .flatten()

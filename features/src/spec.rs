@@ -208,7 +208,10 @@ mod tests {
         let s = EncoderSpec::load(&t).unwrap();
         assert_eq!(s.name.as_deref(), Some("enc"));
         assert!(s.model.is_absolute() && s.model.ends_with("m.onnx"));
-        assert_eq!((s.layout, s.resize.filter, s.pooling), (Layout::Nchw, Filter::Bicubic, Pooling::None));
+        assert_eq!(
+            (s.layout, s.resize.filter, s.pooling),
+            (Layout::Nchw, Filter::Bicubic, Pooling::None)
+        );
         assert_eq!(s.std, [1.0; 3]);
         let j = dir.path().join("enc.json");
         std::fs::write(
@@ -231,7 +234,11 @@ mod tests {
         std::fs::write(&t, "model = \"m\"\ninput = \"x\"\noutput = \"y\"\ndim = 8\nresize = { size = [4, 4] }\nmeans = [0,0,0]\n").unwrap();
         let err = EncoderSpec::load(&t).unwrap_err().to_string();
         assert!(err.contains("e.toml") && err.contains("means"), "{err}");
-        std::fs::write(&t, "model = \"m\"\ninput = \"x\"\noutput = \"y\"\ndim = 0\nresize = { size = [4, 4] }\n").unwrap();
+        std::fs::write(
+            &t,
+            "model = \"m\"\ninput = \"x\"\noutput = \"y\"\ndim = 0\nresize = { size = [4, 4] }\n",
+        )
+        .unwrap();
         let err = EncoderSpec::load(&t).unwrap_err().to_string();
         assert!(err.contains("`dim` must be positive"), "{err}");
     }

@@ -49,7 +49,10 @@ pub async fn fill_missing(store: &Store) -> Result<usize, FeatureError> {
         return Ok(0);
     }
     ids.sort();
-    let list: Vec<String> = ids.iter().map(|i| format!("'{}'", sql_literal(i))).collect();
+    let list: Vec<String> = ids
+        .iter()
+        .map(|i| format!("'{}'", sql_literal(i)))
+        .collect();
     let q = format!(
         "SELECT {}, {} FROM {RAW_STEPS} WHERE {} IN ({})",
         s::EPISODE_ID,
@@ -83,7 +86,9 @@ pub async fn fill_missing(store: &Store) -> Result<usize, FeatureError> {
     }
     let mut rows = StatsRows::default();
     for id in &ids {
-        let Some(fields) = values.get(id) else { continue };
+        let Some(fields) = values.get(id) else {
+            continue;
+        };
         for (field, dims) in fields {
             for (d, vals) in dims.iter().enumerate() {
                 rows.push(id, field, d as i32, &DimStats::of(vals));
@@ -124,8 +129,11 @@ impl StatsRows {
         self.m2.push(d.moments.m2);
         self.min.push(d.moments.min);
         self.max.push(d.moments.max);
-        self.bins.push(Some(d.hist.counts.keys().map(|b| Some(*b)).collect()));
-        self.counts.push(Some(d.hist.counts.values().map(|c| Some(*c as i64)).collect()));
+        self.bins
+            .push(Some(d.hist.counts.keys().map(|b| Some(*b)).collect()));
+        self.counts.push(Some(
+            d.hist.counts.values().map(|c| Some(*c as i64)).collect(),
+        ));
     }
 
     fn into_batch(self) -> Result<RecordBatch, FeatureError> {
@@ -141,7 +149,9 @@ impl StatsRows {
             Arc::new(Float64Array::from(self.max)),
             Arc::new(StringArray::from(vec![SCHEME; n])),
             Arc::new(ListArray::from_iter_primitive::<Int32Type, _, _>(self.bins)),
-            Arc::new(ListArray::from_iter_primitive::<Int64Type, _, _>(self.counts)),
+            Arc::new(ListArray::from_iter_primitive::<Int64Type, _, _>(
+                self.counts,
+            )),
         ];
         Ok(RecordBatch::try_new(episode_stats_schema(), cols)?)
     }

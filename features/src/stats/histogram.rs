@@ -135,7 +135,9 @@ mod tests {
 
     #[test]
     fn bins_are_ordered_and_contain_their_values() {
-        for x in [0.0, 1e-9, -1e-9, 1.0, -1.0, 0.5, 3.3, -7.25, 1e7, -1e7, 2e6, 1e300] {
+        for x in [
+            0.0, 1e-9, -1e-9, 1.0, -1.0, 0.5, 3.3, -7.25, 1e7, -1e7, 2e6, 1e300,
+        ] {
             let b = bin_of(x);
             let (lo, hi) = edges(b);
             assert!(lo <= x && x <= hi, "{x} in bin {b} = [{lo}, {hi}]");

@@ -119,7 +119,10 @@ mod tests {
     #[test]
     fn known_values() {
         let m = Moments::of(&[1.0, 2.0, 3.0, 4.0]);
-        assert_eq!((m.count, m.mean, m.m2, m.min, m.max), (4, 2.5, 5.0, 1.0, 4.0));
+        assert_eq!(
+            (m.count, m.mean, m.m2, m.min, m.max),
+            (4, 2.5, 5.0, 1.0, 4.0)
+        );
         assert!((m.std() - 1.118033988749895).abs() < 1e-15);
         assert_eq!(Moments::default().merge(&m), m);
     }

@@ -92,13 +92,27 @@ pub async fn merged_stats(
         let dim = i64s(&b, st::DIM)?;
         let count = i64s(&b, st::COUNT)?;
         let f64col = |name: &str| -> Result<Vec<f64>, FeatureError> {
-            let c = cast(b.column_by_name(name).expect("stats column"), &DataType::Float64)?;
+            let c = cast(
+                b.column_by_name(name).expect("stats column"),
+                &DataType::Float64,
+            )?;
             Ok(c.as_primitive::<Float64Type>().values().to_vec())
         };
-        let (mean, m2, min, max) = (f64col(st::MEAN)?, f64col(st::M2)?, f64col(st::MIN)?, f64col(st::MAX)?);
+        let (mean, m2, min, max) = (
+            f64col(st::MEAN)?,
+            f64col(st::M2)?,
+            f64col(st::MIN)?,
+            f64col(st::MAX)?,
+        );
         let scheme = strings(&b, st::HIST_SCHEME)?;
-        let bins = cast(b.column_by_name(st::HIST_BINS).expect("bins"), &list(DataType::Int32))?;
-        let counts = cast(b.column_by_name(st::HIST_COUNTS).expect("counts"), &list(DataType::Int64))?;
+        let bins = cast(
+            b.column_by_name(st::HIST_BINS).expect("bins"),
+            &list(DataType::Int32),
+        )?;
+        let counts = cast(
+            b.column_by_name(st::HIST_COUNTS).expect("counts"),
+            &list(DataType::Int64),
+        )?;
         let (bins, counts) = (bins.as_list::<i32>(), counts.as_list::<i32>());
         for i in 0..b.num_rows() {
             if scheme.value(i) != SCHEME {
@@ -140,18 +154,35 @@ impl fmt::Display for StatsReport {
             f,
             "statistics of {} episode(s){}{} (population std; std floored at {})",
             self.episodes,
-            self.dataset.as_ref().map(|d| format!(", dataset {d}")).unwrap_or_default(),
-            self.filter.as_ref().map(|x| format!(", where {x}")).unwrap_or_default(),
+            self.dataset
+                .as_ref()
+                .map(|d| format!(", dataset {d}"))
+                .unwrap_or_default(),
+            self.filter
+                .as_ref()
+                .map(|x| format!(", where {x}"))
+                .unwrap_or_default(),
             self.std_floor
         )?;
-        let q: Vec<String> = QUANTILES.iter().map(|q| format!("q{:02}", (q * 100.0).round())).collect();
+        let q: Vec<String> = QUANTILES
+            .iter()
+            .map(|q| format!("q{:02}", (q * 100.0).round()))
+            .collect();
         for (field, dims) in &self.fields {
             writeln!(f, "\n{field}")?;
             writeln!(
                 f,
                 "{:>4} {:>8} {:>10} {:>10} {:>10} {:>10} {}",
-                "dim", "count", "mean", "std", "min", "max",
-                q.iter().map(|s| format!("{s:>10}")).collect::<Vec<_>>().join(" ")
+                "dim",
+                "count",
+                "mean",
+                "std",
+                "min",
+                "max",
+                q.iter()
+                    .map(|s| format!("{s:>10}"))
+                    .collect::<Vec<_>>()
+                    .join(" ")
             )?;
             for (d, s) in dims.iter().enumerate() {
                 writeln!(
@@ -164,12 +195,20 @@ impl fmt::Display for StatsReport {
                     if s.floored { "*" } else { " " },
                     s.min,
                     s.max,
-                    s.quantiles.iter().map(|v| format!("{v:>10.4}")).collect::<Vec<_>>().join(" ")
+                    s.quantiles
+                        .iter()
+                        .map(|v| format!("{v:>10.4}"))
+                        .collect::<Vec<_>>()
+                        .join(" ")
                 )?;
             }
         }
         if self.fields.values().flatten().any(|s| s.floored) {
-            writeln!(f, "\n* std below the floor: normalisation divides by {} instead", self.std_floor)?;
+            writeln!(
+                f,
+                "\n* std below the floor: normalisation divides by {} instead",
+                self.std_floor
+            )?;
         }
         Ok(())
     }
