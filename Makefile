@@ -1,5 +1,6 @@
 # raidstore: two entry points.
 #   make demo   set up this machine, build, and run the main job end to end on the synthetic dataset
+#               (synth -> ingest -> features with the built-in encoder -> stats -> SQL)
 #   make test   set up this machine and run the whole test suite
 # Both are idempotent: setup steps are skipped when already done.
 
@@ -32,9 +33,12 @@ build: setup
 demo: build
 	./target/release/raidstore synth --out $(DEMO_DATA) --tasks 10 --demos 10 --seed 0
 	./target/release/raidstore --store $(STORE) ingest libero $(DEMO_DATA)
+	./target/release/raidstore --store $(STORE) features --encoder builtin
 	./target/release/raidstore --store $(STORE) tables
+	./target/release/raidstore --store $(STORE) stats --dataset synthetic_libero
 	./target/release/raidstore --store $(STORE) sql \
-		"SELECT task, task_name, count(DISTINCT episode_id) AS episodes, count(*) AS transitions FROM transitions GROUP BY 1, 2 ORDER BY 1"
+		"SELECT task, task_name, count(DISTINCT episode_id) AS episodes, count(*) AS transitions, \
+		        count(feat_next) AS with_features FROM transitions GROUP BY 1, 2 ORDER BY 1"
 
 test: setup
 	cargo test --workspace
@@ -46,6 +50,8 @@ lint:
 bench: setup
 	bash benches/ingest_vs_h5py.sh
 	bash benches/mcap_vs_python.sh
+	bash benches/features_vs_ort.sh gr1
+	bash benches/features_vs_ort.sh tiny
 
 clean-demo:
 	rm -rf $(STORE) ./demo-data
