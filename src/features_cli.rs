@@ -3,8 +3,8 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use raid_features::registry::{list, load_encoder, resolve_id};
-use raid_features::stats::{dataset_stats, fill_missing};
 use raid_features::{featurise, Device, FeatureOptions};
+use raid_stats::{dataset_stats, fill_missing};
 use raid_store::session::DEFAULT_CAMERA;
 use raid_store::Store;
 use std::io::Write;

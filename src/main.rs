@@ -241,7 +241,7 @@ async fn ingest(
     println!("{}", report.summary());
     // Normalisation statistics of the new episodes (a crash here is repaired by the
     // next ingest or `raidstore stats`: episodes without statistics get them then).
-    let added = raid_features::stats::fill_missing(store).await?;
+    let added = raid_stats::fill_missing(store).await?;
     if added > 0 {
         println!("episode_stats: statistics of {added} new episode(s)");
     }

@@ -4,7 +4,7 @@ use raid_store::StoreError;
 use std::path::PathBuf;
 use thiserror::Error;
 
-/// Errors loading an encoder, featurising frames or computing statistics.
+/// Errors loading an encoder or featurising frames.
 #[derive(Debug, Error)]
 pub enum FeatureError {
     /// The encoder spec file is missing, unreadable or invalid.

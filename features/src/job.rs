@@ -7,7 +7,6 @@
 //! makes one Delta commit; a crash loses at most the uncommitted frames, and the
 //! next run skips what is committed (it reads the `features` table first).
 
-use crate::arrow_util::{binaries, i64s, strings};
 use crate::camera::frame_column;
 use crate::encoder::{Encoder, EncoderInfo, InputBatch};
 use crate::error::FeatureError;
@@ -25,6 +24,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::{episodes as e, features as f, steps as s};
 use raid_schemas::layout::{EPISODES, FEATURES};
 use raid_schemas::schema::features_schema;
+use raid_store::columns::{binaries, i64s, strings};
 use raid_store::output::query_read_only;
 use raid_store::session::{sql_literal, RAW_STEPS};
 use raid_store::{SessionOptions, Store};

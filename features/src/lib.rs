@@ -1,9 +1,8 @@
 //! raidstore's features stage: encoders (ONNX Runtime through `ort`, and a
-//! weight-free built-in one), the featurisation job that fills the `features`
-//! table, and the normalisation statistics every later stage uses.
+//! weight-free built-in one) and the featurisation job that fills the `features`
+//! table. (Normalisation statistics live in `raid-stats`.)
 
 pub mod area;
-pub mod arrow_util;
 pub mod builtin;
 pub mod camera;
 pub mod encoder;
@@ -15,7 +14,6 @@ pub mod preprocess;
 pub mod registry;
 pub mod runtime;
 pub mod spec;
-pub mod stats;
 
 pub use builtin::BuiltinEncoder;
 pub use encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};

@@ -31,6 +31,9 @@ pub enum StoreError {
     /// Reading or writing a named object failed.
     #[error("object store: {0}")]
     Object(String),
+    /// A query result lacks a column or holds one of an unusable type.
+    #[error("{0}")]
+    Column(String),
     /// Writing query output failed.
     #[error("writing output: {0}")]
     Output(String),

@@ -1,10 +1,9 @@
 //! Per-episode statistics: computed from `steps` for every committed episode that
 //! has none yet, and written to `episode_stats` in one commit.
 
-use super::histogram::SCHEME;
-use super::summary::DimStats;
-use crate::arrow_util::{f64_lists, f64_row, strings};
-use crate::error::FeatureError;
+use crate::error::StatsError;
+use crate::histogram::SCHEME;
+use crate::summary::DimStats;
 use deltalake::arrow::array::{
     ArrayRef, Float64Array, Int32Array, Int64Array, ListArray, StringArray,
 };
@@ -14,6 +13,7 @@ use futures::StreamExt;
 use raid_schemas::columns::{episode_stats as st, episodes as e, steps as s};
 use raid_schemas::layout::{EPISODES, EPISODE_STATS};
 use raid_schemas::schema::episode_stats_schema;
+use raid_store::columns::{f64_lists, f64_row, strings};
 use raid_store::output::query_read_only;
 use raid_store::session::{sql_literal, RAW_STEPS};
 use raid_store::{SessionOptions, Store};
@@ -28,7 +28,7 @@ pub type EpisodeStats = BTreeMap<String, Vec<DimStats>>;
 
 /// Computes and commits statistics for every committed episode without them.
 /// Returns the number of episodes added.
-pub async fn fill_missing(store: &Store) -> Result<usize, FeatureError> {
+pub async fn fill_missing(store: &Store) -> Result<usize, StatsError> {
     let ctx = store
         .session(SessionOptions {
             batch_size: Some(4096),
@@ -136,7 +136,7 @@ impl StatsRows {
         ));
     }
 
-    fn into_batch(self) -> Result<RecordBatch, FeatureError> {
+    fn into_batch(self) -> Result<RecordBatch, StatsError> {
         let n = self.episode.len();
         let cols: Vec<ArrayRef> = vec![
             Arc::new(StringArray::from(self.episode)),

@@ -1,7 +1,7 @@
 //! Reading query results column by column, whatever physical type DataFusion chose
 //! (`Utf8View`, `BinaryView`, `LargeList`...): each column is cast to one type.
 
-use crate::error::FeatureError;
+use crate::error::StoreError;
 use deltalake::arrow::array::{
     Array, ArrayRef, AsArray, BinaryArray, Int64Array, ListArray, StringArray,
 };
@@ -10,36 +10,36 @@ use deltalake::arrow::datatypes::{DataType, Field, Float64Type, Int64Type};
 use deltalake::arrow::record_batch::RecordBatch;
 use std::sync::Arc;
 
-fn column_as(batch: &RecordBatch, name: &str, ty: &DataType) -> Result<ArrayRef, FeatureError> {
+fn column_as(batch: &RecordBatch, name: &str, ty: &DataType) -> Result<ArrayRef, StoreError> {
     let col = batch
         .column_by_name(name)
-        .ok_or_else(|| FeatureError::Invalid(format!("query result has no column `{name}`")))?;
-    Ok(cast(col, ty)?)
+        .ok_or_else(|| StoreError::Column(format!("query result has no column `{name}`")))?;
+    cast(col, ty).map_err(|e| StoreError::Column(format!("column `{name}`: {e}")))
 }
 
 /// Column `name` as UTF-8 strings.
-pub fn strings(batch: &RecordBatch, name: &str) -> Result<StringArray, FeatureError> {
+pub fn strings(batch: &RecordBatch, name: &str) -> Result<StringArray, StoreError> {
     Ok(column_as(batch, name, &DataType::Utf8)?
         .as_string::<i32>()
         .clone())
 }
 
 /// Column `name` as i64.
-pub fn i64s(batch: &RecordBatch, name: &str) -> Result<Int64Array, FeatureError> {
+pub fn i64s(batch: &RecordBatch, name: &str) -> Result<Int64Array, StoreError> {
     Ok(column_as(batch, name, &DataType::Int64)?
         .as_primitive::<Int64Type>()
         .clone())
 }
 
 /// Column `name` as binary.
-pub fn binaries(batch: &RecordBatch, name: &str) -> Result<BinaryArray, FeatureError> {
+pub fn binaries(batch: &RecordBatch, name: &str) -> Result<BinaryArray, StoreError> {
     Ok(column_as(batch, name, &DataType::Binary)?
         .as_binary::<i32>()
         .clone())
 }
 
 /// Column `name` as a list of f64 (from any numeric list or fixed-size list).
-pub fn f64_lists(batch: &RecordBatch, name: &str) -> Result<ListArray, FeatureError> {
+pub fn f64_lists(batch: &RecordBatch, name: &str) -> Result<ListArray, StoreError> {
     let ty = DataType::List(Arc::new(Field::new("item", DataType::Float64, true)));
     Ok(column_as(batch, name, &ty)?.as_list::<i32>().clone())
 }

@@ -1,8 +1,8 @@
 //! Per-dimension statistics of a field, merged over episodes, and the numbers
 //! later stages use (mean, floored std, quantiles).
 
-use super::histogram::Histogram;
-use super::moments::Moments;
+use crate::histogram::Histogram;
+use crate::moments::Moments;
 use serde::Serialize;
 
 /// Smallest std used for normalisation. A dimension whose std is below it (a

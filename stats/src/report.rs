@@ -1,15 +1,15 @@
 //! Statistics of a selection of episodes, merged from `episode_stats`.
 
-use super::histogram::{Histogram, SCHEME};
-use super::moments::Moments;
-use super::summary::{DimStats, DimSummary, QUANTILES, STD_FLOOR};
-use crate::arrow_util::{i64s, strings};
-use crate::error::FeatureError;
+use crate::error::StatsError;
+use crate::histogram::{Histogram, SCHEME};
+use crate::moments::Moments;
+use crate::summary::{DimStats, DimSummary, QUANTILES, STD_FLOOR};
 use deltalake::arrow::array::AsArray;
 use deltalake::arrow::compute::cast;
 use deltalake::arrow::datatypes::{DataType, Field, Float64Type, Int32Type, Int64Type};
 use raid_schemas::columns::{episode_stats as st, episodes as e};
 use raid_schemas::layout::{EPISODES, EPISODE_STATS};
+use raid_store::columns::{i64s, strings};
 use raid_store::output::query_read_only;
 use raid_store::session::sql_literal;
 use raid_store::{SessionOptions, Store};
@@ -39,7 +39,7 @@ pub async fn dataset_stats(
     store: &Store,
     dataset: Option<&str>,
     filter: Option<&str>,
-) -> Result<StatsReport, FeatureError> {
+) -> Result<StatsReport, StatsError> {
     let mut conds = Vec::new();
     if let Some(d) = dataset {
         conds.push(format!("{} = '{}'", e::DATASET, sql_literal(d)));
@@ -74,7 +74,7 @@ pub async fn dataset_stats(
 pub async fn merged_stats(
     store: &Store,
     selection: &str,
-) -> Result<(usize, BTreeMap<String, Vec<DimStats>>), FeatureError> {
+) -> Result<(usize, BTreeMap<String, Vec<DimStats>>), StatsError> {
     let ctx = store.session(SessionOptions::default()).await?;
     let q = format!(
         "SELECT * FROM {EPISODE_STATS} WHERE {} IN ({selection}) ORDER BY {}, {}, {}",
@@ -91,7 +91,7 @@ pub async fn merged_stats(
         let field = strings(&b, st::FIELD)?;
         let dim = i64s(&b, st::DIM)?;
         let count = i64s(&b, st::COUNT)?;
-        let f64col = |name: &str| -> Result<Vec<f64>, FeatureError> {
+        let f64col = |name: &str| -> Result<Vec<f64>, StatsError> {
             let c = cast(
                 b.column_by_name(name).expect("stats column"),
                 &DataType::Float64,
@@ -116,7 +116,7 @@ pub async fn merged_stats(
         let (bins, counts) = (bins.as_list::<i32>(), counts.as_list::<i32>());
         for i in 0..b.num_rows() {
             if scheme.value(i) != SCHEME {
-                return Err(FeatureError::Invalid(format!(
+                return Err(StatsError::Invalid(format!(
                     "episode {}: histogram scheme `{}` is not `{SCHEME}`; run `raidstore stats --recompute`",
                     ep.value(i),
                     scheme.value(i)
