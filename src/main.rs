@@ -13,6 +13,7 @@ use raid_store::{SessionOptions, Store};
 use std::path::PathBuf;
 use std::sync::Arc;
 
+mod bank_cli;
 mod features_cli;
 
 /// Data pipeline and feature store for retrieval-augmented inverse dynamics.
@@ -37,6 +38,9 @@ enum Command {
     Stats(features_cli::StatsArgs),
     /// List the encoders registered in the store.
     Encoders,
+    /// Memory-bank snapshots: build, resolve, tag, list, show, diff, verify, gc, query.
+    #[command(subcommand)]
+    Bank(bank_cli::BankCommand),
     /// Run a read-only SQL query over the store's tables and views.
     Sql(SqlArgs),
     /// List the store's tables with their Delta version and row count.
@@ -205,6 +209,7 @@ fn run(cli: Cli) -> Result<()> {
                     Command::Features(a) => features_cli::features(&store, a).await,
                     Command::Stats(a) => features_cli::stats(&store, a).await,
                     Command::Encoders => features_cli::encoders(&store).await,
+                    Command::Bank(cmd) => bank_cli::bank(&store, cmd).await,
                     Command::Sql(a) => sql(&store, a).await,
                     Command::Tables => tables(&store).await,
                     Command::Synth(_) => unreachable!("handled above"),

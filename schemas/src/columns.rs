@@ -135,3 +135,63 @@ pub mod episode_stats {
     /// Counts of those bins.
     pub const HIST_COUNTS: &str = "hist_counts";
 }
+
+/// Columns of a bank payload (`banks/<name>/<id>/payload.arrow`), one row per
+/// transition of the selection, train rows first.
+pub mod bank_payload {
+    /// Episode of the transition.
+    pub const EPISODE_ID: &str = "episode_id";
+    /// Step t.
+    pub const STEP: &str = "step";
+    /// Step t+1.
+    pub const NEXT_STEP: &str = "next_step";
+    /// Task index.
+    pub const TASK: &str = "task";
+    /// `train` or `val`.
+    pub const SPLIT: &str = "split";
+    /// Whether the retrieval index serves the row (train rows; also val under `paper`).
+    pub const SERVED: &str = "served";
+    /// Feature of frame t.
+    pub const FEAT_T: &str = "feat_t";
+    /// Feature of frame t+1.
+    pub const FEAT_NEXT: &str = "feat_next";
+    /// Retrieval key: L2-normalised concat(feat_t, feat_next).
+    pub const KEY: &str = "key";
+    /// The raw action under the bank's alignment.
+    pub const ACTION: &str = "action";
+    /// The action z-scored with the bank's statistics.
+    pub const ACTION_NORM: &str = "action_norm";
+}
+
+/// Columns of the `banks` table (one row per published bank snapshot; built from
+/// the manifests when a session opens).
+pub mod banks {
+    /// Bank name.
+    pub const NAME: &str = "name";
+    /// Snapshot id (64 hex).
+    pub const BANK_ID: &str = "bank_id";
+    /// When it was published.
+    pub const CREATED_AT: &str = "created_at";
+    /// Tags pointing at it now.
+    pub const TAGS: &str = "tags";
+    /// `honest` or `paper`.
+    pub const PROTOCOL: &str = "protocol";
+    /// Dataset selected.
+    pub const DATASET: &str = "dataset";
+    /// Encoder of the keys.
+    pub const ENCODER_ID: &str = "encoder_id";
+    /// Action alignment.
+    pub const ALIGNMENT: &str = "alignment";
+    /// Training episodes.
+    pub const TRAIN_EPISODES: &str = "train_episodes";
+    /// Validation episodes.
+    pub const VAL_EPISODES: &str = "val_episodes";
+    /// Training transitions.
+    pub const TRAIN_TRANSITIONS: &str = "train_transitions";
+    /// Validation transitions.
+    pub const VAL_TRANSITIONS: &str = "val_transitions";
+    /// Transitions the index serves.
+    pub const SERVED: &str = "served";
+    /// Payload size in bytes.
+    pub const PAYLOAD_BYTES: &str = "payload_bytes";
+}

@@ -8,6 +8,8 @@ pub const STEPS: &str = "steps";
 pub const FEATURES: &str = "features";
 /// Name of the per-episode normalisation statistics table.
 pub const EPISODE_STATS: &str = "episode_stats";
+/// Name of the bank catalog table (built from manifests, not a Delta table).
+pub const BANKS: &str = "banks";
 /// Name of the transitions view.
 pub const TRANSITIONS: &str = "transitions";
 
@@ -25,4 +27,29 @@ pub const ENCODERS_DIR: &str = "encoders";
 /// Path of an encoder description relative to the store root.
 pub fn encoder_path(encoder_id: &str) -> String {
     format!("{ENCODERS_DIR}/{encoder_id}.json")
+}
+
+/// Folder of bank snapshots (`banks/<name>/<bank_id>/`) and tag histories
+/// (`banks/<name>/tags/<tag>/`).
+pub const BANKS_DIR: &str = "banks";
+/// File name of a bank's manifest (the snapshot's commit point).
+pub const BANK_MANIFEST: &str = "manifest.json";
+/// File name of a bank's payload.
+pub const BANK_PAYLOAD: &str = "payload.arrow";
+/// Folder of run outputs (`runs/<run_id>/manifest.json`).
+pub const RUNS_DIR: &str = "runs";
+
+/// Folder of one bank snapshot.
+pub fn bank_dir(name: &str, bank_id: &str) -> String {
+    format!("{BANKS_DIR}/{name}/{bank_id}")
+}
+
+/// Folder holding the history records of one tag of a bank.
+pub fn tag_dir(name: &str, tag: &str) -> String {
+    format!("{BANKS_DIR}/{name}/tags/{tag}")
+}
+
+/// Path of tag-history record `seq` (zero-padded so names sort by sequence).
+pub fn tag_record_path(name: &str, tag: &str, seq: u64) -> String {
+    format!("{}/{seq:012}.json", tag_dir(name, tag))
 }

@@ -2,6 +2,7 @@
 //! layout and the error types every stage agrees on.
 
 pub mod alignment;
+pub mod bank;
 pub mod columns;
 pub mod error;
 pub mod ids;
@@ -10,6 +11,7 @@ pub mod schema;
 pub mod tasks;
 
 pub use alignment::Alignment;
+pub use bank::{BankManifest, Protocol};
 pub use deltalake::arrow;
 pub use error::SchemaError;
 pub use ids::{EncoderId, EpisodeId};

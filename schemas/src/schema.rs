@@ -1,6 +1,8 @@
 //! Arrow schemas of the store's tables.
 
-use crate::columns::{episode_stats as st, episodes as e, features as f, steps as s};
+use crate::columns::{
+    bank_payload as b, banks as bk, episode_stats as st, episodes as e, features as f, steps as s,
+};
 use deltalake::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use std::sync::Arc;
 
@@ -109,5 +111,43 @@ pub fn episode_stats_schema() -> SchemaRef {
         Field::new(st::HIST_SCHEME, DataType::Utf8, false),
         Field::new(st::HIST_BINS, list(DataType::Int32), false),
         Field::new(st::HIST_COUNTS, list(DataType::Int64), false),
+    ]))
+}
+
+/// Schema of a bank payload with features of `dim` values (keys of `2 * dim`).
+pub fn bank_payload_schema(dim: i32) -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new(b::EPISODE_ID, DataType::Utf8, false),
+        Field::new(b::STEP, DataType::Int64, false),
+        Field::new(b::NEXT_STEP, DataType::Int64, false),
+        Field::new(b::TASK, DataType::Int64, false),
+        Field::new(b::SPLIT, DataType::Utf8, false),
+        Field::new(b::SERVED, DataType::Boolean, false),
+        Field::new(b::FEAT_T, feature_type(dim), false),
+        Field::new(b::FEAT_NEXT, feature_type(dim), false),
+        Field::new(b::KEY, feature_type(2 * dim), false),
+        Field::new(b::ACTION, action_type(), false),
+        Field::new(b::ACTION_NORM, action_type(), false),
+    ]))
+}
+
+/// Schema of the `banks` table.
+pub fn banks_schema() -> SchemaRef {
+    let tags = DataType::List(Arc::new(Field::new("item", DataType::Utf8, true)));
+    Arc::new(Schema::new(vec![
+        Field::new(bk::NAME, DataType::Utf8, false),
+        Field::new(bk::BANK_ID, DataType::Utf8, false),
+        Field::new(bk::CREATED_AT, DataType::Utf8, false),
+        Field::new(bk::TAGS, tags, false),
+        Field::new(bk::PROTOCOL, DataType::Utf8, false),
+        Field::new(bk::DATASET, DataType::Utf8, false),
+        Field::new(bk::ENCODER_ID, DataType::Utf8, false),
+        Field::new(bk::ALIGNMENT, DataType::Utf8, false),
+        Field::new(bk::TRAIN_EPISODES, DataType::Int64, false),
+        Field::new(bk::VAL_EPISODES, DataType::Int64, false),
+        Field::new(bk::TRAIN_TRANSITIONS, DataType::Int64, false),
+        Field::new(bk::VAL_TRANSITIONS, DataType::Int64, false),
+        Field::new(bk::SERVED, DataType::Int64, false),
+        Field::new(bk::PAYLOAD_BYTES, DataType::Int64, false),
     ]))
 }

@@ -52,3 +52,37 @@ pub fn f64_row(list: &ListArray, i: usize) -> Option<Vec<f64>> {
     let v = list.value(i);
     Some(v.as_primitive::<Float64Type>().values().to_vec())
 }
+
+/// Column `name` (any list or fixed-size list of numbers) as a row-major matrix of
+/// `width` f32 per row, with a per-row presence mask (null rows are zeros).
+/// A present row of another length is an error naming the row.
+pub fn f32_matrix(
+    batch: &RecordBatch,
+    name: &str,
+    width: usize,
+) -> Result<(Vec<f32>, Vec<bool>), StoreError> {
+    let ty = DataType::List(Arc::new(Field::new("item", DataType::Float32, true)));
+    let col = column_as(batch, name, &ty)?;
+    let list = col.as_list::<i32>();
+    let values = list
+        .values()
+        .as_primitive::<deltalake::arrow::datatypes::Float32Type>();
+    let offsets = list.value_offsets();
+    let mut out = vec![0f32; list.len() * width];
+    let mut present = vec![false; list.len()];
+    for i in 0..list.len() {
+        if list.is_null(i) {
+            continue;
+        }
+        let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
+        if b - a != width {
+            return Err(StoreError::Column(format!(
+                "column `{name}`, row {i}: {} values, expected {width}",
+                b - a
+            )));
+        }
+        out[i * width..(i + 1) * width].copy_from_slice(&values.values()[a..b]);
+        present[i] = true;
+    }
+    Ok((out, present))
+}

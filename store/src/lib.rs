@@ -1,6 +1,7 @@
 //! The raidstore store: one root URL (local folder or `s3://bucket/prefix`) holding
 //! versioned Delta tables, and a DataFusion session over all of them.
 
+pub mod catalog;
 pub mod columns;
 pub mod error;
 pub mod location;

@@ -5,6 +5,7 @@ use crate::error::StoreError;
 use crate::location::Store;
 use deltalake::logstore::store_for;
 use deltalake::ObjectStore;
+use futures::{StreamExt, TryStreamExt};
 use object_store::path::Path as ObjectPath;
 use object_store::{ObjectStoreExt, PutMode, PutOptions, PutPayload};
 use std::sync::Arc;
@@ -76,6 +77,66 @@ impl Store {
         names.sort();
         Ok(names)
     }
+}
+
+impl Store {
+    /// Names of the folders directly under `dir`, sorted.
+    pub async fn list_dirs(&self, dir: &str) -> Result<Vec<String>, StoreError> {
+        let store = self.objects()?;
+        let path = Self::object_path(dir);
+        let listed = store
+            .list_with_delimiter(Some(&path))
+            .await
+            .map_err(obj_err)?;
+        let mut names: Vec<String> = listed
+            .common_prefixes
+            .into_iter()
+            .filter_map(|p| p.filename().map(str::to_string))
+            .collect();
+        names.sort();
+        Ok(names)
+    }
+
+    /// Every object under `dir` (recursively): path relative to the store root,
+    /// size and last-modified time, sorted by path.
+    pub async fn list_tree(&self, dir: &str) -> Result<Vec<ObjectInfo>, StoreError> {
+        let store = self.objects()?;
+        let path = Self::object_path(dir);
+        let mut out: Vec<ObjectInfo> = store
+            .list(Some(&path))
+            .map(|r| {
+                r.map(|m| ObjectInfo {
+                    path: m.location.to_string(),
+                    size: m.size,
+                    modified: m.last_modified,
+                })
+            })
+            .try_collect()
+            .await
+            .map_err(obj_err)?;
+        out.sort_by(|a, b| a.path.cmp(&b.path));
+        Ok(out)
+    }
+
+    /// Deletes the object at `rel` (no error when it is already gone).
+    pub async fn delete_object(&self, rel: &str) -> Result<(), StoreError> {
+        let store = self.objects()?;
+        match store.delete(&Self::object_path(rel)).await {
+            Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+            Err(e) => Err(obj_err(e)),
+        }
+    }
+}
+
+/// One object found by [`Store::list_tree`].
+#[derive(Debug, Clone)]
+pub struct ObjectInfo {
+    /// Path relative to the store root.
+    pub path: String,
+    /// Size in bytes.
+    pub size: u64,
+    /// Last modification time.
+    pub modified: chrono::DateTime<chrono::Utc>,
 }
 
 fn obj_err(e: impl std::fmt::Display) -> StoreError {

@@ -1,16 +1,20 @@
 //! One DataFusion session with every table of the store registered, plus views.
 
+use crate::catalog::CatalogEntry;
 use crate::error::StoreError;
 use crate::location::Store;
+use deltalake::arrow::array::{ArrayRef, Int64Array, ListBuilder, StringArray, StringBuilder};
 use deltalake::arrow::datatypes::SchemaRef;
+use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::datafusion::catalog::MemTable;
 use deltalake::datafusion::datasource::TableProvider;
 use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
-use raid_schemas::layout::{EPISODES, EPISODE_STATS, FEATURES, STEPS, TRANSITIONS};
+use raid_schemas::layout::{BANKS, EPISODES, EPISODE_STATS, FEATURES, STEPS, TRANSITIONS};
 use raid_schemas::schema::{
-    episode_stats_schema, episodes_schema, features_read_schema, steps_schema,
+    banks_schema, episode_stats_schema, episodes_schema, features_read_schema, steps_schema,
 };
 use raid_schemas::Alignment;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 /// Name under which the physical steps table is registered. `steps` itself is a view
@@ -40,6 +44,16 @@ impl Store {
     /// A DataFusion session over the store: `episodes`, `steps`, `raw_steps` and the
     /// `transitions` view. Tables not written yet appear empty with their schema.
     pub async fn session(&self, opts: SessionOptions) -> Result<SessionContext, StoreError> {
+        Ok(self.session_with_versions(opts).await?.0)
+    }
+
+    /// [`Store::session`], plus the Delta version of each table it reads (`None`:
+    /// never written). The session reads exactly those versions, so a job that
+    /// records them records what it read.
+    pub async fn session_with_versions(
+        &self,
+        opts: SessionOptions,
+    ) -> Result<(SessionContext, BTreeMap<String, Option<u64>>), StoreError> {
         let mut config = SessionConfig::new()
             .with_information_schema(true)
             .with_default_catalog_and_schema("raidstore", "public");
@@ -47,14 +61,17 @@ impl Store {
             config = config.with_batch_size(n);
         }
         let ctx = SessionContext::new_with_config(config);
-        self.register(&ctx, EPISODES, EPISODES, episodes_schema())
-            .await?;
-        self.register(&ctx, STEPS, RAW_STEPS, steps_schema())
-            .await?;
-        self.register(&ctx, FEATURES, FEATURES, features_read_schema())
-            .await?;
-        self.register(&ctx, EPISODE_STATS, EPISODE_STATS, episode_stats_schema())
-            .await?;
+        let mut versions = BTreeMap::new();
+        for (table, as_name, schema) in [
+            (EPISODES, EPISODES, episodes_schema()),
+            (STEPS, RAW_STEPS, steps_schema()),
+            (FEATURES, FEATURES, features_read_schema()),
+            (EPISODE_STATS, EPISODE_STATS, episode_stats_schema()),
+        ] {
+            let v = self.register(&ctx, table, as_name, schema).await?;
+            versions.insert(table.to_string(), v);
+        }
+        ctx.register_table(BANKS, Arc::new(self.banks_table().await?))?;
         ctx.sql(&format!(
             "CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS} \
              WHERE episode_id IN (SELECT episode_id FROM {EPISODES})"
@@ -66,7 +83,48 @@ impl Store {
         });
         ctx.sql(&transitions_view_sql(opts.alignment, features))
             .await?;
-        Ok(ctx)
+        Ok((ctx, versions))
+    }
+
+    /// The `banks` table: one row per published snapshot, from the manifests.
+    async fn banks_table(&self) -> Result<MemTable, StoreError> {
+        let entries = self.bank_catalog().await?;
+        let schema = banks_schema();
+        let m = |f: fn(&CatalogEntry) -> String| -> ArrayRef {
+            Arc::new(StringArray::from(entries.iter().map(f).collect::<Vec<_>>()))
+        };
+        let n = |f: fn(&CatalogEntry) -> usize| -> ArrayRef {
+            Arc::new(Int64Array::from(
+                entries.iter().map(|e| f(e) as i64).collect::<Vec<_>>(),
+            ))
+        };
+        let mut tags = ListBuilder::new(StringBuilder::new());
+        for e in &entries {
+            for t in &e.tags {
+                tags.values().append_value(t);
+            }
+            tags.append(true);
+        }
+        let tags = tags.finish();
+        let columns: Vec<ArrayRef> = vec![
+            m(|e| e.manifest.name.clone()),
+            m(|e| e.manifest.id.clone()),
+            m(|e| e.manifest.lineage.created_at.clone()),
+            Arc::new(tags),
+            m(|e| e.manifest.protocol.to_string()),
+            m(|e| e.manifest.selection.dataset.clone()),
+            m(|e| e.manifest.encoder_id.clone()),
+            m(|e| e.manifest.alignment.clone()),
+            n(|e| e.manifest.counts.train_episodes),
+            n(|e| e.manifest.counts.val_episodes),
+            n(|e| e.manifest.counts.train_transitions),
+            n(|e| e.manifest.counts.val_transitions),
+            n(|e| e.manifest.counts.served),
+            n(|e| e.manifest.payload.bytes as usize),
+        ];
+        let batch = RecordBatch::try_new(schema.clone(), columns)
+            .map_err(|e| StoreError::Column(format!("banks table: {e}")))?;
+        Ok(MemTable::try_new(schema, vec![vec![batch]])?)
     }
 
     async fn register(
@@ -75,17 +133,18 @@ impl Store {
         table: &str,
         as_name: &str,
         schema: SchemaRef,
-    ) -> Result<(), StoreError> {
-        let provider: Arc<dyn TableProvider> = match self.load_table(table).await? {
+    ) -> Result<Option<u64>, StoreError> {
+        let (provider, version): (Arc<dyn TableProvider>, _) = match self.load_table(table).await? {
             Some(t) => {
                 t.update_datafusion_session(&ctx.state())
                     .map_err(|e| StoreError::delta(table, e))?;
-                t.table_provider().await?
+                let v = t.version();
+                (t.table_provider().await?, v)
             }
-            None => Arc::new(MemTable::try_new(schema, vec![vec![]])?),
+            None => (Arc::new(MemTable::try_new(schema, vec![vec![]])?), None),
         };
         ctx.register_table(as_name, provider)?;
-        Ok(())
+        Ok(version)
     }
 }
 

@@ -1,0 +1,25 @@
+//! raidstore's bank stage: memory-bank snapshots — deterministic selection and
+//! episode-level split, train-split statistics, an Arrow IPC payload, a manifest
+//! whose id hashes the content, crash-safe publishing, append-only tags,
+//! references, verification, gc — and exact cosine top-k retrieval over the keys.
+
+pub mod admin;
+pub mod build;
+pub mod error;
+pub mod kernels;
+pub mod load;
+pub mod payload;
+pub mod publish;
+pub mod query;
+pub mod refs;
+pub mod retrieval;
+pub mod selection;
+pub mod topk;
+
+pub use build::{build_bank, BuildReport};
+pub use error::BankError;
+pub use load::{load, load_ref, Bank};
+pub use payload::Payload;
+pub use publish::{move_tag, LATEST};
+pub use refs::{resolve, Resolved};
+pub use retrieval::{Exclude, Index, Neighbours};

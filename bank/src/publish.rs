@@ -1,0 +1,97 @@
+//! Publishing snapshots and moving tags, crash-safe on any object store.
+//!
+//! A snapshot is `banks/<name>/<id>/payload.arrow` then `manifest.json`, both
+//! written put-if-absent; the manifest is the commit point (readers only see
+//! folders that have one, and check the payload against it). Then the tag
+//! `latest` moves: a tag is an append-only history of put-if-absent records
+//! `tags/<tag>/<seq>.json`; the highest seq wins, and two concurrent moves both
+//! land (one gets seq n, the other n + 1), so none is ever lost.
+
+use crate::error::BankError;
+use raid_schemas::bank::{check_name, TagRecord};
+use raid_schemas::layout::{bank_dir, tag_record_path, BANK_MANIFEST, BANK_PAYLOAD};
+use raid_schemas::BankManifest;
+use raid_store::Store;
+
+/// The tag every build moves.
+pub const LATEST: &str = "latest";
+
+/// Crash-test hook: `after-payload` or `after-manifest` aborts the process right
+/// after that write (tests use it to show a crash never leaves a visible half).
+pub const FAULT_ENV: &str = "RAIDSTORE_FAULT_BANK";
+
+fn fault(point: &str) {
+    if std::env::var(FAULT_ENV).is_ok_and(|v| v == point) {
+        eprintln!("{FAULT_ENV}={point}: aborting");
+        std::process::abort();
+    }
+}
+
+/// Publishes `manifest` (its id already set) with its payload `bytes`. When a
+/// snapshot with that id exists, nothing is written and the stored manifest is
+/// returned. Returns the manifest and whether it was new.
+pub async fn publish(
+    store: &Store,
+    manifest: BankManifest,
+    bytes: Vec<u8>,
+) -> Result<(BankManifest, bool), BankError> {
+    let dir = bank_dir(&manifest.name, &manifest.id);
+    if let Some(existing) = store.bank_manifest(&manifest.name, &manifest.id).await? {
+        return Ok((existing, false));
+    }
+    // A payload left by a crashed build of the same content has the same bytes.
+    store
+        .put_if_absent(&format!("{dir}/{BANK_PAYLOAD}"), bytes)
+        .await?;
+    fault("after-payload");
+    let text = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
+    let created = store
+        .put_if_absent(&format!("{dir}/{BANK_MANIFEST}"), text)
+        .await?;
+    fault("after-manifest");
+    if !created {
+        // A concurrent build of the same content won the race: use its manifest.
+        let existing = store
+            .bank_manifest(&manifest.name, &manifest.id)
+            .await?
+            .expect("manifest just seen");
+        return Ok((existing, false));
+    }
+    Ok((manifest, true))
+}
+
+/// Points `tag` of bank `name` at `bank_id` by appending a history record, unless
+/// it already points there. Returns whether it moved.
+pub async fn move_tag(
+    store: &Store,
+    name: &str,
+    tag: &str,
+    bank_id: &str,
+    by: &str,
+) -> Result<bool, BankError> {
+    check_name("tag", tag).map_err(BankError::Invalid)?;
+    for _ in 0..64 {
+        let head = store.tag_head(name, tag).await?;
+        if head.as_ref().is_some_and(|h| h.bank_id == bank_id) {
+            return Ok(false);
+        }
+        let seq = head.map_or(1, |h| h.seq + 1);
+        let rec = TagRecord {
+            seq,
+            bank_id: bank_id.to_string(),
+            at: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
+            by: by.to_string(),
+        };
+        let bytes = serde_json::to_vec_pretty(&rec).expect("tag record serialises");
+        if store
+            .put_if_absent(&tag_record_path(name, tag, seq), bytes)
+            .await?
+        {
+            return Ok(true);
+        }
+        // Another move took seq: read the history again and go after it.
+    }
+    Err(BankError::Invalid(format!(
+        "tag {name}@{tag}: gave up after 64 concurrent moves"
+    )))
+}

@@ -1,0 +1,266 @@
+//! Bank snapshots: the manifest every consumer pins, its id, tag records, and
+//! the rules for names.
+
+use crate::ids::sha256_hex;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt;
+
+/// Version of the manifest layout.
+pub const MANIFEST_FORMAT: u32 = 1;
+
+/// How a bank's selection, split, statistics and index are made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    /// Seeded selection, statistics from the train split only, only train rows
+    /// retrievable, a query never retrieves its own episode.
+    #[default]
+    Honest,
+    /// The RAID reference's selection: first K demos per task, the last 20% of them
+    /// validation, statistics from all, validation rows retrievable. Leaks; kept only
+    /// to reproduce the reference's numbers.
+    Paper,
+}
+
+impl Protocol {
+    /// The name on the command line and in manifests.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Protocol::Honest => "honest",
+            Protocol::Paper => "paper",
+        }
+    }
+
+    /// The label every output derived from a bank of this protocol carries.
+    pub fn label(self) -> &'static str {
+        match self {
+            Protocol::Honest => "honest (train-only index, own episode excluded, train-split statistics)",
+            Protocol::Paper => {
+                "PAPER (RAID reference protocol: validation demos in the index, statistics from all demos; \
+                 leaks, not an honest estimate)"
+            }
+        }
+    }
+}
+
+impl fmt::Display for Protocol {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Protocol {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "honest" => Ok(Protocol::Honest),
+            "paper" => Ok(Protocol::Paper),
+            o => Err(format!("unknown protocol `{o}` (expected honest or paper)")),
+        }
+    }
+}
+
+/// What the user asked a bank build for (inputs only, no results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Selection {
+    /// Dataset the episodes come from.
+    pub dataset: String,
+    /// Encoder whose features make the keys.
+    pub encoder_id: String,
+    /// Camera of those features.
+    pub camera: String,
+    /// Task indices selected (`None`: every task of the dataset).
+    pub tasks: Option<Vec<i64>>,
+    /// Episodes per task (`None`: see `demos`, else all).
+    pub demos_per_task: Option<usize>,
+    /// Episodes in all, spread evenly over the tasks (`demos / tasks` per task).
+    pub demos: Option<usize>,
+    /// Fraction of each task's episodes held out for validation.
+    pub val_fraction: f64,
+    /// Seed of the honest protocol's shuffle.
+    pub seed: u64,
+    /// Which recorded action a transition carries (`next` or `same`).
+    pub alignment: String,
+    /// Selection and leakage protocol.
+    pub protocol: Protocol,
+}
+
+/// The exact episodes of each split, in selection order.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Splits {
+    /// Training episodes (their transitions are the index under `honest`).
+    pub train: Vec<String>,
+    /// Validation episodes.
+    pub val: Vec<String>,
+}
+
+/// Normalisation of one action dimension.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DimNorm {
+    /// Values merged.
+    pub count: u64,
+    /// Mean subtracted.
+    pub mean: f64,
+    /// Population std of the values.
+    pub std: f64,
+    /// The std divided by (`max(std, floor)`).
+    pub std_used: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+    /// q01, q10, q50, q90, q99 from the merged histogram.
+    pub quantiles: Vec<f64>,
+}
+
+/// Action normalisation statistics of a bank.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionStats {
+    /// Which episodes they come from: `train` (honest) or `all` (paper).
+    pub from: String,
+    /// Episodes merged.
+    pub episodes: usize,
+    /// The std floor applied.
+    pub std_floor: f64,
+    /// One entry per action dimension.
+    pub dims: Vec<DimNorm>,
+}
+
+/// Row counts of a bank.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Counts {
+    /// Training episodes.
+    pub train_episodes: usize,
+    /// Validation episodes.
+    pub val_episodes: usize,
+    /// Training transitions.
+    pub train_transitions: usize,
+    /// Validation transitions.
+    pub val_transitions: usize,
+    /// Transitions the retrieval index serves.
+    pub served: usize,
+}
+
+/// The payload file of a bank.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PayloadInfo {
+    /// File name inside the snapshot folder.
+    pub file: String,
+    /// Format: Arrow IPC file, uncompressed (memory-mappable).
+    pub format: String,
+    /// sha256 of the file's bytes.
+    pub sha256: String,
+    /// Size in bytes.
+    pub bytes: u64,
+    /// Rows (transitions).
+    pub rows: usize,
+    /// Width of `feat_t` / `feat_next`.
+    pub feat_dim: usize,
+    /// Width of `key` (2 x feat_dim).
+    pub key_dim: usize,
+}
+
+/// Where a bank came from; recorded, but not part of its id (the same content
+/// built again later is the same bank).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lineage {
+    /// When the snapshot was first published (RFC 3339, UTC).
+    pub created_at: String,
+    /// raidstore version that built it.
+    pub raidstore_version: String,
+    /// Delta version of each table read (`None`: the table did not exist).
+    pub tables: BTreeMap<String, Option<u64>>,
+}
+
+/// `banks/<name>/<id>/manifest.json`: everything needed to pin and reproduce a bank.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BankManifest {
+    /// Layout version ([`MANIFEST_FORMAT`]).
+    pub format: u32,
+    /// The bank id: see [`BankManifest::content_id`].
+    pub id: String,
+    /// Bank name.
+    pub name: String,
+    /// Protocol (also inside `selection`; repeated so no reader can miss it).
+    pub protocol: Protocol,
+    /// Label of the protocol for humans.
+    pub protocol_label: String,
+    /// Encoder of the keys.
+    pub encoder_id: String,
+    /// Action alignment.
+    pub alignment: String,
+    /// The inputs of the build.
+    pub selection: Selection,
+    /// Episodes of each split.
+    pub splits: Splits,
+    /// Action normalisation (train split under `honest`).
+    pub action_stats: ActionStats,
+    /// Row counts.
+    pub counts: Counts,
+    /// The payload file.
+    pub payload: PayloadInfo,
+    /// Provenance (not hashed).
+    pub lineage: Lineage,
+}
+
+impl BankManifest {
+    /// The id this manifest's content hashes to: sha256 over the canonical JSON of
+    /// every field except `id`, `name` and `lineage` — which includes the payload's
+    /// sha256, so the id covers the payload bytes too.
+    pub fn content_id(&self) -> String {
+        let mut v = serde_json::to_value(self).expect("manifest serialises");
+        let obj = v.as_object_mut().expect("manifest is an object");
+        for k in ["id", "name", "lineage"] {
+            obj.remove(k);
+        }
+        // serde_json's map is ordered by key: the text is canonical.
+        sha256_hex(serde_json::to_string(&v).expect("json").as_bytes())
+    }
+}
+
+/// One move of a tag: `banks/<name>/tags/<tag>/<seq>.json`, written put-if-absent.
+/// The record with the highest `seq` is where the tag points now.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TagRecord {
+    /// Position in the tag's history, from 1.
+    pub seq: u64,
+    /// Bank id the tag points to from this move on.
+    pub bank_id: String,
+    /// When the move was made (RFC 3339, UTC).
+    pub at: String,
+    /// What made the move (`bank build`, `bank tag`).
+    pub by: String,
+}
+
+/// Checks a bank or tag name: 1-64 of `A-Z a-z 0-9 _ - .`, not starting with `.`
+/// or `-`, and not the reserved `tags`.
+pub fn check_name(kind: &str, name: &str) -> Result<(), String> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.');
+    if name.is_empty()
+        || name.len() > 64
+        || !name.chars().all(ok_char)
+        || name.starts_with(['.', '-'])
+    {
+        return Err(format!(
+            "{kind} name `{name}`: use 1-64 letters, digits, `_`, `-` or `.` (not first)"
+        ));
+    }
+    if name == "tags" {
+        return Err(format!("{kind} name `tags` is reserved"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_checked() {
+        assert!(check_name("bank", "spatial_k10-v1.2").is_ok());
+        for bad in ["", ".x", "-x", "a/b", "a b", "tags", &"x".repeat(65)] {
+            assert!(check_name("bank", bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,116 @@
+//! Reading the bank catalog: snapshots (`banks/<name>/<id>/manifest.json`) and
+//! tag histories (`banks/<name>/tags/<tag>/<seq>.json`, newest record wins).
+//! Writing them is the bank stage's business; this is what every reader shares.
+
+use crate::error::StoreError;
+use crate::location::Store;
+use raid_schemas::bank::TagRecord;
+use raid_schemas::layout::{bank_dir, tag_dir, BANKS_DIR, BANK_MANIFEST};
+use raid_schemas::BankManifest;
+
+/// One published snapshot and the tags that point at it now.
+#[derive(Debug, Clone)]
+pub struct CatalogEntry {
+    /// The snapshot's manifest.
+    pub manifest: BankManifest,
+    /// Tags whose newest record names this snapshot.
+    pub tags: Vec<String>,
+}
+
+impl Store {
+    /// Names of the banks in the store.
+    pub async fn bank_names(&self) -> Result<Vec<String>, StoreError> {
+        self.list_dirs(BANKS_DIR).await
+    }
+
+    /// Ids of the published snapshots of bank `name` (those with a manifest), sorted.
+    pub async fn bank_ids(&self, name: &str) -> Result<Vec<String>, StoreError> {
+        let mut ids = Vec::new();
+        for d in self.list_dirs(&format!("{BANKS_DIR}/{name}")).await? {
+            if d == "tags" {
+                continue;
+            }
+            let files = self.list_objects(&bank_dir(name, &d)).await?;
+            if files.iter().any(|f| f == BANK_MANIFEST) {
+                ids.push(d);
+            }
+        }
+        Ok(ids)
+    }
+
+    /// The manifest of snapshot `id` of bank `name`, if published.
+    pub async fn bank_manifest(
+        &self,
+        name: &str,
+        id: &str,
+    ) -> Result<Option<BankManifest>, StoreError> {
+        let path = format!("{}/{BANK_MANIFEST}", bank_dir(name, id));
+        match self.get_object(&path).await? {
+            None => Ok(None),
+            Some(bytes) => serde_json::from_slice(&bytes)
+                .map(Some)
+                .map_err(|e| StoreError::Object(format!("{path}: {e}"))),
+        }
+    }
+
+    /// Tags of bank `name`.
+    pub async fn bank_tags(&self, name: &str) -> Result<Vec<String>, StoreError> {
+        self.list_dirs(&format!("{BANKS_DIR}/{name}/tags")).await
+    }
+
+    /// Every record of tag `tag` of bank `name`, oldest first.
+    pub async fn tag_history(&self, name: &str, tag: &str) -> Result<Vec<TagRecord>, StoreError> {
+        let dir = tag_dir(name, tag);
+        let mut out = Vec::new();
+        for f in self.list_objects(&dir).await? {
+            let path = format!("{dir}/{f}");
+            let bytes = self
+                .get_object(&path)
+                .await?
+                .ok_or_else(|| StoreError::Object(format!("{path}: vanished while listing")))?;
+            let rec: TagRecord = serde_json::from_slice(&bytes)
+                .map_err(|e| StoreError::Object(format!("{path}: {e}")))?;
+            out.push(rec);
+        }
+        out.sort_by_key(|r| r.seq);
+        Ok(out)
+    }
+
+    /// Where tag `tag` of bank `name` points now (its newest record).
+    pub async fn tag_head(&self, name: &str, tag: &str) -> Result<Option<TagRecord>, StoreError> {
+        Ok(self.tag_history(name, tag).await?.pop())
+    }
+
+    /// Every published snapshot of every bank, with its current tags, ordered by
+    /// name then creation time.
+    pub async fn bank_catalog(&self) -> Result<Vec<CatalogEntry>, StoreError> {
+        let mut out = Vec::new();
+        for name in self.bank_names().await? {
+            let mut heads = Vec::new();
+            for tag in self.bank_tags(&name).await? {
+                if let Some(h) = self.tag_head(&name, &tag).await? {
+                    heads.push((tag, h.bank_id));
+                }
+            }
+            let mut entries = Vec::new();
+            for id in self.bank_ids(&name).await? {
+                if let Some(manifest) = self.bank_manifest(&name, &id).await? {
+                    let tags = heads
+                        .iter()
+                        .filter(|(_, b)| *b == id)
+                        .map(|(t, _)| t.clone())
+                        .collect();
+                    entries.push(CatalogEntry { manifest, tags });
+                }
+            }
+            entries.sort_by(|a, b| {
+                a.manifest
+                    .lineage
+                    .created_at
+                    .cmp(&b.manifest.lineage.created_at)
+            });
+            out.extend(entries);
+        }
+        Ok(out)
+    }
+}
