@@ -59,6 +59,10 @@ pub enum BankCommand {
         /// Only list what would be removed.
         #[arg(long)]
         dry_run: bool,
+        /// Unpublished leftovers (payload, no manifest) younger than this many seconds
+        /// are kept: they may be a build in progress.
+        #[arg(long, default_value_t = 3600)]
+        orphan_age: i64,
     },
     /// Show the neighbours the bank serves for one of its transitions.
     Query(QueryArgs),
@@ -285,8 +289,11 @@ pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
                 bank.payload.len()
             );
         }
-        BankCommand::Gc { dry_run } => {
-            let rep = gc(store, dry_run, chrono::Duration::hours(1)).await?;
+        BankCommand::Gc {
+            dry_run,
+            orphan_age,
+        } => {
+            let rep = gc(store, dry_run, chrono::Duration::seconds(orphan_age)).await?;
             let verb = if dry_run { "would remove" } else { "removed" };
             for (n, id) in &rep.removed {
                 println!("{verb} {n}@{}", &id[..12]);

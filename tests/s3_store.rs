@@ -133,3 +133,90 @@ fn ingest_and_sql_work_the_same_on_s3() {
         .next()
         .is_some());
 }
+
+#[test]
+fn banks_publish_resolve_verify_and_refuse_tampering_on_s3() {
+    let moto = Moto::start();
+    moto.create_bucket("raidstore-banks");
+    let store = "s3://raidstore-banks/store";
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("synth").display().to_string();
+    ok(
+        "unused",
+        &[
+            "synth",
+            "--out",
+            &data,
+            "--tasks",
+            "2",
+            "--demos",
+            "3",
+            "--seed",
+            "5",
+            "--min-steps",
+            "12",
+            "--max-steps",
+            "16",
+            "--image-size",
+            "32",
+        ],
+    );
+    let local = d.path().join("local").display().to_string();
+    for s in [store, local.as_str()] {
+        let run = |args: &[&str]| {
+            if s == store {
+                moto.ok(s, args)
+            } else {
+                ok(s, args)
+            }
+        };
+        run(&["ingest", "libero", &data]);
+        run(&["features"]);
+        let out = run(&["bank", "build", "b", "--dataset", "synthetic_libero"]);
+        assert!(out.contains("new snapshot"), "{out}");
+    }
+    let id = moto.ok(store, &["bank", "resolve", "b"]).trim().to_string();
+    // Same inputs on S3 and on a local folder: the same bank.
+    assert_eq!(id, ok(&local, &["bank", "resolve", "b"]).trim());
+    let again = moto.ok(
+        store,
+        &["bank", "build", "b", "--dataset", "synthetic_libero"],
+    );
+    assert!(
+        again.contains("already published, nothing written"),
+        "{again}"
+    );
+    assert!(moto.ok(store, &["bank", "verify", "b"]).contains(": ok"));
+    moto.ok(store, &["bank", "tag", "b", "stable"]);
+    assert_eq!(moto.ok(store, &["bank", "resolve", "b@stable"]).trim(), id);
+    let sql = moto.ok(
+        store,
+        &[
+            "sql",
+            "SELECT name, bank_id, tags FROM banks",
+            "--format",
+            "csv",
+        ],
+    );
+    assert!(
+        sql.contains(&id) && sql.contains("latest") && sql.contains("stable"),
+        "{sql}"
+    );
+
+    // Flip one byte of the payload in the bucket: loading refuses it.
+    let script = "import sys, boto3\n\
+        s3 = boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
+        aws_secret_access_key='testing', region_name='us-east-1')\n\
+        key = 'store/banks/b/' + sys.argv[2] + '/payload.arrow'\n\
+        b = bytearray(s3.get_object(Bucket='raidstore-banks', Key=key)['Body'].read())\n\
+        b[len(b) // 2] ^= 1\n\
+        s3.put_object(Bucket='raidstore-banks', Key=key, Body=bytes(b))";
+    py(script, &[&moto.endpoint, &id]);
+    let out = moto.run(store, &["bank", "verify", "b"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("the payload was changed after publishing"),
+        "{}",
+        stderr(&out)
+    );
+}

@@ -264,3 +264,82 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod id_tests {
+    use super::*;
+
+    fn manifest() -> BankManifest {
+        let norm = DimNorm {
+            count: 3,
+            mean: 0.1 + 0.2,
+            std: 1.0 / 3.0,
+            std_used: 1.0 / 3.0,
+            min: -1e-300,
+            max: 7.0e22,
+            quantiles: vec![0.30000000000000004, 2.0 / 3.0],
+        };
+        BankManifest {
+            format: MANIFEST_FORMAT,
+            id: String::new(),
+            name: "b".into(),
+            protocol: Protocol::Honest,
+            protocol_label: Protocol::Honest.label().into(),
+            encoder_id: "enc-1".into(),
+            alignment: "next".into(),
+            selection: Selection {
+                dataset: "d".into(),
+                encoder_id: "enc-1".into(),
+                camera: "agentview".into(),
+                tasks: Some(vec![0, 1]),
+                demos_per_task: Some(2),
+                demos: None,
+                val_fraction: 0.2,
+                seed: u64::MAX,
+                alignment: "next".into(),
+                protocol: Protocol::Honest,
+            },
+            splits: Splits {
+                train: vec!["e1".into()],
+                val: vec!["e2".into()],
+            },
+            action_stats: ActionStats {
+                from: "train".into(),
+                episodes: 1,
+                std_floor: 1e-3,
+                dims: vec![norm; 7],
+            },
+            counts: Counts::default(),
+            payload: PayloadInfo {
+                file: "payload.arrow".into(),
+                format: "arrow-ipc-file".into(),
+                sha256: "00".into(),
+                bytes: 1,
+                rows: 1,
+                feat_dim: 2,
+                key_dim: 4,
+            },
+            lineage: Lineage {
+                created_at: "now".into(),
+                raidstore_version: "0".into(),
+                tables: BTreeMap::new(),
+            },
+        }
+    }
+
+    #[test]
+    fn the_id_survives_a_json_round_trip_and_ignores_name_and_lineage() {
+        let mut m = manifest();
+        m.id = m.content_id();
+        let back: BankManifest =
+            serde_json::from_slice(&serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+        assert_eq!(back.content_id(), m.id);
+        let mut renamed = back.clone();
+        renamed.name = "other".into();
+        renamed.lineage.created_at = "later".into();
+        assert_eq!(renamed.content_id(), m.id);
+        let mut changed = back;
+        changed.splits.val.push("e3".into());
+        assert_ne!(changed.content_id(), m.id);
+    }
+}
