@@ -59,20 +59,47 @@ pub async fn resolve(store: &Store, reference: &str) -> Result<Resolved, BankErr
         return Err(err(format!("bank `{name}` has no `{LATEST}` tag yet")));
     };
     let ids = store.bank_ids(name).await?;
+    let id = match_prefix(&ids, prefix).map_err(|r| err(format!("{r} in bank `{name}`")))?;
+    Ok(Resolved {
+        name: name.into(),
+        id,
+        via: format!("id prefix {prefix}"),
+    })
+}
+
+/// The one id in `ids` starting with `prefix`.
+pub fn match_prefix(ids: &[String], prefix: &str) -> Result<String, String> {
     let hits: Vec<&String> = ids.iter().filter(|id| id.starts_with(prefix)).collect();
     match hits.as_slice() {
-        [one] => Ok(Resolved {
-            name: name.into(),
-            id: (*one).clone(),
-            via: format!("id prefix {prefix}"),
-        }),
-        [] => Err(err(format!(
-            "no tag or snapshot id `{prefix}` in bank `{name}`"
-        ))),
-        many => Err(err(format!(
+        [one] => Ok((*one).clone()),
+        [] => Err(format!("no tag or snapshot id `{prefix}`")),
+        many => Err(format!(
             "`{prefix}` matches {} snapshots ({}); give more of the id",
             many.len(),
-            many.iter().map(|i| &i[..12]).collect::<Vec<_>>().join(", ")
-        ))),
+            many.iter()
+                .map(|i| &i[..i.len().min(12)])
+                .collect::<Vec<_>>()
+                .join(", ")
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prefixes_must_be_unique() {
+        let ids = vec!["ab12".to_string(), "ab34".to_string(), "cd56".to_string()];
+        assert_eq!(match_prefix(&ids, "ab3").unwrap(), "ab34");
+        assert_eq!(match_prefix(&ids, "cd56").unwrap(), "cd56");
+        assert!(match_prefix(&ids, "ab")
+            .unwrap_err()
+            .contains("matches 2 snapshots (ab12, ab34)"));
+        assert!(match_prefix(&ids, "ff")
+            .unwrap_err()
+            .contains("no tag or snapshot id `ff`"));
+        assert_eq!(parse("b@latest"), ("b", Some("latest")));
+        assert_eq!(parse("b"), ("b", None));
     }
 }
