@@ -19,28 +19,9 @@ fn synth_store(dir: &Path, name: &str, tasks: usize, demos: usize, seed: u64) ->
 
 /// Ingests and featurises another synthetic dataset (same dataset name).
 fn add_demos(dir: &Path, store: &str, src: &str, tasks: usize, demos: usize, seed: u64) {
-    let data = dir.join(src).display().to_string();
-    let (t, d, s) = (tasks.to_string(), demos.to_string(), seed.to_string());
-    ok(
-        store,
-        &[
-            "synth",
-            "--out",
-            &data,
-            "--tasks",
-            &t,
-            "--demos",
-            &d,
-            "--seed",
-            &s,
-            "--min-steps",
-            "12",
-            "--max-steps",
-            "16",
-            "--image-size",
-            "32",
-        ],
-    );
+    let data = dir.join(src);
+    small_synth(&data, tasks, demos, seed);
+    let data = data.display().to_string();
     ok(store, &["ingest", "libero", &data]);
     ok(store, &["features"]);
 }
@@ -57,6 +38,14 @@ fn build(store: &str, name: &str, extra: &[&str]) -> String {
     let mut args = vec!["bank", "build", name, "--dataset", DATASET];
     args.extend_from_slice(extra);
     ok(store, &args)
+}
+
+/// A build that aborts at the fault point `at` (see `RAIDSTORE_FAULT_BANK`).
+fn crashing_build(store: &str, name: &str, at: &str, extra: &[&str]) {
+    let mut args = vec!["bank", "build", name, "--dataset", DATASET];
+    args.extend_from_slice(extra);
+    let out = run_env(store, &args, &[("RAIDSTORE_FAULT_BANK", at)]);
+    assert!(!out.status.success(), "the build did not crash at {at}");
 }
 
 fn id_of(store: &str, reference: &str) -> String {
@@ -363,12 +352,7 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     add_demos(dir.path(), &store, "more", 2, 1, 7);
 
     // Crash after the payload: nothing visible changed.
-    let out = run_env(
-        &store,
-        &["bank", "build", "b", "--dataset", DATASET],
-        &[("RAIDSTORE_FAULT_BANK", "after-payload")],
-    );
-    assert!(!out.status.success());
+    crashing_build(&store, "b", "after-payload", &[]);
     assert_eq!(id_of(&store, "b"), v1);
     assert_eq!(ok(&store, &["bank", "list"]).lines().count(), 2);
     let gc = ok(&store, &["bank", "gc", "--dry-run", "--orphan-age", "0"]);
@@ -384,12 +368,7 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     // Crash after the manifest, before the tag: `b` still means v2; the snapshot
     // exists by id only, and a rebuild moves the tag without writing it again.
     add_demos(dir.path(), &store, "more2", 2, 1, 8);
-    let out = run_env(
-        &store,
-        &["bank", "build", "b", "--dataset", DATASET],
-        &[("RAIDSTORE_FAULT_BANK", "after-manifest")],
-    );
-    assert!(!out.status.success());
+    crashing_build(&store, "b", "after-manifest", &[]);
     assert_eq!(id_of(&store, "b"), v2);
     let before = banks_tree(&store);
     let out = build(&store, "b", &[]);
@@ -406,20 +385,7 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     // two untagged snapshots of `other` (crashed before their tag), one named by a run.
     let mut untagged = Vec::new();
     for seed in ["1", "2"] {
-        let out = run_env(
-            &store,
-            &[
-                "bank",
-                "build",
-                "other",
-                "--dataset",
-                DATASET,
-                "--seed",
-                seed,
-            ],
-            &[("RAIDSTORE_FAULT_BANK", "after-manifest")],
-        );
-        assert!(!out.status.success());
+        crashing_build(&store, "other", "after-manifest", &["--seed", seed]);
         let list = ok(&store, &["bank", "list", "other"]);
         let ids: Vec<String> = list
             .lines()

@@ -140,27 +140,9 @@ fn banks_publish_resolve_verify_and_refuse_tampering_on_s3() {
     moto.create_bucket("raidstore-banks");
     let store = "s3://raidstore-banks/store";
     let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("synth").display().to_string();
-    ok(
-        "unused",
-        &[
-            "synth",
-            "--out",
-            &data,
-            "--tasks",
-            "2",
-            "--demos",
-            "3",
-            "--seed",
-            "5",
-            "--min-steps",
-            "12",
-            "--max-steps",
-            "16",
-            "--image-size",
-            "32",
-        ],
-    );
+    let data = d.path().join("synth");
+    small_synth(&data, 2, 3, 5);
+    let data = data.display().to_string();
     let local = d.path().join("local").display().to_string();
     for s in [store, local.as_str()] {
         let run = |args: &[&str]| {

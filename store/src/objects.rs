@@ -63,12 +63,7 @@ impl Store {
 
     /// Names (relative to `dir`) of the objects directly under folder `dir`, sorted.
     pub async fn list_objects(&self, dir: &str) -> Result<Vec<String>, StoreError> {
-        let store = self.objects()?;
-        let path = Self::object_path(dir);
-        let listed = store
-            .list_with_delimiter(Some(&path))
-            .await
-            .map_err(obj_err)?;
+        let listed = self.list_level(dir).await?;
         let mut names: Vec<String> = listed
             .objects
             .into_iter()
@@ -80,14 +75,17 @@ impl Store {
 }
 
 impl Store {
+    /// One level of `dir`: its objects and its sub-folders.
+    async fn list_level(&self, dir: &str) -> Result<object_store::ListResult, StoreError> {
+        self.objects()?
+            .list_with_delimiter(Some(&Self::object_path(dir)))
+            .await
+            .map_err(obj_err)
+    }
+
     /// Names of the folders directly under `dir`, sorted.
     pub async fn list_dirs(&self, dir: &str) -> Result<Vec<String>, StoreError> {
-        let store = self.objects()?;
-        let path = Self::object_path(dir);
-        let listed = store
-            .list_with_delimiter(Some(&path))
-            .await
-            .map_err(obj_err)?;
+        let listed = self.list_level(dir).await?;
         let mut names: Vec<String> = listed
             .common_prefixes
             .into_iter()

@@ -127,3 +127,32 @@ pub fn sql_to_parquet(store: &str, query: &str, out: &str) {
         &["sql", query, "--format", "parquet", "--output", out],
     );
 }
+
+/// Writes a small synthetic dataset (`tasks` x `demos` episodes of 12-16 steps,
+/// 32 px frames) to `out`.
+pub fn small_synth(out: &Path, tasks: usize, demos: usize, seed: u64) {
+    let (o, t, d, s) = (
+        out.display().to_string(),
+        tasks.to_string(),
+        demos.to_string(),
+        seed.to_string(),
+    );
+    let args = [
+        "synth",
+        "--out",
+        &o,
+        "--tasks",
+        &t,
+        "--demos",
+        &d,
+        "--seed",
+        &s,
+        "--min-steps",
+        "12",
+        "--max-steps",
+        "16",
+        "--image-size",
+        "32",
+    ];
+    ok("unused", &args);
+}
