@@ -1,6 +1,6 @@
 # raidstore: two entry points.
 #   make demo   set up this machine, build, and run the main job end to end on the synthetic dataset
-#               (synth -> ingest -> features with the built-in encoder -> stats -> SQL)
+#               (synth -> ingest -> features with the built-in encoder -> stats -> bank -> SQL)
 #   make test   set up this machine and run the whole test suite
 # Both are idempotent: setup steps are skipped when already done.
 
@@ -36,6 +36,8 @@ demo: build
 	./target/release/raidstore --store $(STORE) features --encoder builtin
 	./target/release/raidstore --store $(STORE) tables
 	./target/release/raidstore --store $(STORE) stats --dataset synthetic_libero
+	./target/release/raidstore --store $(STORE) bank build synthetic --dataset synthetic_libero --demos-per-task 10
+	./target/release/raidstore --store $(STORE) bank list
 	./target/release/raidstore --store $(STORE) sql \
 		"SELECT task, task_name, count(DISTINCT episode_id) AS episodes, count(*) AS transitions, \
 		        count(feat_next) AS with_features FROM transitions GROUP BY 1, 2 ORDER BY 1"
@@ -52,6 +54,7 @@ bench: setup
 	bash benches/mcap_vs_python.sh
 	bash benches/features_vs_ort.sh gr1
 	bash benches/features_vs_ort.sh tiny
+	bash benches/retrieval_vs_faiss.sh
 
 clean-demo:
 	rm -rf $(STORE) ./demo-data
