@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 $PY -c "import faiss" 2>/dev/null || $PY -m pip install -q --disable-pip-version-check -r benches/requirements.txt
-cargo build --release -q -p raid-bank --example retrieval_bench
+cargo build --release -q --workspace --bins --examples   # one feature set for the whole workspace (a -p build re-resolves features and rebuilds the stack)
 BIN=./target/release/examples/retrieval_bench
 M=${M:-4096}; S=${S:-200}
 echo "$(nproc) cores; d=768, k=3, $M batched queries, $S single queries"
