@@ -20,9 +20,9 @@ use raid_schemas::schema::ACTION_DIM;
 
 const A: usize = ACTION_DIM as usize;
 /// Queries per SGEMM tile.
-const QUERY_BLOCK: usize = 128;
+const QUERY_BLOCK: usize = 1024;
 /// Keys per SGEMM tile.
-const KEY_BLOCK: usize = 2048;
+const KEY_BLOCK: usize = 512;
 /// Below this many queries, threads split the keys instead of the queries.
 const FEW_QUERIES: usize = 16;
 
