@@ -1,6 +1,6 @@
 //! Flags and wiring of `raidstore bank ...`.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use raid_bank::admin::{diff, gc};
 use raid_bank::query::neighbours_of;
@@ -160,9 +160,6 @@ pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
         BankCommand::Resolve { reference } => println!("{}", resolve(store, &reference).await?.id),
         BankCommand::Tag { reference, tag } => {
             let r = resolve(store, &reference).await?;
-            if store.bank_manifest(&r.name, &r.id).await?.is_none() {
-                bail!("{reference}: snapshot {} has no manifest", r.id);
-            }
             let moved = move_tag(store, &r.name, &tag, &r.id, "bank tag").await?;
             println!(
                 "{}@{tag} {} {}",

@@ -10,7 +10,7 @@ use raid_schemas::bank::{
 };
 use raid_schemas::columns::{episodes as e, transitions as t};
 use raid_schemas::ids::sha256_hex;
-use raid_schemas::layout::{encoder_path, BANK_PAYLOAD, EPISODES, FEATURES};
+use raid_schemas::layout::{encoder_path, BANK_PAYLOAD, EPISODES};
 use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::{Alignment, BankManifest, Protocol};
 use raid_stats::{merged_stats, STD_FLOOR};
@@ -356,12 +356,7 @@ pub async fn build_bank(
         lineage: Lineage {
             created_at: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
             raidstore_version: env!("CARGO_PKG_VERSION").into(),
-            tables: versions
-                .into_iter()
-                .filter(|(k, _)| {
-                    [EPISODES, "steps", FEATURES, "episode_stats"].contains(&k.as_str())
-                })
-                .collect(),
+            tables: versions,
         },
     };
     manifest.id = manifest.content_id();
