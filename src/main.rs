@@ -15,6 +15,7 @@ use std::sync::Arc;
 
 mod bank_cli;
 mod features_cli;
+mod train_cli;
 
 /// Data pipeline and feature store for retrieval-augmented inverse dynamics.
 #[derive(Parser)]
@@ -41,6 +42,13 @@ enum Command {
     /// Memory-bank snapshots: build, resolve, tag, list, show, diff, verify, gc, query.
     #[command(subcommand)]
     Bank(bank_cli::BankCommand),
+    /// Train RAID, direct-MLP or kNN on a pinned bank; writes runs/<run_id>/.
+    Train(Box<train_cli::TrainArgs>),
+    /// Finished training runs: list, show.
+    #[command(subcommand)]
+    Runs(train_cli::RunsCommand),
+    /// Validation MSE vs number of demos for several models, protocols and seeds (resumable).
+    Sweep(Box<train_cli::SweepArgs>),
     /// Run a read-only SQL query over the store's tables and views.
     Sql(SqlArgs),
     /// List the store's tables with their Delta version and row count.
@@ -210,6 +218,9 @@ fn run(cli: Cli) -> Result<()> {
                     Command::Stats(a) => features_cli::stats(&store, a).await,
                     Command::Encoders => features_cli::encoders(&store).await,
                     Command::Bank(cmd) => bank_cli::bank(&store, cmd).await,
+                    Command::Train(a) => train_cli::train(&store, *a).await,
+                    Command::Runs(cmd) => train_cli::runs(&store, cmd).await,
+                    Command::Sweep(a) => train_cli::run_sweep(&store, *a).await,
                     Command::Sql(a) => sql(&store, a).await,
                     Command::Tables => tables(&store).await,
                     Command::Synth(_) => unreachable!("handled above"),
@@ -266,6 +277,7 @@ async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
             alignment: a.alignment,
             encoder: features_cli::session_encoder(store, a.encoder.as_deref(), &a.camera).await?,
             camera: Some(a.camera.clone()),
+            catalog: true,
             ..Default::default()
         })
         .await?;

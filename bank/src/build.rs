@@ -111,6 +111,7 @@ pub async fn build_bank(
             encoder: Some(sel.encoder_id.clone()),
             camera: Some(sel.camera.clone()),
             batch_size: Some(8192),
+            catalog: false,
         })
         .await?;
 

@@ -71,6 +71,20 @@ pub mod steps {
     pub const IMAGE_WIDTH: &str = "image_width";
 }
 
+/// Cameras a LIBERO step records, with the `steps` column holding their frames.
+pub const CAMERAS: &[(&str, &str)] = &[
+    ("agentview", steps::AGENTVIEW_RGB),
+    ("eye_in_hand", steps::EYE_IN_HAND_RGB),
+];
+
+/// The `steps` column holding `camera`'s frames (`None`: unknown camera).
+pub fn camera_column(camera: &str) -> Option<&'static str> {
+    CAMERAS
+        .iter()
+        .find(|(c, _)| *c == camera)
+        .map(|(_, col)| *col)
+}
+
 /// Columns of the `transitions` view (one row per consecutive step pair).
 pub mod transitions {
     /// Episode of the pair.
@@ -194,4 +208,40 @@ pub mod banks {
     pub const SERVED: &str = "served";
     /// Payload size in bytes.
     pub const PAYLOAD_BYTES: &str = "payload_bytes";
+}
+
+/// Columns of the `runs` table (one row per finished run, from the run manifests).
+pub mod runs {
+    /// Run id.
+    pub const RUN_ID: &str = "run_id";
+    /// When it finished.
+    pub const CREATED_AT: &str = "created_at";
+    /// Job, e.g. `train`.
+    pub const KIND: &str = "kind";
+    /// `raid`, `direct` or `knn`.
+    pub const MODEL: &str = "model";
+    /// Bank name.
+    pub const BANK_NAME: &str = "bank_name";
+    /// Bank snapshot id the run pinned.
+    pub const BANK_ID: &str = "bank_id";
+    /// The bank's protocol.
+    pub const PROTOCOL: &str = "protocol";
+    /// Encoder of the features.
+    pub const ENCODER_ID: &str = "encoder_id";
+    /// Seed.
+    pub const SEED: &str = "seed";
+    /// Epochs run.
+    pub const EPOCHS: &str = "epochs";
+    /// Best epoch.
+    pub const BEST_EPOCH: &str = "best_epoch";
+    /// Validation MSE at the best epoch.
+    pub const BEST_VAL_MSE: &str = "best_val_mse";
+    /// Per-dimension validation MSE at the best epoch.
+    pub const VAL_MSE_PER_DIM: &str = "val_mse_per_dim";
+    /// Training loss of the last epoch.
+    pub const FINAL_TRAIN_MSE: &str = "final_train_mse";
+    /// Device.
+    pub const DEVICE: &str = "device";
+    /// Wall time in seconds.
+    pub const WALL_SECONDS: &str = "wall_seconds";
 }

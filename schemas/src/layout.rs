@@ -39,6 +39,18 @@ pub const BANK_PAYLOAD: &str = "payload.arrow";
 /// Folder of run outputs (`runs/<run_id>/manifest.json`).
 pub const RUNS_DIR: &str = "runs";
 
+/// Table name of the runs catalog in SQL.
+pub const RUNS: &str = "runs";
+/// File name of a run's manifest (written last).
+pub const RUN_MANIFEST: &str = "manifest.json";
+/// Folder of sweep outputs (`sweeps/<sweep_id>/`).
+pub const SWEEPS_DIR: &str = "sweeps";
+
+/// Folder of one run.
+pub fn run_dir(run_id: &str) -> String {
+    format!("{RUNS_DIR}/{run_id}")
+}
+
 /// Folder of one bank snapshot.
 pub fn bank_dir(name: &str, bank_id: &str) -> String {
     format!("{BANKS_DIR}/{name}/{bank_id}")

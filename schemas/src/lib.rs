@@ -7,6 +7,7 @@ pub mod columns;
 pub mod error;
 pub mod ids;
 pub mod layout;
+pub mod run;
 pub mod schema;
 pub mod tasks;
 
@@ -15,3 +16,4 @@ pub use bank::{BankManifest, Protocol};
 pub use deltalake::arrow;
 pub use error::SchemaError;
 pub use ids::{EncoderId, EpisodeId};
+pub use run::RunManifest;

@@ -151,3 +151,27 @@ pub fn banks_schema() -> SchemaRef {
         Field::new(bk::PAYLOAD_BYTES, DataType::Int64, false),
     ]))
 }
+
+/// Schema of the `runs` table (built from the run manifests).
+pub fn runs_schema() -> SchemaRef {
+    use crate::columns::runs as r;
+    let dims = DataType::List(Arc::new(Field::new("item", DataType::Float64, true)));
+    Arc::new(Schema::new(vec![
+        Field::new(r::RUN_ID, DataType::Utf8, false),
+        Field::new(r::CREATED_AT, DataType::Utf8, false),
+        Field::new(r::KIND, DataType::Utf8, false),
+        Field::new(r::MODEL, DataType::Utf8, false),
+        Field::new(r::BANK_NAME, DataType::Utf8, false),
+        Field::new(r::BANK_ID, DataType::Utf8, false),
+        Field::new(r::PROTOCOL, DataType::Utf8, false),
+        Field::new(r::ENCODER_ID, DataType::Utf8, false),
+        Field::new(r::SEED, DataType::Int64, false),
+        Field::new(r::EPOCHS, DataType::Int64, false),
+        Field::new(r::BEST_EPOCH, DataType::Int64, false),
+        Field::new(r::BEST_VAL_MSE, DataType::Float64, false),
+        Field::new(r::VAL_MSE_PER_DIM, dims, false),
+        Field::new(r::FINAL_TRAIN_MSE, DataType::Float64, false),
+        Field::new(r::DEVICE, DataType::Utf8, false),
+        Field::new(r::WALL_SECONDS, DataType::Float64, false),
+    ]))
+}

@@ -5,8 +5,10 @@
 use crate::error::StoreError;
 use crate::location::Store;
 use raid_schemas::bank::TagRecord;
-use raid_schemas::layout::{bank_dir, tag_dir, BANKS_DIR, BANK_MANIFEST};
-use raid_schemas::BankManifest;
+use raid_schemas::layout::{
+    bank_dir, run_dir, tag_dir, BANKS_DIR, BANK_MANIFEST, RUNS_DIR, RUN_MANIFEST,
+};
+use raid_schemas::{BankManifest, RunManifest};
 
 /// One published snapshot and the tags that point at it now.
 #[derive(Debug, Clone)]
@@ -111,6 +113,29 @@ impl Store {
             });
             out.extend(entries);
         }
+        Ok(out)
+    }
+
+    /// The manifest of run `id`, if it finished.
+    pub async fn run_manifest(&self, id: &str) -> Result<Option<RunManifest>, StoreError> {
+        let path = format!("{}/{RUN_MANIFEST}", run_dir(id));
+        match self.get_object(&path).await? {
+            None => Ok(None),
+            Some(bytes) => serde_json::from_slice(&bytes)
+                .map(Some)
+                .map_err(|e| StoreError::Object(format!("{path}: {e}"))),
+        }
+    }
+
+    /// Every finished run (folders under `runs/` with a manifest), oldest first.
+    pub async fn run_manifests(&self) -> Result<Vec<RunManifest>, StoreError> {
+        let mut out = Vec::new();
+        for id in self.list_dirs(RUNS_DIR).await? {
+            if let Some(m) = self.run_manifest(&id).await? {
+                out.push(m);
+            }
+        }
+        out.sort_by(|a, b| a.created_at.cmp(&b.created_at).then(a.id.cmp(&b.id)));
         Ok(out)
     }
 }

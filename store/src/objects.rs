@@ -50,6 +50,17 @@ impl Store {
         }
     }
 
+    /// Writes `bytes` at `rel`, replacing any object there (for derived summaries
+    /// that are rewritten as they grow, never for snapshots or manifests).
+    pub async fn put_object(&self, rel: &str, bytes: Vec<u8>) -> Result<(), StoreError> {
+        let store = self.objects()?;
+        store
+            .put(&Self::object_path(rel), PutPayload::from(bytes))
+            .await
+            .map_err(obj_err)?;
+        Ok(())
+    }
+
     /// Reads the object at `rel`; `Ok(None)` when there is none.
     pub async fn get_object(&self, rel: &str) -> Result<Option<Vec<u8>>, StoreError> {
         let store = self.objects()?;

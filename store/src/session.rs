@@ -3,17 +3,21 @@
 use crate::catalog::CatalogEntry;
 use crate::error::StoreError;
 use crate::location::Store;
-use deltalake::arrow::array::{ArrayRef, Int64Array, ListBuilder, StringArray, StringBuilder};
+use deltalake::arrow::array::{
+    ArrayRef, Float64Array, Float64Builder, Int64Array, ListBuilder, StringArray, StringBuilder,
+};
 use deltalake::arrow::datatypes::SchemaRef;
 use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::datafusion::catalog::MemTable;
 use deltalake::datafusion::datasource::TableProvider;
 use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
-use raid_schemas::layout::{BANKS, EPISODES, EPISODE_STATS, FEATURES, STEPS, TRANSITIONS};
+use raid_schemas::layout::{BANKS, EPISODES, EPISODE_STATS, FEATURES, RUNS, STEPS, TRANSITIONS};
 use raid_schemas::schema::{
-    banks_schema, episode_stats_schema, episodes_schema, features_read_schema, steps_schema,
+    banks_schema, episode_stats_schema, episodes_schema, features_read_schema, runs_schema,
+    steps_schema,
 };
 use raid_schemas::Alignment;
+use raid_schemas::RunManifest;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
@@ -38,6 +42,10 @@ pub struct SessionOptions {
     /// Rows per record batch (`None`: DataFusion's default). Jobs that stream frames
     /// keep it small so a batch of frames stays a few megabytes.
     pub batch_size: Option<usize>,
+    /// Also register the catalog tables `banks` and `runs`, built from every
+    /// manifest in the store (a few reads per snapshot and run: for `raidstore sql`,
+    /// not for jobs).
+    pub catalog: bool,
 }
 
 impl Store {
@@ -71,7 +79,10 @@ impl Store {
             let v = self.register(&ctx, table, as_name, schema).await?;
             versions.insert(table.to_string(), v);
         }
-        ctx.register_table(BANKS, Arc::new(self.banks_table().await?))?;
+        if opts.catalog {
+            ctx.register_table(BANKS, Arc::new(self.banks_table().await?))?;
+            ctx.register_table(RUNS, Arc::new(self.runs_table().await?))?;
+        }
         ctx.sql(&format!(
             "CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS} \
              WHERE episode_id IN (SELECT episode_id FROM {EPISODES})"
@@ -124,6 +135,47 @@ impl Store {
         ];
         let batch = RecordBatch::try_new(schema.clone(), columns)
             .map_err(|e| StoreError::Column(format!("banks table: {e}")))?;
+        Ok(MemTable::try_new(schema, vec![vec![batch]])?)
+    }
+
+    /// The `runs` table: one row per finished run, from the run manifests.
+    async fn runs_table(&self) -> Result<MemTable, StoreError> {
+        let runs = self.run_manifests().await?;
+        let schema = runs_schema();
+        let s = |f: fn(&RunManifest) -> String| -> ArrayRef {
+            Arc::new(StringArray::from(runs.iter().map(f).collect::<Vec<_>>()))
+        };
+        let i = |f: fn(&RunManifest) -> i64| -> ArrayRef {
+            Arc::new(Int64Array::from(runs.iter().map(f).collect::<Vec<_>>()))
+        };
+        let x = |f: fn(&RunManifest) -> f64| -> ArrayRef {
+            Arc::new(Float64Array::from(runs.iter().map(f).collect::<Vec<_>>()))
+        };
+        let mut dims = ListBuilder::new(Float64Builder::new());
+        for r in &runs {
+            dims.values().append_slice(&r.metrics.val_mse_per_dim);
+            dims.append(true);
+        }
+        let columns: Vec<ArrayRef> = vec![
+            s(|r| r.id.clone()),
+            s(|r| r.created_at.clone()),
+            s(|r| r.kind.clone()),
+            s(|r| r.model.clone()),
+            s(|r| r.bank.name.clone()),
+            s(|r| r.bank.id.clone()),
+            s(|r| r.bank.protocol.clone()),
+            s(|r| r.bank.encoder_id.clone()),
+            i(|r| r.seed as i64),
+            i(|r| r.metrics.epochs as i64),
+            i(|r| r.metrics.best_epoch as i64),
+            x(|r| r.metrics.best_val_mse),
+            Arc::new(dims.finish()),
+            x(|r| r.metrics.final_train_mse),
+            s(|r| r.device.clone()),
+            x(|r| r.wall_seconds),
+        ];
+        let batch = RecordBatch::try_new(schema.clone(), columns)
+            .map_err(|e| StoreError::Column(format!("runs table: {e}")))?;
         Ok(MemTable::try_new(schema, vec![vec![batch]])?)
     }
 

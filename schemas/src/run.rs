@@ -1,0 +1,110 @@
+//! Runs: `runs/<run_id>/manifest.json`, what every training run pins and reports.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Version of the run-manifest layout.
+pub const RUN_FORMAT: u32 = 1;
+
+/// The bank a run was trained on, resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunBank {
+    /// The reference the user gave (`name`, `name@tag`, `name@<id>`).
+    pub reference: String,
+    /// Bank name.
+    pub name: String,
+    /// Snapshot id the reference resolved to (what the run pins).
+    pub id: String,
+    /// `honest` or `paper`.
+    pub protocol: String,
+    /// Encoder of the features.
+    pub encoder_id: String,
+    /// Action alignment of the transitions.
+    pub alignment: String,
+    /// Delta versions of the tables the bank was built from.
+    pub tables: BTreeMap<String, Option<u64>>,
+}
+
+/// What a run measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    /// Epoch (from 1) whose weights the checkpoint holds (0: nothing trained, kNN).
+    pub best_epoch: usize,
+    /// Validation MSE on z-scored actions at the best epoch, mean over the 7 dims.
+    pub best_val_mse: f64,
+    /// Per-dimension validation MSE at the best epoch.
+    pub val_mse_per_dim: Vec<f64>,
+    /// Training loss of the last epoch (mean over its batches, training mode).
+    pub final_train_mse: f64,
+    /// Validation MSE of the last epoch.
+    pub final_val_mse: f64,
+    /// Epochs run.
+    pub epochs: usize,
+    /// Training transitions (queries of the training set).
+    pub train_transitions: usize,
+    /// Validation transitions.
+    pub val_transitions: usize,
+}
+
+/// What the neighbours of one split came from, counted from the retrieval
+/// indices: the leakage audit every run records.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RetrievalAudit {
+    /// Queries.
+    pub queries: usize,
+    /// Valid neighbours returned.
+    pub neighbours: usize,
+    /// Neighbours that are validation transitions.
+    pub from_val: usize,
+    /// Neighbours from the query's own episode.
+    pub from_own_episode: usize,
+    /// Neighbours that are the query transition itself.
+    pub self_hits: usize,
+    /// Queries with fewer than k valid neighbours.
+    pub short_queries: usize,
+}
+
+/// The leakage audit of both splits.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunRetrieval {
+    /// Neighbours per query.
+    pub k: usize,
+    /// Training queries.
+    pub train: RetrievalAudit,
+    /// Validation queries.
+    pub val: RetrievalAudit,
+}
+
+/// `runs/<run_id>/manifest.json`: written last, so a run is visible only once
+/// every file it lists is in place.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunManifest {
+    /// Layout version ([`RUN_FORMAT`]).
+    pub format: u32,
+    /// Run id (the folder name).
+    pub id: String,
+    /// Job that made it, e.g. `train`.
+    pub kind: String,
+    /// When it finished (RFC 3339, UTC).
+    pub created_at: String,
+    /// raidstore version that ran it.
+    pub raidstore_version: String,
+    /// `cpu` or `cuda`.
+    pub device: String,
+    /// Model: `raid`, `direct` or `knn`.
+    pub model: String,
+    /// Seed of initialisation, shuffling, dropout and jitter.
+    pub seed: u64,
+    /// The bank, pinned by id.
+    pub bank: RunBank,
+    /// The full training configuration.
+    pub config: serde_json::Value,
+    /// Results.
+    pub metrics: RunMetrics,
+    /// What the neighbours came from.
+    pub retrieval: RunRetrieval,
+    /// Wall time of the job in seconds.
+    pub wall_seconds: f64,
+    /// Files of the run folder, with their sha256.
+    pub files: BTreeMap<String, String>,
+}

@@ -1,0 +1,200 @@
+//! Flags and wiring of `raidstore train`, `raidstore runs ...` and `raidstore sweep`.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use raid_features::registry::resolve_id;
+use raid_schemas::layout::run_dir;
+use raid_schemas::{Alignment, Protocol};
+use raid_store::session::DEFAULT_CAMERA;
+use raid_store::Store;
+use raid_train::{sweep, train_run, ModelKind, SweepSpec, TrainConfig};
+
+/// Optimiser and schedule flags shared by `train` and `sweep`.
+#[derive(Args, Clone)]
+pub struct OptimArgs {
+    /// Passes over the training transitions.
+    #[arg(long, default_value_t = 100)]
+    epochs: usize,
+    /// Transitions per optimiser step.
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    /// Peak learning rate (AdamW, cosine-annealed to 0).
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 1e-4)]
+    weight_decay: f64,
+    /// `cpu` or `cuda`.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+impl OptimArgs {
+    fn config(&self, model: ModelKind, seed: u64) -> TrainConfig {
+        TrainConfig {
+            model,
+            seed,
+            epochs: self.epochs,
+            batch: self.batch,
+            lr: self.lr,
+            weight_decay: self.weight_decay,
+            device: self.device.clone(),
+            ..Default::default()
+        }
+    }
+}
+
+/// `raidstore train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// The bank: NAME (its `latest`), NAME@TAG or NAME@ID-PREFIX; the run pins the id.
+    #[arg(long)]
+    bank: String,
+    /// `raid`, `direct` or `knn`.
+    #[arg(long, default_value = "raid")]
+    model: ModelKind,
+    /// Seed of initialisation, shuffling, dropout and jitter.
+    #[arg(long, default_value_t = 42)]
+    seed: u64,
+    #[command(flatten)]
+    optim: OptimArgs,
+    /// Print the run manifest as JSON instead of the summary.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `raidstore runs`.
+#[derive(Subcommand)]
+pub enum RunsCommand {
+    /// List finished runs, oldest first.
+    List,
+    /// Print a run's manifest (ID or a unique prefix of it).
+    Show {
+        /// Run id or prefix.
+        id: String,
+    },
+}
+
+/// `raidstore sweep`.
+#[derive(Args)]
+pub struct SweepArgs {
+    /// Dataset the banks select from.
+    #[arg(long)]
+    dataset: String,
+    /// Encoder: `builtin`, a registered name or id, or a spec file.
+    #[arg(long, default_value = "builtin")]
+    encoder: String,
+    /// Camera of the features.
+    #[arg(long, default_value = DEFAULT_CAMERA)]
+    camera: String,
+    /// Numbers of demos (over all tasks), e.g. 25,50,100,200.
+    #[arg(long, value_delimiter = ',', default_value = "25,50,100,200")]
+    demos: Vec<usize>,
+    /// Training seeds.
+    #[arg(long, value_delimiter = ',', default_value = "42,1337,2024")]
+    seeds: Vec<u64>,
+    /// Models.
+    #[arg(long, value_delimiter = ',', default_value = "raid,direct,knn")]
+    models: Vec<ModelKind>,
+    /// `honest`, `paper` or `both`.
+    #[arg(long, default_value = "honest")]
+    protocol: String,
+    /// Fraction of each task's demos held out for validation.
+    #[arg(long, default_value_t = 0.2)]
+    val_fraction: f64,
+    /// Seed of the honest protocol's demo shuffle.
+    #[arg(long, default_value_t = 0)]
+    split_seed: u64,
+    /// Which action a transition carries.
+    #[arg(long, default_value = "next")]
+    alignment: Alignment,
+    #[command(flatten)]
+    optim: OptimArgs,
+}
+
+/// Runs `raidstore train`.
+pub async fn train(store: &Store, a: TrainArgs) -> Result<()> {
+    let config = a.optim.config(a.model, a.seed);
+    let report = train_run(store, &a.bank, &config, true)
+        .await
+        .with_context(|| format!("training {} on bank `{}`", a.model, a.bank))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report.manifest)?);
+    } else {
+        println!("{}", report.summary());
+    }
+    Ok(())
+}
+
+/// Runs `raidstore runs ...`.
+pub async fn runs(store: &Store, cmd: RunsCommand) -> Result<()> {
+    match cmd {
+        RunsCommand::List => {
+            println!(
+                "{:<34} {:<7} {:<22} {:<7} {:>6} {:>7} {:>10} {:>8}",
+                "run", "model", "bank", "proto", "seed", "epochs", "val_mse", "wall_s"
+            );
+            for m in store.run_manifests().await? {
+                println!(
+                    "{:<34} {:<7} {:<22} {:<7} {:>6} {:>7} {:>10.4} {:>8.1}",
+                    m.id,
+                    m.model,
+                    format!("{}@{}", m.bank.name, &m.bank.id[..8]),
+                    m.bank.protocol,
+                    m.seed,
+                    m.metrics.epochs,
+                    m.metrics.best_val_mse,
+                    m.wall_seconds
+                );
+            }
+        }
+        RunsCommand::Show { id } => {
+            let all = store.run_manifests().await?;
+            let hits: Vec<_> = all.iter().filter(|m| m.id.starts_with(&id)).collect();
+            match hits.as_slice() {
+                [m] => {
+                    println!("{}", serde_json::to_string_pretty(m)?);
+                    eprintln!("files in {}/", run_dir(&m.id));
+                }
+                [] => bail!("no run `{id}` (raidstore runs list shows them)"),
+                many => bail!(
+                    "run prefix `{id}` matches {} runs; give more of it",
+                    many.len()
+                ),
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Runs `raidstore sweep`.
+pub async fn run_sweep(store: &Store, a: SweepArgs) -> Result<()> {
+    let protocols = match a.protocol.as_str() {
+        "both" => vec![Protocol::Honest, Protocol::Paper],
+        p => vec![p.parse::<Protocol>().map_err(anyhow::Error::msg)?],
+    };
+    let encoder_id = resolve_id(store, &a.encoder, &a.camera)
+        .await
+        .with_context(|| format!("encoder `{}`", a.encoder))?;
+    raid_stats::fill_missing(store).await?;
+    let spec = SweepSpec {
+        dataset: a.dataset,
+        encoder_id,
+        camera: a.camera,
+        alignment: a.alignment.as_str().to_string(),
+        demos: a.demos,
+        seeds: a.seeds,
+        models: a.models,
+        protocols,
+        val_fraction: a.val_fraction,
+        split_seed: a.split_seed,
+        train: a.optim.config(ModelKind::Raid, 0),
+    };
+    let report = sweep(store, &spec, true).await?;
+    println!("{}", report.markdown);
+    println!(
+        "sweep {}: {} cells trained, {} already finished; sweep.md, sweep.json, sweep.png in {}/",
+        report.summary.id, report.trained, report.resumed, report.dir
+    );
+    Ok(())
+}

@@ -1,0 +1,293 @@
+//! The training and validation sets of a bank: inputs, targets and each
+//! transition's k neighbours, retrieved once up front with the bank's own index.
+//!
+//! Who may retrieve what follows the bank's protocol:
+//! - `honest`: the index holds training transitions only; a training query never
+//!   retrieves its own episode; validation queries see only training keys.
+//! - `paper`: the RAID reference's behaviour, reproduced to measure its leak: the
+//!   index holds validation transitions too and no query excludes itself.
+
+use crate::error::TrainError;
+use raid_bank::{Exclude, Payload};
+use raid_schemas::run::RetrievalAudit;
+use raid_schemas::schema::ACTION_DIM;
+use raid_schemas::Protocol;
+
+/// Action dimensions.
+pub const A: usize = ACTION_DIM as usize;
+
+/// One split, row-major: n inputs of `in_dim`, n targets of 7, n x k neighbours.
+#[derive(Debug, Clone, Default)]
+pub struct Split {
+    /// Payload row of each transition.
+    pub rows: Vec<usize>,
+    /// n x in_dim inputs `concat(f_t, f_next)`, as stored (standardised by the model).
+    pub x: Vec<f32>,
+    /// n x 7 z-scored actions.
+    pub y: Vec<f32>,
+    /// n x k x 7 z-scored actions of the neighbours (zeros where invalid).
+    pub nb_actions: Vec<f32>,
+    /// n x k validity of the neighbours.
+    pub nb_valid: Vec<bool>,
+    /// n x k payload rows of the neighbours (`-1`: none).
+    pub nb_rows: Vec<i64>,
+}
+
+impl Split {
+    /// Transitions.
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+}
+
+/// Both splits of a bank, ready to train on.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// Feature width (inputs are twice that).
+    pub feat_dim: usize,
+    /// Neighbours per transition.
+    pub k: usize,
+    /// The bank's protocol.
+    pub protocol: Protocol,
+    /// Training transitions.
+    pub train: Split,
+    /// Validation transitions.
+    pub val: Split,
+    /// Audit of the training split's neighbours.
+    pub train_audit: RetrievalAudit,
+    /// Audit of the validation split's neighbours.
+    pub val_audit: RetrievalAudit,
+}
+
+impl Prepared {
+    /// Input width: `concat(f_t, f_next)`.
+    pub fn in_dim(&self) -> usize {
+        2 * self.feat_dim
+    }
+}
+
+/// Builds both splits of `payload` and retrieves every transition's k neighbours.
+pub fn prepare(payload: &Payload, protocol: Protocol, k: usize) -> Result<Prepared, TrainError> {
+    let (index, index_rows, codes) = payload.index()?;
+    if index.is_empty() {
+        return Err(TrainError::Invalid(
+            "the bank serves no transitions, so nothing can be retrieved".into(),
+        ));
+    }
+    let split_rows = |train: bool| -> Vec<usize> {
+        (0..payload.len())
+            .filter(|r| payload.train[*r] == train)
+            .collect()
+    };
+    let build = |rows: Vec<usize>| -> (Split, RetrievalAudit) {
+        let d = payload.feat_dim;
+        let w = 2 * d;
+        let mut queries = Vec::with_capacity(rows.len() * w);
+        let mut x = Vec::with_capacity(rows.len() * w);
+        let mut y = Vec::with_capacity(rows.len() * A);
+        let mut exclude = Vec::with_capacity(rows.len());
+        for &r in &rows {
+            queries.extend_from_slice(payload.key(r));
+            x.extend_from_slice(&payload.feat_t[r * d..(r + 1) * d]);
+            x.extend_from_slice(&payload.feat_next[r * d..(r + 1) * d]);
+            y.extend_from_slice(&payload.action_norm[r * A..(r + 1) * A]);
+            exclude.push(match protocol {
+                Protocol::Honest => Exclude {
+                    episode: codes.code(&payload.episode_id[r]),
+                    task: None,
+                },
+                Protocol::Paper => Exclude::default(),
+            });
+        }
+        let nb = index.search(&queries, &exclude, k);
+        let nb_rows: Vec<i64> = nb
+            .rows
+            .iter()
+            .zip(&nb.valid)
+            .map(|(i, v)| {
+                if *v {
+                    index_rows[*i as usize] as i64
+                } else {
+                    -1
+                }
+            })
+            .collect();
+        let mut audit = RetrievalAudit {
+            queries: rows.len(),
+            ..Default::default()
+        };
+        for (q, &r) in rows.iter().enumerate() {
+            let hits = &nb_rows[q * k..(q + 1) * k];
+            if hits.iter().any(|h| *h < 0) {
+                audit.short_queries += 1;
+            }
+            for &h in hits.iter().filter(|h| **h >= 0) {
+                let h = h as usize;
+                audit.neighbours += 1;
+                audit.from_val += usize::from(!payload.train[h]);
+                audit.from_own_episode +=
+                    usize::from(payload.episode_id[h] == payload.episode_id[r]);
+                audit.self_hits += usize::from(h == r);
+            }
+        }
+        let split = Split {
+            rows,
+            x,
+            y,
+            nb_actions: nb.actions,
+            nb_valid: nb.valid,
+            nb_rows,
+        };
+        (split, audit)
+    };
+    let (train, train_audit) = build(split_rows(true));
+    let (val, val_audit) = build(split_rows(false));
+    if train.is_empty() {
+        return Err(TrainError::Invalid(
+            "the bank has no training transitions".into(),
+        ));
+    }
+    if val.is_empty() {
+        return Err(TrainError::Invalid(
+            "the bank has no validation transitions (build it with --val-fraction > 0)".into(),
+        ));
+    }
+    Ok(Prepared {
+        feat_dim: payload.feat_dim,
+        k,
+        protocol,
+        train,
+        val,
+        train_audit,
+        val_audit,
+    })
+}
+
+/// Per-dimension mean and std of the training inputs (std floored at 1e-6), the
+/// standardisation the models apply to their inputs.
+pub fn input_stats(split: &Split, in_dim: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = split.len().max(1) as f64;
+    let mut sum = vec![0f64; in_dim];
+    let mut sq = vec![0f64; in_dim];
+    for row in split.x.chunks_exact(in_dim) {
+        for (j, v) in row.iter().enumerate() {
+            sum[j] += *v as f64;
+        }
+    }
+    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+    for row in split.x.chunks_exact(in_dim) {
+        for (j, v) in row.iter().enumerate() {
+            let d = *v as f64 - mean[j];
+            sq[j] += d * d;
+        }
+    }
+    let std = sq
+        .iter()
+        .map(|s| ((s / n).sqrt()).max(1e-6) as f32)
+        .collect();
+    (mean.iter().map(|m| *m as f32).collect(), std)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A payload of `eps` episodes x `steps` transitions, 2 tasks; the last episode
+    /// of each task is validation. Features are noisy one-hots of the step, so
+    /// neighbours of a transition are the same step of other episodes.
+    pub(crate) fn toy_payload(eps: usize, steps: usize, paper: bool) -> Payload {
+        let d = 4;
+        let mut p = Payload {
+            feat_dim: d,
+            ..Default::default()
+        };
+        for e in 0..eps {
+            let task = (e % 2) as i64;
+            let train = e + 2 < eps;
+            for s in 0..steps {
+                p.episode_id.push(format!("ep{e}"));
+                p.step.push(s as i64);
+                p.next_step.push(s as i64 + 1);
+                p.task.push(task);
+                p.train.push(train);
+                p.served.push(train || paper);
+                let f: Vec<f32> = (0..d)
+                    .map(|j| {
+                        if j == s % d {
+                            1.0
+                        } else {
+                            0.01 * (e + j) as f32
+                        }
+                    })
+                    .collect();
+                p.feat_t.extend_from_slice(&f);
+                p.feat_next.extend_from_slice(&f);
+                let mut key: Vec<f32> = f.iter().chain(&f).copied().collect();
+                raid_bank::retrieval::normalise(&mut key);
+                p.key.extend_from_slice(&key);
+                let a: Vec<f32> = (0..A).map(|j| (s + j) as f32 * 0.1).collect();
+                p.action.extend_from_slice(&a);
+                p.action_norm.extend_from_slice(&a);
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn honest_neighbours_are_train_only_and_never_the_own_episode() {
+        let p = toy_payload(6, 5, false);
+        let prep = prepare(&p, Protocol::Honest, 3).unwrap();
+        assert_eq!(prep.train.len(), 20);
+        assert_eq!(prep.val.len(), 10);
+        for split in [&prep.train, &prep.val] {
+            for (q, &r) in split.rows.iter().enumerate() {
+                for &h in &split.nb_rows[q * 3..q * 3 + 3] {
+                    assert!(h >= 0, "4 other train episodes leave 3 neighbours");
+                    let h = h as usize;
+                    assert!(p.train[h], "validation row {h} retrieved");
+                    assert_ne!(p.episode_id[h], p.episode_id[r], "own episode retrieved");
+                }
+            }
+        }
+        for a in [&prep.train_audit, &prep.val_audit] {
+            assert_eq!((a.from_val, a.from_own_episode, a.self_hits), (0, 0, 0));
+        }
+        assert_eq!(prep.val_audit.neighbours, 30);
+    }
+
+    #[test]
+    fn paper_protocol_reproduces_the_reference_leak() {
+        let p = toy_payload(6, 5, true);
+        let prep = prepare(&p, Protocol::Paper, 3).unwrap();
+        // Every query finds itself at cosine 1.
+        assert_eq!(prep.val_audit.self_hits, prep.val.len());
+        assert_eq!(prep.train_audit.self_hits, prep.train.len());
+        assert!(prep.val_audit.from_val > 0);
+    }
+
+    #[test]
+    fn a_bank_without_validation_rows_is_refused() {
+        let mut p = toy_payload(4, 3, false);
+        p.train.iter_mut().for_each(|t| *t = true);
+        p.served.iter_mut().for_each(|t| *t = true);
+        let err = prepare(&p, Protocol::Honest, 3).unwrap_err().to_string();
+        assert!(err.contains("no validation"), "{err}");
+    }
+
+    #[test]
+    fn input_stats_are_the_column_moments() {
+        let s = Split {
+            rows: vec![0, 1],
+            x: vec![1.0, 5.0, 3.0, 5.0],
+            ..Default::default()
+        };
+        let (m, sd) = input_stats(&s, 2);
+        assert_eq!(m, vec![2.0, 5.0]);
+        assert_eq!(sd, vec![1.0, 1e-6]);
+    }
+}

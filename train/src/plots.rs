@@ -1,0 +1,496 @@
+//! PNG figures of a run and a sweep, drawn with `plotters` into an RGB buffer and
+//! encoded with `image`. Text uses the DejaVu Sans font shipped in `assets/`, so
+//! figures look the same on every machine.
+
+use crate::data::A;
+use crate::error::TrainError;
+use crate::trainer::EpochRecord;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::{register_font, FontStyle};
+use std::sync::Once;
+
+/// Names of the action dimensions, in order.
+pub const ACTION_NAMES: [&str; A] = ["dx", "dy", "dz", "dθx", "dθy", "dθz", "grip"];
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+/// An upright RGB frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// width x height x 3 bytes, top row first.
+    pub rgb: Vec<u8>,
+}
+
+/// One row of the transitions figure.
+#[derive(Debug, Clone)]
+pub struct TransitionRow {
+    /// Caption (episode, step).
+    pub title: String,
+    /// Frame t (`None`: not in the store).
+    pub frame_t: Option<Frame>,
+    /// Frame t+1.
+    pub frame_next: Option<Frame>,
+    /// Predicted z-scored action.
+    pub predicted: [f32; A],
+    /// Ground-truth z-scored action.
+    pub truth: [f32; A],
+}
+
+/// One line of the sweep figure: mean ± sd of val MSE at each N.
+#[derive(Debug, Clone)]
+pub struct SweepLine {
+    /// Legend, e.g. `raid (honest)`.
+    pub label: String,
+    /// (N, mean, sd) points.
+    pub points: Vec<(f64, f64, f64)>,
+    /// Dashed line (the leaky paper protocol).
+    pub dashed: bool,
+}
+
+fn err(file: &str) -> impl Fn(String) -> TrainError + '_ {
+    move |reason| TrainError::Plot {
+        file: file.into(),
+        reason,
+    }
+}
+
+/// Draws into a `w` x `h` white canvas and returns the RGB buffer.
+fn canvas(
+    file: &str,
+    w: u32,
+    h: u32,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Result<(), String>,
+) -> Result<Vec<u8>, TrainError> {
+    REGISTER.call_once(|| {
+        let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        draw(&root).map_err(err(file))?;
+        root.present().map_err(|e| err(file)(format!("{e:?}")))?;
+    }
+    Ok(buf)
+}
+
+fn png(file: &str, w: u32, h: u32, rgb: Vec<u8>) -> Result<Vec<u8>, TrainError> {
+    let img =
+        image::RgbImage::from_raw(w, h, rgb).ok_or_else(|| err(file)("buffer size".into()))?;
+    let mut out = Vec::new();
+    image::DynamicImage::ImageRgb8(img)
+        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .map_err(|e| err(file)(e.to_string()))?;
+    Ok(out)
+}
+
+fn e<E: std::fmt::Debug>(x: E) -> String {
+    format!("{x:?}")
+}
+
+/// `loss.png`: training loss and validation MSE per epoch, best epoch marked.
+pub fn loss_curves(
+    title: &str,
+    curves: &[EpochRecord],
+    best_epoch: usize,
+) -> Result<Vec<u8>, TrainError> {
+    let (w, h) = (900, 540);
+    let file = "loss.png";
+    let buf = canvas(file, w, h, |root| {
+        root.fill(&WHITE).map_err(e)?;
+        let n = curves.len().max(2) as f64;
+        let ymax = curves
+            .iter()
+            .flat_map(|r| [r.train_mse, r.val_mse])
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, f64::max)
+            .max(1e-3)
+            * 1.08;
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 20))
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(1f64..n, 0f64..ymax)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("epoch")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_desc("MSE (z-scored actions)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        let series = [
+            (
+                "train loss",
+                BLUE,
+                curves
+                    .iter()
+                    .map(|r| (r.epoch as f64, r.train_mse))
+                    .collect::<Vec<_>>(),
+            ),
+            (
+                "val MSE",
+                RED,
+                curves.iter().map(|r| (r.epoch as f64, r.val_mse)).collect(),
+            ),
+        ];
+        for (label, color, pts) in series {
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(e)?
+                .label(label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+        }
+        if let Some(b) = curves.iter().find(|r| r.epoch == best_epoch) {
+            chart
+                .draw_series(std::iter::once(Circle::new(
+                    (b.epoch as f64, b.val_mse),
+                    5,
+                    RED.filled(),
+                )))
+                .map_err(e)?
+                .label(format!("best epoch {} (val {:.4})", b.epoch, b.val_mse))
+                .legend(|(x, y)| Circle::new((x + 10, y), 5, RED.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font(("sans-serif", 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })?;
+    png(file, w, h, buf)
+}
+
+/// `val_mse_per_dim.png`: validation MSE of each action dimension at the best epoch.
+pub fn per_dim_bars(title: &str, per_dim: &[f64]) -> Result<Vec<u8>, TrainError> {
+    let (w, h) = (800, 480);
+    let file = "val_mse_per_dim.png";
+    let buf = canvas(file, w, h, |root| {
+        root.fill(&WHITE).map_err(e)?;
+        let ymax = per_dim.iter().copied().fold(0.0, f64::max).max(1e-3) * 1.15;
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 20))
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..A as f64, 0f64..ymax)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(A * 2 + 1)
+            .x_label_formatter(&|x| {
+                let i = (x - 0.5).round();
+                if (x - 0.5 - i).abs() < 1e-6 && (0.0..A as f64).contains(&i) {
+                    ACTION_NAMES[i as usize].to_string()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc("val MSE (z-scored)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(per_dim.iter().enumerate().map(|(i, v)| {
+                Rectangle::new(
+                    [(i as f64 + 0.15, 0.0), (i as f64 + 0.85, *v)],
+                    BLUE.mix(0.7).filled(),
+                )
+            }))
+            .map_err(e)?;
+        chart
+            .draw_series(per_dim.iter().enumerate().map(|(i, v)| {
+                Text::new(
+                    format!("{v:.3}"),
+                    (i as f64 + 0.2, *v + ymax * 0.02),
+                    ("sans-serif", 13),
+                )
+            }))
+            .map_err(e)?;
+        Ok(())
+    })?;
+    png(file, w, h, buf)
+}
+
+/// Side of a frame thumbnail in the transitions figure.
+const THUMB: usize = 128;
+/// Height of one row of the transitions figure.
+const ROW_H: usize = 150;
+
+/// `transitions.png`: per row, frame t, frame t+1 and bars of the predicted vs
+/// ground-truth z-scored action.
+pub fn transitions(title: &str, rows: &[TransitionRow]) -> Result<Vec<u8>, TrainError> {
+    let file = "transitions.png";
+    let head = 40usize;
+    let (w, h) = (1000usize, head + ROW_H * rows.len().max(1));
+    let left = 2 * THUMB + 30;
+    let mut buf = canvas(file, w as u32, h as u32, |root| {
+        root.fill(&WHITE).map_err(e)?;
+        root.draw(&Text::new(title.to_string(), (10, 10), ("sans-serif", 18)))
+            .map_err(e)?;
+        for (i, row) in rows.iter().enumerate() {
+            let y0 = (head + i * ROW_H) as i32;
+            let area = root.clone().shrink((0, y0), (w as u32, ROW_H as u32));
+            let (frames, bars) = area.split_horizontally(left as u32);
+            frames
+                .draw(&Text::new(row.title.clone(), (10, 2), ("sans-serif", 12)))
+                .map_err(e)?;
+            for (j, f) in [&row.frame_t, &row.frame_next].iter().enumerate() {
+                if f.is_none() {
+                    let x = (10 + j * (THUMB + 10)) as i32;
+                    frames
+                        .draw(&Rectangle::new(
+                            [(x, 18), (x + THUMB as i32, 18 + THUMB as i32)],
+                            RGBColor(200, 200, 200).filled(),
+                        ))
+                        .map_err(e)?;
+                    frames
+                        .draw(&Text::new(
+                            "frame not in store",
+                            (x + 8, 70),
+                            ("sans-serif", 12),
+                        ))
+                        .map_err(e)?;
+                }
+            }
+            let m = row
+                .truth
+                .iter()
+                .chain(&row.predicted)
+                .map(|v| v.abs())
+                .fold(0.5f32, f32::max) as f64
+                * 1.15;
+            let mut chart = ChartBuilder::on(&bars)
+                .margin(6)
+                .x_label_area_size(18)
+                .y_label_area_size(40)
+                .build_cartesian_2d(0f64..A as f64, -m..m)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .y_labels(5)
+                .x_labels(A * 2 + 1)
+                .x_label_formatter(&|x| {
+                    let i = (x - 0.5).round();
+                    if (x - 0.5 - i).abs() < 1e-6 && (0.0..A as f64).contains(&i) {
+                        ACTION_NAMES[i as usize].to_string()
+                    } else {
+                        String::new()
+                    }
+                })
+                .label_style(("sans-serif", 11))
+                .draw()
+                .map_err(e)?;
+            chart
+                .draw_series(row.truth.iter().enumerate().map(|(d, v)| {
+                    Rectangle::new(
+                        [(d as f64 + 0.1, 0.0), (d as f64 + 0.48, *v as f64)],
+                        RGBColor(90, 90, 90).filled(),
+                    )
+                }))
+                .map_err(e)?
+                .label("ground truth")
+                .legend(|(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 12, y + 5)], RGBColor(90, 90, 90).filled())
+                });
+            chart
+                .draw_series(row.predicted.iter().enumerate().map(|(d, v)| {
+                    Rectangle::new(
+                        [(d as f64 + 0.52, 0.0), (d as f64 + 0.9, *v as f64)],
+                        RGBColor(220, 90, 30).filled(),
+                    )
+                }))
+                .map_err(e)?
+                .label("predicted")
+                .legend(|(x, y)| {
+                    Rectangle::new(
+                        [(x, y - 5), (x + 12, y + 5)],
+                        RGBColor(220, 90, 30).filled(),
+                    )
+                });
+            if i == 0 {
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::UpperRight)
+                    .label_font(("sans-serif", 11))
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .draw()
+                    .map_err(e)?;
+            }
+        }
+        Ok(())
+    })?;
+    for (i, row) in rows.iter().enumerate() {
+        let y0 = head + i * ROW_H + 18;
+        for (j, f) in [&row.frame_t, &row.frame_next].iter().enumerate() {
+            if let Some(f) = f {
+                blit(&mut buf, w, f, 10 + j * (THUMB + 10), y0);
+            }
+        }
+    }
+    png(file, w as u32, h as u32, buf)
+}
+
+/// Copies `f`, scaled (nearest) to THUMB x THUMB, into the canvas at (x0, y0).
+fn blit(buf: &mut [u8], w: usize, f: &Frame, x0: usize, y0: usize) {
+    if f.width == 0 || f.height == 0 || f.rgb.len() != f.width * f.height * 3 {
+        return;
+    }
+    for y in 0..THUMB {
+        let sy = y * f.height / THUMB;
+        for x in 0..THUMB {
+            let sx = x * f.width / THUMB;
+            let s = (sy * f.width + sx) * 3;
+            let d = ((y0 + y) * w + x0 + x) * 3;
+            if d + 3 <= buf.len() {
+                buf[d..d + 3].copy_from_slice(&f.rgb[s..s + 3]);
+            }
+        }
+    }
+}
+
+/// `sweep.png`: validation MSE vs number of demos, one line per model and
+/// protocol (mean ± sd over seeds).
+pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
+    let (w, h) = (900, 560);
+    let file = "sweep.png";
+    let buf = canvas(file, w, h, |root| {
+        root.fill(&WHITE).map_err(e)?;
+        let xs: Vec<f64> = lines
+            .iter()
+            .flat_map(|l| l.points.iter().map(|p| p.0))
+            .collect();
+        let (x0, x1) = (
+            xs.iter().copied().fold(f64::INFINITY, f64::min).min(1e9),
+            xs.iter().copied().fold(0.0, f64::max),
+        );
+        let (x0, x1) = if x1 > x0 {
+            (x0, x1)
+        } else {
+            (x0 - 1.0, x0 + 1.0)
+        };
+        let pad = (x1 - x0) * 0.05;
+        let ymax = lines
+            .iter()
+            .flat_map(|l| l.points.iter().map(|p| p.1 + p.2))
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, f64::max)
+            .max(1e-3)
+            * 1.1;
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 20))
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d((x0 - pad)..(x1 + pad), 0f64..ymax)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("demos (N)")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_desc("val MSE (z-scored actions)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
+        for (i, l) in lines.iter().enumerate() {
+            let color = palette[i % palette.len()];
+            let style = color.stroke_width(2);
+            let pts: Vec<(f64, f64)> = l.points.iter().map(|p| (p.0, p.1)).collect();
+            let anno = if l.dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
+                    .map_err(e)?
+            } else {
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), style))
+                    .map_err(e)?
+            };
+            anno.label(l.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            chart
+                .draw_series(l.points.iter().map(|p| {
+                    ErrorBar::new_vertical(p.0, p.1 - p.2, p.1, p.1 + p.2, color.filled(), 8)
+                }))
+                .map_err(e)?;
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })?;
+    png(file, w, h, buf)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn decode(png: &[u8]) -> image::RgbImage {
+        image::load_from_memory(png).unwrap().to_rgb8()
+    }
+
+    #[test]
+    fn figures_are_pngs_with_ink() {
+        let curves: Vec<EpochRecord> = (1..=5)
+            .map(|i| EpochRecord {
+                epoch: i,
+                lr: 1e-3,
+                train_mse: 1.0 / i as f64,
+                val_mse: 1.2 / i as f64,
+                val_mse_per_dim: vec![0.1; 7],
+            })
+            .collect();
+        let img = decode(&loss_curves("loss", &curves, 5).unwrap());
+        assert_eq!(img.dimensions(), (900, 540));
+        assert!(
+            img.pixels().any(|p| p.0 == [255, 0, 0]),
+            "red val line drawn"
+        );
+        let img = decode(&per_dim_bars("dims", &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]).unwrap());
+        assert!(img.pixels().filter(|p| p.0 != [255, 255, 255]).count() > 10_000);
+        let frame = Frame {
+            width: 2,
+            height: 2,
+            rgb: vec![10, 20, 30, 10, 20, 30, 10, 20, 30, 10, 20, 30],
+        };
+        let row = TransitionRow {
+            title: "ep 0 t 1".into(),
+            frame_t: Some(frame.clone()),
+            frame_next: None,
+            predicted: [0.5, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            truth: [0.4, -1.2, 0.0, 0.0, 0.0, 0.0, 1.0],
+        };
+        let img = decode(&transitions("t", &[row.clone(), row]).unwrap());
+        assert_eq!(img.dimensions(), (1000, 40 + 2 * ROW_H as u32));
+        // The frame was copied in, scaled, at its place.
+        assert_eq!(img.get_pixel(20, 40 + 18 + 5).0, [10, 20, 30]);
+        let line = SweepLine {
+            label: "raid (honest)".into(),
+            points: vec![(25.0, 0.5, 0.05), (50.0, 0.4, 0.02)],
+            dashed: true,
+        };
+        let img = decode(&sweep("sweep", &[line]).unwrap());
+        assert_eq!(img.dimensions(), (900, 560));
+    }
+}

@@ -1,0 +1,304 @@
+//! `raidstore train`: resolve a bank reference to an id, retrieve every
+//! transition's neighbours once, train, and write `runs/<run_id>/` — checkpoint,
+//! curves, figures — with the manifest last, so a run is visible only when whole.
+
+use crate::checkpoint::{Checkpoint, CheckpointMeta, CHECKPOINT_FORMAT};
+use crate::config::TrainConfig;
+use crate::data::{prepare, Prepared, A};
+use crate::error::TrainError;
+use crate::frames::frames;
+use crate::plots::{self, TransitionRow};
+use crate::trainer::{train, EpochRecord, Trained};
+use raid_bank::{load, resolve, Bank};
+use raid_schemas::ids::sha256_hex;
+use raid_schemas::layout::{run_dir, RUN_MANIFEST};
+use raid_schemas::run::{RunBank, RunMetrics, RunRetrieval, RUN_FORMAT};
+use raid_schemas::RunManifest;
+use raid_store::Store;
+use rand::seq::index::sample;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// File names of a run folder.
+pub mod files {
+    /// The checkpoint.
+    pub const CHECKPOINT: &str = "model.safetensors";
+    /// Per-epoch numbers.
+    pub const CURVES: &str = "curves.json";
+    /// Training and validation curves.
+    pub const LOSS_PNG: &str = "loss.png";
+    /// Per-dimension validation MSE.
+    pub const PER_DIM_PNG: &str = "val_mse_per_dim.png";
+    /// Predicted vs ground-truth actions of 16 validation transitions.
+    pub const TRANSITIONS_PNG: &str = "transitions.png";
+}
+
+/// Validation transitions drawn in `transitions.png`.
+pub const FIGURE_ROWS: usize = 16;
+
+/// `curves.json`.
+#[derive(Debug, Serialize)]
+struct Curves<'a> {
+    model: String,
+    bank_id: &'a str,
+    protocol: String,
+    best_epoch: usize,
+    epochs: &'a [EpochRecord],
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// Its manifest, as written.
+    pub manifest: RunManifest,
+}
+
+impl RunReport {
+    /// Human summary.
+    pub fn summary(&self) -> String {
+        let m = &self.manifest;
+        let dims = m
+            .metrics
+            .val_mse_per_dim
+            .iter()
+            .zip(plots::ACTION_NAMES)
+            .map(|(v, n)| format!("{n} {v:.3}"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let best = if m.metrics.best_epoch > 0 {
+            format!(" at epoch {}/{}", m.metrics.best_epoch, m.metrics.epochs)
+        } else {
+            String::new()
+        };
+        format!(
+            "run {id}: {model} on bank {name}@{bid} ({protocol}), seed {seed}, {dev}\n\
+             val MSE {val:.4}{best} (train loss {train:.4}); {nt} train / {nv} val transitions; {wall:.1} s\n\
+             per dim: {dims}\n\
+             files: {dir}/",
+            id = m.id,
+            model = m.model,
+            name = m.bank.name,
+            bid = &m.bank.id[..12],
+            protocol = m.bank.protocol,
+            seed = m.seed,
+            dev = m.device,
+            val = m.metrics.best_val_mse,
+            train = m.metrics.final_train_mse,
+            nt = m.metrics.train_transitions,
+            nv = m.metrics.val_transitions,
+            wall = m.wall_seconds,
+            dir = run_dir(&m.id),
+        )
+    }
+}
+
+/// Trains `config.model` on the bank `reference` resolves to and records the run.
+pub async fn train_run(
+    store: &Store,
+    reference: &str,
+    config: &TrainConfig,
+    progress: bool,
+) -> Result<RunReport, TrainError> {
+    let started = Instant::now();
+    config.validate().map_err(TrainError::Invalid)?;
+    let r = resolve(store, reference).await?;
+    let bank = load(store, &r.name, &r.id).await?;
+    let data = prepare(&bank.payload, bank.manifest.protocol, config.k)?;
+    let trained = train(&data, config, progress)?;
+    write_run(store, reference, &bank, &data, config, &trained, started).await
+}
+
+fn unique_run_id(model: &str, bank_id: &str, config_json: &str) -> String {
+    let now = chrono::Utc::now();
+    let salt = format!(
+        "{bank_id}|{config_json}|{}|{}",
+        now.timestamp_nanos_opt().unwrap_or_default(),
+        std::process::id()
+    );
+    format!(
+        "{}-{model}-{}",
+        now.format("%Y%m%dT%H%M%SZ"),
+        &sha256_hex(salt.as_bytes())[..8]
+    )
+}
+
+async fn figure_rows(
+    store: &Store,
+    bank: &Bank,
+    data: &Prepared,
+    trained: &Trained,
+    seed: u64,
+) -> Result<Vec<TransitionRow>, TrainError> {
+    let p = &bank.payload;
+    let n = data.val.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut picks = sample(&mut rng, n, FIGURE_ROWS.min(n)).into_vec();
+    picks.sort_unstable();
+    let mut wanted = Vec::new();
+    for &i in &picks {
+        let r = data.val.rows[i];
+        wanted.push((p.episode_id[r].clone(), p.step[r]));
+        wanted.push((p.episode_id[r].clone(), p.next_step[r]));
+    }
+    let got = frames(store, &bank.manifest.selection.camera, &wanted).await?;
+    Ok(picks
+        .iter()
+        .map(|&i| {
+            let r = data.val.rows[i];
+            let mut predicted = [0f32; A];
+            predicted.copy_from_slice(&trained.val_predictions[i * A..(i + 1) * A]);
+            let mut truth = [0f32; A];
+            truth.copy_from_slice(&data.val.y[i * A..(i + 1) * A]);
+            let mse = predicted
+                .iter()
+                .zip(&truth)
+                .map(|(a, b)| ((a - b) * (a - b)) as f64)
+                .sum::<f64>()
+                / A as f64;
+            let ep = &p.episode_id[r];
+            TransitionRow {
+                title: format!(
+                    "{} t={}→{}  MSE {mse:.3}",
+                    &ep[..ep.len().min(10)],
+                    p.step[r],
+                    p.next_step[r]
+                ),
+                frame_t: got.get(&(ep.clone(), p.step[r])).cloned(),
+                frame_next: got.get(&(ep.clone(), p.next_step[r])).cloned(),
+                predicted,
+                truth,
+            }
+        })
+        .collect())
+}
+
+async fn write_run(
+    store: &Store,
+    reference: &str,
+    bank: &Bank,
+    data: &Prepared,
+    c: &TrainConfig,
+    trained: &Trained,
+    started: Instant,
+) -> Result<RunReport, TrainError> {
+    let m = &bank.manifest;
+    let model = c.model.as_str();
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT,
+        config: c.clone(),
+        feat_dim: data.feat_dim,
+        bank_id: m.id.clone(),
+        encoder_id: m.encoder_id.clone(),
+        protocol: m.protocol.to_string(),
+        alignment: m.alignment.clone(),
+        best_epoch: trained.best_epoch,
+    };
+    let mean: Vec<f32> = m.action_stats.dims.iter().map(|d| d.mean as f32).collect();
+    let std: Vec<f32> = m
+        .action_stats
+        .dims
+        .iter()
+        .map(|d| d.std_used as f32)
+        .collect();
+    let checkpoint = Checkpoint::capture(meta, &trained.vs, &mean, &std).to_bytes();
+
+    let title = format!(
+        "{model} on {}@{} ({}), seed {}",
+        m.name,
+        &m.id[..12],
+        m.protocol,
+        c.seed
+    );
+    let curves = serde_json::to_vec_pretty(&Curves {
+        model: model.into(),
+        bank_id: &m.id,
+        protocol: m.protocol.to_string(),
+        best_epoch: trained.best_epoch,
+        epochs: &trained.curves,
+    })
+    .expect("curves serialise");
+    let mut out: Vec<(&str, Vec<u8>)> =
+        vec![(files::CHECKPOINT, checkpoint), (files::CURVES, curves)];
+    if !trained.curves.is_empty() {
+        out.push((
+            files::LOSS_PNG,
+            plots::loss_curves(&title, &trained.curves, trained.best_epoch)?,
+        ));
+    }
+    out.push((
+        files::PER_DIM_PNG,
+        plots::per_dim_bars(
+            &format!("val MSE per dimension: {title}"),
+            &trained.best_val_per_dim,
+        )?,
+    ));
+    let rows = figure_rows(store, bank, data, trained, c.seed).await?;
+    out.push((
+        files::TRANSITIONS_PNG,
+        plots::transitions(
+            &format!("{FIGURE_ROWS} validation transitions: frame t | frame t+1 | z-scored action — {title}"),
+            &rows,
+        )?,
+    ));
+
+    let config_json = serde_json::to_value(c).expect("config serialises");
+    let id = unique_run_id(model, &m.id, &config_json.to_string());
+    let dir = run_dir(&id);
+    let mut hashes = BTreeMap::new();
+    for (name, bytes) in out {
+        hashes.insert(name.to_string(), sha256_hex(&bytes));
+        let path = format!("{dir}/{name}");
+        if !store.put_if_absent(&path, bytes).await? {
+            return Err(TrainError::Invalid(format!("{path} already exists")));
+        }
+    }
+    let manifest = RunManifest {
+        format: RUN_FORMAT,
+        id: id.clone(),
+        kind: "train".into(),
+        created_at: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
+        raidstore_version: env!("CARGO_PKG_VERSION").into(),
+        device: c.device.clone(),
+        model: model.into(),
+        seed: c.seed,
+        bank: RunBank {
+            reference: reference.into(),
+            name: m.name.clone(),
+            id: m.id.clone(),
+            protocol: m.protocol.to_string(),
+            encoder_id: m.encoder_id.clone(),
+            alignment: m.alignment.clone(),
+            tables: m.lineage.tables.clone(),
+        },
+        config: config_json,
+        metrics: RunMetrics {
+            best_epoch: trained.best_epoch,
+            best_val_mse: trained.best_val_mse,
+            val_mse_per_dim: trained.best_val_per_dim.clone(),
+            final_train_mse: trained.final_train_mse,
+            final_val_mse: trained
+                .curves
+                .last()
+                .map(|r| r.val_mse)
+                .unwrap_or(trained.best_val_mse),
+            epochs: trained.curves.len(),
+            train_transitions: data.train.len(),
+            val_transitions: data.val.len(),
+        },
+        retrieval: RunRetrieval {
+            k: data.k,
+            train: data.train_audit.clone(),
+            val: data.val_audit.clone(),
+        },
+        wall_seconds: started.elapsed().as_secs_f64(),
+        files: hashes,
+    };
+    let bytes = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
+    store
+        .put_if_absent(&format!("{dir}/{RUN_MANIFEST}"), bytes)
+        .await?;
+    Ok(RunReport { manifest })
+}

@@ -1,0 +1,444 @@
+//! `raidstore sweep`: validation MSE vs number of demos, for each model and
+//! protocol over several seeds. One bank per (protocol, N) is built or reused by
+//! id; every (protocol, N, model, seed) cell is one run. Finished cells are
+//! recorded in `sweeps/<sweep_id>/cells/`, so a rerun trains only what is
+//! missing. The summary is `sweep.json`, `sweep.md` and `sweep.png`.
+
+use crate::config::{ModelKind, TrainConfig};
+use crate::error::TrainError;
+use crate::plots::{self, SweepLine};
+use crate::run::train_run;
+use raid_bank::build_bank;
+use raid_schemas::bank::Selection;
+use raid_schemas::ids::sha256_hex;
+use raid_schemas::layout::SWEEPS_DIR;
+use raid_schemas::Protocol;
+use raid_store::Store;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// What a sweep covers; its hash is the sweep id.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepSpec {
+    /// Dataset the banks select from.
+    pub dataset: String,
+    /// Encoder of the features.
+    pub encoder_id: String,
+    /// Camera of those features.
+    pub camera: String,
+    /// Action alignment.
+    pub alignment: String,
+    /// Numbers of demos (over all tasks) to sweep.
+    pub demos: Vec<usize>,
+    /// Training seeds.
+    pub seeds: Vec<u64>,
+    /// Models.
+    pub models: Vec<ModelKind>,
+    /// Protocols.
+    pub protocols: Vec<Protocol>,
+    /// Validation fraction of each task's demos.
+    pub val_fraction: f64,
+    /// Seed of the honest protocol's demo shuffle (fixed across training seeds).
+    pub split_seed: u64,
+    /// Training settings shared by every cell (model and seed set per cell).
+    pub train: TrainConfig,
+}
+
+impl SweepSpec {
+    /// The sweep id: the first 12 hex of the spec's canonical JSON hash.
+    pub fn id(&self) -> String {
+        let json = serde_json::to_string(self).expect("spec serialises");
+        sha256_hex(json.as_bytes())[..12].to_string()
+    }
+}
+
+/// One finished cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// Protocol of the bank.
+    pub protocol: Protocol,
+    /// Demos selected.
+    pub demos: usize,
+    /// Model.
+    pub model: ModelKind,
+    /// Training seed.
+    pub seed: u64,
+    /// Bank name.
+    pub bank_name: String,
+    /// Bank snapshot id the cell trained on.
+    pub bank_id: String,
+    /// The run.
+    pub run_id: String,
+    /// Its best validation MSE.
+    pub val_mse: f64,
+}
+
+/// Mean ± sd of one (protocol, model, N) over seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Aggregate {
+    /// Protocol.
+    pub protocol: Protocol,
+    /// Model.
+    pub model: ModelKind,
+    /// Demos.
+    pub demos: usize,
+    /// Seeds finished.
+    pub runs: usize,
+    /// Mean validation MSE.
+    pub mean: f64,
+    /// Sample standard deviation over seeds (0 for one seed).
+    pub sd: f64,
+    /// Bank snapshot id.
+    pub bank_id: String,
+}
+
+/// `sweep.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SweepSummary {
+    /// Sweep id.
+    pub id: String,
+    /// What was swept.
+    pub spec: SweepSpec,
+    /// Every cell.
+    pub cells: Vec<Cell>,
+    /// Mean ± sd per (protocol, model, N).
+    pub table: Vec<Aggregate>,
+}
+
+/// What a sweep did.
+#[derive(Debug, Clone)]
+pub struct SweepReport {
+    /// The summary written.
+    pub summary: SweepSummary,
+    /// Cells trained by this call.
+    pub trained: usize,
+    /// Cells found finished and skipped.
+    pub resumed: usize,
+    /// `sweep.md`.
+    pub markdown: String,
+    /// Folder of the outputs in the store.
+    pub dir: String,
+}
+
+fn cell_key(p: Protocol, n: usize, m: ModelKind, seed: u64) -> String {
+    format!("{p}-n{n}-{m}-s{seed}")
+}
+
+/// Bank name of the sweep's (protocol, N) bank.
+pub fn bank_name(dataset: &str, p: Protocol, n: usize) -> String {
+    format!("sweep-{dataset}-{p}-n{n}")
+}
+
+/// Runs (or resumes) the sweep.
+pub async fn sweep(
+    store: &Store,
+    spec: &SweepSpec,
+    progress: bool,
+) -> Result<SweepReport, TrainError> {
+    if spec.demos.is_empty()
+        || spec.seeds.is_empty()
+        || spec.models.is_empty()
+        || spec.protocols.is_empty()
+    {
+        return Err(TrainError::Invalid(
+            "a sweep needs at least one of each: --demos, --seeds, --models, --protocol".into(),
+        ));
+    }
+    spec.train.validate().map_err(TrainError::Invalid)?;
+    let id = spec.id();
+    let dir = format!("{SWEEPS_DIR}/{id}");
+    store
+        .put_object(
+            &format!("{dir}/spec.json"),
+            serde_json::to_vec_pretty(spec).expect("spec serialises"),
+        )
+        .await?;
+    let (mut cells, mut trained, mut resumed) = (Vec::new(), 0, 0);
+    for &protocol in &spec.protocols {
+        for &n in &spec.demos {
+            let name = bank_name(&spec.dataset, protocol, n);
+            let sel = Selection {
+                dataset: spec.dataset.clone(),
+                encoder_id: spec.encoder_id.clone(),
+                camera: spec.camera.clone(),
+                tasks: None,
+                demos_per_task: None,
+                demos: Some(n),
+                val_fraction: spec.val_fraction,
+                seed: spec.split_seed,
+                alignment: spec.alignment.clone(),
+                protocol,
+            };
+            let built = build_bank(store, &name, sel).await?;
+            let bank_id = built.manifest.id.clone();
+            tracing::info!("{}", built.summary());
+            for &model in &spec.models {
+                for &seed in &spec.seeds {
+                    let key = cell_key(protocol, n, model, seed);
+                    let path = format!("{dir}/cells/{key}.json");
+                    if let Some(bytes) = store.get_object(&path).await? {
+                        let cell: Cell = serde_json::from_slice(&bytes)
+                            .map_err(|e| TrainError::Invalid(format!("{path}: {e}")))?;
+                        if cell.bank_id == bank_id
+                            && store.run_manifest(&cell.run_id).await?.is_some()
+                        {
+                            resumed += 1;
+                            cells.push(cell);
+                            continue;
+                        }
+                    }
+                    let config = TrainConfig {
+                        model,
+                        seed,
+                        ..spec.train.clone()
+                    };
+                    let run =
+                        train_run(store, &format!("{name}@{bank_id}"), &config, progress).await?;
+                    if progress {
+                        eprintln!(
+                            "{key}: val MSE {:.4} (run {})",
+                            run.manifest.metrics.best_val_mse, run.manifest.id
+                        );
+                    }
+                    let cell = Cell {
+                        protocol,
+                        demos: n,
+                        model,
+                        seed,
+                        bank_name: name.clone(),
+                        bank_id: bank_id.clone(),
+                        run_id: run.manifest.id.clone(),
+                        val_mse: run.manifest.metrics.best_val_mse,
+                    };
+                    store
+                        .put_object(
+                            &path,
+                            serde_json::to_vec_pretty(&cell).expect("cell serialises"),
+                        )
+                        .await?;
+                    trained += 1;
+                    cells.push(cell);
+                }
+            }
+        }
+    }
+    let table = aggregate(&cells);
+    let summary = SweepSummary {
+        id: id.clone(),
+        spec: spec.clone(),
+        cells,
+        table,
+    };
+    let markdown = markdown(&summary);
+    let lines = plot_lines(&summary);
+    let png = plots::sweep(
+        &format!(
+            "val MSE vs demos: {} / {}",
+            spec.dataset,
+            &spec.encoder_id[..spec.encoder_id.len().min(12)]
+        ),
+        &lines,
+    )?;
+    store
+        .put_object(
+            &format!("{dir}/sweep.json"),
+            serde_json::to_vec_pretty(&summary).expect("summary serialises"),
+        )
+        .await?;
+    store
+        .put_object(&format!("{dir}/sweep.md"), markdown.clone().into_bytes())
+        .await?;
+    store.put_object(&format!("{dir}/sweep.png"), png).await?;
+    Ok(SweepReport {
+        summary,
+        trained,
+        resumed,
+        markdown,
+        dir,
+    })
+}
+
+/// Mean ± sample sd over seeds of every (protocol, model, N).
+pub fn aggregate(cells: &[Cell]) -> Vec<Aggregate> {
+    let mut groups: BTreeMap<(String, ModelKind, usize), Vec<&Cell>> = BTreeMap::new();
+    for c in cells {
+        groups
+            .entry((c.protocol.to_string(), c.model, c.demos))
+            .or_default()
+            .push(c);
+    }
+    groups
+        .into_values()
+        .map(|g| {
+            let n = g.len() as f64;
+            let mean = g.iter().map(|c| c.val_mse).sum::<f64>() / n;
+            let sd = if g.len() > 1 {
+                (g.iter().map(|c| (c.val_mse - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+            } else {
+                0.0
+            };
+            Aggregate {
+                protocol: g[0].protocol,
+                model: g[0].model,
+                demos: g[0].demos,
+                runs: g.len(),
+                mean,
+                sd,
+                bank_id: g[0].bank_id.clone(),
+            }
+        })
+        .collect()
+}
+
+fn plot_lines(s: &SweepSummary) -> Vec<SweepLine> {
+    let mut lines: BTreeMap<(String, ModelKind), SweepLine> = BTreeMap::new();
+    for a in &s.table {
+        lines
+            .entry((a.protocol.to_string(), a.model))
+            .or_insert_with(|| SweepLine {
+                label: format!(
+                    "{} ({})",
+                    a.model,
+                    if a.protocol == Protocol::Paper {
+                        "PAPER, leaky"
+                    } else {
+                        "honest"
+                    }
+                ),
+                points: Vec::new(),
+                dashed: a.protocol == Protocol::Paper,
+            })
+            .points
+            .push((a.demos as f64, a.mean, a.sd));
+    }
+    lines.into_values().collect()
+}
+
+/// `sweep.md`: one table per protocol, models as rows, N as columns.
+pub fn markdown(s: &SweepSummary) -> String {
+    let mut md = format!(
+        "# Sweep {}\n\nDataset `{}`, encoder `{}`, seeds {:?}, {} epochs, batch {}, lr {}; validation MSE on \
+         z-scored actions (mean ± sd over seeds).\n",
+        s.id,
+        s.spec.dataset,
+        s.spec.encoder_id,
+        s.spec.seeds,
+        s.spec.train.epochs,
+        s.spec.train.batch,
+        s.spec.train.lr
+    );
+    for &p in &s.spec.protocols {
+        md.push_str(&format!("\n## {}\n\n{}\n\n| model |", p, p.label()));
+        for n in &s.spec.demos {
+            md.push_str(&format!(" N={n} |"));
+        }
+        md.push_str("\n|---|");
+        md.push_str(&"---|".repeat(s.spec.demos.len()));
+        md.push('\n');
+        for &m in &s.spec.models {
+            md.push_str(&format!("| {m} |"));
+            for &n in &s.spec.demos {
+                match s
+                    .table
+                    .iter()
+                    .find(|a| a.protocol == p && a.model == m && a.demos == n)
+                {
+                    Some(a) => md.push_str(&format!(" {:.3} ± {:.3} |", a.mean, a.sd)),
+                    None => md.push_str(" – |"),
+                }
+            }
+            md.push('\n');
+        }
+        md.push_str("\nBanks: ");
+        let banks: Vec<String> = s
+            .spec
+            .demos
+            .iter()
+            .filter_map(|&n| {
+                s.table
+                    .iter()
+                    .find(|a| a.protocol == p && a.demos == n)
+                    .map(|a| {
+                        format!(
+                            "N={n} `{}@{}`",
+                            bank_name(&s.spec.dataset, p, n),
+                            &a.bank_id[..12]
+                        )
+                    })
+            })
+            .collect();
+        md.push_str(&banks.join(", "));
+        md.push('\n');
+    }
+    md.push_str("\n## Cells\n\n| protocol | N | model | seed | val MSE | bank id | run |\n|---|---|---|---|---|---|---|\n");
+    for c in &s.cells {
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {:.4} | {} | {} |\n",
+            c.protocol,
+            c.demos,
+            c.model,
+            c.seed,
+            c.val_mse,
+            &c.bank_id[..12],
+            c.run_id
+        ));
+    }
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cell(p: Protocol, n: usize, m: ModelKind, seed: u64, v: f64) -> Cell {
+        Cell {
+            protocol: p,
+            demos: n,
+            model: m,
+            seed,
+            bank_name: "b".into(),
+            bank_id: "f".repeat(64),
+            run_id: format!("r{seed}"),
+            val_mse: v,
+        }
+    }
+
+    #[test]
+    fn aggregates_are_mean_and_sample_sd_and_markdown_has_every_cell() {
+        let cells = vec![
+            cell(Protocol::Honest, 25, ModelKind::Raid, 1, 0.4),
+            cell(Protocol::Honest, 25, ModelKind::Raid, 2, 0.6),
+            cell(Protocol::Paper, 25, ModelKind::Raid, 1, 0.1),
+        ];
+        let t = aggregate(&cells);
+        assert_eq!(t.len(), 2);
+        let h = t.iter().find(|a| a.protocol == Protocol::Honest).unwrap();
+        assert!((h.mean - 0.5).abs() < 1e-12 && (h.sd - 0.02f64.sqrt()).abs() < 1e-12);
+        let spec = SweepSpec {
+            dataset: "d".into(),
+            encoder_id: "e".into(),
+            camera: "agentview".into(),
+            alignment: "next".into(),
+            demos: vec![25],
+            seeds: vec![1, 2],
+            models: vec![ModelKind::Raid],
+            protocols: vec![Protocol::Honest, Protocol::Paper],
+            val_fraction: 0.2,
+            split_seed: 0,
+            train: TrainConfig::default(),
+        };
+        let s = SweepSummary {
+            id: spec.id(),
+            spec,
+            cells,
+            table: t,
+        };
+        let md = markdown(&s);
+        assert!(md.contains("| raid | 0.500 ± 0.141 |"), "{md}");
+        assert!(md.contains("PAPER"), "paper protocol is labelled");
+        assert_eq!(
+            md.matches("| r1 |").count() + md.matches("| r2 |").count(),
+            3
+        );
+    }
+}
