@@ -1,6 +1,7 @@
 # raidstore: two entry points.
 #   make demo   set up this machine, build, and run the main job end to end on the synthetic dataset
-#               (synth -> ingest -> features with the built-in encoder -> stats -> bank -> SQL)
+#               (synth -> ingest -> features with the built-in encoder -> stats -> bank -> RAID and
+#               direct training -> SQL)
 #   make test   set up this machine and run the whole test suite
 # Both are idempotent: setup steps are skipped when already done.
 
@@ -10,9 +11,9 @@ PY := $(VENV)/bin/python
 STORE ?= ./raidstore-data
 DEMO_DATA ?= ./demo-data/synthetic_libero
 
-.PHONY: setup apt venv build demo test lint bench clean-demo
+.PHONY: setup apt venv libtorch build demo test lint bench clean-demo
 
-setup: apt venv
+setup: apt venv libtorch
 
 apt:
 	@if ! dpkg -s libhdf5-dev pkg-config >/dev/null 2>&1; then \
@@ -27,6 +28,12 @@ $(VENV)/.installed: requirements.txt
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	@touch $@
 
+# tch builds and links against the libtorch inside the venv's torch wheel; .cargo/config.toml
+# points LIBTORCH at this link, and build.rs adds an rpath to its lib/.
+libtorch: $(VENV)/.installed
+	@target=$$($(PY) -c 'import os, torch; print(os.path.dirname(torch.__file__))'); \
+	if [ "$$(readlink $(VENV)/libtorch)" != "$$target" ]; then ln -sfn "$$target" $(VENV)/libtorch; fi
+
 build: setup
 	cargo build --release
 
@@ -38,6 +45,10 @@ demo: build
 	./target/release/raidstore --store $(STORE) stats --dataset synthetic_libero
 	./target/release/raidstore --store $(STORE) bank build synthetic --dataset synthetic_libero --demos-per-task 10
 	./target/release/raidstore --store $(STORE) bank list
+	./target/release/raidstore --store $(STORE) train --bank synthetic --model raid --epochs 30
+	./target/release/raidstore --store $(STORE) train --bank synthetic --model direct --epochs 30
+	./target/release/raidstore --store $(STORE) sql \
+		"SELECT model, protocol, epochs, best_epoch, round(best_val_mse, 4) AS val_mse FROM runs ORDER BY created_at DESC LIMIT 2"
 	./target/release/raidstore --store $(STORE) sql \
 		"SELECT task, task_name, count(DISTINCT episode_id) AS episodes, count(*) AS transitions, \
 		        count(feat_next) AS with_features FROM transitions GROUP BY 1, 2 ORDER BY 1"
@@ -55,6 +66,7 @@ bench: setup
 	bash benches/features_vs_ort.sh gr1
 	bash benches/features_vs_ort.sh tiny
 	bash benches/retrieval_vs_faiss.sh
+	bash benches/train_vs_pytorch.sh
 
 clean-demo:
 	rm -rf $(STORE) ./demo-data

@@ -75,6 +75,19 @@ pub struct RunRetrieval {
     pub val: RetrievalAudit,
 }
 
+/// Where a run's time went (not part of its results: timings vary run to run).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunTiming {
+    /// Retrieving every transition's neighbours, once, before training.
+    pub retrieval_seconds: f64,
+    /// The epochs (optimiser steps and per-epoch validation).
+    pub train_seconds: f64,
+    /// `train_seconds` per epoch.
+    pub seconds_per_epoch: f64,
+    /// libtorch intra-op threads.
+    pub torch_threads: i64,
+}
+
 /// `runs/<run_id>/manifest.json`: written last, so a run is visible only once
 /// every file it lists is in place.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -105,6 +118,8 @@ pub struct RunManifest {
     pub retrieval: RunRetrieval,
     /// Wall time of the job in seconds.
     pub wall_seconds: f64,
+    /// Where the time went.
+    pub timing: RunTiming,
     /// Files of the run folder, with their sha256.
     pub files: BTreeMap<String, String>,
 }

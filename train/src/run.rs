@@ -12,7 +12,7 @@ use crate::trainer::{train, EpochRecord, Trained};
 use raid_bank::{load, resolve, Bank};
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{run_dir, RUN_MANIFEST};
-use raid_schemas::run::{RunBank, RunMetrics, RunRetrieval, RUN_FORMAT};
+use raid_schemas::run::{RunBank, RunMetrics, RunRetrieval, RunTiming, RUN_FORMAT};
 use raid_schemas::RunManifest;
 use raid_store::Store;
 use rand::seq::index::sample;
@@ -75,7 +75,8 @@ impl RunReport {
         };
         format!(
             "run {id}: {model} on bank {name}@{bid} ({protocol}), seed {seed}, {dev}\n\
-             val MSE {val:.4}{best} (train loss {train:.4}); {nt} train / {nv} val transitions; {wall:.1} s\n\
+             val MSE {val:.4}{best} (train loss {train:.4}); {nt} train / {nv} val transitions; \
+             {wall:.1} s ({spe:.3} s/epoch, retrieval once {ret:.2} s)\n\
              per dim: {dims}\n\
              files: {dir}/",
             id = m.id,
@@ -90,6 +91,8 @@ impl RunReport {
             nt = m.metrics.train_transitions,
             nv = m.metrics.val_transitions,
             wall = m.wall_seconds,
+            spe = m.timing.seconds_per_epoch,
+            ret = m.timing.retrieval_seconds,
             dir = run_dir(&m.id),
         )
     }
@@ -106,9 +109,24 @@ pub async fn train_run(
     config.validate().map_err(TrainError::Invalid)?;
     let r = resolve(store, reference).await?;
     let bank = load(store, &r.name, &r.id).await?;
+    let retrieval = Instant::now();
     let data = prepare(&bank.payload, bank.manifest.protocol, config.k)?;
+    let retrieval_seconds = retrieval.elapsed().as_secs_f64();
     let trained = train(&data, config, progress)?;
-    write_run(store, reference, &bank, &data, config, &trained, started).await
+    let timing = RunTiming {
+        retrieval_seconds,
+        train_seconds: trained.train_seconds,
+        seconds_per_epoch: trained.train_seconds / trained.curves.len().max(1) as f64,
+        torch_threads: tch::get_num_threads() as i64,
+    };
+    let run = RunInputs {
+        reference,
+        bank: &bank,
+        data: &data,
+        config,
+        trained: &trained,
+    };
+    write_run(store, run, timing, started).await
 }
 
 fn unique_run_id(model: &str, bank_id: &str, config_json: &str) -> String {
@@ -175,15 +193,28 @@ async fn figure_rows(
         .collect())
 }
 
+/// What a finished training hands to the writer.
+struct RunInputs<'a> {
+    reference: &'a str,
+    bank: &'a Bank,
+    data: &'a Prepared,
+    config: &'a TrainConfig,
+    trained: &'a Trained,
+}
+
 async fn write_run(
     store: &Store,
-    reference: &str,
-    bank: &Bank,
-    data: &Prepared,
-    c: &TrainConfig,
-    trained: &Trained,
+    run: RunInputs<'_>,
+    timing: RunTiming,
     started: Instant,
 ) -> Result<RunReport, TrainError> {
+    let RunInputs {
+        reference,
+        bank,
+        data,
+        config: c,
+        trained,
+    } = run;
     let m = &bank.manifest;
     let model = c.model.as_str();
     let meta = CheckpointMeta {
@@ -294,6 +325,7 @@ async fn write_run(
             val: data.val_audit.clone(),
         },
         wall_seconds: started.elapsed().as_secs_f64(),
+        timing,
         files: hashes,
     };
     let bytes = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");

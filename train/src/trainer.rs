@@ -47,6 +47,8 @@ pub struct Trained {
     pub final_train_mse: f64,
     /// Validation predictions of the kept weights (n_val x 7, z-scored).
     pub val_predictions: Vec<f32>,
+    /// Seconds spent in the epochs.
+    pub train_seconds: f64,
 }
 
 /// The best epoch so far: its number, val MSE, per-dim val MSE and weights.
@@ -156,6 +158,7 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
             policy,
             curves: Vec::new(),
             best_epoch: 0,
+            train_seconds: 0.0,
         });
     }
 
@@ -185,6 +188,7 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
 
     let mut curves = Vec::with_capacity(c.epochs);
     let mut best: Option<Best> = None;
+    let started = std::time::Instant::now();
     for epoch in 0..c.epochs {
         let lr = cosine_lr(c.lr, epoch, c.epochs);
         opt.set_lr(lr);
@@ -237,6 +241,7 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
         });
     }
     bar.finish_and_clear();
+    let train_seconds = started.elapsed().as_secs_f64();
     let Best {
         epoch: best_epoch,
         val_mse: best_val_mse,
@@ -260,6 +265,7 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
         best_val_mse,
         best_val_per_dim,
         val_predictions: to_vec(&pred),
+        train_seconds,
     })
 }
 
