@@ -17,7 +17,7 @@ if [ ! -d "$STORE" ]; then
   $BIN --store "$STORE" ingest libero "$DATA" >/dev/null
   $BIN --store "$STORE" features >/dev/null
 fi
-$BIN --store "$STORE" bank build bench --dataset synthetic_libero --demos-per-task "$DEMOS" | head -1
+$BIN --store "$STORE" bank build bench --dataset synthetic_libero --demos-per-task "$DEMOS" | sed -n 1p
 ID=$($BIN --store "$STORE" bank resolve bench)
 echo "$(nproc) cores; bank bench@${ID:0:12}; $EPOCHS epochs, batch $BATCH"
 OURS=$($BIN --store "$STORE" train --bank "bench@$ID" --model raid --epochs "$EPOCHS" --batch $BATCH --seed $SEED --json)

@@ -115,10 +115,12 @@ pub struct RunManifest {
     /// Results.
     pub metrics: RunMetrics,
     /// What the neighbours came from.
+    #[serde(default)]
     pub retrieval: RunRetrieval,
     /// Wall time of the job in seconds.
     pub wall_seconds: f64,
-    /// Where the time went.
+    /// Where the time went (absent in manifests written before it was recorded).
+    #[serde(default)]
     pub timing: RunTiming,
     /// Files of the run folder, with their sha256.
     pub files: BTreeMap<String, String>,

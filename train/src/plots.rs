@@ -5,6 +5,7 @@
 use crate::data::A;
 use crate::error::TrainError;
 use crate::trainer::EpochRecord;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
@@ -93,6 +94,32 @@ fn e<E: std::fmt::Debug>(x: E) -> String {
     format!("{x:?}")
 }
 
+/// A chart of this module: f64 x f64 on the bitmap backend.
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The legend box, upper right.
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, font: u32) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", font))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)
+}
+
+/// Axis label at the middle of dimension bar i: its name.
+fn dim_label(x: &f64) -> String {
+    let i = (x - 0.5).round();
+    if (x - 0.5 - i).abs() < 1e-6 && (0.0..A as f64).contains(&i) {
+        ACTION_NAMES[i as usize].to_string()
+    } else {
+        String::new()
+    }
+}
+
 /// `loss.png`: training loss and validation MSE per epoch, best epoch marked.
 pub fn loss_curves(
     title: &str,
@@ -161,14 +188,7 @@ pub fn loss_curves(
                 .label(format!("best epoch {} (val {:.4})", b.epoch, b.val_mse))
                 .legend(|(x, y)| Circle::new((x + 10, y), 5, RED.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font(("sans-serif", 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(e)?;
+        draw_legend(&mut chart, 14)?;
         Ok(())
     })?;
     png(file, w, h, buf)
@@ -192,14 +212,7 @@ pub fn per_dim_bars(title: &str, per_dim: &[f64]) -> Result<Vec<u8>, TrainError>
             .configure_mesh()
             .disable_x_mesh()
             .x_labels(A * 2 + 1)
-            .x_label_formatter(&|x| {
-                let i = (x - 0.5).round();
-                if (x - 0.5 - i).abs() < 1e-6 && (0.0..A as f64).contains(&i) {
-                    ACTION_NAMES[i as usize].to_string()
-                } else {
-                    String::new()
-                }
-            })
+            .x_label_formatter(&dim_label)
             .y_desc("val MSE (z-scored)")
             .label_style(("sans-serif", 14))
             .draw()
@@ -285,14 +298,7 @@ pub fn transitions(title: &str, rows: &[TransitionRow]) -> Result<Vec<u8>, Train
                 .disable_x_mesh()
                 .y_labels(5)
                 .x_labels(A * 2 + 1)
-                .x_label_formatter(&|x| {
-                    let i = (x - 0.5).round();
-                    if (x - 0.5 - i).abs() < 1e-6 && (0.0..A as f64).contains(&i) {
-                        ACTION_NAMES[i as usize].to_string()
-                    } else {
-                        String::new()
-                    }
-                })
+                .x_label_formatter(&dim_label)
                 .label_style(("sans-serif", 11))
                 .draw()
                 .map_err(e)?;
@@ -324,14 +330,7 @@ pub fn transitions(title: &str, rows: &[TransitionRow]) -> Result<Vec<u8>, Train
                     )
                 });
             if i == 0 {
-                chart
-                    .configure_series_labels()
-                    .position(SeriesLabelPosition::UpperRight)
-                    .label_font(("sans-serif", 11))
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .draw()
-                    .map_err(e)?;
+                draw_legend(&mut chart, 11)?;
             }
         }
         Ok(())
@@ -430,13 +429,7 @@ pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
                 }))
                 .map_err(e)?;
         }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(e)?;
+        draw_legend(&mut chart, 14)?;
         Ok(())
     })?;
     png(file, w, h, buf)
