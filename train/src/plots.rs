@@ -391,7 +391,7 @@ pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
             .filter(|v| v.is_finite())
             .fold(0.0f64, f64::max)
             .max(1e-3)
-            * 1.1;
+            * 1.4; // headroom for the legend
         let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 20))
             .margin(14)
