@@ -68,20 +68,45 @@ pub enum BankCommand {
     Query(QueryArgs),
 }
 
+/// What a bank selects from, shared by `bank build` and `sweep`.
+#[derive(Args)]
+pub struct SourceArgs {
+    /// Dataset to select from.
+    #[arg(long)]
+    pub dataset: String,
+    /// Encoder of the keys: `builtin`, a registered name or id, or a spec file.
+    #[arg(long, default_value = "builtin")]
+    pub encoder: String,
+    /// Camera of the features.
+    #[arg(long, default_value = DEFAULT_CAMERA)]
+    pub camera: String,
+    /// Fraction of each task's episodes held out for validation.
+    #[arg(long, default_value_t = 0.2)]
+    pub val_fraction: f64,
+    /// Which action a transition carries.
+    #[arg(long, default_value = "next")]
+    pub alignment: Alignment,
+}
+
+impl SourceArgs {
+    /// The encoder's id (names and spec files resolved), after filling in the
+    /// statistics of episodes ingested before statistics existed.
+    pub async fn encoder_id(&self, store: &Store) -> Result<String> {
+        let id = resolve_id(store, &self.encoder, &self.camera)
+            .await
+            .with_context(|| format!("encoder `{}`", self.encoder))?;
+        raid_stats::fill_missing(store).await?;
+        Ok(id)
+    }
+}
+
 /// `raidstore bank build`.
 #[derive(Args)]
 pub struct BuildArgs {
     /// Bank name.
     name: String,
-    /// Dataset to select from.
-    #[arg(long)]
-    dataset: String,
-    /// Encoder of the keys: `builtin`, a registered name or id, or a spec file.
-    #[arg(long, default_value = "builtin")]
-    encoder: String,
-    /// Camera of the features.
-    #[arg(long, default_value = DEFAULT_CAMERA)]
-    camera: String,
+    #[command(flatten)]
+    source: SourceArgs,
     /// Tasks, e.g. `0-9` or `0,2,5-7` (default: all).
     #[arg(long)]
     tasks: Option<String>,
@@ -91,15 +116,9 @@ pub struct BuildArgs {
     /// Episodes in all, spread evenly over the tasks (the reference's "N demos").
     #[arg(long)]
     demos: Option<usize>,
-    /// Fraction of each task's episodes held out for validation.
-    #[arg(long, default_value_t = 0.2)]
-    val_fraction: f64,
     /// Seed of the selection order.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Which action a transition carries.
-    #[arg(long, default_value = "next")]
-    alignment: Alignment,
     /// `honest` (default) or `paper` (the RAID reference's leaky protocol, labelled).
     #[arg(long, default_value = "honest")]
     protocol: Protocol,
@@ -131,11 +150,7 @@ pub struct QueryArgs {
 pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
     match cmd {
         BankCommand::Build(a) => {
-            let encoder_id = resolve_id(store, &a.encoder, &a.camera)
-                .await
-                .with_context(|| format!("encoder `{}`", a.encoder))?;
-            // Episodes ingested before statistics existed get them now.
-            raid_stats::fill_missing(store).await?;
+            let encoder_id = a.source.encoder_id(store).await?;
             let tasks = a
                 .tasks
                 .as_deref()
@@ -143,15 +158,15 @@ pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
                 .transpose()
                 .map_err(anyhow::Error::msg)?;
             let sel = Selection {
-                dataset: a.dataset,
+                dataset: a.source.dataset,
                 encoder_id,
-                camera: a.camera,
+                camera: a.source.camera,
                 tasks,
                 demos_per_task: a.demos_per_task,
                 demos: a.demos,
-                val_fraction: a.val_fraction,
+                val_fraction: a.source.val_fraction,
                 seed: a.seed,
-                alignment: a.alignment.as_str().to_string(),
+                alignment: a.source.alignment.as_str().to_string(),
                 protocol: a.protocol,
             };
             let report = build_bank(store, &a.name, sel).await?;

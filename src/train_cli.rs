@@ -1,11 +1,10 @@
 //! Flags and wiring of `raidstore train`, `raidstore runs ...` and `raidstore sweep`.
 
+use crate::bank_cli::SourceArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use raid_features::registry::resolve_id;
 use raid_schemas::layout::run_dir;
-use raid_schemas::{Alignment, Protocol};
-use raid_store::session::DEFAULT_CAMERA;
+use raid_schemas::Protocol;
 use raid_store::Store;
 use raid_train::{sweep, train_run, ModelKind, SweepSpec, TrainConfig};
 
@@ -78,15 +77,8 @@ pub enum RunsCommand {
 /// `raidstore sweep`.
 #[derive(Args)]
 pub struct SweepArgs {
-    /// Dataset the banks select from.
-    #[arg(long)]
-    dataset: String,
-    /// Encoder: `builtin`, a registered name or id, or a spec file.
-    #[arg(long, default_value = "builtin")]
-    encoder: String,
-    /// Camera of the features.
-    #[arg(long, default_value = DEFAULT_CAMERA)]
-    camera: String,
+    #[command(flatten)]
+    source: SourceArgs,
     /// Numbers of demos (over all tasks), e.g. 25,50,100,200.
     #[arg(long, value_delimiter = ',', default_value = "25,50,100,200")]
     demos: Vec<usize>,
@@ -99,15 +91,9 @@ pub struct SweepArgs {
     /// `honest`, `paper` or `both`.
     #[arg(long, default_value = "honest")]
     protocol: String,
-    /// Fraction of each task's demos held out for validation.
-    #[arg(long, default_value_t = 0.2)]
-    val_fraction: f64,
     /// Seed of the honest protocol's demo shuffle.
     #[arg(long, default_value_t = 0)]
     split_seed: u64,
-    /// Which action a transition carries.
-    #[arg(long, default_value = "next")]
-    alignment: Alignment,
     #[command(flatten)]
     optim: OptimArgs,
 }
@@ -173,20 +159,17 @@ pub async fn run_sweep(store: &Store, a: SweepArgs) -> Result<()> {
         "both" => vec![Protocol::Honest, Protocol::Paper],
         p => vec![p.parse::<Protocol>().map_err(anyhow::Error::msg)?],
     };
-    let encoder_id = resolve_id(store, &a.encoder, &a.camera)
-        .await
-        .with_context(|| format!("encoder `{}`", a.encoder))?;
-    raid_stats::fill_missing(store).await?;
+    let encoder_id = a.source.encoder_id(store).await?;
     let spec = SweepSpec {
-        dataset: a.dataset,
+        dataset: a.source.dataset,
         encoder_id,
-        camera: a.camera,
-        alignment: a.alignment.as_str().to_string(),
+        camera: a.source.camera,
+        alignment: a.source.alignment.as_str().to_string(),
         demos: a.demos,
         seeds: a.seeds,
         models: a.models,
         protocols,
-        val_fraction: a.val_fraction,
+        val_fraction: a.source.val_fraction,
         split_seed: a.split_seed,
         train: a.optim.config(ModelKind::Raid, 0),
     };
