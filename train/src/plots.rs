@@ -302,33 +302,22 @@ pub fn transitions(title: &str, rows: &[TransitionRow]) -> Result<Vec<u8>, Train
                 .label_style(("sans-serif", 11))
                 .draw()
                 .map_err(e)?;
-            chart
-                .draw_series(row.truth.iter().enumerate().map(|(d, v)| {
-                    Rectangle::new(
-                        [(d as f64 + 0.1, 0.0), (d as f64 + 0.48, *v as f64)],
-                        RGBColor(90, 90, 90).filled(),
-                    )
-                }))
-                .map_err(e)?
-                .label("ground truth")
-                .legend(|(x, y)| {
-                    Rectangle::new([(x, y - 5), (x + 12, y + 5)], RGBColor(90, 90, 90).filled())
-                });
-            chart
-                .draw_series(row.predicted.iter().enumerate().map(|(d, v)| {
-                    Rectangle::new(
-                        [(d as f64 + 0.52, 0.0), (d as f64 + 0.9, *v as f64)],
-                        RGBColor(220, 90, 30).filled(),
-                    )
-                }))
-                .map_err(e)?
-                .label("predicted")
-                .legend(|(x, y)| {
-                    Rectangle::new(
-                        [(x, y - 5), (x + 12, y + 5)],
-                        RGBColor(220, 90, 30).filled(),
-                    )
-                });
+            let series = [
+                (&row.truth, 0.1, "ground truth", RGBColor(90, 90, 90)),
+                (&row.predicted, 0.52, "predicted", RGBColor(220, 90, 30)),
+            ];
+            for (values, left, label, color) in series {
+                chart
+                    .draw_series(values.iter().enumerate().map(|(d, v)| {
+                        let x = d as f64 + left;
+                        Rectangle::new([(x, 0.0), (x + 0.38, *v as f64)], color.filled())
+                    }))
+                    .map_err(e)?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled())
+                    });
+            }
             if i == 0 {
                 draw_legend(&mut chart, 11)?;
             }
