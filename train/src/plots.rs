@@ -98,6 +98,33 @@ fn e<E: std::fmt::Debug>(x: E) -> String {
 type Chart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
+/// Top of a y axis starting at 0: the largest finite value (at least 1e-3) times
+/// `headroom`.
+fn y_top(values: impl IntoIterator<Item = f64>, headroom: f64) -> f64 {
+    values
+        .into_iter()
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max)
+        .max(1e-3)
+        * headroom
+}
+
+/// A captioned chart over the whole canvas with room for axis labels.
+fn titled_chart<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    title: &str,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> Result<Chart<'a, 'b>, String> {
+    ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 20))
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x, y)
+        .map_err(e)
+}
+
 /// The legend box, upper right.
 fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, font: u32) -> Result<(), String> {
     chart
@@ -131,20 +158,8 @@ pub fn loss_curves(
     let buf = canvas(file, w, h, |root| {
         root.fill(&WHITE).map_err(e)?;
         let n = curves.len().max(2) as f64;
-        let ymax = curves
-            .iter()
-            .flat_map(|r| [r.train_mse, r.val_mse])
-            .filter(|v| v.is_finite())
-            .fold(0.0f64, f64::max)
-            .max(1e-3)
-            * 1.08;
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 20))
-            .margin(14)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(1f64..n, 0f64..ymax)
-            .map_err(e)?;
+        let ymax = y_top(curves.iter().flat_map(|r| [r.train_mse, r.val_mse]), 1.08);
+        let mut chart = titled_chart(root, title, 1f64..n, 0f64..ymax)?;
         chart
             .configure_mesh()
             .x_desc("epoch")
@@ -200,14 +215,8 @@ pub fn per_dim_bars(title: &str, per_dim: &[f64]) -> Result<Vec<u8>, TrainError>
     let file = "val_mse_per_dim.png";
     let buf = canvas(file, w, h, |root| {
         root.fill(&WHITE).map_err(e)?;
-        let ymax = per_dim.iter().copied().fold(0.0, f64::max).max(1e-3) * 1.15;
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 20))
-            .margin(14)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0f64..A as f64, 0f64..ymax)
-            .map_err(e)?;
+        let ymax = y_top(per_dim.iter().copied(), 1.15);
+        let mut chart = titled_chart(root, title, 0f64..A as f64, 0f64..ymax)?;
         chart
             .configure_mesh()
             .disable_x_mesh()
@@ -374,20 +383,14 @@ pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
             (x0 - 1.0, x0 + 1.0)
         };
         let pad = (x1 - x0) * 0.05;
-        let ymax = lines
-            .iter()
-            .flat_map(|l| l.points.iter().map(|p| p.1 + p.2))
-            .filter(|v| v.is_finite())
-            .fold(0.0f64, f64::max)
-            .max(1e-3)
-            * 1.4; // headroom for the legend
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 20))
-            .margin(14)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d((x0 - pad)..(x1 + pad), 0f64..ymax)
-            .map_err(e)?;
+        // Headroom for the legend.
+        let ymax = y_top(
+            lines
+                .iter()
+                .flat_map(|l| l.points.iter().map(|p| p.1 + p.2)),
+            1.4,
+        );
+        let mut chart = titled_chart(root, title, (x0 - pad)..(x1 + pad), 0f64..ymax)?;
         chart
             .configure_mesh()
             .x_desc("demos (N)")
