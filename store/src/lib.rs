@@ -4,16 +4,18 @@
 pub mod catalog;
 pub mod columns;
 pub mod error;
+pub mod fault;
 pub mod location;
 pub mod objects;
 pub mod output;
+pub mod physical;
 pub mod session;
 pub mod tables;
 
 pub use error::StoreError;
 pub use location::Store;
 pub use session::SessionOptions;
-pub use tables::TableInfo;
+pub use tables::{Appended, Claim, TableInfo};
 
 pub use deltalake;
 pub use deltalake::datafusion;

@@ -3,8 +3,13 @@
 
 use crate::error::StoreError;
 use crate::location::Store;
+use crate::physical;
+use deltalake::arrow::datatypes::SchemaRef;
 use deltalake::arrow::record_batch::RecordBatch;
-use deltalake::kernel::transaction::CommitProperties;
+use deltalake::kernel::engine::arrow_conversion::TryIntoKernel as _;
+use deltalake::kernel::transaction::{CommitProperties, TransactionError};
+use deltalake::kernel::StructType;
+use deltalake::kernel::Transaction;
 use deltalake::parquet::basic::Compression;
 use deltalake::parquet::file::properties::{EnabledStatistics, WriterProperties};
 use deltalake::parquet::schema::types::ColumnPath;
@@ -24,6 +29,72 @@ pub struct TableInfo {
     pub version: Option<u64>,
     /// Rows in the latest version.
     pub rows: u64,
+}
+
+/// A writer's claim on a unit of work in one table (a source, an encoder's
+/// features, ...): the Delta application-transaction id that every commit of the
+/// unit carries, and the transaction version this writer last saw.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Claim {
+    /// The application-transaction id.
+    pub app_id: String,
+    /// The version this writer last saw (`None`: no commit under the claim yet).
+    pub seen: Option<i64>,
+}
+
+impl Claim {
+    /// A claim on `app_id` as first seen at `seen`.
+    pub fn new(app_id: impl Into<String>, seen: Option<i64>) -> Self {
+        Claim {
+            app_id: app_id.into(),
+            seen,
+        }
+    }
+}
+
+/// The outcome of an append under a [`Claim`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Appended {
+    /// Committed as this table version.
+    Committed(u64),
+    /// Another writer committed under the claim since it was seen (its transaction
+    /// version is now this); nothing was written. Re-read, then retry or give up.
+    Stale(Option<i64>),
+}
+
+/// Attempts at one commit before a lost race is reported as an error (each attempt
+/// re-reads the table first).
+const COMMIT_ATTEMPTS: u32 = 40;
+
+/// Whether `e` says another writer committed first (the commit may be retried).
+fn is_conflict(e: &DeltaTableError) -> bool {
+    matches!(
+        e,
+        DeltaTableError::VersionAlreadyExists(_)
+            | DeltaTableError::Transaction {
+                source: TransactionError::CommitConflict(_)
+                    | TransactionError::MaxCommitAttempts(_)
+                    | TransactionError::VersionAlreadyExists(_)
+            }
+    )
+}
+
+/// Waits before retry `attempt`: a few milliseconds, growing, with jitter so two
+/// writers that collided do not collide again in lockstep.
+async fn back_off(attempt: u32) {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    let ms = 5 * u64::from(attempt.min(20)) + u64::from(nanos % 20);
+    tokio::time::sleep(std::time::Duration::from_millis(ms)).await;
+}
+
+/// The transaction version of `app_id` in the snapshot `table` holds.
+async fn txn_version(table: &DeltaTable, app_id: &str) -> Result<Option<i64>, DeltaTableError> {
+    table
+        .snapshot()?
+        .transaction_version(table.log_store().as_ref(), app_id)
+        .await
 }
 
 /// Columns that hold raw frames or feature vectors: no dictionary, no min/max
@@ -101,28 +172,139 @@ impl Store {
 
     /// Appends `batches` to table `name` in one atomic commit (creating the table on
     /// first write) and returns the new version. `metadata` goes into the commit info.
+    /// A commit that loses a race with another writer is retried on the new version.
     pub async fn append(
         &self,
         name: &str,
         batches: Vec<RecordBatch>,
         metadata: HashMap<String, Value>,
     ) -> Result<u64, StoreError> {
-        let table = match self.latest_table(name).await? {
-            Some(t) => t,
-            None => self.table_handle(name)?,
-        };
-        let mut write = table
-            .write(batches)
-            .with_save_mode(SaveMode::Append)
-            .with_writer_properties(writer_properties())
-            .with_commit_properties(CommitProperties::default().with_metadata(metadata));
-        if let Some(cols) = stats_columns(name) {
-            write = write.with_configuration([("delta.dataSkippingStatsColumns", Some(cols))]);
+        match self.commit_append(name, None, batches, metadata).await? {
+            Appended::Committed(version) => Ok(version),
+            Appended::Stale(_) => unreachable!("an unclaimed append is never stale"),
         }
-        let table = write.await.map_err(|e| StoreError::delta(name, e))?;
-        let version = table.version().unwrap_or(0);
+    }
+
+    /// Appends `batches` under `claim`: the rows are committed only if no other writer
+    /// committed under the same claim since this writer last saw it (`claim.seen`),
+    /// and that check and the write are one atomic Delta commit (the claim is an
+    /// application transaction of the commit; two commits under one claim conflict).
+    /// On success `claim.seen` moves to this commit's transaction version.
+    pub async fn append_claimed(
+        &self,
+        name: &str,
+        claim: &mut Claim,
+        batches: Vec<RecordBatch>,
+        metadata: HashMap<String, Value>,
+    ) -> Result<Appended, StoreError> {
+        self.commit_append(name, Some(claim), batches, metadata)
+            .await
+    }
+
+    /// The transaction version of `app_id` in table `name` now (`None`: no commit was
+    /// ever made under it, or the table does not exist).
+    pub async fn claim_version(&self, name: &str, app_id: &str) -> Result<Option<i64>, StoreError> {
+        let Some(table) = self.latest_table(name).await? else {
+            return Ok(None);
+        };
+        let version = txn_version(&table, app_id)
+            .await
+            .map_err(|e| StoreError::delta(name, e))?;
         self.remember(name, table);
         Ok(version)
+    }
+
+    /// The commit loop of both appends: re-read the table, check the claim, write;
+    /// on a lost race, start again from the new version.
+    async fn commit_append(
+        &self,
+        name: &str,
+        mut claim: Option<&mut Claim>,
+        batches: Vec<RecordBatch>,
+        metadata: HashMap<String, Value>,
+    ) -> Result<Appended, StoreError> {
+        let err = |e| StoreError::delta(name, e);
+        let batches = batches
+            .into_iter()
+            .map(physical::declared)
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| err(e.into()))?;
+        let mut attempt = 0;
+        loop {
+            let table = self.latest_table(name).await?;
+            let current = match (claim.as_deref(), &table) {
+                (Some(c), Some(t)) => txn_version(t, &c.app_id).await.map_err(err)?,
+                _ => None,
+            };
+            if claim.as_deref().is_some_and(|c| c.seen != current) {
+                if let Some(t) = table {
+                    self.remember(name, t);
+                }
+                return Ok(Appended::Stale(current));
+            }
+            let next = current.map_or(1, |v| v + 1);
+            let mut props = CommitProperties::default().with_metadata(metadata.clone());
+            if let Some(c) = claim.as_deref() {
+                props = props.with_application_transaction(Transaction::new(&c.app_id, next));
+            }
+            let Some(table) = table else {
+                // Created by a commit of its own first: delta-rs commits a lost
+                // creation race over the winner without checking it for conflicts,
+                // so a claimed append must never be the commit that creates a table.
+                if let Some(b) = batches.first() {
+                    self.create_table(name, b.schema()).await?;
+                    continue;
+                }
+                return Err(err(DeltaTableError::Generic("nothing to append".into())));
+            };
+            let write = table
+                .write(batches.clone())
+                .with_save_mode(SaveMode::Append)
+                .with_writer_properties(writer_properties())
+                .with_commit_properties(props);
+            match write.await {
+                Ok(table) => {
+                    let version = table.version().unwrap_or(0);
+                    self.remember(name, table);
+                    if let Some(c) = claim.as_deref_mut() {
+                        c.seen = Some(next);
+                    }
+                    return Ok(Appended::Committed(version));
+                }
+                Err(e) if is_conflict(&e) && attempt + 1 < COMMIT_ATTEMPTS => {
+                    attempt += 1;
+                    tracing::debug!("table `{name}`: commit lost a race ({e}); retrying");
+                    back_off(attempt).await;
+                }
+                Err(e) => return Err(err(e)),
+            }
+        }
+    }
+
+    /// Creates table `name` with `schema` and no rows, unless it exists (two creators
+    /// at once are fine: both end with the one table).
+    async fn create_table(&self, name: &str, schema: SchemaRef) -> Result<(), StoreError> {
+        let err = |e| StoreError::delta(name, e);
+        let columns: StructType = schema
+            .as_ref()
+            .try_into_kernel()
+            .map_err(|e| err(DeltaTableError::Generic(format!("schema: {e}"))))?;
+        let mut create = self
+            .table_handle(name)?
+            .create()
+            .with_columns(columns.fields().cloned())
+            .with_save_mode(SaveMode::Ignore);
+        if let Some(cols) = stats_columns(name) {
+            create = create.with_configuration([("delta.dataSkippingStatsColumns", Some(cols))]);
+        }
+        match create.await {
+            Ok(table) => {
+                self.remember(name, table);
+                Ok(())
+            }
+            Err(e) if is_conflict(&e) => Ok(()),
+            Err(e) => Err(err(e)),
+        }
     }
 
     /// Deletes the rows of table `name` matching the SQL `predicate` in one commit.
@@ -132,21 +314,49 @@ impl Store {
         name: &str,
         predicate: &str,
     ) -> Result<Option<u64>, StoreError> {
-        let Some(table) = self.latest_table(name).await? else {
-            return Ok(None);
-        };
-        let before = table.version();
-        let (table, metrics) = table
-            .delete()
-            .with_predicate(predicate)
-            .await
-            .map_err(|e| StoreError::delta(name, e))?;
-        let after = table.version();
-        self.remember(name, table);
-        if metrics.num_deleted_rows.unwrap_or(0) == 0 {
-            return Ok(None);
+        self.delete_unless_claimed(name, predicate, None).await
+    }
+
+    /// Deletes the rows matching `predicate` only while no commit was ever made under
+    /// `unless` (when given): the check and the delete read the same table version,
+    /// and a delete that races a new write of matching rows is retried, so rows
+    /// written under that claim are never removed.
+    pub async fn delete_unless_claimed(
+        &self,
+        name: &str,
+        predicate: &str,
+        unless: Option<&str>,
+    ) -> Result<Option<u64>, StoreError> {
+        let err = |e| StoreError::delta(name, e);
+        let mut attempt = 0;
+        loop {
+            let Some(table) = self.latest_table(name).await? else {
+                return Ok(None);
+            };
+            if let Some(app_id) = unless {
+                if txn_version(&table, app_id).await.map_err(err)?.is_some() {
+                    self.remember(name, table);
+                    return Ok(None);
+                }
+            }
+            let before = table.version();
+            match table.delete().with_predicate(predicate).await {
+                Ok((table, metrics)) => {
+                    let after = table.version();
+                    self.remember(name, table);
+                    if metrics.num_deleted_rows.unwrap_or(0) == 0 {
+                        return Ok(None);
+                    }
+                    return Ok(after.filter(|v| Some(*v) != before));
+                }
+                Err(e) if is_conflict(&e) && attempt + 1 < COMMIT_ATTEMPTS => {
+                    attempt += 1;
+                    tracing::debug!("table `{name}`: delete lost a race ({e}); retrying");
+                    back_off(attempt).await;
+                }
+                Err(e) => return Err(err(e)),
+            }
         }
-        Ok(after.filter(|v| Some(*v) != before))
     }
 
     /// Version and row count of every table of the store.
@@ -229,13 +439,14 @@ mod tests {
             .append(layout::EPISODES, vec![episodes(&["c"])], HashMap::new())
             .await
             .unwrap();
-        assert_eq!((v0, v1), (0, 1));
+        // Version 0 is the table's creation; each append is one more.
+        assert_eq!((v0, v1), (1, 2));
         let info = store.table_info().await.unwrap();
         assert_eq!(
             info[0],
             TableInfo {
                 name: "episodes".into(),
-                version: Some(1),
+                version: Some(2),
                 rows: 3
             }
         );
@@ -252,8 +463,71 @@ mod tests {
                 .delete_where(layout::EPISODES, "episode_id = 'a'")
                 .await
                 .unwrap(),
-            Some(2)
+            Some(3)
         );
         assert_eq!(store.table_info().await.unwrap()[0].rows, 2);
+    }
+
+    #[tokio::test]
+    async fn a_claim_admits_one_writer_per_version_seen() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        let (t, app) = (layout::EPISODES, "unit-a");
+        assert_eq!(store.claim_version(t, app).await.unwrap(), None);
+        // Two writers that both saw the unit unwritten: the first commits...
+        let (mut first, mut second) = (Claim::new(app, None), Claim::new(app, None));
+        let a = store.append_claimed(t, &mut first, vec![episodes(&["a"])], HashMap::new());
+        assert_eq!(a.await.unwrap(), Appended::Committed(1));
+        assert_eq!(first.seen, Some(1));
+        // ...the second is told it is stale and writes nothing.
+        let b = store.append_claimed(t, &mut second, vec![episodes(&["a"])], HashMap::new());
+        assert_eq!(b.await.unwrap(), Appended::Stale(Some(1)));
+        assert_eq!(store.table_info().await.unwrap()[0].rows, 1);
+        // Having re-read, it may commit at the version it now knows.
+        second.seen = Some(1);
+        let c = store.append_claimed(t, &mut second, vec![episodes(&["b"])], HashMap::new());
+        assert_eq!(c.await.unwrap(), Appended::Committed(2));
+        assert_eq!(store.claim_version(t, app).await.unwrap(), Some(2));
+        // Other claims and a fresh handle on the store see the same.
+        let other = Store::open(dir.path().to_str().unwrap()).unwrap();
+        assert_eq!(other.claim_version(t, app).await.unwrap(), Some(2));
+        assert_eq!(other.claim_version(t, "unit-b").await.unwrap(), None);
+        // A delete guarded by a claim that exists removes nothing.
+        let d = store.delete_unless_claimed(t, "episode_id = 'a'", Some(app));
+        assert_eq!(d.await.unwrap(), None);
+        assert_eq!(store.table_info().await.unwrap()[0].rows, 2);
+    }
+
+    #[tokio::test]
+    async fn fixed_size_lists_are_stored_as_the_lists_the_schema_declares() {
+        use deltalake::arrow::array::{Array, FixedSizeListArray, Float32Array};
+        use deltalake::arrow::datatypes::{DataType, Field, Schema};
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("with space").to_str().unwrap()).unwrap();
+        let item = Arc::new(Field::new("item", DataType::Float32, true));
+        let v = FixedSizeListArray::try_new(
+            item,
+            2,
+            Arc::new(Float32Array::from(vec![1.0, 2.0])),
+            None,
+        )
+        .unwrap();
+        let schema = Schema::new(vec![Field::new("v", v.data_type().clone(), true)]);
+        let batch = RecordBatch::try_new(Arc::new(schema), vec![Arc::new(v)]).unwrap();
+        store
+            .append("t", vec![batch], HashMap::new())
+            .await
+            .unwrap();
+        let table = store.load_table("t").await.unwrap().unwrap();
+        let files: Vec<String> = table.get_file_uris().unwrap().collect();
+        assert_eq!(files.len(), 1);
+        let path = files[0].trim_start_matches("file://");
+        let reader =
+            deltalake::parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(
+                std::fs::File::open(path).unwrap(),
+            )
+            .unwrap();
+        let field = reader.schema().field(0).clone();
+        assert!(matches!(field.data_type(), DataType::List(_)), "{field:?}");
     }
 }

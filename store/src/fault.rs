@@ -1,0 +1,43 @@
+//! Fault points for crash and race tests: a process can be made to abort, or to
+//! pause, at a named point of a job, so tests can kill a writer between two commits
+//! or hold two writers at the same point of their plan.
+//!
+//! `RAIDSTORE_FAULT=<point>` aborts at `point`; `RAIDSTORE_FAULT_PAUSE=<point>:<ms>`
+//! sleeps there for `ms` milliseconds. Neither is set in normal use.
+
+/// Environment variable naming the point to abort at.
+pub const ABORT_ENV: &str = "RAIDSTORE_FAULT";
+/// Environment variable naming a point to pause at, as `<point>:<milliseconds>`.
+pub const PAUSE_ENV: &str = "RAIDSTORE_FAULT_PAUSE";
+
+/// Ingest: after a source's steps commit, before its episodes commit.
+pub const INGEST_BETWEEN_COMMITS: &str = "ingest.between_commits";
+/// Ingest: after the already-ingested check, before a source's first commit.
+pub const INGEST_BEFORE_COMMIT: &str = "ingest.before_commit";
+/// Features: after the plan of what to encode, before the first commit.
+pub const FEATURES_BEFORE_COMMIT: &str = "features.before_commit";
+/// Statistics: after the plan of which episodes need statistics, before the commit.
+pub const STATS_BEFORE_COMMIT: &str = "stats.before_commit";
+
+/// Aborts the process if `RAIDSTORE_FAULT` names `point`.
+pub fn abort_at(point: &str) {
+    if std::env::var(ABORT_ENV).is_ok_and(|v| v == point) {
+        eprintln!("{ABORT_ENV}={point}: aborting");
+        std::process::abort();
+    }
+}
+
+/// Sleeps if `RAIDSTORE_FAULT_PAUSE` names `point` (blocking the calling thread).
+pub fn pause_at(point: &str) {
+    let Ok(v) = std::env::var(PAUSE_ENV) else {
+        return;
+    };
+    let Some((at, ms)) = v.rsplit_once(':') else {
+        return;
+    };
+    if at == point {
+        if let Ok(ms) = ms.parse::<u64>() {
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
+    }
+}
