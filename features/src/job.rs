@@ -25,9 +25,10 @@ use raid_schemas::columns::{episodes as e, features as f, steps as s};
 use raid_schemas::layout::{EPISODES, FEATURES};
 use raid_schemas::schema::features_schema;
 use raid_store::columns::{binaries, i64s, strings};
+use raid_store::fault;
 use raid_store::output::query_read_only;
 use raid_store::session::{sql_literal, RAW_STEPS};
-use raid_store::{SessionOptions, Store};
+use raid_store::{Appended, Claim, SessionOptions, Store};
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 use std::time::Instant;
@@ -133,6 +134,10 @@ pub async fn featurise(
     let info = encoder.info().clone();
     let column = frame_column(&info.camera)?;
     let batch = opts.batch.max(1);
+    // The claim is read before the plan, so a commit the plan did not see makes
+    // this run's next append stale (and it re-reads what is done).
+    let app_id = features_claim(&info);
+    let claim = Claim::new(&app_id, store.claim_version(FEATURES, &app_id).await?);
     let ctx = store
         .session(SessionOptions {
             batch_size: Some(batch),
@@ -230,7 +235,16 @@ pub async fn featurise(
         }
     });
 
-    let result = write_features(store, &info, source, opts, &mut enc_rx, &bar, &mut report).await;
+    let already_at_start = report.already;
+    let mut writer = Writer {
+        store,
+        info: &info,
+        source,
+        claim,
+        written_by_others: HashSet::new(),
+        registered: false,
+    };
+    let result = writer.write_all(opts, &mut enc_rx, &bar, &mut report).await;
     // Dropping the last receiver stops every upstream stage at its next send.
     drop(enc_rx);
     reader.abort();
@@ -238,7 +252,7 @@ pub async fn featurise(
     let _ = inference.join();
     bar.finish_and_clear();
     result?;
-    report.remaining = missing - report.encoded;
+    report.remaining = missing - report.encoded - (report.already - already_at_start);
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)
 }
@@ -409,70 +423,141 @@ fn frames_of(rb: &RecordBatch) -> Result<Vec<FrameRow>, FeatureError> {
     Ok(out)
 }
 
-/// The writer: validates each encoded batch and commits every `commit_every` rows.
-async fn write_features(
-    store: &Store,
-    info: &EncoderInfo,
-    source: Option<&EncoderSpec>,
-    opts: &FeatureOptions,
-    rx: &mut tokio::sync::mpsc::Receiver<Result<Encoded, FeatureError>>,
-    bar: &ProgressBar,
-    report: &mut FeatureReport,
-) -> Result<(), FeatureError> {
-    let fault_after: Option<u64> = std::env::var(FAULT_ABORT_AFTER_COMMITS)
-        .ok()
-        .and_then(|v| v.parse().ok());
-    let mut pending: Vec<Encoded> = Vec::new();
-    let mut pending_rows = 0usize;
-    let mut registered = false;
-    loop {
-        let next = rx.recv().await;
-        let finished = next.is_none();
-        if let Some(r) = next {
-            let enc = r?;
-            check_output(info, &enc)?;
-            pending_rows += enc.keys.len();
-            bar.inc(enc.keys.len() as u64);
-            pending.push(enc);
-        }
-        if pending_rows == 0 || (!finished && pending_rows < opts.commit_every) {
+/// The claim every commit of one encoder and camera's features carries.
+fn features_claim(info: &EncoderInfo) -> String {
+    format!("raidstore.features.{}.{}", info.id, info.camera)
+}
+
+/// The writer stage: validates encoded batches and commits them under the claim.
+struct Writer<'a> {
+    store: &'a Store,
+    info: &'a EncoderInfo,
+    source: Option<&'a EncoderSpec>,
+    claim: Claim,
+    /// Steps other writers committed, as last re-read after a stale append: with
+    /// `claim.seen` moved past their commits, every later batch must skip them too.
+    written_by_others: HashSet<(String, i64)>,
+    registered: bool,
+}
+
+impl Writer<'_> {
+    /// Validates each encoded batch and commits every `commit_every` rows.
+    async fn write_all(
+        &mut self,
+        opts: &FeatureOptions,
+        rx: &mut tokio::sync::mpsc::Receiver<Result<Encoded, FeatureError>>,
+        bar: &ProgressBar,
+        report: &mut FeatureReport,
+    ) -> Result<(), FeatureError> {
+        let fault_after: Option<u64> = std::env::var(FAULT_ABORT_AFTER_COMMITS)
+            .ok()
+            .and_then(|v| v.parse().ok());
+        let mut pending: Vec<Encoded> = Vec::new();
+        let mut pending_rows = 0usize;
+        loop {
+            let next = rx.recv().await;
+            let finished = next.is_none();
+            if let Some(r) = next {
+                let enc = r?;
+                check_output(self.info, &enc)?;
+                pending_rows += enc.keys.len();
+                bar.inc(enc.keys.len() as u64);
+                pending.push(enc);
+            }
+            if pending_rows > 0 && (finished || pending_rows >= opts.commit_every) {
+                self.commit(std::mem::take(&mut pending), report).await?;
+                pending_rows = 0;
+                if fault_after == Some(report.commits) {
+                    eprintln!(
+                        "{FAULT_ABORT_AFTER_COMMITS}: aborting after commit {}",
+                        report.commits
+                    );
+                    std::process::abort();
+                }
+            }
             if finished {
                 return Ok(());
             }
-            continue;
         }
+    }
+
+    /// Commits `rows` under the claim. When another writer committed features of
+    /// this encoder since this one last looked, the rows it wrote are dropped (it
+    /// encoded the same frames) and the rest are committed.
+    async fn commit(
+        &mut self,
+        mut rows: Vec<Encoded>,
+        report: &mut FeatureReport,
+    ) -> Result<(), FeatureError> {
         // The encoder is registered once its first batch has proven good, just
         // before the first commit that refers to it.
-        if !registered {
-            register(store, info, source).await?;
-            registered = true;
+        if !self.registered {
+            register(self.store, self.info, self.source).await?;
+            self.registered = true;
+            fault::pause_at(fault::FEATURES_BEFORE_COMMIT);
         }
-        let rb = features_batch(info, &pending)?;
         let meta = HashMap::from([
             (
                 "operation".to_string(),
                 serde_json::json!("raidstore features"),
             ),
-            ("encoder_id".to_string(), serde_json::json!(info.id)),
-            ("camera".to_string(), serde_json::json!(info.camera)),
+            ("encoder_id".to_string(), serde_json::json!(self.info.id)),
+            ("camera".to_string(), serde_json::json!(self.info.camera)),
         ]);
-        let v = store.append(FEATURES, vec![rb], meta).await?;
-        report.version = Some(v);
-        report.commits += 1;
-        report.encoded += pending_rows as u64;
-        pending.clear();
-        pending_rows = 0;
-        if fault_after == Some(report.commits) {
-            eprintln!(
-                "{FAULT_ABORT_AFTER_COMMITS}: aborting after commit {}",
-                report.commits
-            );
-            std::process::abort();
-        }
-        if finished {
-            return Ok(());
+        report.already += drop_done(&mut rows, &self.written_by_others) as u64;
+        loop {
+            let n: usize = rows.iter().map(|r| r.keys.len()).sum();
+            if n == 0 {
+                return Ok(());
+            }
+            let rb = features_batch(self.info, &rows)?;
+            match self
+                .store
+                .append_claimed(FEATURES, &mut self.claim, vec![rb], meta.clone())
+                .await?
+            {
+                Appended::Committed(v) => {
+                    report.version = Some(v);
+                    report.commits += 1;
+                    report.encoded += n as u64;
+                    return Ok(());
+                }
+                Appended::Stale(current) => {
+                    // Read after the stale check, so it sees at least that commit.
+                    self.claim.seen = current;
+                    let ctx = self.store.session(SessionOptions::default()).await?;
+                    self.written_by_others = featurised_steps(&ctx, self.info).await?;
+                    let dropped = drop_done(&mut rows, &self.written_by_others);
+                    tracing::debug!("features: another writer committed {dropped} of these frames");
+                    report.already += dropped as u64;
+                }
+            }
         }
     }
+}
+
+/// Removes the rows whose (episode, step) is in `done`; returns how many.
+fn drop_done(rows: &mut [Encoded], done: &HashSet<(String, i64)>) -> usize {
+    let mut dropped = 0;
+    for r in rows.iter_mut() {
+        let dim = if r.keys.is_empty() {
+            0
+        } else {
+            r.feats.len() / r.keys.len()
+        };
+        let (mut keys, mut feats) = (Vec::new(), Vec::new());
+        for (k, f) in r.keys.drain(..).zip(r.feats.chunks(dim.max(1))) {
+            if done.contains(&k) {
+                dropped += 1;
+            } else {
+                keys.push(k);
+                feats.extend_from_slice(f);
+            }
+        }
+        r.keys = keys;
+        r.feats = feats;
+    }
+    dropped
 }
 
 /// Refuses an encoded batch of the wrong size or with a non-finite value, naming

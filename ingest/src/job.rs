@@ -10,9 +10,10 @@ use raid_schemas::columns::episodes as e;
 use raid_schemas::layout::{EPISODES, STEPS};
 use raid_schemas::EpisodeId;
 use raid_store::datafusion::prelude::SessionContext;
+use raid_store::fault;
 use raid_store::output::query_read_only;
-use raid_store::session::RAW_STEPS;
-use raid_store::{SessionOptions, Store, StoreError};
+use raid_store::session::sql_literal;
+use raid_store::{Appended, Claim, SessionOptions, Store, StoreError};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 use std::collections::{HashMap, HashSet};
@@ -125,10 +126,7 @@ pub async fn ingest_paths(
 ) -> Result<IngestReport, IngestError> {
     let started = Instant::now();
     let files = expand(paths, reader.extensions())?;
-    // One session answers both start-up questions; deleting orphan steps does not
-    // change the `episodes` snapshot it holds.
     let ctx = store.session(SessionOptions::default()).await?;
-    recover_orphans(store, &ctx).await?;
     let mut known = ingested_sources(&ctx).await?;
 
     let total: u64 = files
@@ -273,9 +271,17 @@ fn to_batches(
     })
 }
 
+/// The claim every commit of one source carries, in `steps` and in `episodes`.
+fn source_claim(sha256: &str) -> Claim {
+    Claim::new(format!("raidstore.ingest.source.{sha256}"), None)
+}
+
 /// Commits one source: its steps first, then its episodes row, which is the commit
-/// point (views show steps only of committed episodes). If the episodes commit
-/// fails, the steps just written are deleted again.
+/// point (views show steps only of committed episodes). Each commit carries the
+/// source's claim, so of two writers of one source exactly one lands its steps and
+/// exactly one its episodes row; a run that finds the steps already claimed (by a
+/// writer still running, or one that died between the two commits) commits the
+/// episodes row over them, rolling the source forward.
 async fn commit(store: &Store, sha256: &str, b: Batches) -> Result<FileOutcome, IngestError> {
     let meta: HashMap<String, Value> = HashMap::from([
         ("raidstore.operation".to_string(), json!("ingest")),
@@ -286,40 +292,41 @@ async fn commit(store: &Store, sha256: &str, b: Batches) -> Result<FileOutcome, 
             json!(env!("CARGO_PKG_VERSION")),
         ),
     ]);
+    fault::pause_at(fault::INGEST_BEFORE_COMMIT);
     let n_eps = b.episode_ids.len();
-    store.append(STEPS, b.steps, meta.clone()).await?;
-    match store.append(EPISODES, vec![b.episodes], meta).await {
-        Ok(version) => Ok(FileOutcome::Ingested {
+    let mut claim = source_claim(sha256);
+    // Steps of this source left without a claim were written by a version before
+    // claims and are an interrupted ingest's: remove them before writing anew.
+    store
+        .delete_unless_claimed(STEPS, &episode_in_list(&b.episode_ids), Some(&claim.app_id))
+        .await?;
+    // Stale here means another writer's steps of this very source are in already.
+    store
+        .append_claimed(STEPS, &mut claim, b.steps, meta.clone())
+        .await?;
+    fault::abort_at(fault::INGEST_BETWEEN_COMMITS);
+    let mut claim = source_claim(sha256);
+    match store
+        .append_claimed(EPISODES, &mut claim, vec![b.episodes], meta)
+        .await?
+    {
+        Appended::Committed(version) => Ok(FileOutcome::Ingested {
             episodes: n_eps,
             steps: b.n_steps,
             version,
         }),
-        Err(err) => {
-            store.delete_where(STEPS, &in_list(&b.episode_ids)).await?;
-            Err(err.into())
-        }
+        Appended::Stale(_) => Ok(FileOutcome::AlreadyIngested {
+            sha256: sha256.to_string(),
+        }),
     }
 }
 
-fn in_list(ids: &[String]) -> String {
-    let quoted: Vec<String> = ids.iter().map(|i| format!("'{i}'")).collect();
+fn episode_in_list(ids: &[String]) -> String {
+    let quoted: Vec<String> = ids
+        .iter()
+        .map(|i| format!("'{}'", sql_literal(i)))
+        .collect();
     format!("episode_id IN ({})", quoted.join(", "))
-}
-
-/// Removes steps left behind by a run that crashed between its two commits.
-async fn recover_orphans(store: &Store, ctx: &SessionContext) -> Result<(), StoreError> {
-    let q = format!(
-        "SELECT DISTINCT episode_id FROM {RAW_STEPS} EXCEPT SELECT episode_id FROM {EPISODES}"
-    );
-    let ids = string_column(&query_read_only(ctx, &q).await?);
-    if !ids.is_empty() {
-        tracing::warn!(
-            "removing steps of {} episodes left by an interrupted ingest",
-            ids.len()
-        );
-        store.delete_where(STEPS, &in_list(&ids)).await?;
-    }
-    Ok(())
 }
 
 /// sha256 of every source already in the store.
@@ -386,26 +393,41 @@ pub fn expand(paths: &[PathBuf], extensions: &[&str]) -> Result<Vec<PathBuf>, In
     Ok(out)
 }
 
+/// Collects matching files under `dir`, entering each real directory once (so
+/// symlink loops end) and listing each real file once, however many links reach it.
 fn walk(dir: &Path, extensions: &[&str], out: &mut Vec<PathBuf>) -> std::io::Result<()> {
-    for entry in std::fs::read_dir(dir)? {
-        let path = entry?.path();
-        if path.is_dir() {
-            walk(&path, extensions, out)?;
-        } else if path
-            .extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| extensions.contains(&e.to_ascii_lowercase().as_str()))
-        {
-            out.push(path);
+    let mut dirs_seen = HashSet::new();
+    let mut files_seen = HashSet::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        if !dirs_seen.insert(std::fs::canonicalize(&d)?) {
+            continue;
+        }
+        for entry in std::fs::read_dir(&d)? {
+            let path = entry?.path();
+            if path.is_dir() {
+                pending.push(path);
+            } else if has_extension(&path, extensions)
+                && files_seen.insert(std::fs::canonicalize(&path)?)
+            {
+                out.push(path);
+            }
         }
     }
     Ok(())
+}
+
+fn has_extension(path: &Path, extensions: &[&str]) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| extensions.contains(&e.to_ascii_lowercase().as_str()))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::source::{EpisodeMeta, StepData};
+    use raid_store::session::RAW_STEPS;
 
     fn episode(key: &str) -> EpisodeData {
         EpisodeData {
@@ -442,30 +464,67 @@ mod tests {
             .value(0)
     }
 
+    fn source(sha: &str) -> Batches {
+        to_batches("test", Path::new("mem"), sha, vec![episode("demo_0")]).unwrap()
+    }
+
     #[tokio::test]
-    async fn crash_between_commits_leaves_no_visible_half_and_is_recovered() {
+    async fn a_source_killed_between_its_commits_is_rolled_forward_once() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path().to_str().unwrap()).unwrap();
-        // A run that died after committing steps but before its episodes row.
-        let src = SourceInfo {
-            uri: "mem".into(),
-            sha256: "abc".into(),
-            format: "test",
-        };
-        let b = steps_batch(&src, episode("demo_0")).unwrap();
-        store.append(STEPS, vec![b], HashMap::new()).await.unwrap();
+        // A run that died after committing its claimed steps, before its episodes row.
+        let mut claim = source_claim("abc");
+        let b = source("abc");
+        store
+            .append_claimed(STEPS, &mut claim, b.steps, HashMap::new())
+            .await
+            .unwrap();
         assert_eq!(count(&store, RAW_STEPS).await, 3);
         assert_eq!(count(&store, STEPS).await, 0, "orphan steps are invisible");
         assert_eq!(count(&store, "transitions").await, 0);
-        let ctx = store.session(SessionOptions::default()).await.unwrap();
-        recover_orphans(&store, &ctx).await.unwrap();
+        let outcome = commit(&store, "abc", source("abc")).await.unwrap();
+        assert!(matches!(
+            outcome,
+            FileOutcome::Ingested {
+                episodes: 1,
+                steps: 3,
+                ..
+            }
+        ));
         assert_eq!(
             count(&store, RAW_STEPS).await,
-            0,
-            "orphans removed by the next ingest"
+            3,
+            "the claimed steps are reused"
         );
-        let ctx = store.session(SessionOptions::default()).await.unwrap();
-        recover_orphans(&store, &ctx).await.unwrap();
+        assert_eq!(count(&store, STEPS).await, 3);
+        assert_eq!(count(&store, EPISODES).await, 1);
+    }
+
+    #[tokio::test]
+    async fn a_second_writer_of_a_committed_source_adds_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        commit(&store, "abc", source("abc")).await.unwrap();
+        // A writer that planned before the first one committed.
+        let late = commit(&store, "abc", source("abc")).await.unwrap();
+        assert!(
+            matches!(late, FileOutcome::AlreadyIngested { .. }),
+            "{late:?}"
+        );
+        assert_eq!(count(&store, RAW_STEPS).await, 3);
+        assert_eq!(count(&store, EPISODES).await, 1);
+    }
+
+    #[tokio::test]
+    async fn unclaimed_orphans_of_an_older_version_are_replaced() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        // Steps an earlier version wrote without a claim, then died.
+        let b = source("abc");
+        store.append(STEPS, b.steps, HashMap::new()).await.unwrap();
+        commit(&store, "abc", source("abc")).await.unwrap();
+        assert_eq!(count(&store, RAW_STEPS).await, 3, "no duplicate steps");
+        assert_eq!(count(&store, STEPS).await, 3);
     }
 
     #[test]
@@ -485,5 +544,17 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(missing.contains("no such file"), "{missing}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn expand_reads_each_file_once_through_symlink_loops() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("a.hdf5"), "x").unwrap();
+        std::os::unix::fs::symlink(".", dir.path().join("loop1")).unwrap();
+        std::os::unix::fs::symlink(".", dir.path().join("loop2")).unwrap();
+        std::os::unix::fs::symlink("a.hdf5", dir.path().join("b.hdf5")).unwrap();
+        let found = expand(&[dir.path().to_path_buf()], &["hdf5"]).unwrap();
+        assert_eq!(found.len(), 1, "{found:?}");
     }
 }

@@ -14,9 +14,11 @@ use raid_schemas::columns::{episode_stats as st, episodes as e, steps as s};
 use raid_schemas::layout::{EPISODES, EPISODE_STATS};
 use raid_schemas::schema::episode_stats_schema;
 use raid_store::columns::{f64_lists, f64_row, strings};
+use raid_store::datafusion::prelude::SessionContext;
+use raid_store::fault;
 use raid_store::output::query_read_only;
 use raid_store::session::{sql_literal, RAW_STEPS};
-use raid_store::{SessionOptions, Store};
+use raid_store::{Appended, Claim, SessionOptions, Store};
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
@@ -26,29 +28,66 @@ pub const FIELDS: &[&str] = &[s::ACTION, s::JOINT_STATES, s::GRIPPER_STATES, s::
 /// Statistics of one episode: per field, one [`DimStats`] per dimension.
 pub type EpisodeStats = BTreeMap<String, Vec<DimStats>>;
 
+/// The claim every `episode_stats` commit carries: writers of statistics take turns,
+/// and one that finds another's commit since its plan plans again.
+const STATS_CLAIM: &str = "raidstore.stats.episode_stats";
+
 /// Computes and commits statistics for every committed episode without them.
-/// Returns the number of episodes added.
+/// Returns the number of episodes added. Two runs at once add each episode once.
 pub async fn fill_missing(store: &Store) -> Result<usize, StatsError> {
-    let ctx = store
-        .session(SessionOptions {
-            batch_size: Some(4096),
-            ..Default::default()
-        })
-        .await?;
+    loop {
+        // The claim is read before the plan, so any commit the plan did not see
+        // makes the append below stale.
+        let mut claim = Claim::new(
+            STATS_CLAIM,
+            store.claim_version(EPISODE_STATS, STATS_CLAIM).await?,
+        );
+        let ctx = store
+            .session(SessionOptions {
+                batch_size: Some(4096),
+                ..Default::default()
+            })
+            .await?;
+        let ids = episodes_without_stats(&ctx).await?;
+        if ids.is_empty() {
+            return Ok(0);
+        }
+        let batch = stats_rows(&ctx, &ids).await?.into_batch()?;
+        fault::pause_at(fault::STATS_BEFORE_COMMIT);
+        let meta = HashMap::from([(
+            "operation".to_string(),
+            serde_json::json!("raidstore stats"),
+        )]);
+        match store
+            .append_claimed(EPISODE_STATS, &mut claim, vec![batch], meta)
+            .await?
+        {
+            Appended::Committed(_) => return Ok(ids.len()),
+            Appended::Stale(_) => {
+                tracing::debug!("episode_stats changed since the plan; planning again")
+            }
+        }
+    }
+}
+
+/// Committed episodes without statistics, sorted.
+async fn episodes_without_stats(ctx: &SessionContext) -> Result<Vec<String>, StatsError> {
     let q = format!(
         "SELECT {id} FROM {EPISODES} WHERE {id} NOT IN (SELECT DISTINCT {sid} FROM {EPISODE_STATS})",
         id = e::EPISODE_ID,
         sid = st::EPISODE_ID
     );
     let mut ids = Vec::new();
-    for b in query_read_only(&ctx, &q).await? {
+    for b in query_read_only(ctx, &q).await? {
         let col = strings(&b, e::EPISODE_ID)?;
         ids.extend(col.iter().flatten().map(str::to_string));
     }
-    if ids.is_empty() {
-        return Ok(0);
-    }
     ids.sort();
+    Ok(ids)
+}
+
+/// Statistics rows of the episodes `ids`, read from their steps.
+async fn stats_rows(ctx: &SessionContext, ids: &[String]) -> Result<StatsRows, StatsError> {
     let list: Vec<String> = ids
         .iter()
         .map(|i| format!("'{}'", sql_literal(i)))
@@ -85,7 +124,7 @@ pub async fn fill_missing(store: &Store) -> Result<usize, StatsError> {
         }
     }
     let mut rows = StatsRows::default();
-    for id in &ids {
+    for id in ids {
         let Some(fields) = values.get(id) else {
             continue;
         };
@@ -95,13 +134,7 @@ pub async fn fill_missing(store: &Store) -> Result<usize, StatsError> {
             }
         }
     }
-    let batch = rows.into_batch()?;
-    let meta = HashMap::from([(
-        "operation".to_string(),
-        serde_json::json!("raidstore stats"),
-    )]);
-    store.append(EPISODE_STATS, vec![batch], meta).await?;
-    Ok(ids.len())
+    Ok(rows)
 }
 
 /// Column buffers of `episode_stats` rows.

@@ -1,0 +1,244 @@
+//! End-to-end: writers run side by side, as nightly rebuilds and sharded jobs run
+//! them. Two `ingest`s (of the same or of disjoint inputs) or two `features` at
+//! once leave exactly the tables one process leaves: nothing lost, nothing doubled.
+//! Both writers are held at the same point of their plan (a fault-point pause), so
+//! each plans before the other commits: the race happens on every run.
+
+mod common;
+use common::*;
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// Runs `raidstore --store STORE ARGS` in two processes at once, each pausing
+/// `pause` (`point:ms`) before its first commit; returns both outputs.
+fn twice_at_once(
+    store: &str,
+    a: &[&str],
+    b: &[&str],
+    pause: &str,
+    env: &[(&str, String)],
+) -> [Output; 2] {
+    let spawn = |args: &[&str]| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_raidstore"));
+        cmd.arg("--store").arg(store).args(args);
+        cmd.env_remove("RAIDSTORE_STORE");
+        cmd.env("RAIDSTORE_FAULT_PAUSE", pause);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        cmd.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("raidstore starts")
+    };
+    let (first, second) = (spawn(a), spawn(b));
+    let outs = [
+        first.wait_with_output().unwrap(),
+        second.wait_with_output().unwrap(),
+    ];
+    for o in &outs {
+        assert!(
+            o.status.success(),
+            "a concurrent writer failed:\n{}",
+            stderr(o)
+        );
+    }
+    outs
+}
+
+/// What two stores must agree on: per table, its rows and distinct keys, and every
+/// episode's step count, so a doubled or lost row anywhere shows.
+fn contents(store: &str, env: &[(&str, String)]) -> String {
+    let queries = [
+        "SELECT count(*) AS n, count(DISTINCT episode_id) AS ids FROM episodes",
+        "SELECT count(*) AS n, count(DISTINCT episode_id || '/' || CAST(step AS VARCHAR)) AS keys FROM raw_steps",
+        "SELECT count(*) AS n FROM transitions",
+        "SELECT count(*) AS n, count(DISTINCT episode_id || field || CAST(dim AS VARCHAR)) AS keys FROM episode_stats",
+        "SELECT count(*) AS n, count(DISTINCT episode_id || '/' || CAST(step AS VARCHAR) || encoder_id) AS keys FROM features",
+        "SELECT episode_id, count(*) AS n FROM raw_steps GROUP BY 1 ORDER BY 1",
+    ];
+    let pairs: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    queries
+        .iter()
+        .map(|q| {
+            let out = run_env(store, &["sql", q, "--format", "csv"], &pairs);
+            assert!(out.status.success(), "{q}: {}", stderr(&out));
+            String::from_utf8(out.stdout).unwrap()
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Two synthetic datasets with no file in common.
+fn two_datasets(dir: &Path) -> (String, String) {
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    small_synth(&a, 2, 3, 1);
+    small_synth(&b, 2, 3, 2);
+    (a.display().to_string(), b.display().to_string())
+}
+
+/// A store that one process filled with `ingests`, then `features` when asked.
+fn reference(dir: &Path, ingests: &[&str], features: bool) -> String {
+    let store = dir.join("reference").display().to_string();
+    for i in ingests {
+        ok(&store, &["ingest", "libero", i]);
+    }
+    if features {
+        ok(
+            &store,
+            &["features", "--encoder", "builtin", "--commit-every", "64"],
+        );
+    }
+    store
+}
+
+const INGEST_PAUSE: &str = "ingest.before_commit:1500";
+const FEATURES_PAUSE: &str = "features.before_commit:1500";
+
+#[test]
+fn two_ingests_of_the_same_files_at_once_equal_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, _) = two_datasets(dir.path());
+    let store = dir.path().join("store").display().to_string();
+    let args = ["ingest", "libero", a.as_str()];
+    let outs = twice_at_once(&store, &args, &args, INGEST_PAUSE, &[]);
+    let said: String = outs
+        .iter()
+        .map(|o| String::from_utf8_lossy(&o.stdout).to_string())
+        .collect();
+    assert!(
+        said.contains("already ingested"),
+        "one writer must find the other's work:\n{said}"
+    );
+    assert_eq!(
+        contents(&store, &[]),
+        contents(&reference(dir.path(), &[&a], false), &[])
+    );
+}
+
+#[test]
+fn two_ingests_of_disjoint_files_at_once_equal_both_in_turn() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = two_datasets(dir.path());
+    let store = dir.path().join("store").display().to_string();
+    twice_at_once(
+        &store,
+        &["ingest", "libero", &a],
+        &["ingest", "libero", &b],
+        INGEST_PAUSE,
+        &[],
+    );
+    let one = reference(dir.path(), &[&a, &b], false);
+    assert_eq!(contents(&store, &[]), contents(&one, &[]));
+}
+
+#[test]
+fn two_feature_runs_at_once_encode_each_step_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, _) = two_datasets(dir.path());
+    let store = dir.path().join("store").display().to_string();
+    ok(&store, &["ingest", "libero", &a]);
+    let args = ["features", "--encoder", "builtin", "--commit-every", "64"];
+    twice_at_once(&store, &args, &args, FEATURES_PAUSE, &[]);
+    let one = reference(dir.path(), &[&a], true);
+    assert_eq!(contents(&store, &[]), contents(&one, &[]));
+    // The store stays usable: a bank builds from it.
+    ok(
+        &store,
+        &["bank", "build", "b", "--dataset", "synthetic_libero"],
+    );
+}
+
+#[test]
+fn a_source_killed_between_its_commits_is_completed_by_the_next_ingest() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, _) = two_datasets(dir.path());
+    let store = dir.path().join("store").display().to_string();
+    let died = run_env(
+        &store,
+        &["ingest", "libero", &a],
+        &[("RAIDSTORE_FAULT", "ingest.between_commits")],
+    );
+    assert!(!died.status.success(), "the fault point must abort");
+    let visible = sql_json(&store, "SELECT count(*) AS n FROM steps", &[]);
+    assert_eq!(visible[0]["n"], 0, "a half-written source is invisible");
+    ok(&store, &["ingest", "libero", &a]);
+    assert_eq!(
+        contents(&store, &[]),
+        contents(&reference(dir.path(), &[&a], false), &[])
+    );
+}
+
+mod s3 {
+    //! The same races against an S3-compatible server (moto_server on loopback).
+    use super::*;
+    use std::net::{TcpListener, TcpStream};
+    use std::process::{Child, Stdio};
+    use std::time::{Duration, Instant};
+
+    struct Moto {
+        child: Child,
+        endpoint: String,
+    }
+
+    impl Moto {
+        fn start() -> Moto {
+            let port = TcpListener::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port();
+            let bin = python().parent().unwrap().join("moto_server");
+            let child = Command::new(&bin)
+                .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+            let deadline = Instant::now() + Duration::from_secs(30);
+            while TcpStream::connect(("127.0.0.1", port)).is_err() {
+                assert!(Instant::now() < deadline, "moto_server did not start");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let endpoint = format!("http://127.0.0.1:{port}");
+            let script = "import sys, boto3\n\
+                boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
+                aws_secret_access_key='testing', region_name='us-east-1').create_bucket(Bucket='race')";
+            py(script, &[&endpoint]);
+            Moto { child, endpoint }
+        }
+
+        fn env(&self) -> Vec<(&'static str, String)> {
+            vec![
+                ("AWS_ENDPOINT_URL", self.endpoint.clone()),
+                ("AWS_ACCESS_KEY_ID", "testing".into()),
+                ("AWS_SECRET_ACCESS_KEY", "testing".into()),
+                ("AWS_REGION", "us-east-1".into()),
+                ("AWS_ALLOW_HTTP", "true".into()),
+            ]
+        }
+    }
+
+    impl Drop for Moto {
+        fn drop(&mut self) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+
+    #[test]
+    fn concurrent_ingests_and_features_on_s3_equal_one_process() {
+        let moto = Moto::start();
+        let env = moto.env();
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = two_datasets(dir.path());
+        let store = "s3://race/store";
+        let same = ["ingest", "libero", a.as_str()];
+        twice_at_once(store, &same, &same, INGEST_PAUSE, &env);
+        twice_at_once(store, &["ingest", "libero", &b], &same, INGEST_PAUSE, &env);
+        let feats = ["features", "--encoder", "builtin", "--commit-every", "64"];
+        twice_at_once(store, &feats, &feats, FEATURES_PAUSE, &env);
+        let one = reference(dir.path(), &[&a, &b], true);
+        assert_eq!(contents(store, &env), contents(&one, &[]));
+    }
+}
