@@ -533,3 +533,63 @@ fn bad_selections_and_references_are_refused_and_publish_nothing() {
         assert_eq!(banks_tree(&store), before, "{args:?} changed the store");
     }
 }
+
+#[test]
+fn an_id_or_id_prefix_always_resolves_to_its_snapshot_never_to_a_tag() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = synth_store(dir.path(), "s", 2, 3, 11);
+    build(&store, "b", &[]);
+    let x = id_of(&store, "b");
+    add_demos(dir.path(), &store, "more", 2, 1, 12);
+    build(&store, "b", &[]);
+    let y = id_of(&store, "b");
+    assert_ne!(x, y);
+    // Tag names that read as ids are refused, whole or as a prefix.
+    for name in [x.as_str(), &x[..4], "cc6b", "DEADBEEF"] {
+        let out = run(&store, &["bank", "tag", &format!("b@{y}"), name]);
+        assert!(!out.status.success(), "tag `{name}` accepted");
+        assert!(
+            stderr(&out).contains("looks like a snapshot id"),
+            "{}",
+            stderr(&out)
+        );
+    }
+    ok(&store, &["bank", "tag", &format!("b@{y}"), "prod"]);
+    // A tag written by an earlier version under an id-like name does not shadow the id.
+    let legacy = Path::new(&store).join(format!("banks/b/tags/{}/000000000001.json", &x[..8]));
+    std::fs::create_dir_all(legacy.parent().unwrap()).unwrap();
+    let record =
+        serde_json::json!({"seq": 1, "bank_id": y, "at": "2026-01-01T00:00:00Z", "by": "bank tag"});
+    std::fs::write(&legacy, record.to_string()).unwrap();
+    assert_eq!(id_of(&store, &format!("b@{}", &x[..8])), x);
+    assert_eq!(id_of(&store, &format!("b@{x}")), x);
+    assert_eq!(id_of(&store, "b@prod"), y);
+}
+
+#[test]
+fn a_renamed_snapshot_folder_is_named_in_full_and_listed_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = synth_store(dir.path(), "s", 2, 3, 13);
+    build(&store, "b", &[]);
+    let id = id_of(&store, "b");
+    let from = Path::new(&store).join(format!("banks/b/{id}"));
+    let other = format!("{}{}", &id[..12], "0".repeat(52));
+    let to = Path::new(&store).join(format!("banks/b/{other}"));
+    let copy = |a: &Path, b: &Path| {
+        std::fs::create_dir_all(b).unwrap();
+        for e in std::fs::read_dir(a).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), b.join(e.file_name())).unwrap();
+        }
+    };
+    copy(&from, &to);
+    let out = run(&store, &["bank", "verify", &format!("b@{other}")]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains(&other) && err.contains(&id),
+        "both ids in full:\n{err}"
+    );
+    let list = ok(&store, &["bank", "list", "b"]);
+    assert_eq!(list.matches(&id[..12]).count(), 1, "{list}");
+}

@@ -35,11 +35,16 @@ pub async fn read_verified(
         .await?
         .ok_or_else(|| corrupt("no manifest.json".into()))?;
     let content = manifest.content_id();
-    if manifest.id != id || content != id {
+    if manifest.id != id {
         return Err(corrupt(format!(
-            "manifest.json does not hash to its id (content hashes to {}, manifest says {}): it was changed after publishing",
-            &content[..12],
-            &manifest.id[..manifest.id.len().min(12)]
+            "the snapshot folder is named {id} but its manifest says {}: the folder was renamed or copied after publishing",
+            manifest.id
+        )));
+    }
+    if content != id {
+        return Err(corrupt(format!(
+            "manifest.json does not hash to its id (content hashes to {content}, manifest says {}): it was changed after publishing",
+            manifest.id
         )));
     }
     let path = format!("{}/{}", bank_dir(name, id), manifest.payload.file);

@@ -8,7 +8,7 @@
 //! land (one gets seq n, the other n + 1), so none is ever lost.
 
 use crate::error::BankError;
-use raid_schemas::bank::{check_name, TagRecord};
+use raid_schemas::bank::{check_tag_name, TagRecord};
 use raid_schemas::layout::{bank_dir, tag_record_path, BANK_MANIFEST, BANK_PAYLOAD};
 use raid_schemas::BankManifest;
 use raid_store::Store;
@@ -69,7 +69,7 @@ pub async fn move_tag(
     bank_id: &str,
     by: &str,
 ) -> Result<bool, BankError> {
-    check_name("tag", tag).map_err(BankError::Invalid)?;
+    check_tag_name(tag).map_err(BankError::Invalid)?;
     for _ in 0..64 {
         let head = store.tag_head(name, tag).await?;
         if head.as_ref().is_some_and(|h| h.bank_id == bank_id) {

@@ -3,6 +3,7 @@
 
 use crate::error::BankError;
 use crate::publish::LATEST;
+use raid_schemas::bank::looks_like_id;
 use raid_store::Store;
 
 /// A resolved reference.
@@ -44,6 +45,17 @@ pub async fn resolve(store: &Store, reference: &str) -> Result<Resolved, BankErr
                 names.join(", ")
             }
         )));
+    }
+    // A selector that reads as an id is an id first: a tag can never shadow it.
+    if let Some(prefix) = selector.filter(|s| looks_like_id(s)) {
+        let ids = store.bank_ids(name).await?;
+        if let Ok(id) = match_prefix(&ids, prefix) {
+            return Ok(Resolved {
+                name: name.into(),
+                id,
+                via: format!("id prefix {prefix}"),
+            });
+        }
     }
     let tag = selector.unwrap_or(LATEST);
     if store.bank_tags(name).await?.iter().any(|t| t == tag) {

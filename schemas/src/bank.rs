@@ -252,9 +252,39 @@ pub fn check_name(kind: &str, name: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// Shortest selector taken as a snapshot-id prefix.
+pub const MIN_ID_PREFIX: usize = 4;
+
+/// Whether `selector` reads as a snapshot id or id prefix: hex, at least
+/// [`MIN_ID_PREFIX`] long. Such a selector always means an id, never a tag.
+pub fn looks_like_id(selector: &str) -> bool {
+    selector.len() >= MIN_ID_PREFIX && selector.chars().all(|c| c.is_ascii_hexdigit())
+}
+
+/// Checks a tag name: a valid name that cannot be mistaken for an id prefix.
+pub fn check_tag_name(tag: &str) -> Result<(), String> {
+    check_name("tag", tag)?;
+    if looks_like_id(tag) {
+        return Err(format!(
+            "tag name `{tag}` looks like a snapshot id or id prefix (hex, {MIN_ID_PREFIX}+ characters) and would shadow it; choose another"
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tags_that_read_as_ids_are_refused() {
+        for bad in ["cc6b", "CAFE", &"ab".repeat(32), "0123456789"] {
+            assert!(check_tag_name(bad).is_err(), "{bad}");
+        }
+        for good in ["latest", "prod", "abc", "cc6b-nightly", "v1.2", "deadbeefx"] {
+            assert!(check_tag_name(good).is_ok(), "{good}");
+        }
+    }
 
     #[test]
     fn names_are_checked() {

@@ -96,7 +96,10 @@ impl Store {
             }
             let mut entries = Vec::new();
             for id in self.bank_ids(&name).await? {
-                if let Some(manifest) = self.bank_manifest(&name, &id).await? {
+                // A folder whose manifest names another id (renamed or copied by
+                // hand) is not that snapshot: list snapshots by manifest id only.
+                if let Some(manifest) = self.bank_manifest(&name, &id).await?.filter(|m| m.id == id)
+                {
                     let tags = heads
                         .iter()
                         .filter(|(_, b)| *b == id)
