@@ -195,3 +195,31 @@ fn good_files_land_and_bad_ones_are_reported() {
     let n = sql_json(&store, "SELECT count(*) AS n FROM episodes", &[]);
     assert_eq!(n[0]["n"], 2);
 }
+
+#[test]
+fn nan_or_inf_in_proprio_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    for (name, dataset, bad) in [
+        (
+            "nanjoint_demo.hdf5",
+            "data/demo_1/obs/joint_states",
+            f64::NAN,
+        ),
+        (
+            "infgrip_demo.hdf5",
+            "data/demo_0/obs/gripper_states",
+            f64::NEG_INFINITY,
+        ),
+        ("nanee_demo.hdf5", "data/demo_0/obs/ee_states", f64::NAN),
+    ] {
+        let p = edit(d.path(), name, |f| {
+            let ds = f.dataset(dataset).unwrap();
+            let width = ds.shape()[1];
+            let mut a = ds.read_raw::<f64>().unwrap();
+            a[3 * width + 1] = bad;
+            ds.write_raw(&a).unwrap();
+        });
+        let expected = format!("{dataset}: non-finite value");
+        refused(d.path(), &p, &[&expected, "at step 3, dim 1"]);
+    }
+}

@@ -55,9 +55,12 @@ impl SourceReader for LiberoReader {
         let info = FileInfo::from_attrs(path, &file_attrs, dataset);
 
         let names = data.member_names().map_err(|e| h5err("data", e))?;
-        let keys = demo_keys(names);
+        let (keys, skipped) = demo_keys(names);
         if keys.is_empty() {
             return Err(IngestError::invalid(&file, "data", "no `demo_<i>` groups"));
+        }
+        for key in &skipped {
+            tracing::warn!("{file}: data/{key}: skipped (not a `demo_<i>` group)");
         }
         let mut out = Vec::with_capacity(keys.len());
         for key in keys {
@@ -77,7 +80,7 @@ impl SourceReader for LiberoReader {
                     language: info.language.clone(),
                     fps: info.fps,
                     image_convention: info.image_convention.clone(),
-                    attrs: json!({ "file": Value::Object(file_attrs.clone()), "demo": Value::Object(demo_attrs) }),
+                    attrs: episode_attrs(&file_attrs, demo_attrs, &skipped),
                 },
                 steps,
             });
@@ -86,18 +89,57 @@ impl SourceReader for LiberoReader {
     }
 }
 
-/// Demo group names in numeric order (`demo_2` before `demo_10`); other members dropped.
-pub fn demo_keys(names: Vec<String>) -> Vec<String> {
-    let mut keyed: Vec<(u64, String)> = names
-        .into_iter()
-        .filter_map(|n| {
-            n.strip_prefix("demo_")
-                .and_then(|i| i.parse().ok())
-                .map(|i| (i, n))
-        })
-        .collect();
+/// An episode's attributes: the file's and the demo's, and the members of `data`
+/// that were skipped as not demos (only when there were any).
+fn episode_attrs(file: &Map<String, Value>, demo: Map<String, Value>, skipped: &[String]) -> Value {
+    let mut attrs = json!({ "file": Value::Object(file.clone()), "demo": Value::Object(demo) });
+    if !skipped.is_empty() {
+        attrs["skipped_keys"] = json!(skipped);
+    }
+    attrs
+}
+
+/// Demo group names in numeric order (`demo_2` before `demo_10`), and the other
+/// members, which are not demos, in name order.
+pub fn demo_keys(names: Vec<String>) -> (Vec<String>, Vec<String>) {
+    let mut keyed: Vec<(u64, String)> = Vec::new();
+    let mut skipped = Vec::new();
+    for n in names {
+        match n.strip_prefix("demo_").and_then(|i| i.parse().ok()) {
+            Some(i) => keyed.push((i, n)),
+            None => skipped.push(n),
+        }
+    }
     keyed.sort();
-    keyed.into_iter().map(|(_, n)| n).collect()
+    skipped.sort();
+    (keyed.into_iter().map(|(_, n)| n).collect(), skipped)
+}
+
+/// The first of `names` that `g` has as a dataset, with the name it was found under
+/// (LIBERO and robomimic name the same streams differently).
+fn dataset_named(g: &Group, names: &[&'static str]) -> Option<(Dataset, &'static str)> {
+    names
+        .iter()
+        .find_map(|n| g.dataset(n).ok().map(|d| (d, *n)))
+}
+
+/// Names of the third-person camera: LIBERO's, then robomimic's.
+const AGENTVIEW: &[&str] = &["obs/agentview_rgb", "obs/agentview_image"];
+/// Names of the wrist camera: LIBERO's, then robomimic's.
+const EYE_IN_HAND: &[&str] = &["obs/eye_in_hand_rgb", "obs/robot0_eye_in_hand_image"];
+
+/// A read error, with the remedy when the cause is a compression filter this build
+/// of HDF5 cannot decode.
+fn read_error(e: hdf5::Error) -> String {
+    let msg = e.to_string();
+    if msg.to_ascii_lowercase().contains("filter") {
+        format!(
+            "cannot read: {msg} (the dataset is compressed with an HDF5 filter this build cannot decode; \
+             gzip, szip and lzf are supported: re-save it with `h5repack -f GZIP=4 IN OUT`)"
+        )
+    } else {
+        format!("cannot read: {msg}")
+    }
 }
 
 /// Episode facts shared by every demo of one file.
@@ -160,7 +202,7 @@ impl FileInfo {
 fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError> {
     let loc = |f: &str| format!("data/{key}/{f}");
     let bad = |f: &str, m: String| IngestError::invalid(file, loc(f), m);
-    let h5 = |f: &str, e: hdf5::Error| bad(f, format!("cannot read: {e}"));
+    let h5 = |f: &str, e: hdf5::Error| bad(f, read_error(e));
 
     let actions_ds = g
         .dataset("actions")
@@ -183,34 +225,32 @@ fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError>
         .map(|v| v as f32)
         .collect();
 
-    let av = g
-        .dataset("obs/agentview_rgb")
-        .map_err(|_| bad("obs/agentview_rgb", "missing dataset".into()))?;
-    let (height, width) = frame_shape(&av, n, &|m| bad("obs/agentview_rgb", m))?;
-    let agentview = av
-        .read_raw::<u8>()
-        .map_err(|e| h5("obs/agentview_rgb", e))?;
-    let eye_in_hand = match g.dataset("obs/eye_in_hand_rgb") {
-        Err(_) => None,
-        Ok(ds) => {
-            let hw = frame_shape(&ds, n, &|m| bad("obs/eye_in_hand_rgb", m))?;
+    let (av, av_name) = dataset_named(g, AGENTVIEW).ok_or_else(|| {
+        bad(
+            AGENTVIEW[0],
+            format!("missing dataset (also looked for `{}`)", AGENTVIEW[1]),
+        )
+    })?;
+    let (height, width) = frame_shape(&av, n, &|m| bad(av_name, m))?;
+    let agentview = av.read_raw::<u8>().map_err(|e| h5(av_name, e))?;
+    let eye_in_hand = match dataset_named(g, EYE_IN_HAND) {
+        None => None,
+        Some((ds, name)) => {
+            let hw = frame_shape(&ds, n, &|m| bad(name, m))?;
             if hw != (height, width) {
                 return Err(bad(
-                    "obs/eye_in_hand_rgb",
+                    name,
                     format!(
                         "frame size {}x{} differs from agentview's {height}x{width}",
                         hw.0, hw.1
                     ),
                 ));
             }
-            Some(
-                ds.read_raw::<u8>()
-                    .map_err(|e| h5("obs/eye_in_hand_rgb", e))?,
-            )
+            Some(ds.read_raw::<u8>().map_err(|e| h5(name, e))?)
         }
     };
-    let matrix = |f: &str| -> Result<Option<Matrix>, IngestError> {
-        let Ok(ds) = g.dataset(f) else {
+    let matrix_of = |names: &[&'static str]| -> Result<Option<Matrix>, IngestError> {
+        let Some((ds, f)) = dataset_named(g, names) else {
             return Ok(None);
         };
         let shape = ds.shape();
@@ -230,7 +270,8 @@ fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError>
         let values = ds.read_raw::<f64>().map_err(|e| h5(f, e))?;
         Ok(Some(Matrix { width, values }))
     };
-    let column = |f: &str| -> Result<Option<Vec<f64>>, IngestError> {
+    let matrix = |f: &'static str| matrix_of(&[f]);
+    let column = |f: &'static str| -> Result<Option<Vec<f64>>, IngestError> {
         Ok(matrix(f)?.map(|m| (0..n).map(|i| m.row(i)[0]).collect()))
     };
     let rewards = column("rewards")?.unwrap_or_else(|| vec![0.0; n]);
@@ -240,9 +281,9 @@ fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError>
     Ok(StepData {
         len: n,
         actions,
-        joint_states: matrix("obs/joint_states")?,
-        gripper_states: matrix("obs/gripper_states")?,
-        ee_pos: matrix("obs/ee_pos")?,
+        joint_states: matrix_of(&["obs/joint_states", "obs/robot0_joint_pos"])?,
+        gripper_states: matrix_of(&["obs/gripper_states", "obs/robot0_gripper_qpos"])?,
+        ee_pos: matrix_of(&["obs/ee_pos", "obs/robot0_eef_pos"])?,
         ee_ori: matrix("obs/ee_ori")?,
         ee_states: matrix("obs/ee_states")?,
         robot_states: matrix("robot_states")?,
@@ -302,14 +343,16 @@ mod tests {
         let names = ["demo_10", "demo_2", "mask", "demo_1", "demo_x"]
             .map(String::from)
             .to_vec();
-        assert_eq!(demo_keys(names), ["demo_1", "demo_2", "demo_10"]);
+        let (keys, skipped) = demo_keys(names);
+        assert_eq!(keys, ["demo_1", "demo_2", "demo_10"]);
+        assert_eq!(skipped, ["demo_x", "mask"]);
     }
 
     proptest! {
         #[test]
         fn demo_keys_keep_every_demo_in_order(mut ids in proptest::collection::btree_set(0u64..100_000, 0..50)) {
             let names: Vec<String> = ids.iter().rev().map(|i| format!("demo_{i}")).collect();
-            let keys = demo_keys(names);
+            let (keys, _) = demo_keys(names);
             let back: Vec<u64> = keys.iter().map(|k| k[5..].parse().unwrap()).collect();
             let expected: Vec<u64> = std::mem::take(&mut ids).into_iter().collect();
             prop_assert_eq!(back, expected);

@@ -79,6 +79,13 @@ pub fn validate_steps(
     ] {
         check_rows(m.as_ref(), n, file, &loc(name))?;
     }
+    if let Some(i) = steps.rewards.iter().position(|v| !v.is_finite()) {
+        return Err(IngestError::invalid(
+            file,
+            loc("rewards"),
+            format!("non-finite value {} at step {i}", steps.rewards[i]),
+        ));
+    }
     if steps.rewards.len() != n || steps.dones.len() != n {
         return Err(IngestError::invalid(
             file,
@@ -93,9 +100,11 @@ pub fn validate_steps(
     Ok(())
 }
 
+/// Checks a per-step matrix: `n` rows of one width, every value finite.
 fn check_rows(m: Option<&Matrix>, n: usize, file: &str, location: &str) -> Result<(), IngestError> {
-    match m {
-        Some(m) if m.width == 0 || m.values.len() != n * m.width => Err(IngestError::invalid(
+    let Some(m) = m else { return Ok(()) };
+    if m.width == 0 || m.values.len() != n * m.width {
+        return Err(IngestError::invalid(
             file,
             location,
             format!(
@@ -103,8 +112,20 @@ fn check_rows(m: Option<&Matrix>, n: usize, file: &str, location: &str) -> Resul
                 m.values.len(),
                 m.width
             ),
+        ));
+    }
+    match m.values.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(IngestError::invalid(
+            file,
+            location,
+            format!(
+                "non-finite value {} at step {}, dim {}",
+                m.values[i],
+                i / m.width,
+                i % m.width
+            ),
         )),
-        _ => Ok(()),
+        None => Ok(()),
     }
 }
 
@@ -155,6 +176,20 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn any_non_finite_proprio_is_found(n in 1usize..20, at in 0usize..200, which in 0u8..3) {
+            let mut s = steps(n);
+            let mut values = vec![0.2; n * 9];
+            let i = at % (n * 9);
+            values[i] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][which as usize];
+            s.joint_states = Some(Matrix { width: 9, values });
+            let e = validate_steps(&s, "f.hdf5", &loc).unwrap_err().to_string();
+            let expected = "f.hdf5: data/demo_0/obs/joint_states: non-finite value";
+            prop_assert!(e.starts_with(expected), "{}", e);
+            let at = format!("at step {}, dim {}", i / 9, i % 9);
+            prop_assert!(e.contains(&at), "{}", e);
+        }
+
         #[test]
         fn any_non_finite_action_is_found(n in 1usize..20, at in 0usize..140, which in 0u8..3) {
             let mut s = steps(n);
