@@ -46,8 +46,11 @@ impl Store {
             }
             url
         } else {
+            let given = std::path::absolute(location).map_err(|e| bad(e.to_string()))?;
+            check_local_path(&given).map_err(bad)?;
             std::fs::create_dir_all(location).map_err(|e| bad(e.to_string()))?;
             let abs = std::fs::canonicalize(location).map_err(|e| bad(e.to_string()))?;
+            check_local_path(&abs).map_err(bad)?;
             Url::from_directory_path(&abs).map_err(|_| bad("not an absolute path".into()))?
         };
         Ok(Store {
@@ -75,6 +78,21 @@ impl Store {
     }
 }
 
+/// Refuses a local store path the table layer would not address as it is. A local
+/// path is a path, never URL-encoded text, but object_store turns a file URL into an
+/// object path by percent-decoding it and then reads `%XX` in the result as an
+/// escape once more, so `p%41/` would be written as `p%41/` and read as `pA/`.
+fn check_local_path(abs: &std::path::Path) -> Result<(), String> {
+    let text = abs.to_str().ok_or("the path is not valid UTF-8")?;
+    if text.contains('%') {
+        return Err(format!(
+            "`%` in a local store path is not supported (the table layer would read `{text}` \
+             as a different, percent-decoded path); choose a path without `%`"
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -100,6 +118,22 @@ mod tests {
             s.url_of("tables/episodes").as_str(),
             "s3://bucket/some/prefix/tables/episodes"
         );
+    }
+
+    #[test]
+    fn percent_in_a_local_path_is_refused_before_anything_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["p%41", "a%20b"] {
+            let p = dir.path().join(name).join("store");
+            let err = Store::open(p.to_str().unwrap()).unwrap_err().to_string();
+            assert!(err.contains("`%` in a local store path"), "{err}");
+            assert!(
+                !dir.path().join(name).exists(),
+                "nothing created for {name}"
+            );
+        }
+        let spaced = dir.path().join("with space/store");
+        assert!(Store::open(spaced.to_str().unwrap()).is_ok());
     }
 
     #[test]
