@@ -423,3 +423,131 @@ fn one_topic_can_feed_two_roles() {
     let e = sql_json(&store, "SELECT n_steps FROM episodes", &[]);
     assert_eq!(e[0]["n_steps"], 25);
 }
+
+/// Writes a log with the official Python writer whose image, joint and action topics
+/// are each stamped 1-3 ms either side of a 20 Hz tick (tick k carries k in
+/// action[0], position[0] and every pixel); returns it and the stamps written, per
+/// topic (`image`, `joints`, `action`).
+fn jittered_log(dir: &Path, steps: usize, seed: u64) -> (PathBuf, BTreeMap<String, Vec<u64>>) {
+    let out = dir.join(format!("jittered_{seed}.mcap"));
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/jittered_mcap.py");
+    let status = std::process::Command::new(python())
+        .arg(&script)
+        .arg(&out)
+        .args(["--steps", &steps.to_string(), "--seed", &seed.to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success(), "jittered_mcap.py failed");
+    let stamps = std::fs::read_to_string(format!("{}.json", out.display())).unwrap();
+    (out, serde_json::from_str(&stamps).unwrap())
+}
+
+const JITTERED_TOPICS: &[&str] = &[
+    "--image-topic",
+    "/camera/image",
+    "--joint-topic",
+    "/joint_states",
+    "--action-topic",
+    "/action",
+];
+
+/// Ingests `log` into a fresh store under `dir` with `extra` flags; returns per step
+/// (action[0], joint position[0], pixel 0) and the episode's `attrs.alignment`.
+fn ingest_jittered(
+    dir: &Path,
+    name: &str,
+    log: &Path,
+    extra: &[&str],
+) -> (Vec<(f64, f64, u8)>, serde_json::Value) {
+    let store = dir.join(name).display().to_string();
+    let f = log.display().to_string();
+    let mut args = vec!["ingest", "mcap", &f];
+    args.extend_from_slice(JITTERED_TOPICS);
+    args.extend_from_slice(extra);
+    ok(&store, &args);
+    let rows = sql_json(
+        &store,
+        "SELECT action[1] AS a, joint_states[1] AS j, agentview_rgb AS img FROM steps ORDER BY step",
+        &[],
+    );
+    let steps = rows
+        .iter()
+        .map(|r| {
+            let hex = r["img"].as_str().unwrap();
+            let px = u8::from_str_radix(&hex[..2], 16).unwrap();
+            (r["a"].as_f64().unwrap(), r["j"].as_f64().unwrap(), px)
+        })
+        .collect();
+    let e = sql_json(&store, "SELECT attrs FROM episodes", &[]);
+    let attrs: serde_json::Value = serde_json::from_str(e[0]["attrs"].as_str().unwrap()).unwrap();
+    (steps, attrs["alignment"].clone())
+}
+
+#[test]
+fn jittered_clocks_keep_every_step_with_its_own_action() {
+    let d = tempfile::tempdir().unwrap();
+    for seed in [0, 1] {
+        let (log, _) = jittered_log(d.path(), 164, seed);
+        let (steps, al) = ingest_jittered(d.path(), &format!("store_{seed}"), &log, &[]);
+        assert_eq!(steps.len(), 164, "seed {seed}: {al}");
+        assert_eq!(al["dropped_steps"], 0);
+        assert_eq!(al["match"], "nearest");
+        let tol = al["tolerance_s"].as_f64().unwrap();
+        assert!((tol - 0.025).abs() < 0.001, "half the ~20 Hz period: {tol}");
+        for (k, (a, j, px)) in steps.into_iter().enumerate() {
+            assert_eq!(
+                (a, j, px),
+                (k as f64, k as f64, k as u8),
+                "seed {seed}, step {k}: action, joints and frame of tick {k}"
+            );
+        }
+    }
+}
+
+/// What a latest-at-or-before rule within `alignment.tolerance_s` yields: for each
+/// image stamp with an action and joints in reach, the ticks they come from (brute
+/// force over the stamps the writer used).
+fn latest_expected(
+    stamps: &BTreeMap<String, Vec<u64>>,
+    al: &serde_json::Value,
+) -> Vec<(f64, f64, u8)> {
+    let tol = (al["tolerance_s"].as_f64().unwrap() * 1e9).round() as u64;
+    let latest = |topic: &str, t: u64| stamps[topic].iter().rposition(|s| *s <= t && t - *s <= tol);
+    stamps["image"]
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &t)| {
+            let (a, j) = (latest("action", t)?, latest("joints", t)?);
+            Some((a as f64, j as f64, k as u8))
+        })
+        .collect()
+}
+
+#[test]
+fn latest_match_keeps_the_causal_rule_available() {
+    let d = tempfile::tempdir().unwrap();
+    let (log, stamps) = jittered_log(d.path(), 164, 0);
+    // With a tolerance of 60 ms every step is kept, but a topic stamped just after
+    // the image tick is paired with the previous tick's message.
+    let (steps, al) = ingest_jittered(
+        d.path(),
+        "store_60",
+        &log,
+        &["--match", "latest", "--tolerance", "0.06"],
+    );
+    assert_eq!(al["match"], "latest");
+    assert_eq!(al["tolerance_s"], 0.06);
+    assert_eq!(steps, latest_expected(&stamps, &al));
+    let stale = steps.iter().filter(|(a, _, px)| *a as u8 != *px).count();
+    assert!(
+        stale > 0,
+        "two-sided jitter makes latest pick earlier actions"
+    );
+    // Its default tolerance stays one period: steps with no sample that recent are dropped.
+    let (steps, al) = ingest_jittered(d.path(), "store_default", &log, &["--match", "latest"]);
+    let tol = al["tolerance_s"].as_f64().unwrap();
+    assert!((tol - 0.05).abs() < 0.002, "one ~20 Hz period: {tol}");
+    assert_eq!(steps, latest_expected(&stamps, &al));
+    assert_eq!(al["dropped_steps"], 164 - steps.len());
+    assert!(steps.len() < 164);
+}

@@ -1,6 +1,7 @@
 //! Which MCAP topics feed which step fields: from flags or a TOML file a lab writes
 //! once for its robot.
 
+use crate::resample::Matching;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -20,7 +21,12 @@ pub struct TopicMapping {
     pub gripper_topic: Option<String>,
     /// Fixed step rate in Hz instead of the image clock.
     pub rate: Option<f64>,
-    /// How old a sample may be at a step, in seconds (default: one period).
+    /// How each step picks a topic's sample: nearest in time (default) or latest at
+    /// or before the step time. `match` in a mapping file, `--match` on the command line.
+    #[serde(rename = "match")]
+    pub matching: Option<Matching>,
+    /// How far a sample may be from the step time, in seconds (default: half a period
+    /// with nearest matching, one period with latest).
     pub tolerance: Option<f64>,
     /// Split into episodes where the action stream pauses longer than this (seconds).
     pub split_on_gap: Option<f64>,
@@ -48,6 +54,7 @@ impl TopicMapping {
             joint_topic: over.joint_topic.or(self.joint_topic),
             gripper_topic: over.gripper_topic.or(self.gripper_topic),
             rate: over.rate.or(self.rate),
+            matching: over.matching.or(self.matching),
             tolerance: over.tolerance.or(self.tolerance),
             split_on_gap: over.split_on_gap.or(self.split_on_gap),
             dataset: over.dataset.or(self.dataset),
@@ -100,6 +107,25 @@ mod tests {
         assert_eq!(m.action_topic.as_deref(), Some("/cmd"));
         assert_eq!(m.rate, Some(10.0));
         m.validate().unwrap();
+    }
+
+    #[test]
+    fn match_key_is_read_and_overridden() {
+        let file: TopicMapping = toml::from_str("match = \"latest\"\n").unwrap();
+        assert_eq!(file.matching, Some(Matching::Latest));
+        let flags = TopicMapping {
+            matching: Some(Matching::Nearest),
+            ..Default::default()
+        };
+        assert_eq!(
+            file.clone().overlay(flags).matching,
+            Some(Matching::Nearest)
+        );
+        assert_eq!(
+            file.overlay(TopicMapping::default()).matching,
+            Some(Matching::Latest)
+        );
+        assert!(toml::from_str::<TopicMapping>("match = \"closest\"").is_err());
     }
 
     #[test]

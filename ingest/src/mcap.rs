@@ -5,7 +5,7 @@
 use crate::cdr;
 use crate::error::IngestError;
 use crate::mapping::TopicMapping;
-use crate::resample::{fixed_clock, median_period, split_on_gap, Stream};
+use crate::resample::{fixed_clock, median_period, split_on_gap, Matching, Stream};
 use crate::ros2msg::{self, normalise};
 use crate::ros_types::{self, Frame};
 use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
@@ -229,6 +229,7 @@ impl McapReader {
         Ok(out)
     }
 
+    /// Resamples the decoded topics onto the clock: one episode per run of actions.
     fn assemble(
         &self,
         file: &str,
@@ -239,164 +240,48 @@ impl McapReader {
     ) -> Result<Vec<EpisodeData>, IngestError> {
         let m = &self.mapping;
         let action_topic = m.action_topic.as_deref().unwrap_or_default();
-        let gripper = d.vectors.get(&Role::Gripper).map(|v| {
-            Stream::from_unsorted(
-                v.iter()
-                    .map(|(t, x, _)| (*t, x.first().copied().unwrap_or(0.0)))
-                    .collect(),
-            )
-        });
-        let actions_raw = d.vectors.remove(&Role::Action).unwrap_or_default();
-        for (_, a, i) in &actions_raw {
-            let ok = a.len() == 7 || (a.len() == 6 && gripper.is_some());
-            if !ok {
-                let field = if a.len() == 6 { "gripper" } else { "data" };
-                return Err(IngestError::invalid(
-                    file,
-                    at(action_topic, *i, field),
-                    format!(
-                        "action has {} values, expected 7 (or 6 from a Twist plus --gripper-topic)",
-                        a.len()
-                    ),
-                ));
-            }
-        }
-        let actions =
-            Stream::from_unsorted(actions_raw.into_iter().map(|(t, a, _)| (t, a)).collect());
-        let images = Stream::from_unsorted(d.images);
-        let wrist = (!d.wrist.is_empty()).then(|| Stream::from_unsorted(d.wrist));
-        let joints = d
-            .vectors
-            .remove(&Role::Joint)
-            .map(|v| Stream::from_unsorted(v.into_iter().map(|(t, x, _)| (t, x)).collect()));
-
-        let period = match m.rate {
-            Some(hz) => (1e9 / hz) as u64,
-            None => median_period(&images.stamps).unwrap_or(50_000_000),
-        };
-        let tolerance = m.tolerance.map(|s| (s * 1e9) as u64).unwrap_or(period);
-        let clock = match m.rate {
-            Some(_) => {
-                let start = images.stamps[0].max(actions.stamps.first().copied().unwrap_or(0));
-                fixed_clock(start, *images.stamps.last().unwrap_or(&start), period)
-            }
-            None => images.stamps.clone(),
-        };
+        let s = streams(file, action_topic, &mut d)?;
+        let (ticks, al) = clock(m, &s);
         let runs = match m.split_on_gap {
-            Some(gap) => split_on_gap(&actions.stamps, (gap * 1e9) as u64),
-            None => vec![(0, u64::MAX - tolerance)],
+            Some(gap) => split_on_gap(&s.actions.stamps, (gap * 1e9) as u64),
+            None => vec![(0, u64::MAX - al.tolerance)],
         };
-        let stem = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("log")
-            .to_string();
+        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("log");
         let dataset = dataset
             .map(str::to_string)
             .or_else(|| m.dataset.clone())
             .unwrap_or_else(|| "mcap".into());
-        let task_name = m.task_name.clone().unwrap_or(stem);
+        let task_name = m.task_name.clone().unwrap_or_else(|| stem.to_string());
         let mut episodes = Vec::new();
         for (k, (start, end)) in runs.into_iter().enumerate() {
-            let mut steps = StepData::default();
-            let mut joint_rows = Vec::new();
-            let mut wrist_bytes = Vec::new();
-            let mut dropped = 0u64;
-            for &t in clock
+            let tol = al.tolerance;
+            let times = ticks
                 .iter()
-                .filter(|t| **t + tolerance >= start && **t <= end + tolerance)
-            {
-                let img = images.latest_at(t, tolerance);
-                let act = actions.latest_at(t, tolerance);
-                let wr = wrist.as_ref().map(|w| w.latest_at(t, tolerance));
-                let jt = joints.as_ref().map(|j| j.latest_at(t, tolerance));
-                let (Some(img), Some(act)) = (img, act) else {
-                    dropped += 1;
-                    continue;
-                };
-                if matches!(wr, Some(None)) || matches!(jt, Some(None)) {
-                    dropped += 1;
-                    continue;
-                }
-                let a = &actions.values[act];
-                let grip = if a.len() == 6 {
-                    match gripper
-                        .as_ref()
-                        .and_then(|g| g.latest_at(t, tolerance).map(|i| g.values[i]))
-                    {
-                        Some(g) => g,
-                        None => {
-                            dropped += 1;
-                            continue;
-                        }
-                    }
-                } else {
-                    a[6]
-                };
-                steps.actions.extend(a[..6].iter().map(|x| *x as f32));
-                steps.actions.push(grip as f32);
-                let frame = &images.values[img];
-                steps.height = frame.height;
-                steps.width = frame.width;
-                steps.agentview.extend_from_slice(&frame.rgb);
-                if let (Some(w), Some(Some(i))) = (&wrist, wr) {
-                    wrist_bytes.extend_from_slice(&w.values[i].rgb);
-                }
-                if let (Some(j), Some(Some(i))) = (&joints, jt) {
-                    joint_rows.push(j.values[i].clone());
-                }
-                steps.len += 1;
-            }
-            if steps.len == 0 {
+                .copied()
+                .filter(|t| *t + tol >= start && *t <= end + tol);
+            let run = s.run(times, &al);
+            if run.steps.len == 0 {
                 continue;
             }
-            if dropped > 0 {
-                tracing::warn!("{file}: episode {k}: dropped {dropped} steps with a mapped topic missing within {} ms", tolerance / 1_000_000);
+            if run.dropped > 0 {
+                tracing::warn!(
+                    "{file}: episode {k}: dropped {} steps with a mapped topic missing within {} ms ({} match)",
+                    run.dropped,
+                    tol / 1_000_000,
+                    al.how
+                );
             }
-            let n = steps.len;
-            steps.rewards = vec![0.0; n];
-            steps.dones = (0..n).map(|i| i + 1 == n).collect();
-            steps.eye_in_hand = wrist.is_some().then_some(wrist_bytes);
-            if let Some(width) = joint_rows.first().map(Vec::len) {
-                if joint_rows.iter().any(|r| r.len() != width) {
-                    return Err(IngestError::invalid(
-                        file,
-                        format!("topic {}", m.joint_topic.as_deref().unwrap_or_default()),
-                        "joint vectors change length between messages",
-                    ));
-                }
-                steps.joint_states = Some(Matrix {
-                    width,
-                    values: joint_rows.concat(),
-                });
-            }
-            let demo_key = format!("episode_{k}");
-            validate_steps(&steps, file, &|f| format!("{demo_key} ({f})"))?;
-            let attrs = json!({
-                "mapping": &self.mapping,
-                "alignment": {
-                    "clock": if m.rate.is_some() { "fixed_rate" } else { "image_topic" },
-                    "period_s": period as f64 / 1e9,
-                    "tolerance_s": tolerance as f64 / 1e9,
-                    "pairing": "latest sample at or before each step time (header stamp, else log time)",
-                    "dropped_steps": dropped,
-                },
-                "messages": &d.counts,
-                "indexed": indexed,
-            });
-            episodes.push(EpisodeData {
-                meta: EpisodeMeta {
-                    demo_key,
-                    dataset: dataset.clone(),
-                    task_index: raid_schemas::tasks::task_index(&dataset, &task_name),
-                    task_name: task_name.clone(),
-                    language: m.language.clone().unwrap_or_default(),
-                    fps: 1e9 / period as f64,
-                    image_convention: "upright".into(),
-                    attrs,
-                },
-                steps,
-            });
+            let meta = EpisodeMeta {
+                demo_key: format!("episode_{k}"),
+                dataset: dataset.clone(),
+                task_index: raid_schemas::tasks::task_index(&dataset, &task_name),
+                task_name: task_name.clone(),
+                language: m.language.clone().unwrap_or_default(),
+                fps: 1e9 / al.period as f64,
+                image_convention: "upright".into(),
+                attrs: self.attrs(&al, run.dropped, &d.counts, indexed),
+            };
+            episodes.push(self.episode(file, meta, run, s.wrist.is_some())?);
         }
         if episodes.is_empty() {
             return Err(IngestError::invalid(
@@ -406,6 +291,232 @@ impl McapReader {
             ));
         }
         Ok(episodes)
+    }
+
+    /// Finishes and validates the steps of one run as an episode.
+    fn episode(
+        &self,
+        file: &str,
+        meta: EpisodeMeta,
+        run: Run,
+        has_wrist: bool,
+    ) -> Result<EpisodeData, IngestError> {
+        let Run {
+            mut steps,
+            joint_rows,
+            wrist,
+            ..
+        } = run;
+        let n = steps.len;
+        steps.rewards = vec![0.0; n];
+        steps.dones = (0..n).map(|i| i + 1 == n).collect();
+        steps.eye_in_hand = has_wrist.then_some(wrist);
+        if let Some(width) = joint_rows.first().map(Vec::len) {
+            if joint_rows.iter().any(|r| r.len() != width) {
+                let topic = self.mapping.joint_topic.as_deref().unwrap_or_default();
+                return Err(IngestError::invalid(
+                    file,
+                    format!("topic {topic}"),
+                    "joint vectors change length between messages",
+                ));
+            }
+            steps.joint_states = Some(Matrix {
+                width,
+                values: joint_rows.concat(),
+            });
+        }
+        let demo_key = meta.demo_key.clone();
+        validate_steps(&steps, file, &|f| format!("{demo_key} ({f})"))?;
+        Ok(EpisodeData { meta, steps })
+    }
+
+    /// The episode's `attrs`: the mapping, how topics were aligned, message counts.
+    fn attrs(
+        &self,
+        al: &Alignment,
+        dropped: u64,
+        counts: &BTreeMap<String, u64>,
+        indexed: bool,
+    ) -> serde_json::Value {
+        let pairing = match al.how {
+            Matching::Nearest => "sample nearest in time to each step time, either side (header stamp, else log time)",
+            Matching::Latest => "latest sample at or before each step time (header stamp, else log time)",
+        };
+        json!({
+            "mapping": &self.mapping,
+            "alignment": {
+                "clock": if self.mapping.rate.is_some() { "fixed_rate" } else { "image_topic" },
+                "period_s": al.period as f64 / 1e9,
+                "tolerance_s": al.tolerance as f64 / 1e9,
+                "match": al.how.as_str(),
+                "pairing": pairing,
+                "dropped_steps": dropped,
+            },
+            "messages": counts,
+            "indexed": indexed,
+        })
+    }
+}
+
+/// The mapped topics as streams, ready to be sampled at step times.
+struct Streams {
+    images: Stream<Frame>,
+    wrist: Option<Stream<Frame>>,
+    actions: Stream<Vec<f64>>,
+    joints: Option<Stream<Vec<f64>>>,
+    gripper: Option<Stream<f64>>,
+}
+
+/// The clock period and the rule every topic is sampled by.
+struct Alignment {
+    period: u64,
+    tolerance: u64,
+    how: Matching,
+}
+
+impl Alignment {
+    /// Index of the sample of `s` that step time `t` takes, if one is in reach.
+    fn sample<T>(&self, s: &Stream<T>, t: u64) -> Option<usize> {
+        s.at(t, self.tolerance, self.how)
+    }
+}
+
+/// The samples one step takes: indices into the streams, and the gripper value.
+struct Picked {
+    image: usize,
+    action: usize,
+    wrist: Option<usize>,
+    joint: Option<usize>,
+    gripper: f64,
+}
+
+/// The steps of one run, before rewards, dones and validation.
+#[derive(Default)]
+struct Run {
+    steps: StepData,
+    joint_rows: Vec<Vec<f64>>,
+    wrist: Vec<u8>,
+    dropped: u64,
+}
+
+/// Moves the decoded topics into streams, checking every action's length.
+fn streams(file: &str, action_topic: &str, d: &mut Decoded) -> Result<Streams, IngestError> {
+    let gripper = d.vectors.get(&Role::Gripper).map(|v| {
+        Stream::from_unsorted(
+            v.iter()
+                .map(|(t, x, _)| (*t, x.first().copied().unwrap_or(0.0)))
+                .collect(),
+        )
+    });
+    let actions = d.vectors.remove(&Role::Action).unwrap_or_default();
+    for (_, a, i) in &actions {
+        let ok = a.len() == 7 || (a.len() == 6 && gripper.is_some());
+        if !ok {
+            let field = if a.len() == 6 { "gripper" } else { "data" };
+            return Err(IngestError::invalid(
+                file,
+                at(action_topic, *i, field),
+                format!(
+                    "action has {} values, expected 7 (or 6 from a Twist plus --gripper-topic)",
+                    a.len()
+                ),
+            ));
+        }
+    }
+    let wrist = std::mem::take(&mut d.wrist);
+    Ok(Streams {
+        images: Stream::from_unsorted(std::mem::take(&mut d.images)),
+        wrist: (!wrist.is_empty()).then(|| Stream::from_unsorted(wrist)),
+        actions: Stream::from_unsorted(actions.into_iter().map(|(t, a, _)| (t, a)).collect()),
+        joints: d
+            .vectors
+            .remove(&Role::Joint)
+            .map(|v| Stream::from_unsorted(v.into_iter().map(|(t, x, _)| (t, x)).collect())),
+        gripper,
+    })
+}
+
+/// The step times (the image stamps, or a fixed rate) and how samples are paired
+/// with them; the default tolerance depends on the matching rule.
+fn clock(m: &TopicMapping, s: &Streams) -> (Vec<u64>, Alignment) {
+    let period = match m.rate {
+        Some(hz) => (1e9 / hz) as u64,
+        None => median_period(&s.images.stamps).unwrap_or(50_000_000),
+    };
+    let how = m.matching.unwrap_or_default();
+    let tolerance = m
+        .tolerance
+        .map(|s| (s * 1e9) as u64)
+        .unwrap_or_else(|| how.default_tolerance(period));
+    let times = match m.rate {
+        Some(_) => {
+            let images = &s.images.stamps;
+            let start = images[0].max(s.actions.stamps.first().copied().unwrap_or(0));
+            fixed_clock(start, *images.last().unwrap_or(&start), period)
+        }
+        None => s.images.stamps.clone(),
+    };
+    let al = Alignment {
+        period,
+        tolerance,
+        how,
+    };
+    (times, al)
+}
+
+impl Streams {
+    /// The samples of step time `t`, or `None` when a mapped topic has none in reach.
+    fn pick(&self, t: u64, al: &Alignment) -> Option<Picked> {
+        let image = al.sample(&self.images, t)?;
+        let action = al.sample(&self.actions, t)?;
+        let wrist = match &self.wrist {
+            Some(w) => Some(al.sample(w, t)?),
+            None => None,
+        };
+        let joint = match &self.joints {
+            Some(j) => Some(al.sample(j, t)?),
+            None => None,
+        };
+        let a = &self.actions.values[action];
+        let gripper = if a.len() == 6 {
+            let g = self.gripper.as_ref()?;
+            g.values[al.sample(g, t)?]
+        } else {
+            a[6]
+        };
+        Some(Picked {
+            image,
+            action,
+            wrist,
+            joint,
+            gripper,
+        })
+    }
+
+    /// The steps at `times`, dropping (and counting) those missing a mapped topic.
+    fn run(&self, times: impl Iterator<Item = u64>, al: &Alignment) -> Run {
+        let mut r = Run::default();
+        for t in times {
+            let Some(p) = self.pick(t, al) else {
+                r.dropped += 1;
+                continue;
+            };
+            let a = &self.actions.values[p.action];
+            r.steps.actions.extend(a[..6].iter().map(|x| *x as f32));
+            r.steps.actions.push(p.gripper as f32);
+            let frame = &self.images.values[p.image];
+            r.steps.height = frame.height;
+            r.steps.width = frame.width;
+            r.steps.agentview.extend_from_slice(&frame.rgb);
+            if let (Some(w), Some(i)) = (&self.wrist, p.wrist) {
+                r.wrist.extend_from_slice(&w.values[i].rgb);
+            }
+            if let (Some(j), Some(i)) = (&self.joints, p.joint) {
+                r.joint_rows.push(j.values[i].clone());
+            }
+            r.steps.len += 1;
+        }
+        r
     }
 }
 
