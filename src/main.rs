@@ -8,8 +8,10 @@ use raid_ingest::{
     ingest_paths, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader, TopicMapping,
 };
 use raid_schemas::Alignment;
-use raid_store::output::{query_read_only, write_batches, OutputFormat};
-use raid_store::{SessionOptions, Store};
+use raid_store::output::{check_output_path, query_read_only, write_batches, OutputFormat};
+use raid_store::session::QueryLimits;
+use raid_store::{SessionOptions, Store, StoreError};
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -98,7 +100,12 @@ struct McapArgs {
     /// Resample at a fixed rate (Hz) instead of the image clock.
     #[arg(long)]
     rate: Option<f64>,
-    /// Oldest a sample may be at a step, in seconds (default: one period).
+    /// How a step picks each topic's sample: `nearest` in time, either side (default),
+    /// or `latest` at or before the step time (causal, for state that holds).
+    #[arg(long = "match", value_name = "nearest|latest")]
+    matching: Option<raid_ingest::resample::Matching>,
+    /// How far a sample may be from the step time, in seconds (default: half a period
+    /// with `--match nearest`, one period with `--match latest`).
     #[arg(long)]
     tolerance: Option<f64>,
     /// Split into episodes where the action stream pauses longer than this (seconds).
@@ -128,6 +135,7 @@ impl McapArgs {
             joint_topic: self.joint_topic.clone(),
             gripper_topic: self.gripper_topic.clone(),
             rate: self.rate,
+            matching: self.matching,
             tolerance: self.tolerance,
             split_on_gap: self.split_on_gap,
             dataset: self.dataset.clone(),
@@ -154,9 +162,17 @@ struct SqlArgs {
     /// Output format: table, csv, json, parquet.
     #[arg(long, default_value = "table")]
     format: OutputFormat,
-    /// Write to this file instead of standard output (required for parquet).
+    /// Write to this file instead of standard output (required for parquet); refused
+    /// inside the store.
     #[arg(long)]
     output: Option<PathBuf>,
+    /// Most memory the query may hold (its operators and the collected result; also
+    /// the most it may spill to disk): e.g. 512MB, 2GiB.
+    #[arg(long, default_value = "4GiB")]
+    memory_limit: raid_store::session::ByteSize,
+    /// Longest the query may run: seconds, or e.g. 30s, 5m, 1h.
+    #[arg(long, default_value = "300s", value_parser = raid_store::session::parse_duration)]
+    timeout: std::time::Duration,
 }
 
 #[derive(Args)]
@@ -185,15 +201,48 @@ struct SynthArgs {
 }
 
 fn main() {
+    // The Delta kernel logs each error it returns (with a backtrace under
+    // RUST_BACKTRACE), and delta-rs's writer warns beside the error it returns when it
+    // cannot abort a failed upload (a read-only store): the error, printed in one
+    // line, says it all unless RAIDSTORE_LOG asks for more.
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("RAIDSTORE_LOG")
-                .unwrap_or_else(|_| "warn".into()),
+            tracing_subscriber::EnvFilter::try_from_env("RAIDSTORE_LOG").unwrap_or_else(|_| {
+                "warn,buoyant_kernel=off,deltalake_core::datafile::writer=error".into()
+            }),
         )
         .with_writer(std::io::stderr)
         .init();
+    // After a failed upload delta-rs aborts it under `catch_unwind`, because
+    // object_store panics when the upload had already shut down; the default hook
+    // would print that caught panic (and its backtrace) before the real error.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let in_object_store = info.location().is_some_and(|l| {
+            l.file().contains("object_store") && l.file().ends_with("buffered.rs")
+        });
+        let message = info.payload().downcast_ref::<&str>();
+        if in_object_store && message == Some(&"Already shut down") {
+            tracing::debug!("{info}");
+        } else {
+            default_hook(info)
+        }
+    }));
     if let Err(e) = run(Cli::parse()) {
-        eprintln!("error: {e:#}");
+        // `raidstore sql … | head`: the reader leaving early ends the pipeline, it is
+        // not a failure of this command.
+        let broken_pipe = e.chain().any(|c| {
+            c.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+                || c.downcast_ref::<raid_store::StoreError>()
+                    .is_some_and(raid_store::StoreError::is_broken_pipe)
+        });
+        if broken_pipe {
+            return;
+        }
+        tracing::debug!("{e:?}");
+        // Not `eprintln!`: it panics when standard error is that closed pipe too (`2>&1`).
+        let _ = writeln!(std::io::stderr(), "error: {e:#}");
         std::process::exit(1);
     }
 }
@@ -272,25 +321,36 @@ async fn ingest(
 }
 
 async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
-    let ctx = store
-        .session(SessionOptions {
-            alignment: a.alignment,
-            encoder: features_cli::session_encoder(store, a.encoder.as_deref(), &a.camera).await?,
-            camera: Some(a.camera.clone()),
-            catalog: true,
-            ..Default::default()
-        })
-        .await?;
-    let batches = query_read_only(&ctx, &a.query).await?;
     match &a.output {
-        Some(path) => {
-            let mut f = std::fs::File::create(path)
-                .with_context(|| format!("creating {}", path.display()))?;
-            write_batches(&batches, a.format, &mut f)?;
-        }
+        Some(path) => check_output_path(store, path)?,
         None if a.format == OutputFormat::Parquet => bail!("--format parquet needs --output FILE"),
-        None => write_batches(&batches, a.format, &mut std::io::stdout().lock())?,
+        None => {}
     }
+    let limits = QueryLimits {
+        memory: Some(a.memory_limit),
+        timeout: Some(a.timeout),
+    };
+    let opts = SessionOptions {
+        alignment: a.alignment,
+        encoder: features_cli::session_encoder(store, a.encoder.as_deref(), &a.camera).await?,
+        camera: Some(a.camera.clone()),
+        catalog: true,
+        ..Default::default()
+    };
+    let (ctx, _) = store.session_with_limits(opts, limits).await?;
+    let batches = query_read_only(&ctx, &a.query).await.map_err(|e| match e {
+        StoreError::MemoryLimit { .. } => anyhow::anyhow!("{e} (--memory-limit)"),
+        StoreError::Timeout(_) => anyhow::anyhow!("{e} (--timeout)"),
+        e => e.into(),
+    })?;
+    let mut out: Box<dyn Write> = match &a.output {
+        Some(path) => Box::new(std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        )),
+        None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+    };
+    write_batches(&batches, a.format, &mut out)?;
+    out.flush().context("writing output")?;
     Ok(())
 }
 

@@ -1,5 +1,8 @@
 //! Errors of the store layer.
 
+use crate::session::ByteSize;
+use std::path::PathBuf;
+use std::time::Duration;
 use thiserror::Error;
 
 /// Errors opening, reading or committing to the store.
@@ -13,18 +16,38 @@ pub enum StoreError {
         /// Why it is not usable.
         reason: String,
     },
-    /// A Delta Lake operation failed.
-    #[error("table `{table}`: {source}")]
+    /// A Delta Lake operation failed. Shown as one line: the chain of a Delta error
+    /// repeats itself and a kernel error carries a backtrace (logged at debug level).
+    #[error("table `{table}`: {}", one_line(error))]
     Delta {
         /// The table involved.
         table: String,
-        /// The underlying error.
-        #[source]
-        source: Box<deltalake::DeltaTableError>,
+        /// The underlying error (not named `source`, so that it is not the error's
+        /// `source()`: printing the chain would print its message again).
+        error: Box<deltalake::DeltaTableError>,
     },
     /// A SQL query failed to plan or run.
-    #[error("{0}")]
+    #[error("{}", without_backtrace(&.0.to_string()))]
     Sql(Box<deltalake::datafusion::error::DataFusionError>),
+    /// A query needed more memory (or spill space) than its session allows.
+    #[error("query exceeded the memory limit of {limit}{}", if *.spilled { ", and its spill files the same size on disk" } else { "" })]
+    MemoryLimit {
+        /// The session's limit.
+        limit: ByteSize,
+        /// Whether the spill files reached the same bound after memory did.
+        spilled: bool,
+    },
+    /// A query ran longer than its session allows.
+    #[error("query timed out after {}", seconds(.0))]
+    Timeout(Duration),
+    /// An output path lies inside the store, where writing could destroy a table.
+    #[error("refusing to write output to {}: it is inside the store {store}; choose a path outside it", path.display())]
+    OutputInStore {
+        /// The output path as given.
+        path: PathBuf,
+        /// The store root.
+        store: String,
+    },
     /// A statement that would write was refused.
     #[error("`raidstore sql` is read-only, statement refused ({0}); use the raidstore subcommands to change the store")]
     ReadOnly(String),
@@ -37,20 +60,60 @@ pub enum StoreError {
     /// Writing query output failed.
     #[error("writing output: {0}")]
     Output(String),
+    /// Writing query output to its file or stream failed.
+    #[error("writing output: {0}")]
+    Write(std::io::Error),
 }
 
 impl StoreError {
     /// Wraps a Delta error with the table it concerns.
     pub fn delta(table: &str, source: deltalake::DeltaTableError) -> Self {
+        tracing::debug!(table, error = ?source, "Delta error in full");
         StoreError::Delta {
             table: table.to_string(),
-            source: Box::new(source),
+            error: Box::new(source),
         }
     }
+
+    /// Whether this is a write to a pipe whose reader has gone (`raidstore sql | head`),
+    /// which is how such a pipeline ends, not a failure.
+    pub fn is_broken_pipe(&self) -> bool {
+        matches!(self, StoreError::Write(e) if e.kind() == std::io::ErrorKind::BrokenPipe)
+    }
+}
+
+/// The first line of `e` without a backtrace.
+fn one_line(e: &deltalake::DeltaTableError) -> String {
+    let text = e.to_string();
+    text.lines()
+        .next()
+        .unwrap_or_default()
+        .trim_end()
+        .to_string()
+}
+
+/// `text` up to the backtrace a kernel error appends (`\n   0: frame`), if any.
+fn without_backtrace(text: &str) -> String {
+    let mut kept = Vec::new();
+    for line in text.lines() {
+        let t = line.trim_start();
+        if t.starts_with("0: ") || t == "stack backtrace:" || t.starts_with("backtrace:") {
+            break;
+        }
+        kept.push(line);
+    }
+    kept.join("\n")
+}
+
+/// `d` in seconds, without trailing zeros: `300 s`, `1.5 s`.
+fn seconds(d: &Duration) -> String {
+    let s = format!("{:.3}", d.as_secs_f64());
+    format!("{} s", s.trim_end_matches('0').trim_end_matches('.'))
 }
 
 impl From<deltalake::datafusion::error::DataFusionError> for StoreError {
     fn from(e: deltalake::datafusion::error::DataFusionError) -> Self {
+        tracing::debug!(error = ?e, "DataFusion error in full");
         StoreError::Sql(Box::new(e))
     }
 }

@@ -10,6 +10,8 @@ use deltalake::arrow::datatypes::SchemaRef;
 use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::datafusion::catalog::MemTable;
 use deltalake::datafusion::datasource::TableProvider;
+use deltalake::datafusion::execution::memory_pool::{GreedyMemoryPool, TrackConsumersPool};
+use deltalake::datafusion::execution::runtime_env::{RuntimeEnv, RuntimeEnvBuilder};
 use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
 use raid_schemas::layout::{BANKS, EPISODES, EPISODE_STATS, FEATURES, RUNS, STEPS, TRANSITIONS};
 use raid_schemas::schema::{
@@ -19,7 +21,11 @@ use raid_schemas::schema::{
 use raid_schemas::Alignment;
 use raid_schemas::RunManifest;
 use std::collections::BTreeMap;
+use std::fmt;
+use std::num::NonZeroUsize;
+use std::str::FromStr;
 use std::sync::Arc;
+use std::time::Duration;
 
 /// Name under which the physical steps table is registered. `steps` itself is a view
 /// that keeps only steps whose episode row is committed: steps are committed before
@@ -48,9 +54,187 @@ pub struct SessionOptions {
     pub catalog: bool,
 }
 
+/// Memory a session may use unless told otherwise: enough for the store's queries,
+/// little enough that a runaway query leaves a 24 GiB machine alive.
+pub const DEFAULT_MEMORY_LIMIT: ByteSize = ByteSize(4 << 30);
+
+/// Time a query may run unless told otherwise.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(300);
+
+/// Bounds on what one query of a session may use. Every session has them (the
+/// defaults unless [`Store::session_with_limits`] says otherwise).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QueryLimits {
+    /// Memory of the query's operators plus the result [`query_read_only`] collects;
+    /// also the most its operators may spill to temporary files. `None`: unbounded.
+    ///
+    /// [`query_read_only`]: crate::output::query_read_only
+    pub memory: Option<ByteSize>,
+    /// Wall time of one [`query_read_only`] call, planning to last batch. `None`:
+    /// unbounded. A streaming query (`generate_series`, a recursive CTE) may never
+    /// reach the memory limit, so only this stops it.
+    ///
+    /// [`query_read_only`]: crate::output::query_read_only
+    pub timeout: Option<Duration>,
+}
+
+impl Default for QueryLimits {
+    fn default() -> Self {
+        QueryLimits {
+            memory: Some(DEFAULT_MEMORY_LIMIT),
+            timeout: Some(DEFAULT_TIMEOUT),
+        }
+    }
+}
+
+impl QueryLimits {
+    /// No bounds: what a `SessionContext` not made by [`Store::session`] has.
+    pub const UNBOUNDED: QueryLimits = QueryLimits {
+        memory: None,
+        timeout: None,
+    };
+
+    /// The limits `ctx` was made with ([`QueryLimits::UNBOUNDED`] for a context not
+    /// made by this crate).
+    pub fn of(ctx: &SessionContext) -> QueryLimits {
+        ctx.state()
+            .config()
+            .get_extension::<QueryLimits>()
+            .map_or(QueryLimits::UNBOUNDED, |l| *l)
+    }
+
+    /// The runtime that enforces the memory limit: a pool shared by every operator
+    /// and a spill directory bounded by the same size.
+    fn runtime(&self) -> Result<Arc<RuntimeEnv>, StoreError> {
+        let mut b = RuntimeEnvBuilder::new();
+        if let Some(limit) = self.memory {
+            let pool = TrackConsumersPool::new(
+                GreedyMemoryPool::new(usize::try_from(limit.0).unwrap_or(usize::MAX)),
+                NonZeroUsize::new(3).expect("3 is not zero"),
+            );
+            b = b
+                .with_memory_pool(Arc::new(pool))
+                .with_max_temp_directory_size(limit.0);
+        }
+        Ok(b.build_arc()?)
+    }
+}
+
+/// A number of bytes, read as `4GiB`, `512MB`, `2G` or `1048576` and shown as `4 GiB`.
+/// `KB`/`MB`/`GB`/`TB` are powers of 1000; `KiB`/`MiB`/`GiB`/`TiB` and the bare
+/// `K`/`M`/`G`/`T` powers of 1024.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct ByteSize(pub u64);
+
+const BINARY_UNITS: [(&str, u64); 4] = [
+    ("TiB", 1 << 40),
+    ("GiB", 1 << 30),
+    ("MiB", 1 << 20),
+    ("KiB", 1 << 10),
+];
+const DECIMAL_UNITS: [(&str, u64); 4] = [
+    ("TB", 1_000_000_000_000),
+    ("GB", 1_000_000_000),
+    ("MB", 1_000_000),
+    ("KB", 1_000),
+];
+
+impl FromStr for ByteSize {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("invalid size `{s}` (expected e.g. 4GiB, 512MB, 1048576)");
+        let t = s.trim();
+        let split = t
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap_or(t.len());
+        let (num, unit) = t.split_at(split);
+        let num: f64 = num.parse().map_err(|_| bad())?;
+        let unit = unit.trim().to_ascii_lowercase();
+        let scale: u64 = match unit.as_str() {
+            "" | "b" => 1,
+            "k" | "kib" => 1 << 10,
+            "m" | "mib" => 1 << 20,
+            "g" | "gib" => 1 << 30,
+            "t" | "tib" => 1 << 40,
+            "kb" => 1_000,
+            "mb" => 1_000_000,
+            "gb" => 1_000_000_000,
+            "tb" => 1_000_000_000_000,
+            _ => return Err(bad()),
+        };
+        let bytes = (num * scale as f64).round();
+        if !(bytes >= 1.0 && bytes < u64::MAX as f64) {
+            return Err(format!("invalid size `{s}`: must be at least one byte"));
+        }
+        Ok(ByteSize(bytes as u64))
+    }
+}
+
+impl fmt::Display for ByteSize {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let n = self.0;
+        // The largest unit that shows `n` exactly with at most one decimal.
+        let mut units: Vec<_> = BINARY_UNITS.iter().chain(&DECIMAL_UNITS).collect();
+        units.sort_by_key(|(_, u)| std::cmp::Reverse(*u));
+        let exact = units
+            .iter()
+            .find(|(_, u)| n >= *u && (u128::from(n) * 10) % u128::from(*u) == 0);
+        let (name, u) = match exact {
+            Some((name, u)) => (*name, *u),
+            None => match BINARY_UNITS.iter().find(|(_, u)| n >= *u) {
+                Some((name, u)) => (*name, *u),
+                None => return write!(f, "{n} B"),
+            },
+        };
+        if n.is_multiple_of(u) {
+            write!(f, "{} {name}", n / u)
+        } else {
+            write!(f, "{:.1} {name}", n as f64 / u as f64)
+        }
+    }
+}
+
+/// Reads a duration: plain seconds (`300`, `1.5`) or amounts with units, as in
+/// `500ms`, `30s`, `5m`, `1h`, `1m30s`.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let bad = || format!("invalid duration `{s}` (expected e.g. 300, 30s, 5m, 1h30m)");
+    let t = s.trim();
+    let mut total = 0.0;
+    let mut rest = t;
+    let mut first = true;
+    while !rest.is_empty() {
+        let split = rest
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap_or(rest.len());
+        let (num, tail) = rest.split_at(split);
+        let num: f64 = num.parse().map_err(|_| bad())?;
+        let tail = tail.trim_start();
+        let unit_len = tail
+            .find(|c: char| !c.is_ascii_alphabetic())
+            .unwrap_or(tail.len());
+        let (unit, tail) = tail.split_at(unit_len);
+        let scale = match unit {
+            "" if first && tail.is_empty() => 1.0,
+            "ms" => 0.001,
+            "s" | "sec" | "secs" => 1.0,
+            "m" | "min" | "mins" => 60.0,
+            "h" | "hr" | "hrs" => 3600.0,
+            _ => return Err(bad()),
+        };
+        total += num * scale;
+        rest = tail.trim_start();
+        first = false;
+    }
+    if !(total > 0.0 && total < 1e12) {
+        return Err(format!("invalid duration `{s}`: must be more than zero"));
+    }
+    Ok(Duration::from_secs_f64(total))
+}
+
 impl Store {
     /// A DataFusion session over the store: `episodes`, `steps`, `raw_steps` and the
     /// `transitions` view. Tables not written yet appear empty with their schema.
+    /// Queries are bounded by the default [`QueryLimits`].
     pub async fn session(&self, opts: SessionOptions) -> Result<SessionContext, StoreError> {
         Ok(self.session_with_versions(opts).await?.0)
     }
@@ -62,13 +246,23 @@ impl Store {
         &self,
         opts: SessionOptions,
     ) -> Result<(SessionContext, BTreeMap<String, Option<u64>>), StoreError> {
+        self.session_with_limits(opts, QueryLimits::default()).await
+    }
+
+    /// [`Store::session_with_versions`] with the given bounds on each query.
+    pub async fn session_with_limits(
+        &self,
+        opts: SessionOptions,
+        limits: QueryLimits,
+    ) -> Result<(SessionContext, BTreeMap<String, Option<u64>>), StoreError> {
         let mut config = SessionConfig::new()
             .with_information_schema(true)
-            .with_default_catalog_and_schema("raidstore", "public");
+            .with_default_catalog_and_schema("raidstore", "public")
+            .with_extension(Arc::new(limits));
         if let Some(n) = opts.batch_size {
             config = config.with_batch_size(n);
         }
-        let ctx = SessionContext::new_with_config(config);
+        let ctx = SessionContext::new_with_config_rt(config, limits.runtime()?);
         let mut versions = BTreeMap::new();
         for (table, as_name, schema) in [
             (EPISODES, EPISODES, episodes_schema()),
@@ -249,4 +443,66 @@ pub fn transitions_view_sql(alignment: Alignment, features: Option<FeatureChoice
 /// `s` with single quotes doubled, for use inside a SQL string literal.
 pub fn sql_literal(s: &str) -> String {
     s.replace('\'', "''")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_read_in_decimal_and_binary_units() {
+        let b = |s: &str| s.parse::<ByteSize>().map(|b| b.0);
+        assert_eq!(b("4GiB"), Ok(4 << 30));
+        assert_eq!(b("2G"), Ok(2 << 30));
+        assert_eq!(b("512MB"), Ok(512_000_000));
+        assert_eq!(b("512 mib"), Ok(512 << 20));
+        assert_eq!(b("1.5GiB"), Ok(3 << 29));
+        assert_eq!(b("1048576"), Ok(1 << 20));
+        for bad in ["", "GiB", "4 parsecs", "0", "-1G"] {
+            assert!(b(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn sizes_show_in_the_unit_they_are_exact_in() {
+        assert_eq!(DEFAULT_MEMORY_LIMIT.to_string(), "4 GiB");
+        assert_eq!(ByteSize(512_000_000).to_string(), "512 MB");
+        assert_eq!(ByteSize(1536 << 20).to_string(), "1.5 GiB");
+        assert_eq!(ByteSize(100).to_string(), "100 B");
+        let s = ByteSize(3 << 29);
+        assert_eq!(s.to_string().parse::<ByteSize>(), Ok(s));
+    }
+
+    #[test]
+    fn durations_read_as_seconds_or_with_units() {
+        let d = |s: &str| parse_duration(s);
+        assert_eq!(d("300"), Ok(Duration::from_secs(300)));
+        assert_eq!(d("30s"), Ok(Duration::from_secs(30)));
+        assert_eq!(d("5m"), Ok(Duration::from_secs(300)));
+        assert_eq!(d("1h30m"), Ok(Duration::from_secs(5400)));
+        assert_eq!(d("1m 30s"), Ok(Duration::from_secs(90)));
+        assert_eq!(d("500ms"), Ok(Duration::from_millis(500)));
+        assert_eq!(d("1.5"), Ok(Duration::from_millis(1500)));
+        for bad in ["", "0", "soon", "5 fortnights", "1m30", "-3s"] {
+            assert!(d(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[tokio::test]
+    async fn every_session_is_bounded_by_default() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&dir.path().display().to_string()).unwrap();
+        let ctx = store.session(SessionOptions::default()).await.unwrap();
+        assert_eq!(QueryLimits::of(&ctx), QueryLimits::default());
+        let pool = &ctx.runtime_env().memory_pool;
+        assert!(matches!(
+            pool.memory_limit(),
+            deltalake::datafusion::execution::memory_pool::MemoryLimit::Finite(n)
+                if n as u64 == DEFAULT_MEMORY_LIMIT.0
+        ));
+        assert_eq!(
+            QueryLimits::of(&SessionContext::new()),
+            QueryLimits::UNBOUNDED
+        );
+    }
 }
