@@ -223,3 +223,77 @@ fn empty_store_answers_sql_with_empty_tables() {
     assert_eq!(rows[0]["n"], 0);
     assert!(tables(&store).contains("episodes"));
 }
+
+/// A copy of the fixture edited by the h5py script `edit` (gets the path as argv[1]).
+fn h5py_edited(dir: &std::path::Path, name: &str, edit: &str) -> String {
+    let p = dir.join(name);
+    std::fs::copy(fixture(), &p).unwrap();
+    let script = format!("import sys, h5py\nf = h5py.File(sys.argv[1], 'r+')\n{edit}\nf.close()\n");
+    py(&script, &[&p.display().to_string()]);
+    p.display().to_string()
+}
+
+#[test]
+fn symlink_loops_end_and_each_file_is_read_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    std::fs::copy(fixture(), data.join("a_demo.hdf5")).unwrap();
+    std::os::unix::fs::symlink(".", data.join("here")).unwrap();
+    std::os::unix::fs::symlink("..", data.join("up")).unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let out = ok(&store, &["ingest", "libero", &data.display().to_string()]);
+    assert!(out.contains("ingested 1 of 1 files"), "{out}");
+}
+
+#[test]
+fn members_that_are_not_demos_are_named_and_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = h5py_edited(
+        dir.path(),
+        "extra_demo.hdf5",
+        "f.copy('data/demo_1', 'data/demo_a')\nf.create_group('data/foo')",
+    );
+    let store = dir.path().join("store").display().to_string();
+    let out = run(&store, &["ingest", "libero", &p]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("data/demo_a: skipped") && err.contains("data/foo: skipped"),
+        "{err}"
+    );
+    let eps = sql_json(&store, "SELECT attrs FROM episodes", &[]);
+    assert_eq!(eps.len(), 2);
+    let attrs: serde_json::Value = serde_json::from_str(eps[0]["attrs"].as_str().unwrap()).unwrap();
+    assert_eq!(attrs["skipped_keys"], serde_json::json!(["demo_a", "foo"]));
+}
+
+#[test]
+fn robomimic_image_names_and_lzf_files_ingest_like_libero_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let renamed = h5py_edited(
+        dir.path(),
+        "robomimic_demo.hdf5",
+        "for d in ['demo_0', 'demo_1']:\n    o = f[f'data/{d}/obs']\n    o.move('agentview_rgb', 'agentview_image')\n    o.move('eye_in_hand_rgb', 'robot0_eye_in_hand_image')",
+    );
+    let lzf = dir.path().join("lzf_demo.hdf5").display().to_string();
+    let script = "import sys, h5py\nsrc = h5py.File(sys.argv[1], 'r')\ndst = h5py.File(sys.argv[2], 'w')\n\
+        def cp(name, obj):\n    if isinstance(obj, h5py.Dataset):\n        d = dst.create_dataset(name, data=obj[()], compression='lzf' if obj.ndim > 1 else None)\n    else:\n        dst.require_group(name)\n    for k, v in obj.attrs.items():\n        dst[name].attrs[k] = v\n\
+        src.visititems(cp)\nfor k, v in src['data'].attrs.items():\n    dst['data'].attrs[k] = v\ndst.close()\n";
+    py(script, &[&fixture().display().to_string(), &lzf]);
+    let (_d, reference) = ingested();
+    let frames = |store: &str| {
+        sql_json(
+            store,
+            "SELECT demo_key, step, md5(agentview_rgb) AS a, md5(eye_in_hand_rgb) AS w, action[1] AS x, joint_states \
+             FROM steps JOIN episodes USING (episode_id) ORDER BY 1, 2",
+            &[],
+        )
+    };
+    for (i, file) in [renamed, lzf].iter().enumerate() {
+        let store = dir.path().join(format!("store-{i}")).display().to_string();
+        let out = ok(&store, &["ingest", "libero", file]);
+        assert!(out.contains("2 episodes, 50 steps"), "{file}: {out}");
+        assert_eq!(frames(&store), frames(&reference), "{file}");
+    }
+}

@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 
 /// The real LIBERO file written by LIBERO's own dataset script.
 pub fn fixture() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/libero_spatial_task0_demo.hdf5")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/libero_spatial_task0_demo.hdf5")
 }
 
 /// The project's Python (set up by `make setup`).
