@@ -296,7 +296,7 @@ async fn ingest(
                 println!(
                     "{}: already ingested (sha256 {}), nothing added",
                     path.display(),
-                    &sha256[..12]
+                    raid_schemas::short_id(sha256)
                 )
             }
             FileOutcome::Failed(err) => eprintln!("error: {err}"),

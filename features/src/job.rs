@@ -27,7 +27,7 @@ use raid_schemas::schema::features_schema;
 use raid_store::columns::{binaries, i64s, strings};
 use raid_store::fault;
 use raid_store::output::query_read_only;
-use raid_store::session::{sql_literal, RAW_STEPS};
+use raid_store::session::{sql_in_list, sql_literal, RAW_STEPS};
 use raid_store::{Appended, Claim, SessionOptions, Store};
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
@@ -164,13 +164,10 @@ pub async fn featurise(
     }
 
     let bar = progress_bar(opts.progress, want);
-    let ids: Vec<String> = todo
-        .keys()
-        .map(|id| format!("'{}'", sql_literal(id)))
-        .collect();
+    let ids: Vec<&String> = todo.keys().collect();
     let query = format!(
-        "SELECT {ep}, {st}, {column} AS frame, {h}, {w} FROM {RAW_STEPS} WHERE {ep} IN ({})",
-        ids.join(", "),
+        "SELECT {ep}, {st}, {column} AS frame, {h}, {w} FROM {RAW_STEPS} WHERE {}",
+        sql_in_list(s::EPISODE_ID, &ids),
         ep = s::EPISODE_ID,
         st = s::STEP,
         h = s::IMAGE_HEIGHT,

@@ -6,13 +6,13 @@ use crate::error::IngestError;
 use crate::source::{EpisodeData, SourceReader};
 use deltalake::arrow::array::{AsArray, RecordBatch};
 use indicatif::{ProgressBar, ProgressStyle};
-use raid_schemas::columns::episodes as e;
+use raid_schemas::columns::{episodes as e, steps as s};
 use raid_schemas::layout::{EPISODES, STEPS};
 use raid_schemas::EpisodeId;
 use raid_store::datafusion::prelude::SessionContext;
 use raid_store::fault;
 use raid_store::output::query_read_only;
-use raid_store::session::sql_literal;
+use raid_store::session::sql_in_list;
 use raid_store::{Appended, Claim, SessionOptions, Store, StoreError};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
@@ -298,7 +298,7 @@ async fn commit(store: &Store, sha256: &str, b: Batches) -> Result<FileOutcome, 
     // Steps of this source left without a claim were written by a version before
     // claims and are an interrupted ingest's: remove them before writing anew.
     store
-        .delete_unless_claimed(STEPS, &episode_in_list(&b.episode_ids), Some(&claim.app_id))
+        .delete_unless_claimed(STEPS, &sql_in_list(s::EPISODE_ID, &b.episode_ids), Some(&claim.app_id))
         .await?;
     // Stale here means another writer's steps of this very source are in already.
     store
@@ -319,14 +319,6 @@ async fn commit(store: &Store, sha256: &str, b: Batches) -> Result<FileOutcome, 
             sha256: sha256.to_string(),
         }),
     }
-}
-
-fn episode_in_list(ids: &[String]) -> String {
-    let quoted: Vec<String> = ids
-        .iter()
-        .map(|i| format!("'{}'", sql_literal(i)))
-        .collect();
-    format!("episode_id IN ({})", quoted.join(", "))
 }
 
 /// sha256 of every source already in the store.

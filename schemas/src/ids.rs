@@ -61,6 +61,18 @@ impl fmt::Display for EncoderId {
     }
 }
 
+/// Characters of an id shown where a person reads it (messages, listings).
+pub const SHORT_ID: usize = 12;
+
+/// The first [`SHORT_ID`] characters of `id` (all of it when shorter, and never
+/// splitting a character), for display only: ids are recorded and compared in full.
+pub fn short_id(id: &str) -> &str {
+    match id.char_indices().nth(SHORT_ID) {
+        Some((end, _)) => &id[..end],
+        None => id,
+    }
+}
+
 /// Hex sha256 of a byte slice.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
@@ -69,6 +81,14 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn short_ids_never_panic() {
+        assert_eq!(short_id(&"a".repeat(64)), "a".repeat(12));
+        assert_eq!(short_id("abc"), "abc");
+        assert_eq!(short_id(""), "");
+        assert_eq!(short_id("ééééééééééééé"), "éééééééééééé");
+    }
 
     #[test]
     fn episode_id_is_stable_and_depends_on_both_parts() {

@@ -15,5 +15,5 @@ pub use alignment::Alignment;
 pub use bank::{BankManifest, Protocol};
 pub use deltalake::arrow;
 pub use error::SchemaError;
-pub use ids::{EncoderId, EpisodeId};
+pub use ids::{short_id, EncoderId, EpisodeId};
 pub use run::RunManifest;

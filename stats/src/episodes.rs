@@ -17,7 +17,7 @@ use raid_store::columns::{f64_lists, f64_row, strings};
 use raid_store::datafusion::prelude::SessionContext;
 use raid_store::fault;
 use raid_store::output::query_read_only;
-use raid_store::session::{sql_literal, RAW_STEPS};
+use raid_store::session::{sql_in_list, RAW_STEPS};
 use raid_store::{Appended, Claim, SessionOptions, Store};
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -88,16 +88,11 @@ async fn episodes_without_stats(ctx: &SessionContext) -> Result<Vec<String>, Sta
 
 /// Statistics rows of the episodes `ids`, read from their steps.
 async fn stats_rows(ctx: &SessionContext, ids: &[String]) -> Result<StatsRows, StatsError> {
-    let list: Vec<String> = ids
-        .iter()
-        .map(|i| format!("'{}'", sql_literal(i)))
-        .collect();
     let q = format!(
-        "SELECT {}, {} FROM {RAW_STEPS} WHERE {} IN ({})",
+        "SELECT {}, {} FROM {RAW_STEPS} WHERE {}",
         s::EPISODE_ID,
         FIELDS.join(", "),
-        s::EPISODE_ID,
-        list.join(", ")
+        sql_in_list(s::EPISODE_ID, ids)
     );
     // Values per episode, field, dimension.
     let mut values: HashMap<String, BTreeMap<String, Vec<Vec<f64>>>> = HashMap::new();
