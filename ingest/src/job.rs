@@ -298,7 +298,11 @@ async fn commit(store: &Store, sha256: &str, b: Batches) -> Result<FileOutcome, 
     // Steps of this source left without a claim were written by a version before
     // claims and are an interrupted ingest's: remove them before writing anew.
     store
-        .delete_unless_claimed(STEPS, &sql_in_list(s::EPISODE_ID, &b.episode_ids), Some(&claim.app_id))
+        .delete_unless_claimed(
+            STEPS,
+            &sql_in_list(s::EPISODE_ID, &b.episode_ids),
+            Some(&claim.app_id),
+        )
         .await?;
     // Stale here means another writer's steps of this very source are in already.
     store
