@@ -56,7 +56,7 @@ demo: build
 test: setup
 	cargo test --workspace
 
-lint:
+lint: setup
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 
