@@ -2,6 +2,7 @@
 //! versioned Delta tables, and a DataFusion session over all of them.
 
 pub mod catalog;
+mod catalog_table;
 pub mod columns;
 pub mod error;
 pub mod fault;

@@ -1,6 +1,7 @@
 //! One DataFusion session with every table of the store registered, plus views.
 
 use crate::catalog::CatalogEntry;
+use crate::catalog_table::{Catalog, CatalogTable};
 use crate::error::StoreError;
 use crate::location::Store;
 use deltalake::arrow::array::{
@@ -48,9 +49,8 @@ pub struct SessionOptions {
     /// Rows per record batch (`None`: DataFusion's default). Jobs that stream frames
     /// keep it small so a batch of frames stays a few megabytes.
     pub batch_size: Option<usize>,
-    /// Also register the catalog tables `banks` and `runs`, built from every
-    /// manifest in the store (a few reads per snapshot and run: for `raidstore sql`,
-    /// not for jobs).
+    /// Also register the catalog tables `banks` and `runs`, listed from the store's
+    /// manifests when a query scans them (for `raidstore sql`, not for jobs).
     pub catalog: bool,
 }
 
@@ -274,8 +274,10 @@ impl Store {
             versions.insert(table.to_string(), v);
         }
         if opts.catalog {
-            ctx.register_table(BANKS, Arc::new(self.banks_table().await?))?;
-            ctx.register_table(RUNS, Arc::new(self.runs_table().await?))?;
+            let banks = CatalogTable::new(self.clone(), Catalog::Banks, banks_schema());
+            ctx.register_table(BANKS, Arc::new(banks))?;
+            let runs = CatalogTable::new(self.clone(), Catalog::Runs, runs_schema());
+            ctx.register_table(RUNS, Arc::new(runs))?;
         }
         ctx.sql(&format!(
             "CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS} \
@@ -292,7 +294,7 @@ impl Store {
     }
 
     /// The `banks` table: one row per published snapshot, from the manifests.
-    async fn banks_table(&self) -> Result<MemTable, StoreError> {
+    pub(crate) async fn banks_table(&self) -> Result<MemTable, StoreError> {
         let entries = self.bank_catalog().await?;
         let schema = banks_schema();
         let m = |f: fn(&CatalogEntry) -> String| -> ArrayRef {
@@ -333,7 +335,7 @@ impl Store {
     }
 
     /// The `runs` table: one row per finished run, from the run manifests.
-    async fn runs_table(&self) -> Result<MemTable, StoreError> {
+    pub(crate) async fn runs_table(&self) -> Result<MemTable, StoreError> {
         let runs = self.run_manifests().await?;
         let schema = runs_schema();
         let s = |f: fn(&RunManifest) -> String| -> ArrayRef {
@@ -461,6 +463,30 @@ pub fn sql_in_list<S: AsRef<str>>(column: &str, values: &[S]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[tokio::test]
+    async fn catalog_tables_read_manifests_only_when_a_query_scans_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&dir.path().display().to_string()).unwrap();
+        let id = "ab".repeat(32);
+        let path = format!("banks/b/{id}/manifest.json");
+        store.put_object(&path, b"not json".to_vec()).await.unwrap();
+        let opts = SessionOptions {
+            catalog: true,
+            ..Default::default()
+        };
+        // Opening the session and querying other tables reads no manifest...
+        let ctx = store.session(opts).await.unwrap();
+        crate::output::query_read_only(&ctx, "SELECT count(*) FROM episodes")
+            .await
+            .unwrap();
+        // ...a scan of `banks` does, and sees the broken one.
+        let err = crate::output::query_read_only(&ctx, "SELECT * FROM banks")
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("manifest.json"), "{err}");
+    }
 
     #[test]
     fn in_lists_quote_and_escape_every_value() {
