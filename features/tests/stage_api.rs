@@ -1,0 +1,73 @@
+//! The features stage driven as a library, without the binary: `featurise` with the
+//! built-in encoder over a store that the ingest library filled.
+
+use raid_features::{featurise, BuiltinEncoder, FeatureOptions};
+use raid_ingest::synth::{write_dataset, SynthOptions};
+use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
+use raid_store::datafusion::arrow::array::AsArray;
+use raid_store::datafusion::arrow::datatypes::Int64Type;
+use raid_store::output::query_read_only;
+use raid_store::{SessionOptions, Store};
+use std::sync::Arc;
+
+async fn count(store: &Store, query: &str) -> i64 {
+    let ctx = store.session(SessionOptions::default()).await.unwrap();
+    let b = query_read_only(&ctx, query).await.unwrap();
+    b[0].column(0).as_primitive::<Int64Type>().value(0)
+}
+
+#[tokio::test]
+async fn featurise_encodes_every_step_once_and_resumes_where_a_limit_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synth");
+    write_dataset(&SynthOptions {
+        out: data.clone(),
+        tasks: 1,
+        demos: 3,
+        min_steps: 10,
+        max_steps: 12,
+        image_size: 16,
+        seed: 4,
+    })
+    .unwrap();
+    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+    ingest_paths(
+        &store,
+        Arc::new(LiberoReader),
+        &[data],
+        &IngestOptions::default(),
+    )
+    .await
+    .unwrap();
+    let steps = count(&store, "SELECT count(*) FROM steps").await as u64;
+
+    let opts = FeatureOptions {
+        batch: 8,
+        commit_every: 8,
+        limit: Some(10),
+        progress: false,
+    };
+    let encoder = Box::new(BuiltinEncoder::new("agentview"));
+    let part = featurise(&store, encoder, None, &opts).await.unwrap();
+    assert_eq!(part.encoded, 10);
+    assert_eq!(part.remaining, steps - 10);
+    assert!(part.commits >= 2, "{part:?}");
+
+    let rest = FeatureOptions {
+        limit: None,
+        ..opts
+    };
+    let encoder = Box::new(BuiltinEncoder::new("agentview"));
+    let done = featurise(&store, encoder, None, &rest).await.unwrap();
+    assert_eq!(
+        (done.already, done.encoded, done.remaining),
+        (10, steps - 10, 0)
+    );
+    let rows = count(&store, "SELECT count(*) FROM features").await as u64;
+    let keys = count(
+        &store,
+        "SELECT count(DISTINCT episode_id || '/' || CAST(step AS VARCHAR)) FROM features",
+    )
+    .await as u64;
+    assert_eq!((rows, keys), (steps, steps));
+}

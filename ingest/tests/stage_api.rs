@@ -1,0 +1,97 @@
+//! The ingest stage driven as a library, without the binary: `ingest_paths` into a
+//! temporary store, then the store's own session to check what landed.
+
+use raid_ingest::synth::{write_dataset, SynthOptions};
+use raid_ingest::{ingest_paths, FileOutcome, IngestOptions, LiberoReader};
+use raid_store::datafusion::arrow::array::AsArray;
+use raid_store::datafusion::arrow::datatypes::Int64Type;
+use raid_store::output::query_read_only;
+use raid_store::{SessionOptions, Store};
+use std::sync::Arc;
+
+/// `SELECT count(*) FROM table` in a fresh session.
+async fn count(store: &Store, table: &str) -> i64 {
+    let ctx = store.session(SessionOptions::default()).await.unwrap();
+    let b = query_read_only(&ctx, &format!("SELECT count(*) FROM {table}"))
+        .await
+        .unwrap();
+    b[0].column(0).as_primitive::<Int64Type>().value(0)
+}
+
+fn small_dataset(dir: &std::path::Path) -> std::path::PathBuf {
+    let out = dir.join("synth");
+    write_dataset(&SynthOptions {
+        out: out.clone(),
+        tasks: 2,
+        demos: 2,
+        min_steps: 10,
+        max_steps: 12,
+        image_size: 16,
+        seed: 3,
+    })
+    .unwrap();
+    out
+}
+
+#[tokio::test]
+async fn ingest_paths_commits_each_source_once_and_reports_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = small_dataset(dir.path());
+    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+    let opts = IngestOptions::default();
+    let first = ingest_paths(&store, Arc::new(LiberoReader), &[data.clone()], &opts)
+        .await
+        .unwrap();
+    assert_eq!(first.files.len(), 2);
+    assert_eq!(first.failed(), 0);
+    let steps: usize = first
+        .files
+        .iter()
+        .map(|(_, o)| match o {
+            FileOutcome::Ingested {
+                steps, episodes, ..
+            } => {
+                assert_eq!(*episodes, 2);
+                *steps
+            }
+            other => panic!("{other:?}"),
+        })
+        .sum();
+    assert_eq!(count(&store, "episodes").await, 4);
+    assert_eq!(count(&store, "steps").await, steps as i64);
+    assert_eq!(count(&store, "transitions").await, steps as i64 - 4);
+
+    let again = ingest_paths(&store, Arc::new(LiberoReader), &[data], &opts)
+        .await
+        .unwrap();
+    assert!(again
+        .files
+        .iter()
+        .all(|(_, o)| matches!(o, FileOutcome::AlreadyIngested { .. })));
+    assert_eq!(count(&store, "raw_steps").await, steps as i64);
+}
+
+#[tokio::test]
+async fn a_bad_source_fails_alone_and_writes_nothing_of_itself() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = small_dataset(dir.path());
+    let bad = data.join("zz_broken_demo.hdf5");
+    std::fs::write(&bad, b"not hdf5").unwrap();
+    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+    let report = ingest_paths(
+        &store,
+        Arc::new(LiberoReader),
+        &[data],
+        &IngestOptions::default(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(report.failed(), 1);
+    let (path, outcome) = report.files.last().unwrap();
+    assert_eq!(path, &bad);
+    let FileOutcome::Failed(err) = outcome else {
+        panic!("{outcome:?}")
+    };
+    assert!(err.to_string().contains("zz_broken_demo.hdf5"), "{err}");
+    assert_eq!(count(&store, "episodes").await, 4);
+}
