@@ -172,63 +172,11 @@ fn a_source_killed_between_its_commits_is_completed_by_the_next_ingest() {
 mod s3 {
     //! The same races against an S3-compatible server (moto_server on loopback).
     use super::*;
-    use std::net::{TcpListener, TcpStream};
-    use std::process::{Child, Stdio};
-    use std::time::{Duration, Instant};
-
-    struct Moto {
-        child: Child,
-        endpoint: String,
-    }
-
-    impl Moto {
-        fn start() -> Moto {
-            let port = TcpListener::bind("127.0.0.1:0")
-                .unwrap()
-                .local_addr()
-                .unwrap()
-                .port();
-            let bin = python().parent().unwrap().join("moto_server");
-            let child = Command::new(&bin)
-                .args(["-H", "127.0.0.1", "-p", &port.to_string()])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
-            let deadline = Instant::now() + Duration::from_secs(30);
-            while TcpStream::connect(("127.0.0.1", port)).is_err() {
-                assert!(Instant::now() < deadline, "moto_server did not start");
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let endpoint = format!("http://127.0.0.1:{port}");
-            let script = "import sys, boto3\n\
-                boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
-                aws_secret_access_key='testing', region_name='us-east-1').create_bucket(Bucket='race')";
-            py(script, &[&endpoint]);
-            Moto { child, endpoint }
-        }
-
-        fn env(&self) -> Vec<(&'static str, String)> {
-            vec![
-                ("AWS_ENDPOINT_URL", self.endpoint.clone()),
-                ("AWS_ACCESS_KEY_ID", "testing".into()),
-                ("AWS_SECRET_ACCESS_KEY", "testing".into()),
-                ("AWS_REGION", "us-east-1".into()),
-                ("AWS_ALLOW_HTTP", "true".into()),
-            ]
-        }
-    }
-
-    impl Drop for Moto {
-        fn drop(&mut self) {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
 
     #[test]
     fn concurrent_ingests_and_features_on_s3_equal_one_process() {
         let moto = Moto::start();
+        moto.create_bucket("race");
         let env = moto.env();
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = two_datasets(dir.path());

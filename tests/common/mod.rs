@@ -156,3 +156,84 @@ pub fn small_synth(out: &Path, tasks: usize, demos: usize, seed: u64) {
     ];
     ok("unused", &args);
 }
+
+/// A moto_server on a free loopback port, killed on drop.
+pub struct Moto {
+    child: std::process::Child,
+    /// Its endpoint URL.
+    pub endpoint: String,
+}
+
+impl Moto {
+    /// Starts one and waits until it accepts connections.
+    pub fn start() -> Moto {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let bin = python().parent().unwrap().join("moto_server");
+        let child = Command::new(&bin)
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "moto_server did not start"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        Moto {
+            child,
+            endpoint: format!("http://127.0.0.1:{port}"),
+        }
+    }
+
+    /// The AWS variables that point a client at it.
+    pub fn env(&self) -> Vec<(&'static str, String)> {
+        vec![
+            ("AWS_ENDPOINT_URL", self.endpoint.clone()),
+            ("AWS_ACCESS_KEY_ID", "testing".into()),
+            ("AWS_SECRET_ACCESS_KEY", "testing".into()),
+            ("AWS_REGION", "us-east-1".into()),
+            ("AWS_ALLOW_HTTP", "true".into()),
+        ]
+    }
+
+    /// Creates bucket `name`.
+    pub fn create_bucket(&self, name: &str) {
+        let script = "import sys, boto3\n\
+            boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
+            aws_secret_access_key='testing', region_name='us-east-1').create_bucket(Bucket=sys.argv[2])";
+        py(script, &[&self.endpoint, name]);
+    }
+
+    /// Runs raidstore against `store` with its environment.
+    pub fn run(&self, store: &str, args: &[&str]) -> std::process::Output {
+        let env = self.env();
+        let pairs: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
+        run_env(store, args, &pairs)
+    }
+
+    /// Runs and asserts success; returns stdout.
+    pub fn ok(&self, store: &str, args: &[&str]) -> String {
+        let out = self.run(store, args);
+        assert!(
+            out.status.success(),
+            "raidstore {args:?} on S3 failed:\n{}",
+            stderr(&out)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    }
+}
+
+impl Drop for Moto {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
