@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use raid_features::registry::{list, load_encoder, resolve_id};
+use raid_features::registry::{self, list, load_encoder};
 use raid_features::{featurise, Device, FeatureOptions};
 use raid_stats::{dataset_stats, fill_missing};
 use raid_store::session::DEFAULT_CAMERA;
@@ -108,17 +108,5 @@ pub async fn session_encoder(
     arg: Option<&str>,
     camera: &str,
 ) -> Result<Option<String>> {
-    if let Some(arg) = arg {
-        return Ok(Some(resolve_id(store, arg, camera).await?));
-    }
-    let for_camera: Vec<String> = list(store)
-        .await?
-        .into_iter()
-        .filter(|e| e.info.camera == camera)
-        .map(|e| e.info.id)
-        .collect();
-    Ok(match for_camera.as_slice() {
-        [one] => Some(one.clone()),
-        _ => None,
-    })
+    Ok(registry::session_encoder(store, arg, camera).await?)
 }

@@ -260,7 +260,7 @@ fn run(cli: Cli) -> Result<()> {
                         ingest(&store, Arc::new(LiberoReader), paths, dataset).await
                     }
                     Command::Ingest(IngestSource::Mcap(a)) => {
-                        let reader = McapReader::new(a.mapping()?).map_err(anyhow::Error::msg)?;
+                        let reader = McapReader::new(a.mapping()?)?;
                         ingest(&store, Arc::new(reader), a.paths, None).await
                     }
                     Command::Features(a) => features_cli::features(&store, a).await,

@@ -11,6 +11,8 @@ use crate::area::area_weights;
 use crate::encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
 use crate::error::FeatureError;
 use crate::frame::{Frame, Orientation};
+use crate::onnx::Device;
+use crate::registry::{EncoderKind, Loaded, Registered};
 use rand::RngCore;
 use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -149,6 +151,42 @@ impl Encoder for BuiltinEncoder {
             }
         }
         Ok(out)
+    }
+}
+
+/// The `builtin` kind in the encoder registry: named by `builtin`, nothing to load.
+pub struct BuiltinKind;
+
+impl EncoderKind for BuiltinKind {
+    fn name(&self) -> &'static str {
+        BUILTIN
+    }
+
+    fn accepts(&self, arg: &str) -> bool {
+        arg == BUILTIN
+    }
+
+    fn describe(&self, _arg: &str, camera: &str) -> Result<EncoderInfo, FeatureError> {
+        Ok(BuiltinEncoder::new(camera).info().clone())
+    }
+
+    fn load(
+        &self,
+        _arg: &str,
+        _name: Option<&str>,
+        camera: &str,
+        _device: Device,
+    ) -> Result<Loaded, FeatureError> {
+        Ok((Box::new(BuiltinEncoder::new(camera)), None))
+    }
+
+    fn reload(
+        &self,
+        _entry: &Registered,
+        camera: &str,
+        _device: Device,
+    ) -> Result<Loaded, FeatureError> {
+        Ok((Box::new(BuiltinEncoder::new(camera)), None))
     }
 }
 

@@ -8,7 +8,7 @@
 //! next run skips what is committed (it reads the `features` table first).
 
 use crate::camera::frame_column;
-use crate::encoder::{Encoder, EncoderInfo, InputBatch};
+use crate::encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
 use crate::error::FeatureError;
 use crate::frame::{is_bottom_up, Frame};
 use crate::registry::register;
@@ -18,6 +18,7 @@ use deltalake::arrow::array::{
 };
 use deltalake::arrow::datatypes::{DataType, Field};
 use deltalake::arrow::record_batch::RecordBatch;
+use deltalake::datafusion::physical_plan::SendableRecordBatchStream;
 use deltalake::datafusion::prelude::SessionContext;
 use futures::StreamExt;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -35,7 +36,8 @@ use std::time::Instant;
 
 /// Environment variable of the crash-test hook: abort the process right after this
 /// many commits (tests use it to prove a killed run resumes without duplicates).
-pub const FAULT_ABORT_AFTER_COMMITS: &str = "RAIDSTORE_FAULT_ABORT_AFTER_COMMITS";
+/// Read by [`fault::abort_after_commits`].
+pub const FAULT_ABORT_AFTER_COMMITS: &str = fault::ABORT_AFTER_COMMITS_ENV;
 
 /// Settings of one featurisation run.
 #[derive(Debug, Clone)]
@@ -134,9 +136,64 @@ pub async fn featurise(
     let info = encoder.info().clone();
     let column = frame_column(&info.camera)?;
     let batch = opts.batch.max(1);
+    let Plan {
+        claim,
+        work,
+        missing,
+        version,
+    } = plan(store, &info, batch).await?;
+    let want = opts.limit.map_or(missing, |l| missing.min(l as u64));
+    let mut report = FeatureReport {
+        encoder: info.clone(),
+        already: work.done.len() as u64,
+        encoded: 0,
+        remaining: missing,
+        commits: 0,
+        version,
+        seconds: 0.0,
+    };
+    if want > 0 {
+        let already_at_start = report.already;
+        let bar = progress_bar(opts.progress, want);
+        let mut pipeline = Pipeline::start(work, column, encoder, batch, want as usize).await?;
+        let mut writer = Writer::new(store, &info, source, claim);
+        let result = writer
+            .write_all(opts, &mut pipeline.encoded, &bar, &mut report)
+            .await;
+        pipeline.stop();
+        bar.finish_and_clear();
+        result?;
+        report.remaining = missing - report.encoded - (report.already - already_at_start);
+    }
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// What a run has to do, read from the store before anything is encoded.
+struct Plan {
+    /// The claim every commit of this run carries.
+    claim: Claim,
+    /// Where the frames come from and which steps to skip.
+    work: Work,
+    /// Steps without a feature.
+    missing: u64,
+    /// Version of `features` when planned (`None`: no table yet).
+    version: Option<u64>,
+}
+
+/// The frames still to encode: a session over the store, the steps already done,
+/// and the episodes with steps left.
+struct Work {
+    ctx: SessionContext,
+    done: HashSet<(String, i64)>,
+    todo: HashMap<String, Todo>,
+}
+
+/// Reads the claim, then what is already featurised and what is left.
+async fn plan(store: &Store, info: &EncoderInfo, batch: usize) -> Result<Plan, FeatureError> {
     // The claim is read before the plan, so a commit the plan did not see makes
     // this run's next append stale (and it re-reads what is done).
-    let app_id = features_claim(&info);
+    let app_id = features_claim(info);
     let claim = Claim::new(&app_id, store.claim_version(FEATURES, &app_id).await?);
     let ctx = store
         .session(SessionOptions {
@@ -144,26 +201,75 @@ pub async fn featurise(
             ..Default::default()
         })
         .await?;
-    let done = featurised_steps(&ctx, &info).await?;
+    let done = featurised_steps(&ctx, info).await?;
     let todo = episodes_to_do(&ctx, &done).await?;
-    let already = done.len() as u64;
-    let missing: u64 = todo.values().map(|t| t.missing).sum();
-    let want = opts.limit.map_or(missing, |l| missing.min(l as u64));
-    let mut report = FeatureReport {
-        encoder: info.clone(),
-        already,
-        encoded: 0,
-        remaining: missing,
-        commits: 0,
-        version: store.load_table(FEATURES).await?.and_then(|t| t.version()),
-        seconds: 0.0,
-    };
-    if want == 0 {
-        report.seconds = started.elapsed().as_secs_f64();
-        return Ok(report);
+    let missing = todo.values().map(|t| t.missing).sum();
+    let version = store.load_table(FEATURES).await?.and_then(|t| t.version());
+    Ok(Plan {
+        claim,
+        work: Work { ctx, done, todo },
+        missing,
+        version,
+    })
+}
+
+/// The running reader, preprocessing and inference stages; the writer drains
+/// `encoded`. Each link holds at most two batches.
+struct Pipeline {
+    reader: tokio::task::JoinHandle<()>,
+    preprocess: std::thread::JoinHandle<()>,
+    inference: std::thread::JoinHandle<()>,
+    encoded: tokio::sync::mpsc::Receiver<Result<Encoded, FeatureError>>,
+}
+
+impl Pipeline {
+    /// Starts reader -> preprocessing -> inference over `work`'s frames of `column`,
+    /// `batch` frames at a time, at most `want` in all.
+    async fn start(
+        work: Work,
+        column: &str,
+        encoder: Box<dyn Encoder>,
+        batch: usize,
+        want: usize,
+    ) -> Result<Pipeline, FeatureError> {
+        let stream = frames_stream(&work.ctx, column, &work.todo).await?;
+        let bottom_up: HashMap<String, bool> = work
+            .todo
+            .into_iter()
+            .map(|(k, t)| (k, t.bottom_up))
+            .collect();
+        let (chunk_tx, chunk_rx) = tokio::sync::mpsc::channel(2);
+        let reader = tokio::spawn(read_frames(
+            stream, work.done, bottom_up, batch, want, chunk_tx,
+        ));
+        let (prep_tx, prep_rx) = std::sync::mpsc::sync_channel(2);
+        let preprocess = spawn_preprocess(encoder.preprocessor(), chunk_rx, prep_tx);
+        let (enc_tx, encoded) = tokio::sync::mpsc::channel(2);
+        let inference = spawn_inference(encoder, prep_rx, enc_tx);
+        Ok(Pipeline {
+            reader,
+            preprocess,
+            inference,
+            encoded,
+        })
     }
 
-    let bar = progress_bar(opts.progress, want);
+    /// Stops every stage and waits for the threads.
+    fn stop(self) {
+        // Dropping the last receiver stops every upstream stage at its next send.
+        drop(self.encoded);
+        self.reader.abort();
+        let _ = self.preprocess.join();
+        let _ = self.inference.join();
+    }
+}
+
+/// The frames, with their keys and sizes, of every step of the episodes in `todo`.
+async fn frames_stream(
+    ctx: &SessionContext,
+    column: &str,
+    todo: &HashMap<String, Todo>,
+) -> Result<SendableRecordBatchStream, FeatureError> {
     let ids: Vec<&String> = todo.keys().collect();
     let query = format!(
         "SELECT {ep}, {st}, {column} AS frame, {h}, {w} FROM {RAW_STEPS} WHERE {}",
@@ -173,24 +279,18 @@ pub async fn featurise(
         h = s::IMAGE_HEIGHT,
         w = s::IMAGE_WIDTH,
     );
-    let stream = ctx.sql(&query).await?.execute_stream().await?;
-    let bottom_up: HashMap<String, bool> =
-        todo.into_iter().map(|(k, t)| (k, t.bottom_up)).collect();
+    Ok(ctx.sql(&query).await?.execute_stream().await?)
+}
 
-    // Reader -> preprocessing -> inference -> writer, each link holding two batches.
-    let (chunk_tx, mut chunk_rx) = tokio::sync::mpsc::channel::<Result<Chunk, FeatureError>>(2);
-    let reader = tokio::spawn(read_frames(
-        stream,
-        done,
-        bottom_up,
-        batch,
-        want as usize,
-        chunk_tx,
-    ));
-    let (prep_tx, prep_rx) = std::sync::mpsc::sync_channel::<Result<Prepared, FeatureError>>(2);
-    let pre = encoder.preprocessor();
-    let preprocess = std::thread::spawn(move || {
-        while let Some(chunk) = chunk_rx.blocking_recv() {
+/// The preprocessing stage: chunks of stored frames in, input batches out. Stops at
+/// the first error (after passing it on) or when either neighbour hangs up.
+fn spawn_preprocess(
+    pre: Arc<dyn Preprocess>,
+    mut rx: tokio::sync::mpsc::Receiver<Result<Chunk, FeatureError>>,
+    tx: std::sync::mpsc::SyncSender<Result<Prepared, FeatureError>>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        while let Some(chunk) = rx.blocking_recv() {
             let r = chunk.and_then(|c| {
                 let frames: Vec<Frame<'_>> = c
                     .frames
@@ -209,15 +309,21 @@ pub async fn featurise(
                 })
             });
             let stop = r.is_err();
-            if prep_tx.send(r).is_err() || stop {
+            if tx.send(r).is_err() || stop {
                 break;
             }
         }
-    });
-    let (enc_tx, mut enc_rx) = tokio::sync::mpsc::channel::<Result<Encoded, FeatureError>>(2);
-    let inference = std::thread::spawn(move || {
-        let mut encoder = encoder;
-        for p in prep_rx {
+    })
+}
+
+/// The inference stage: input batches in, features out. Stops like preprocessing.
+fn spawn_inference(
+    mut encoder: Box<dyn Encoder>,
+    rx: std::sync::mpsc::Receiver<Result<Prepared, FeatureError>>,
+    tx: tokio::sync::mpsc::Sender<Result<Encoded, FeatureError>>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        for p in rx {
             let r = p.and_then(|p| {
                 let feats = encoder.encode(&p.batch)?;
                 Ok(Encoded {
@@ -226,32 +332,11 @@ pub async fn featurise(
                 })
             });
             let stop = r.is_err();
-            if enc_tx.blocking_send(r).is_err() || stop {
+            if tx.blocking_send(r).is_err() || stop {
                 break;
             }
         }
-    });
-
-    let already_at_start = report.already;
-    let mut writer = Writer {
-        store,
-        info: &info,
-        source,
-        claim,
-        written_by_others: HashSet::new(),
-        registered: false,
-    };
-    let result = writer.write_all(opts, &mut enc_rx, &bar, &mut report).await;
-    // Dropping the last receiver stops every upstream stage at its next send.
-    drop(enc_rx);
-    reader.abort();
-    let _ = preprocess.join();
-    let _ = inference.join();
-    bar.finish_and_clear();
-    result?;
-    report.remaining = missing - report.encoded - (report.already - already_at_start);
-    report.seconds = started.elapsed().as_secs_f64();
-    Ok(report)
+    })
 }
 
 fn progress_bar(show: bool, total: u64) -> ProgressBar {
@@ -336,7 +421,7 @@ async fn episodes_to_do(
 
 /// Streams frames of steps not in `done`, `batch` at a time, at most `want`.
 async fn read_frames(
-    mut stream: deltalake::datafusion::physical_plan::SendableRecordBatchStream,
+    mut stream: SendableRecordBatchStream,
     done: HashSet<(String, i64)>,
     bottom_up: HashMap<String, bool>,
     batch: usize,
@@ -437,7 +522,24 @@ struct Writer<'a> {
     registered: bool,
 }
 
-impl Writer<'_> {
+impl<'a> Writer<'a> {
+    /// A writer that has registered nothing and knows of no other writer's rows yet.
+    fn new(
+        store: &'a Store,
+        info: &'a EncoderInfo,
+        source: Option<&'a EncoderSpec>,
+        claim: Claim,
+    ) -> Self {
+        Writer {
+            store,
+            info,
+            source,
+            claim,
+            written_by_others: HashSet::new(),
+            registered: false,
+        }
+    }
+
     /// Validates each encoded batch and commits every `commit_every` rows.
     async fn write_all(
         &mut self,
@@ -446,9 +548,6 @@ impl Writer<'_> {
         bar: &ProgressBar,
         report: &mut FeatureReport,
     ) -> Result<(), FeatureError> {
-        let fault_after: Option<u64> = std::env::var(FAULT_ABORT_AFTER_COMMITS)
-            .ok()
-            .and_then(|v| v.parse().ok());
         let mut pending: Vec<Encoded> = Vec::new();
         let mut pending_rows = 0usize;
         loop {
@@ -464,13 +563,7 @@ impl Writer<'_> {
             if pending_rows > 0 && (finished || pending_rows >= opts.commit_every) {
                 self.commit(std::mem::take(&mut pending), report).await?;
                 pending_rows = 0;
-                if fault_after == Some(report.commits) {
-                    eprintln!(
-                        "{FAULT_ABORT_AFTER_COMMITS}: aborting after commit {}",
-                        report.commits
-                    );
-                    std::process::abort();
-                }
+                fault::abort_after_commits(report.commits);
             }
             if finished {
                 return Ok(());

@@ -3,13 +3,17 @@
 use crate::encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
 use crate::error::FeatureError;
 use crate::preprocess::ImagePreprocess;
+use crate::registry::{EncoderKind, Loaded, Registered};
 use crate::runtime::environment;
 use crate::spec::{EncoderSpec, Layout, Pooling};
 use ort::ep::ExecutionProvider as _;
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
+
+/// Name of the ONNX kind in the registry (`kind` of its entries).
+pub const ONNX: &str = "onnx";
 
 /// Where inference runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -21,13 +25,21 @@ pub enum Device {
     Cuda,
 }
 
+/// A `--device` that is neither `cpu` nor `cuda`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown device `{0}` (expected cpu or cuda)")]
+pub struct UnknownDevice(
+    /// The value given.
+    pub String,
+);
+
 impl std::str::FromStr for Device {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownDevice;
+    fn from_str(s: &str) -> Result<Self, UnknownDevice> {
         match s {
             "cpu" => Ok(Device::Cpu),
             "cuda" => Ok(Device::Cuda),
-            o => Err(format!("unknown device `{o}` (expected cpu or cuda)")),
+            o => Err(UnknownDevice(o.to_string())),
         }
     }
 }
@@ -54,7 +66,7 @@ impl OnnxEncoder {
         if !spec.model.is_file() {
             return Err(model_err("file not found".into()));
         }
-        let canonical = spec.canonical()?;
+        let info = OnnxEncoder::info_of(&spec, camera)?;
         let env = environment()?;
         let mut builder = Session::builder(env).map_err(|e| model_err(e.to_string()))?;
         if device == Device::Cuda {
@@ -73,8 +85,8 @@ impl OnnxEncoder {
         let session = builder
             .commit_from_file(&spec.model)
             .map_err(|e| model_err(e.to_string()))?;
-        check_input(&session, &spec).map_err(&model_err)?;
-        let out_width = check_output(&session, &spec).map_err(&model_err)?;
+        check_input(&session, &spec)?;
+        let out_width = check_output(&session, &spec)?;
         let projection = match &spec.projection {
             None => None,
             Some(p) => Some(load_projection(p, spec.dim)?),
@@ -93,8 +105,6 @@ impl OnnxEncoder {
                 )));
             }
         }
-        let name = spec.name.clone().unwrap_or_else(|| "onnx".into());
-        let info = EncoderInfo::new(&name, "onnx", spec.dim, camera, canonical);
         let pre = Arc::new(ImagePreprocess::new(&spec));
         Ok(OnnxEncoder {
             info,
@@ -109,29 +119,114 @@ impl OnnxEncoder {
     pub fn spec(&self) -> &EncoderSpec {
         &self.spec
     }
+
+    /// The identity of `spec`'s encoder for `camera` (hashing the model, not loading it).
+    pub fn info_of(spec: &EncoderSpec, camera: &str) -> Result<EncoderInfo, FeatureError> {
+        let name = spec.name.clone().unwrap_or_else(|| ONNX.into());
+        Ok(EncoderInfo::new(
+            &name,
+            ONNX,
+            spec.dim,
+            camera,
+            spec.canonical()?,
+        ))
+    }
 }
 
-fn check_input(session: &Session, spec: &EncoderSpec) -> Result<(), String> {
+/// The `onnx` kind in the encoder registry: named by a spec file (`.toml`/`.json`),
+/// registered with that spec so a name alone loads it again.
+pub struct OnnxKind;
+
+/// Whether an `--encoder` argument is a spec file rather than a name or id.
+fn looks_like_spec(arg: &str) -> bool {
+    let p = Path::new(arg);
+    p.is_file() || arg.ends_with(".toml") || arg.ends_with(".json")
+}
+
+impl EncoderKind for OnnxKind {
+    fn name(&self) -> &'static str {
+        ONNX
+    }
+
+    fn accepts(&self, arg: &str) -> bool {
+        looks_like_spec(arg)
+    }
+
+    fn describe(&self, arg: &str, camera: &str) -> Result<EncoderInfo, FeatureError> {
+        OnnxEncoder::info_of(&EncoderSpec::load(Path::new(arg))?, camera)
+    }
+
+    fn load(
+        &self,
+        arg: &str,
+        name: Option<&str>,
+        camera: &str,
+        device: Device,
+    ) -> Result<Loaded, FeatureError> {
+        let mut spec = EncoderSpec::load(Path::new(arg))?;
+        if let Some(n) = name {
+            spec.name = Some(n.to_string());
+        }
+        let enc = OnnxEncoder::load(spec.clone(), camera, device)?;
+        Ok((Box::new(enc), Some(spec)))
+    }
+
+    /// Loads the recorded spec, refusing a model that changed since (a new id).
+    fn reload(
+        &self,
+        entry: &Registered,
+        camera: &str,
+        device: Device,
+    ) -> Result<Loaded, FeatureError> {
+        let spec = entry.source.clone().ok_or_else(|| {
+            FeatureError::Invalid(format!("{}: registered without a spec", entry.info.id))
+        })?;
+        let enc = OnnxEncoder::load(spec.clone(), camera, device)?;
+        if enc.info().id != entry.info.id {
+            return Err(FeatureError::Model {
+                path: spec.model.clone(),
+                reason: format!(
+                    "changed since it was registered as {} ({}): that is a new encoder; \
+                     pass the spec file to featurise with it",
+                    entry.info.name, entry.info.id
+                ),
+            });
+        }
+        Ok((Box::new(enc), Some(spec)))
+    }
+}
+
+/// The error of a model that disagrees with `spec`.
+fn model_error(spec: &EncoderSpec, reason: String) -> FeatureError {
+    FeatureError::Model {
+        path: spec.model.clone(),
+        reason,
+    }
+}
+
+/// Checks the input exists and takes f32 images of the spec's size and layout.
+fn check_input(session: &Session, spec: &EncoderSpec) -> Result<(), FeatureError> {
+    let bad = |reason: String| model_error(spec, reason);
     let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
     let input = session
         .inputs()
         .iter()
         .find(|i| i.name() == spec.input)
         .ok_or_else(|| {
-            format!(
+            bad(format!(
                 "has no input `{}` (inputs: {})",
                 spec.input,
                 names.join(", ")
-            )
+            ))
         })?;
     let ValueType::Tensor { ty, shape, .. } = input.dtype() else {
-        return Err(format!("input `{}` is not a tensor", spec.input));
+        return Err(bad(format!("input `{}` is not a tensor", spec.input)));
     };
     if *ty != TensorElementType::Float32 {
-        return Err(format!(
+        return Err(bad(format!(
             "input `{}` is {ty:?}, expected float32",
             spec.input
-        ));
+        )));
     }
     let [h, w] = spec.resize.size;
     let want: [i64; 4] = match spec.layout {
@@ -145,7 +240,7 @@ fn check_input(session: &Session, spec: &EncoderSpec) -> Result<(), String> {
             .skip(1)
             .all(|(d, want)| *d < 0 || *d == want);
     if !ok {
-        return Err(format!(
+        return Err(bad(format!(
             "input `{}` has shape {:?}, but the spec gives {:?} images ({} {}x{})",
             spec.input,
             &shape[..],
@@ -153,46 +248,47 @@ fn check_input(session: &Session, spec: &EncoderSpec) -> Result<(), String> {
             3,
             h,
             w
-        ));
+        )));
     }
     Ok(())
 }
 
 /// Checks the output exists and returns its static feature width, if known.
-fn check_output(session: &Session, spec: &EncoderSpec) -> Result<Option<usize>, String> {
+fn check_output(session: &Session, spec: &EncoderSpec) -> Result<Option<usize>, FeatureError> {
+    let bad = |reason: String| model_error(spec, reason);
     let names: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
     let out = session
         .outputs()
         .iter()
         .find(|o| o.name() == spec.output)
         .ok_or_else(|| {
-            format!(
+            bad(format!(
                 "has no output `{}` (outputs: {})",
                 spec.output,
                 names.join(", ")
-            )
+            ))
         })?;
     let ValueType::Tensor { ty, shape, .. } = out.dtype() else {
-        return Err(format!("output `{}` is not a tensor", spec.output));
+        return Err(bad(format!("output `{}` is not a tensor", spec.output)));
     };
     if *ty != TensorElementType::Float32 {
-        return Err(format!(
+        return Err(bad(format!(
             "output `{}` is {ty:?}, expected float32",
             spec.output
-        ));
+        )));
     }
     let rank = match spec.pooling {
         Pooling::None => 2,
         Pooling::Mean | Pooling::Cls => 3,
     };
     if shape.len() != rank {
-        return Err(format!(
+        return Err(bad(format!(
             "output `{}` has rank {} ({:?}), pooling `{:?}` needs rank {rank}",
             spec.output,
             shape.len(),
             &shape[..],
             spec.pooling
-        ));
+        )));
     }
     let last = shape[shape.len() - 1];
     Ok((last >= 0).then_some(last as usize))
@@ -245,7 +341,7 @@ impl Encoder for OnnxEncoder {
             .try_extract_tensor::<f32>()
             .map_err(|e| fail(format!("output `{}`: {e}", self.spec.output)))?;
         let dims: Vec<usize> = shape.iter().map(|d| *d as usize).collect();
-        let pooled = pool(self.spec.pooling, &dims, data, n).map_err(&fail)?;
+        let pooled = pool(self.spec.pooling, &dims, data, n).map_err(|e| fail(e.to_string()))?;
         let width = pooled.len() / n.max(1);
         let out = match &self.projection {
             None => pooled,
@@ -270,10 +366,24 @@ impl Encoder for OnnxEncoder {
     }
 }
 
+/// Why a model output does not pool to one vector per frame.
+#[derive(Debug, thiserror::Error)]
+enum PoolError {
+    /// The output's first dimension is not the batch size.
+    #[error("output has shape {dims:?} for a batch of {n}")]
+    Batch { dims: Vec<usize>, n: usize },
+    /// The output's rank does not fit the pooling.
+    #[error("output shape {dims:?} does not fit pooling `{pooling:?}`")]
+    Shape { dims: Vec<usize>, pooling: Pooling },
+}
+
 /// Applies `pooling` to an output of shape `dims` holding `n` frames.
-fn pool(pooling: Pooling, dims: &[usize], data: &[f32], n: usize) -> Result<Vec<f32>, String> {
+fn pool(pooling: Pooling, dims: &[usize], data: &[f32], n: usize) -> Result<Vec<f32>, PoolError> {
     if dims.first() != Some(&n) {
-        return Err(format!("output has shape {dims:?} for a batch of {n}"));
+        return Err(PoolError::Batch {
+            dims: dims.to_vec(),
+            n,
+        });
     }
     match (pooling, dims) {
         (Pooling::None, [_, _]) => Ok(data.to_vec()),
@@ -293,9 +403,10 @@ fn pool(pooling: Pooling, dims: &[usize], data: &[f32], n: usize) -> Result<Vec<
             }
             Ok(out)
         }
-        _ => Err(format!(
-            "output shape {dims:?} does not fit pooling `{pooling:?}`"
-        )),
+        _ => Err(PoolError::Shape {
+            dims: dims.to_vec(),
+            pooling,
+        }),
     }
 }
 
@@ -331,6 +442,7 @@ mod tests {
         assert!(pool(Pooling::None, &[1, 2, 2], &data, 1).is_err());
         assert!(pool(Pooling::None, &[2, 2], &data, 1)
             .unwrap_err()
+            .to_string()
             .contains("batch of 1"));
         let m = [1.0, 0.0, 1.0, 0.0, 1.0, 1.0]; // (2, 3)
         assert_eq!(project(&[2.0, 3.0], 2, &m, 3), vec![2.0, 3.0, 5.0]);

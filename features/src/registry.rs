@@ -1,14 +1,75 @@
 //! The encoder registry: `encoders/<id>.json` in the store, and turning what a user
 //! types (`builtin`, a spec file, a registered name or id) into an encoder.
+//!
+//! Each kind of encoder is one [`EncoderKind`] in [`KINDS`]; the registry never looks
+//! at kind names itself. A new kind is a new impl and one line in that table.
 
-use crate::builtin::{BuiltinEncoder, BUILTIN};
+use crate::builtin::BuiltinKind;
 use crate::encoder::{Encoder, EncoderInfo};
 use crate::error::FeatureError;
-use crate::onnx::{Device, OnnxEncoder};
+use crate::onnx::{Device, OnnxKind};
 use crate::spec::EncoderSpec;
 use raid_schemas::layout::{encoder_path, ENCODERS_DIR};
 use raid_store::Store;
-use std::path::Path;
+
+/// A loaded encoder and, for encoders loaded from a spec, that spec (recorded in
+/// the registry on the first commit).
+pub type Loaded = (Box<dyn Encoder>, Option<EncoderSpec>);
+
+/// One kind of encoder (`builtin`, `onnx`): which `--encoder` arguments name one
+/// directly, how it loads, and how a registered one loads again.
+pub trait EncoderKind: Sync {
+    /// The `kind` recorded in `encoders/<id>.json`.
+    fn name(&self) -> &'static str;
+    /// Whether `arg` names an encoder of this kind directly (rather than by a
+    /// registered name or id).
+    fn accepts(&self, arg: &str) -> bool;
+    /// The identity of the encoder `arg` names for `camera`, without loading a model.
+    fn describe(&self, arg: &str, camera: &str) -> Result<EncoderInfo, FeatureError>;
+    /// Loads the encoder `arg` names for `camera`; `name` overrides its registry name.
+    fn load(
+        &self,
+        arg: &str,
+        name: Option<&str>,
+        camera: &str,
+        device: Device,
+    ) -> Result<Loaded, FeatureError>;
+    /// Loads the registered encoder `entry` again, for `camera`.
+    fn reload(
+        &self,
+        entry: &Registered,
+        camera: &str,
+        device: Device,
+    ) -> Result<Loaded, FeatureError>;
+}
+
+/// Every kind of encoder, in the order an `--encoder` argument is offered to them.
+pub static KINDS: &[&dyn EncoderKind] = &[&BuiltinKind, &OnnxKind];
+
+/// The kind that takes `arg` directly, if any.
+fn kind_accepting(arg: &str) -> Option<&'static dyn EncoderKind> {
+    KINDS.iter().copied().find(|k| k.accepts(arg))
+}
+
+/// The kind a registry entry was recorded with.
+fn kind_of(entry: &Registered) -> Result<&'static dyn EncoderKind, FeatureError> {
+    KINDS
+        .iter()
+        .copied()
+        .find(|k| k.name() == entry.info.kind)
+        .ok_or_else(|| {
+            FeatureError::Invalid(format!(
+                "{}: unknown encoder kind `{}` (known: {})",
+                entry.info.id,
+                entry.info.kind,
+                KINDS
+                    .iter()
+                    .map(|k| k.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })
+}
 
 /// A registry entry: the encoder's info plus, for ONNX encoders, the spec it was
 /// loaded from (absolute paths), so a name alone can load it again.
@@ -78,11 +139,6 @@ async fn find(store: &Store, key: &str, camera: &str) -> Result<Option<Registere
     }
 }
 
-fn looks_like_spec(arg: &str) -> bool {
-    let p = Path::new(arg);
-    p.is_file() || arg.ends_with(".toml") || arg.ends_with(".json")
-}
-
 /// Loads the encoder `arg` names: `builtin`, a spec file (`--name` overrides its
 /// name), or the name/id of a registered encoder.
 pub async fn load_encoder(
@@ -91,56 +147,69 @@ pub async fn load_encoder(
     name: Option<&str>,
     camera: &str,
     device: Device,
-) -> Result<(Box<dyn Encoder>, Option<EncoderSpec>), FeatureError> {
-    if arg == BUILTIN {
-        return Ok((Box::new(BuiltinEncoder::new(camera)), None));
+) -> Result<Loaded, FeatureError> {
+    if let Some(kind) = kind_accepting(arg) {
+        return kind.load(arg, name, camera, device);
     }
-    let spec = if looks_like_spec(arg) {
-        let mut spec = EncoderSpec::load(Path::new(arg))?;
-        if let Some(n) = name {
-            spec.name = Some(n.to_string());
-        }
-        spec
-    } else {
-        let entry = find(store, arg, camera)
-            .await?
-            .ok_or_else(|| FeatureError::UnknownEncoder(arg.to_string()))?;
-        if entry.info.kind == BUILTIN {
-            return Ok((Box::new(BuiltinEncoder::new(camera)), None));
-        }
-        let spec = entry.source.clone().ok_or_else(|| {
-            FeatureError::Invalid(format!("{}: registered without a spec", entry.info.id))
-        })?;
-        let enc = OnnxEncoder::load(spec.clone(), camera, device)?;
-        if enc.info().id != entry.info.id {
-            return Err(FeatureError::Model {
-                path: spec.model.clone(),
-                reason: format!(
-                    "changed since it was registered as {} ({}): that is a new encoder; \
-                     pass the spec file to featurise with it",
-                    entry.info.name, entry.info.id
-                ),
-            });
-        }
-        return Ok((Box::new(enc), Some(spec)));
-    };
-    let enc = OnnxEncoder::load(spec.clone(), camera, device)?;
-    Ok((Box::new(enc), Some(spec)))
+    let entry = find(store, arg, camera)
+        .await?
+        .ok_or_else(|| FeatureError::UnknownEncoder(arg.to_string()))?;
+    kind_of(&entry)?.reload(&entry, camera, device)
 }
 
 /// The encoder id `arg` refers to, without loading a model: `builtin`, a registered
 /// name or id, or a spec file (hashing its model).
 pub async fn resolve_id(store: &Store, arg: &str, camera: &str) -> Result<String, FeatureError> {
-    if arg == BUILTIN {
-        return Ok(BuiltinEncoder::new(camera).info().id.clone());
-    }
-    if looks_like_spec(arg) {
-        let spec = EncoderSpec::load(Path::new(arg))?;
-        let name = spec.name.clone().unwrap_or_default();
-        return Ok(EncoderInfo::new(&name, "onnx", spec.dim, camera, spec.canonical()?).id);
+    if let Some(kind) = kind_accepting(arg) {
+        return Ok(kind.describe(arg, camera)?.id);
     }
     find(store, arg, camera)
         .await?
         .map(|e| e.info.id)
         .ok_or_else(|| FeatureError::UnknownEncoder(arg.to_string()))
+}
+
+/// The encoder id the `transitions` view carries features of: the one `arg` names,
+/// else the only registered encoder for `camera`, else none.
+pub async fn session_encoder(
+    store: &Store,
+    arg: Option<&str>,
+    camera: &str,
+) -> Result<Option<String>, FeatureError> {
+    if let Some(arg) = arg {
+        return Ok(Some(resolve_id(store, arg, camera).await?));
+    }
+    let for_camera: Vec<String> = list(store)
+        .await?
+        .into_iter()
+        .filter(|e| e.info.camera == camera)
+        .map(|e| e.info.id)
+        .collect();
+    Ok(match for_camera.as_slice() {
+        [one] => Some(one.clone()),
+        _ => None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::builtin::BUILTIN;
+    use crate::onnx::ONNX;
+
+    #[test]
+    fn every_kind_has_its_own_name() {
+        let mut names: Vec<&str> = KINDS.iter().map(|k| k.name()).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), KINDS.len(), "{names:?}");
+        assert!(names.contains(&BUILTIN) && names.contains(&ONNX));
+    }
+
+    #[test]
+    fn arguments_go_to_the_kind_that_names_them() {
+        assert_eq!(kind_accepting(BUILTIN).map(|k| k.name()), Some(BUILTIN));
+        assert_eq!(kind_accepting("enc.toml").map(|k| k.name()), Some(ONNX));
+        assert_eq!(kind_accepting("gr1").map(|k| k.name()), None);
+    }
 }

@@ -118,6 +118,17 @@ pub struct EncoderSpec {
     pub projection: Option<PathBuf>,
 }
 
+/// A spec value that parses but cannot work.
+#[derive(Debug, thiserror::Error)]
+enum BadValue {
+    #[error("`dim` must be positive")]
+    Dim,
+    #[error("`resize.size` must be positive")]
+    Size,
+    #[error("`std[{0}]` must be a non-zero number")]
+    Std(usize),
+}
+
 fn ones() -> [f32; 3] {
     [1.0; 3]
 }
@@ -143,19 +154,19 @@ impl EncoderSpec {
         if spec.name.is_none() {
             spec.name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
         }
-        spec.validate().map_err(bad)?;
+        spec.validate().map_err(|e| bad(e.to_string()))?;
         Ok(spec)
     }
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), BadValue> {
         if self.dim == 0 {
-            return Err("`dim` must be positive".into());
+            return Err(BadValue::Dim);
         }
         if self.resize.size.contains(&0) {
-            return Err("`resize.size` must be positive".into());
+            return Err(BadValue::Size);
         }
         if let Some(i) = self.std.iter().position(|s| *s == 0.0 || !s.is_finite()) {
-            return Err(format!("`std[{i}]` must be a non-zero number"));
+            return Err(BadValue::Std(i));
         }
         Ok(())
     }

@@ -2,6 +2,45 @@
 //! ROS 2 writes them, into a dynamic [`Value`].
 
 use crate::ros2msg::{Arity, FieldType, MsgDef, Schema};
+use thiserror::Error;
+
+/// Why a CDR payload does not decode against its schema. `what` is the field path,
+/// e.g. `sensor_msgs/JointState.position`.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum CdrError {
+    /// The payload is shorter than the 4-byte encapsulation header.
+    #[error("payload of {len} bytes has no CDR header")]
+    NoHeader {
+        /// Payload length in bytes.
+        len: usize,
+    },
+    /// The encapsulation header names a representation other than plain CDR.
+    #[error("unsupported CDR encapsulation kind 0x{:02x}{:02x}", kind[0], kind[1])]
+    Encapsulation {
+        /// The first two header bytes.
+        kind: [u8; 2],
+    },
+    /// A field runs past the end of the payload.
+    #[error("{what}: needs {needed} bytes at offset {offset}, payload has {len}")]
+    Truncated {
+        /// The field.
+        what: String,
+        /// Bytes the field needs.
+        needed: usize,
+        /// Where the field starts (after the header).
+        offset: usize,
+        /// Payload length after the header.
+        len: usize,
+    },
+    /// A sequence's length prefix is larger than the whole payload.
+    #[error("{what}: sequence length {n} exceeds the payload")]
+    SequenceTooLong {
+        /// The field.
+        what: String,
+        /// The length prefix.
+        n: usize,
+    },
+}
 
 /// A decoded message or field.
 #[derive(Debug, Clone, PartialEq)]
@@ -77,21 +116,17 @@ impl Value {
 }
 
 /// Decodes one CDR payload (with its 4-byte encapsulation header) against `schema`.
-pub fn decode(schema: &Schema, payload: &[u8]) -> Result<Value, String> {
+pub fn decode(schema: &Schema, payload: &[u8]) -> Result<Value, CdrError> {
     if payload.len() < 4 {
-        return Err(format!(
-            "payload of {} bytes has no CDR header",
-            payload.len()
-        ));
+        return Err(CdrError::NoHeader { len: payload.len() });
     }
     let little = match payload[1] {
         0x00 => false,
         0x01 => true,
         k => {
-            return Err(format!(
-                "unsupported CDR encapsulation kind 0x{:02x}{:02x}",
-                payload[0], k
-            ))
+            return Err(CdrError::Encapsulation {
+                kind: [payload[0], k],
+            })
         }
     };
     let mut r = Reader {
@@ -113,24 +148,23 @@ impl Reader<'_> {
         self.pos = self.pos.div_ceil(n) * n;
     }
 
-    fn take(&mut self, n: usize, what: &str) -> Result<&[u8], String> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&[u8], CdrError> {
         let end = self
             .pos
             .checked_add(n)
             .filter(|e| *e <= self.buf.len())
-            .ok_or_else(|| {
-                format!(
-                    "{what}: needs {n} bytes at offset {}, payload has {}",
-                    self.pos,
-                    self.buf.len()
-                )
+            .ok_or_else(|| CdrError::Truncated {
+                what: what.to_string(),
+                needed: n,
+                offset: self.pos,
+                len: self.buf.len(),
             })?;
         let s = &self.buf[self.pos..end];
         self.pos = end;
         Ok(s)
     }
 
-    fn fixed<const N: usize>(&mut self, what: &str) -> Result<[u8; N], String> {
+    fn fixed<const N: usize>(&mut self, what: &str) -> Result<[u8; N], CdrError> {
         self.align(N.min(8));
         let mut b: [u8; N] = self.take(N, what)?.try_into().expect("length checked");
         if !self.little {
@@ -139,11 +173,11 @@ impl Reader<'_> {
         Ok(b)
     }
 
-    fn u32(&mut self, what: &str) -> Result<u32, String> {
+    fn u32(&mut self, what: &str) -> Result<u32, CdrError> {
         Ok(u32::from_le_bytes(self.fixed::<4>(what)?))
     }
 
-    fn message(&mut self, schema: &Schema, def: &MsgDef, name: &str) -> Result<Value, String> {
+    fn message(&mut self, schema: &Schema, def: &MsgDef, name: &str) -> Result<Value, CdrError> {
         let mut fields = Vec::with_capacity(def.fields.len());
         for f in &def.fields {
             let what = format!("{name}.{}", f.name);
@@ -153,7 +187,7 @@ impl Reader<'_> {
                 Arity::Sequence => {
                     let n = self.u32(&what)? as usize;
                     if n > self.buf.len() {
-                        return Err(format!("{what}: sequence length {n} exceeds the payload"));
+                        return Err(CdrError::SequenceTooLong { what, n });
                     }
                     self.many(schema, &f.ty, n, &what)?
                 }
@@ -169,7 +203,7 @@ impl Reader<'_> {
         ty: &FieldType,
         n: usize,
         what: &str,
-    ) -> Result<Value, String> {
+    ) -> Result<Value, CdrError> {
         if *ty == FieldType::U8 {
             return Ok(Value::Bytes(self.take(n, what)?.to_vec()));
         }
@@ -180,7 +214,7 @@ impl Reader<'_> {
         Ok(Value::Array(out))
     }
 
-    fn one(&mut self, schema: &Schema, ty: &FieldType, what: &str) -> Result<Value, String> {
+    fn one(&mut self, schema: &Schema, ty: &FieldType, what: &str) -> Result<Value, CdrError> {
         Ok(match ty {
             FieldType::Bool => Value::Bool(self.fixed::<1>(what)?[0] != 0),
             FieldType::I8 => Value::Int(self.fixed::<1>(what)?[0] as i8 as i64),
@@ -286,7 +320,10 @@ mod tests {
         let mut p = joint_state(1, 2, "f", &[], &[1.0, 2.0]);
         p.truncate(p.len() - 12);
         let e = decode(&s, &p).unwrap_err();
-        assert!(e.contains("sensor_msgs/JointState.position"), "{e}");
+        assert!(
+            e.to_string().contains("sensor_msgs/JointState.position"),
+            "{e}"
+        );
     }
 
     proptest! {

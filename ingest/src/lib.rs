@@ -19,6 +19,6 @@ pub mod validate;
 pub use error::IngestError;
 pub use job::{ingest_paths, FileOutcome, IngestOptions, IngestReport};
 pub use libero::LiberoReader;
-pub use mapping::TopicMapping;
+pub use mapping::{MappingError, TopicMapping};
 pub use mcap::McapReader;
 pub use source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};

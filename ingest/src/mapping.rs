@@ -3,7 +3,41 @@
 
 use crate::resample::Matching;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Why a topic mapping cannot be read or used.
+#[derive(Debug, Error)]
+pub enum MappingError {
+    /// The mapping file could not be read.
+    #[error("{}: {error}", path.display())]
+    Read {
+        /// The mapping file.
+        path: PathBuf,
+        /// What the file system said.
+        error: std::io::Error,
+    },
+    /// The mapping file is not valid TOML or has an unknown key.
+    #[error("{}: {error}", path.display())]
+    Parse {
+        /// The mapping file.
+        path: PathBuf,
+        /// What the TOML parser said.
+        error: toml::de::Error,
+    },
+    /// No image topic was given.
+    #[error("an image topic is required (--image-topic or image_topic in the mapping)")]
+    NoImageTopic,
+    /// No action topic was given.
+    #[error("an action topic is required (--action-topic or action_topic in the mapping)")]
+    NoActionTopic,
+    /// A rate, tolerance or gap that is zero, negative or not finite.
+    #[error("{setting} must be a positive number")]
+    NotPositive {
+        /// The setting, as named in a mapping file.
+        setting: &'static str,
+    },
+}
 
 /// Topic layout and resampling settings of an MCAP log.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
@@ -40,9 +74,15 @@ pub struct TopicMapping {
 
 impl TopicMapping {
     /// Reads a mapping from a TOML file (same keys as the flags, snake_case).
-    pub fn from_toml_file(path: &Path) -> Result<TopicMapping, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    pub fn from_toml_file(path: &Path) -> Result<TopicMapping, MappingError> {
+        let text = std::fs::read_to_string(path).map_err(|error| MappingError::Read {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        toml::from_str(&text).map_err(|error| MappingError::Parse {
+            path: path.to_path_buf(),
+            error,
+        })
     }
 
     /// `self` with every setting that `over` gives replaced by it.
@@ -64,25 +104,20 @@ impl TopicMapping {
     }
 
     /// Checks the required topics are given and the numbers make sense.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MappingError> {
         if self.image_topic.is_none() {
-            return Err(
-                "an image topic is required (--image-topic or image_topic in the mapping)".into(),
-            );
+            return Err(MappingError::NoImageTopic);
         }
         if self.action_topic.is_none() {
-            return Err(
-                "an action topic is required (--action-topic or action_topic in the mapping)"
-                    .into(),
-            );
+            return Err(MappingError::NoActionTopic);
         }
-        for (name, v) in [
+        for (setting, v) in [
             ("rate", self.rate),
             ("tolerance", self.tolerance),
             ("split_on_gap", self.split_on_gap),
         ] {
             if v.is_some_and(|v| !(v.is_finite() && v > 0.0)) {
-                return Err(format!("{name} must be a positive number"));
+                return Err(MappingError::NotPositive { setting });
             }
         }
         Ok(())
@@ -134,6 +169,7 @@ mod tests {
         assert!(TopicMapping::default()
             .validate()
             .unwrap_err()
+            .to_string()
             .contains("image topic"));
     }
 }

@@ -4,10 +4,10 @@
 
 use crate::cdr;
 use crate::error::IngestError;
-use crate::mapping::TopicMapping;
+use crate::mapping::{MappingError, TopicMapping};
 use crate::resample::{fixed_clock, median_period, split_on_gap, Matching, Stream};
 use crate::ros2msg::{self, normalise};
-use crate::ros_types::{self, Frame};
+use crate::ros_types::{self, FieldError, Frame};
 use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
 use crate::validate::validate_steps;
 use mcap::read::Options;
@@ -27,7 +27,7 @@ pub struct McapReader {
 
 impl McapReader {
     /// A reader for `mapping` (checked: image and action topics are required).
-    pub fn new(mapping: TopicMapping) -> Result<McapReader, String> {
+    pub fn new(mapping: TopicMapping) -> Result<McapReader, MappingError> {
         mapping.validate()?;
         Ok(McapReader { mapping })
     }
@@ -79,6 +79,11 @@ impl SourceReader for McapReader {
         };
         let f = std::fs::File::open(path).map_err(|e| unreadable(e.to_string()))?;
         // Memory-mapped: pages are read as the stream reaches them, never the file at once.
+        // SAFETY: mapping a file is unsound only if it changes while mapped (the
+        // slice would change under the reader, or a truncation would SIGBUS). The map
+        // is read-only and dropped before `read` returns, nothing in raidstore writes
+        // a source it ingests, and a source is a finished log by contract (its sha256
+        // is its identity), so no writer exists while it is read.
         let buf = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| unreadable(e.to_string()))?;
         let summary = mcap::read::Summary::read(&buf).map_err(|e| {
             unreadable(format!(
@@ -189,8 +194,7 @@ impl McapReader {
                 }
             };
             let stamp = ros_types::header_stamp(&value).unwrap_or(msg.log_time);
-            let bad =
-                |(field, m): (String, String)| IngestError::invalid(file, at(topic, i, &field), m);
+            let bad = |e: FieldError| IngestError::invalid(file, at(topic, i, &e.field), e.message);
             for &role in &ch.roles {
                 match role {
                     Role::Image | Role::Wrist => {
@@ -202,13 +206,13 @@ impl McapReader {
                         };
                         if let Some((_, first)) = list.first() {
                             if (first.height, first.width) != (frame.height, frame.width) {
-                                return Err(bad((
-                                    "height".into(),
-                                    format!(
+                                return Err(bad(FieldError {
+                                    field: "height".into(),
+                                    message: format!(
                                         "frame is {}x{}, earlier frames are {}x{}",
                                         frame.height, frame.width, first.height, first.width
                                     ),
-                                )));
+                                }));
                             }
                         }
                         list.push((stamp, frame));

@@ -3,6 +3,53 @@
 //! `MSG: pkg/Name` sections.
 
 use std::collections::HashMap;
+use thiserror::Error;
+
+/// Why a `ros2msg` schema does not parse. `owner` is the normalised name of the
+/// definition the problem is in, e.g. `sensor_msgs/Image`.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum MsgDefError {
+    /// A line is neither a field, a constant nor a comment.
+    #[error("{owner}: cannot parse line `{line}`")]
+    BadLine {
+        /// The definition.
+        owner: String,
+        /// The line, comment stripped.
+        line: String,
+    },
+    /// An array type without its closing bracket.
+    #[error("{owner}: bad array type `{token}`")]
+    BadArrayType {
+        /// The definition.
+        owner: String,
+        /// The type token.
+        token: String,
+    },
+    /// A fixed array whose size is not a number.
+    #[error("{owner}: bad array size in `{token}`")]
+    BadArraySize {
+        /// The definition.
+        owner: String,
+        /// The type token.
+        token: String,
+    },
+    /// A `wstring` field (not supported).
+    #[error("{owner}: wstring fields are not supported")]
+    WString {
+        /// The definition.
+        owner: String,
+    },
+    /// A field refers to a message type the schema does not define.
+    #[error("{owner}.{field}: type `{ty}` is not defined in the schema")]
+    Undefined {
+        /// The definition holding the field.
+        owner: String,
+        /// The field.
+        field: String,
+        /// The missing type.
+        ty: String,
+    },
+}
 
 /// Primitive or nested type of a field.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -95,7 +142,7 @@ fn package_of(name: &str) -> &str {
 
 /// Parses the `ros2msg` schema `text` of message type `name`; every referenced
 /// type must be defined in it (builtin_interfaces Time and Duration are known).
-pub fn parse(name: &str, text: &str) -> Result<Schema, String> {
+pub fn parse(name: &str, text: &str) -> Result<Schema, MsgDefError> {
     let root = normalise(name);
     let mut defs = HashMap::new();
     let mut current = root.clone();
@@ -135,10 +182,11 @@ pub fn parse(name: &str, text: &str) -> Result<Schema, String> {
         for f in &d.fields {
             if let FieldType::Message(m) = &f.ty {
                 if !schema.defs.contains_key(m) {
-                    return Err(format!(
-                        "{n}.{}: type `{m}` is not defined in the schema",
-                        f.name
-                    ));
+                    return Err(MsgDefError::Undefined {
+                        owner: n.clone(),
+                        field: f.name.clone(),
+                        ty: m.clone(),
+                    });
                 }
             }
         }
@@ -146,7 +194,7 @@ pub fn parse(name: &str, text: &str) -> Result<Schema, String> {
     Ok(schema)
 }
 
-fn parse_def(owner: &str, body: &str) -> Result<MsgDef, String> {
+fn parse_def(owner: &str, body: &str) -> Result<MsgDef, MsgDefError> {
     let mut fields = Vec::new();
     for raw in body.lines() {
         let line = raw.split('#').next().unwrap_or("").trim();
@@ -155,7 +203,10 @@ fn parse_def(owner: &str, body: &str) -> Result<MsgDef, String> {
         }
         let mut parts = line.split_whitespace();
         let (Some(ty), Some(rest)) = (parts.next(), parts.next()) else {
-            return Err(format!("{owner}: cannot parse line `{line}`"));
+            return Err(MsgDefError::BadLine {
+                owner: owner.to_string(),
+                line: line.to_string(),
+            });
         };
         // `TYPE NAME=VALUE` (or `NAME = VALUE`) is a constant: not on the wire.
         let after: Vec<&str> = line[ty.len()..].split_whitespace().collect();
@@ -172,21 +223,24 @@ fn parse_def(owner: &str, body: &str) -> Result<MsgDef, String> {
     Ok(MsgDef { fields })
 }
 
-fn parse_type(owner: &str, token: &str) -> Result<(FieldType, Arity), String> {
+fn parse_type(owner: &str, token: &str) -> Result<(FieldType, Arity), MsgDefError> {
     let (base, arity) = match token.find('[') {
         None => (token, Arity::Single),
         Some(i) => {
-            let inner = token[i + 1..]
-                .strip_suffix(']')
-                .ok_or_else(|| format!("{owner}: bad array type `{token}`"))?;
+            let inner =
+                token[i + 1..]
+                    .strip_suffix(']')
+                    .ok_or_else(|| MsgDefError::BadArrayType {
+                        owner: owner.to_string(),
+                        token: token.to_string(),
+                    })?;
             let arity = if inner.is_empty() || inner.starts_with("<=") {
                 Arity::Sequence
             } else {
-                Arity::Fixed(
-                    inner
-                        .parse()
-                        .map_err(|_| format!("{owner}: bad array size in `{token}`"))?,
-                )
+                Arity::Fixed(inner.parse().map_err(|_| MsgDefError::BadArraySize {
+                    owner: owner.to_string(),
+                    token: token.to_string(),
+                })?)
             };
             (&token[..i], arity)
         }
@@ -206,7 +260,11 @@ fn parse_type(owner: &str, token: &str) -> Result<(FieldType, Arity), String> {
         "float32" => FieldType::F32,
         "float64" => FieldType::F64,
         "string" => FieldType::String,
-        "wstring" => return Err(format!("{owner}: wstring fields are not supported")),
+        "wstring" => {
+            return Err(MsgDefError::WString {
+                owner: owner.to_string(),
+            })
+        }
         "time" => FieldType::Message("builtin_interfaces/Time".into()),
         "duration" => FieldType::Message("builtin_interfaces/Duration".into()),
         "Header" => FieldType::Message("std_msgs/Header".into()),
@@ -260,6 +318,9 @@ mod tests {
     #[test]
     fn undefined_nested_type_is_an_error() {
         let e = parse("p/M", "geometry_msgs/Vector3 linear\n").unwrap_err();
-        assert!(e.contains("geometry_msgs/Vector3"), "{e}");
+        assert_eq!(
+            e.to_string(),
+            "p/M.linear: type `geometry_msgs/Vector3` is not defined in the schema"
+        );
     }
 }

@@ -4,6 +4,27 @@
 
 use crate::cdr::Value;
 use base64::Engine;
+use thiserror::Error;
+
+/// A field of a message that does not hold what its type promises. `field` is
+/// empty when the message type itself is not supported.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{field}: {message}")]
+pub struct FieldError {
+    /// The field, e.g. `data` or `header.stamp`.
+    pub field: String,
+    /// Expected vs found.
+    pub message: String,
+}
+
+impl FieldError {
+    fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        FieldError {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
 
 /// An upright RGB frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,43 +48,42 @@ pub fn header_stamp(v: &Value) -> Option<u64> {
 }
 
 /// Decodes an image message (`sensor_msgs/Image` or `sensor_msgs/CompressedImage`).
-/// Errors are `(field, message)`.
-pub fn frame(type_name: &str, v: &Value) -> Result<Frame, (String, String)> {
+pub fn frame(type_name: &str, v: &Value) -> Result<Frame, FieldError> {
     match type_name {
         "sensor_msgs/Image" => raw_image(v),
         "sensor_msgs/CompressedImage" => compressed_image(v),
-        other => Err(("".into(), format!("unsupported image message type `{other}` (expected sensor_msgs/msg/Image or CompressedImage)"))),
+        other => Err(FieldError::new("", format!("unsupported image message type `{other}` (expected sensor_msgs/msg/Image or CompressedImage)"))),
     }
 }
 
-fn field<'a>(v: &'a Value, name: &str) -> Result<&'a Value, (String, String)> {
+fn field<'a>(v: &'a Value, name: &str) -> Result<&'a Value, FieldError> {
     v.get(name)
-        .ok_or_else(|| (name.to_string(), "missing field".to_string()))
+        .ok_or_else(|| FieldError::new(name, "missing field"))
 }
 
-fn bytes(v: &Value, name: &str) -> Result<Vec<u8>, (String, String)> {
+fn bytes(v: &Value, name: &str) -> Result<Vec<u8>, FieldError> {
     match field(v, name)? {
         Value::Bytes(b) => Ok(b.clone()),
         Value::Str(s) => base64::engine::general_purpose::STANDARD
             .decode(s)
-            .map_err(|e| (name.to_string(), format!("not base64: {e}"))),
+            .map_err(|e| FieldError::new(name, format!("not base64: {e}"))),
         Value::Array(a) => a
             .iter()
             .map(|x| x.as_u64().filter(|b| *b < 256).map(|b| b as u8))
             .collect::<Option<Vec<u8>>>()
-            .ok_or_else(|| (name.to_string(), "expected an array of bytes".into())),
-        _ => Err((name.to_string(), "expected bytes".into())),
+            .ok_or_else(|| FieldError::new(name, "expected an array of bytes")),
+        _ => Err(FieldError::new(name, "expected bytes")),
     }
 }
 
-fn uint(v: &Value, name: &str) -> Result<usize, (String, String)> {
+fn uint(v: &Value, name: &str) -> Result<usize, FieldError> {
     field(v, name)?
         .as_u64()
         .map(|x| x as usize)
-        .ok_or_else(|| (name.to_string(), "expected an unsigned integer".into()))
+        .ok_or_else(|| FieldError::new(name, "expected an unsigned integer"))
 }
 
-fn raw_image(v: &Value) -> Result<Frame, (String, String)> {
+fn raw_image(v: &Value) -> Result<Frame, FieldError> {
     let (height, width, step) = (uint(v, "height")?, uint(v, "width")?, uint(v, "step")?);
     let encoding = field(v, "encoding")?
         .as_str()
@@ -77,21 +97,21 @@ fn raw_image(v: &Value) -> Result<Frame, (String, String)> {
         "bgra8" => (4, [2, 1, 0]),
         "mono8" | "8UC1" => (1, [0, 0, 0]),
         other => {
-            return Err((
-                "encoding".into(),
+            return Err(FieldError::new(
+                "encoding",
                 format!("unsupported encoding `{other}` (rgb8, bgr8, rgba8, bgra8, mono8)"),
             ))
         }
     };
     if step < width * channels {
-        return Err((
-            "step".into(),
+        return Err(FieldError::new(
+            "step",
             format!("step {step} is less than width {width} x {channels} channels"),
         ));
     }
     if data.len() != height * step {
-        return Err((
-            "data".into(),
+        return Err(FieldError::new(
+            "data",
             format!(
                 "length {} does not match height x step = {height} x {step} = {}",
                 data.len(),
@@ -108,7 +128,7 @@ fn raw_image(v: &Value) -> Result<Frame, (String, String)> {
     Ok(Frame { height, width, rgb })
 }
 
-fn compressed_image(v: &Value) -> Result<Frame, (String, String)> {
+fn compressed_image(v: &Value) -> Result<Frame, FieldError> {
     let format = field(v, "format")?
         .as_str()
         .unwrap_or_default()
@@ -119,13 +139,13 @@ fn compressed_image(v: &Value) -> Result<Frame, (String, String)> {
     } else if format.contains("png") {
         image::ImageFormat::Png
     } else {
-        return Err((
-            "format".into(),
+        return Err(FieldError::new(
+            "format",
             format!("unsupported compressed format `{format}` (jpeg, png)"),
         ));
     };
     let img = image::load_from_memory_with_format(&data, fmt)
-        .map_err(|e| ("data".to_string(), format!("corrupt {fmt:?} image: {e}")))?
+        .map_err(|e| FieldError::new("data", format!("corrupt {fmt:?} image: {e}")))?
         .to_rgb8();
     Ok(Frame {
         height: img.height() as usize,
@@ -136,16 +156,16 @@ fn compressed_image(v: &Value) -> Result<Frame, (String, String)> {
 
 /// The numbers a vector-like message carries: MultiArray `data`, JointState
 /// `position`, Twist(Stamped) linear then angular, Float32/Float64 `data`.
-pub fn vector(type_name: &str, v: &Value) -> Result<Vec<f64>, (String, String)> {
-    let nums = |name: &str| -> Result<Vec<f64>, (String, String)> {
+pub fn vector(type_name: &str, v: &Value) -> Result<Vec<f64>, FieldError> {
+    let nums = |name: &str| -> Result<Vec<f64>, FieldError> {
         field(v, name)?
             .as_f64_vec()
-            .ok_or_else(|| (name.to_string(), "expected a numeric array".into()))
+            .ok_or_else(|| FieldError::new(name, "expected a numeric array"))
     };
-    let num = |name: &str| -> Result<f64, (String, String)> {
+    let num = |name: &str| -> Result<f64, FieldError> {
         field(v, name)?
             .as_f64()
-            .ok_or_else(|| (name.to_string(), "expected a number".into()))
+            .ok_or_else(|| FieldError::new(name, "expected a number"))
     };
     match type_name {
         "std_msgs/Float32MultiArray" | "std_msgs/Float64MultiArray" => nums("data"),
@@ -158,8 +178,8 @@ pub fn vector(type_name: &str, v: &Value) -> Result<Vec<f64>, (String, String)> 
                 .map(|f| num(f))
                 .collect()
         }
-        other => Err((
-            "".into(),
+        other => Err(FieldError::new(
+            "",
             format!("unsupported message type `{other}` (Float32/64MultiArray, JointState, Twist, TwistStamped, Float32/64)"),
         )),
     }
@@ -222,8 +242,8 @@ mod tests {
     #[test]
     fn data_length_must_match_height_times_step() {
         let e = frame("sensor_msgs/Image", &image("rgb8", 2, 2, 6, vec![0; 11])).unwrap_err();
-        assert_eq!(e.0, "data");
-        assert!(e.1.contains("height x step = 2 x 6 = 12"), "{}", e.1);
+        assert_eq!(e.field, "data");
+        assert!(e.message.contains("height x step = 2 x 6 = 12"), "{e}");
     }
 
     #[test]

@@ -18,6 +18,7 @@ use rand_distr::{Distribution, Normal};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
+use thiserror::Error;
 
 /// Dataset name of the synthetic files (the bddl folder they claim).
 pub const DATASET: &str = "synthetic_libero";
@@ -55,6 +56,30 @@ impl Default for SynthOptions {
     }
 }
 
+/// Why the synthetic dataset could not be written.
+#[derive(Debug, Error)]
+pub enum SynthError {
+    /// Sizes that cannot make a dataset.
+    #[error("need tasks >= 1, demos >= 1 and 2 <= min_steps <= max_steps")]
+    BadOptions,
+    /// The output folder could not be created.
+    #[error("{}: {error}", path.display())]
+    CreateDir {
+        /// The folder.
+        path: PathBuf,
+        /// What the file system said.
+        error: std::io::Error,
+    },
+    /// A task's file could not be written.
+    #[error("{}: {reason}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What HDF5 said (rendered on the writing thread, where its error stack lives).
+        reason: String,
+    },
+}
+
 /// Translation per unit action, in pixels (LIBERO: 0.05 m).
 const PX_PER_ACTION: f64 = 5.0;
 /// Height change per unit action (height in [0, 1]).
@@ -71,23 +96,28 @@ pub fn file_name(task: usize) -> String {
 
 /// Writes one LIBERO-layout HDF5 file per task into `opts.out`; returns their paths.
 /// Files appear atomically (written under a temporary name, then renamed).
-pub fn write_dataset(opts: &SynthOptions) -> Result<Vec<PathBuf>, String> {
+pub fn write_dataset(opts: &SynthOptions) -> Result<Vec<PathBuf>, SynthError> {
     if opts.tasks == 0 || opts.demos == 0 || opts.min_steps < 2 || opts.max_steps < opts.min_steps {
-        return Err("need tasks >= 1, demos >= 1 and 2 <= min_steps <= max_steps".into());
+        return Err(SynthError::BadOptions);
     }
-    std::fs::create_dir_all(&opts.out).map_err(|e| format!("{}: {e}", opts.out.display()))?;
+    std::fs::create_dir_all(&opts.out).map_err(|error| SynthError::CreateDir {
+        path: opts.out.clone(),
+        error,
+    })?;
     let paths: Vec<PathBuf> = (0..opts.tasks)
         .map(|t| opts.out.join(file_name(t)))
         .collect();
-    let results: Vec<Result<(), String>> = std::thread::scope(|s| {
+    let results: Vec<Result<(), SynthError>> = std::thread::scope(|s| {
         let workers = 2.min(opts.tasks);
         let handles: Vec<_> = (0..workers)
             .map(|w| {
                 let paths = &paths;
-                s.spawn(move || -> Result<(), String> {
+                s.spawn(move || -> Result<(), SynthError> {
                     for t in (w..opts.tasks).step_by(workers) {
-                        write_task(opts, t, &paths[t])
-                            .map_err(|e| format!("{}: {e}", paths[t].display()))?;
+                        write_task(opts, t, &paths[t]).map_err(|e| SynthError::Write {
+                            path: paths[t].clone(),
+                            reason: e.to_string(),
+                        })?;
                     }
                     Ok(())
                 })
@@ -98,7 +128,7 @@ pub fn write_dataset(opts: &SynthOptions) -> Result<Vec<PathBuf>, String> {
             .map(|h| h.join().expect("synth worker panicked"))
             .collect()
     });
-    results.into_iter().collect::<Result<(), String>>()?;
+    results.into_iter().collect::<Result<(), SynthError>>()?;
     Ok(paths)
 }
 

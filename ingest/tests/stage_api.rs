@@ -39,9 +39,14 @@ async fn ingest_paths_commits_each_source_once_and_reports_it() {
     let data = small_dataset(dir.path());
     let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
     let opts = IngestOptions::default();
-    let first = ingest_paths(&store, Arc::new(LiberoReader), &[data.clone()], &opts)
-        .await
-        .unwrap();
+    let first = ingest_paths(
+        &store,
+        Arc::new(LiberoReader),
+        std::slice::from_ref(&data),
+        &opts,
+    )
+    .await
+    .unwrap();
     assert_eq!(first.files.len(), 2);
     assert_eq!(first.failed(), 0);
     let steps: usize = first

@@ -4,6 +4,7 @@
 //!
 //! `RAIDSTORE_FAULT=<point>` aborts at `point`; `RAIDSTORE_FAULT_PAUSE=<point>:<ms>`
 //! sleeps there for `ms` milliseconds. Neither is set in normal use.
+//! `RAIDSTORE_FAULT_ABORT_AFTER_COMMITS=<n>` aborts a writer right after its n-th commit.
 
 /// Environment variable naming the point to abort at.
 pub const ABORT_ENV: &str = "RAIDSTORE_FAULT";
@@ -18,6 +19,10 @@ pub const INGEST_BEFORE_COMMIT: &str = "ingest.before_commit";
 pub const FEATURES_BEFORE_COMMIT: &str = "features.before_commit";
 /// Statistics: after the plan of which episodes need statistics, before the commit.
 pub const STATS_BEFORE_COMMIT: &str = "stats.before_commit";
+/// Bank build: after the payload is written, before the manifest (the commit point).
+pub const BANK_AFTER_PAYLOAD: &str = "bank.after_payload";
+/// Bank build: after the manifest is written, before the `latest` tag moves.
+pub const BANK_AFTER_MANIFEST: &str = "bank.after_manifest";
 
 /// Aborts the process if `RAIDSTORE_FAULT` names `point`.
 pub fn abort_at(point: &str) {
@@ -39,5 +44,20 @@ pub fn pause_at(point: &str) {
         if let Ok(ms) = ms.parse::<u64>() {
             std::thread::sleep(std::time::Duration::from_millis(ms));
         }
+    }
+}
+
+/// Environment variable of the commit-count hook: abort right after this many commits.
+pub const ABORT_AFTER_COMMITS_ENV: &str = "RAIDSTORE_FAULT_ABORT_AFTER_COMMITS";
+
+/// Aborts the process if `RAIDSTORE_FAULT_ABORT_AFTER_COMMITS` is `commits`; a writer
+/// calls it right after each commit with the number it has made so far.
+pub fn abort_after_commits(commits: u64) {
+    let limit = std::env::var(ABORT_AFTER_COMMITS_ENV)
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok());
+    if limit == Some(commits) {
+        eprintln!("{ABORT_AFTER_COMMITS_ENV}: aborting after commit {commits}");
+        std::process::abort();
     }
 }
