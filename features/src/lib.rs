@@ -1,6 +1,7 @@
 //! raidstore's features stage: encoders (ONNX Runtime through `ort`, and a
 //! weight-free built-in one) and the featurisation job that fills the `features`
 //! table. (Normalisation statistics live in `raid-stats`.)
+#![warn(missing_docs)]
 
 pub mod area;
 pub mod builtin;

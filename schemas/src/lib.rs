@@ -1,5 +1,6 @@
 //! Shared vocabulary of raidstore: Arrow schemas, column names, id types, the store
 //! layout and the error types every stage agrees on.
+#![warn(missing_docs)]
 
 pub mod alignment;
 pub mod bank;

@@ -2,6 +2,7 @@
 //! fixed-edge histograms (`episode_stats`), merged exactly for any selection of
 //! episodes. Written at ingest (or by `raidstore stats`), read by `raidstore stats`
 //! and by bank builds (train split only).
+#![warn(missing_docs)]
 
 pub mod episodes;
 pub mod error;

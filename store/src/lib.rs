@@ -1,5 +1,6 @@
 //! The raidstore store: one root URL (local folder or `s3://bucket/prefix`) holding
 //! versioned Delta tables, and a DataFusion session over all of them.
+#![warn(missing_docs)]
 
 pub mod catalog;
 mod catalog_table;
