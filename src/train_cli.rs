@@ -3,6 +3,8 @@
 use crate::bank_cli::SourceArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
+use raid_bank::refs::match_prefix;
+use raid_bank::PrefixError;
 use raid_schemas::layout::run_dir;
 use raid_schemas::Protocol;
 use raid_store::Store;
@@ -136,18 +138,20 @@ pub async fn runs(store: &Store, cmd: RunsCommand) -> Result<()> {
         }
         RunsCommand::Show { id } => {
             let all = store.run_manifests().await?;
-            let hits: Vec<_> = all.iter().filter(|m| m.id.starts_with(&id)).collect();
-            match hits.as_slice() {
-                [m] => {
-                    println!("{}", serde_json::to_string_pretty(m)?);
-                    eprintln!("files in {}/", run_dir(&m.id));
+            let ids: Vec<String> = all.iter().map(|m| m.id.clone()).collect();
+            let full = match match_prefix(&ids, &id) {
+                Ok(full) => full,
+                Err(PrefixError::NoMatch(_)) => {
+                    bail!("no run `{id}` (raidstore runs list shows them)")
                 }
-                [] => bail!("no run `{id}` (raidstore runs list shows them)"),
-                many => bail!(
+                Err(PrefixError::Ambiguous { matches, .. }) => bail!(
                     "run prefix `{id}` matches {} runs; give more of it",
-                    many.len()
+                    matches.len()
                 ),
-            }
+            };
+            let m = all.iter().find(|m| m.id == full).expect("matched id");
+            println!("{}", serde_json::to_string_pretty(m)?);
+            eprintln!("files in {}/", run_dir(&m.id));
         }
     }
     Ok(())

@@ -85,6 +85,61 @@ impl Store {
     }
 }
 
+/// What [`Store::publish_files`] does with a file already in the folder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IfFileExists {
+    /// Keep it and go on: the folder is content-addressed, so the file holds the
+    /// same bytes (left by a writer that crashed before its manifest).
+    Keep,
+    /// Stop before the manifest: the folder is meant to be new, so another writer
+    /// owns it.
+    Refuse,
+}
+
+/// What [`Store::publish_files`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PublishOutcome {
+    /// Every file is in and the manifest was written: the folder is published.
+    Published,
+    /// Every file is in, but a manifest was already there (left as it was).
+    AlreadyPublished,
+    /// ([`IfFileExists::Refuse`]) This file (path relative to the root) was already
+    /// there; nothing after it was written, the manifest neither.
+    FileExists(String),
+}
+
+impl Store {
+    /// Publishes folder `dir`: writes each of `files` (name, bytes) put-if-absent,
+    /// in order, then the manifest `manifest_name` put-if-absent, last. The manifest
+    /// bytes are made by `manifest` only once the files are in.
+    pub async fn publish_files(
+        &self,
+        dir: &str,
+        files: Vec<(&str, Vec<u8>)>,
+        manifest_name: &str,
+        if_exists: IfFileExists,
+        manifest: impl FnOnce() -> Vec<u8>,
+    ) -> Result<PublishOutcome, StoreError> {
+        for (name, bytes) in files {
+            let path = format!("{dir}/{name}");
+            if !self.put_if_absent(&path, bytes).await? && if_exists == IfFileExists::Refuse {
+                return Ok(PublishOutcome::FileExists(path));
+            }
+        }
+        // The manifest is the commit point: a reader treats a folder without one as
+        // unpublished, so a crash before this line leaves nothing visible, and no
+        // reader ever sees a manifest whose files are not all there.
+        let created = self
+            .put_if_absent(&format!("{dir}/{manifest_name}"), manifest())
+            .await?;
+        Ok(if created {
+            PublishOutcome::Published
+        } else {
+            PublishOutcome::AlreadyPublished
+        })
+    }
+}
+
 impl Store {
     /// One level of `dir`: its objects and its sub-folders.
     async fn list_level(&self, dir: &str) -> Result<object_store::ListResult, StoreError> {
@@ -176,5 +231,57 @@ mod tests {
         );
         assert!(dir.path().join("encoders/a.json").is_file());
         assert_eq!(store.list_objects("encoders").await.unwrap(), ["a.json"]);
+    }
+
+    #[tokio::test]
+    async fn published_folders_get_their_manifest_last_and_only_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        let files = || vec![("a.bin", b"a".to_vec()), ("b.bin", b"b".to_vec())];
+        let publish = |if_exists, manifest: &'static [u8]| {
+            store.publish_files("runs/r1", files(), "manifest.json", if_exists, move || {
+                manifest.to_vec()
+            })
+        };
+        assert_eq!(
+            publish(IfFileExists::Refuse, b"first").await.unwrap(),
+            PublishOutcome::Published
+        );
+        assert_eq!(
+            store.list_objects("runs/r1").await.unwrap(),
+            ["a.bin", "b.bin", "manifest.json"]
+        );
+        // A content-addressed folder goes over files already there, and a manifest
+        // already there is kept.
+        assert_eq!(
+            publish(IfFileExists::Keep, b"second").await.unwrap(),
+            PublishOutcome::AlreadyPublished
+        );
+        assert_eq!(
+            store
+                .get_object("runs/r1/manifest.json")
+                .await
+                .unwrap()
+                .unwrap(),
+            b"first"
+        );
+        // A folder meant to be new stops at the first file already there, and
+        // never makes its manifest.
+        store
+            .put_if_absent("runs/r2/a.bin", b"x".to_vec())
+            .await
+            .unwrap();
+        let outcome = store
+            .publish_files(
+                "runs/r2",
+                files(),
+                "manifest.json",
+                IfFileExists::Refuse,
+                || panic!("manifest made although a file was already there"),
+            )
+            .await
+            .unwrap();
+        assert_eq!(outcome, PublishOutcome::FileExists("runs/r2/a.bin".into()));
+        assert_eq!(store.list_objects("runs/r2").await.unwrap(), ["a.bin"]);
     }
 }

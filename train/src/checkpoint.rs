@@ -9,6 +9,7 @@ use crate::config::TrainConfig;
 use crate::data::A;
 use crate::error::TrainError;
 use crate::model::Policy;
+use raid_schemas::short_id;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -157,10 +158,7 @@ impl Checkpoint {
     /// the model must be present with its shape, and nothing else may be.
     pub fn policy(&self, device: Device) -> Result<(VarStore, Policy), TrainError> {
         let bad = |reason: String| TrainError::Checkpoint {
-            path: format!(
-                "bank {}",
-                &self.meta.bank_id[..self.meta.bank_id.len().min(12)]
-            ),
+            path: format!("bank {}", short_id(&self.meta.bank_id)),
             reason,
         };
         let in_dim = 2 * self.meta.feat_dim;

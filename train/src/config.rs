@@ -1,5 +1,6 @@
 //! Training configuration: the model, the optimiser and the head's hyperparameters.
 
+use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -42,15 +43,13 @@ impl fmt::Display for ModelKind {
 }
 
 impl FromStr for ModelKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
         match s {
             "raid" => Ok(ModelKind::Raid),
             "direct" => Ok(ModelKind::Direct),
             "knn" => Ok(ModelKind::Knn),
-            o => Err(format!(
-                "unknown model `{o}` (expected raid, direct or knn)"
-            )),
+            o => Err(ConfigError::UnknownModel(o.into())),
         }
     }
 }
@@ -115,38 +114,32 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     /// Checks the values a run cannot start with.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if self.model.trains() && self.epochs == 0 {
-            return Err("--epochs must be at least 1".into());
+            return Err(ConfigError::NoEpochs);
         }
         if self.batch == 0 {
-            return Err("--batch must be at least 1".into());
+            return Err(ConfigError::NoBatch);
         }
         if self.k == 0 {
-            return Err("k must be at least 1".into());
+            return Err(ConfigError::NoNeighbours);
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return Err(format!("--lr must be positive, got {}", self.lr));
+            return Err(ConfigError::LearningRate(self.lr));
         }
         if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
-            return Err(format!(
-                "--weight-decay must be non-negative, got {}",
-                self.weight_decay
-            ));
+            return Err(ConfigError::WeightDecay(self.weight_decay));
         }
-        for (name, p) in [
+        for (name, value) in [
             ("trunk dropout", self.trunk_dropout),
             ("prior dropout", self.prior_dropout),
         ] {
-            if !(0.0..1.0).contains(&p) {
-                return Err(format!("{name} must be in [0, 1), got {p}"));
+            if !(0.0..1.0).contains(&value) {
+                return Err(ConfigError::Dropout { name, value });
             }
         }
         if self.device != "cpu" && self.device != "cuda" {
-            return Err(format!(
-                "--device must be cpu or cuda, got `{}`",
-                self.device
-            ));
+            return Err(ConfigError::Device(self.device.clone()));
         }
         Ok(())
     }
@@ -169,6 +162,71 @@ mod tests {
             device: "tpu".into(),
             ..c
         };
-        assert!(bad.validate().unwrap_err().contains("cpu or cuda"));
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("cpu or cuda"));
+    }
+
+    #[test]
+    fn refusals_name_the_flag_and_the_value() {
+        let refusal = |c: TrainConfig| c.validate().unwrap_err().to_string();
+        let base = TrainConfig::default;
+        let cases = [
+            (
+                TrainConfig {
+                    epochs: 0,
+                    ..base()
+                },
+                "--epochs must be at least 1",
+            ),
+            (
+                TrainConfig { batch: 0, ..base() },
+                "--batch must be at least 1",
+            ),
+            (TrainConfig { k: 0, ..base() }, "k must be at least 1"),
+            (
+                TrainConfig { lr: -1.0, ..base() },
+                "--lr must be positive, got -1",
+            ),
+            (
+                TrainConfig {
+                    weight_decay: f64::NAN,
+                    ..base()
+                },
+                "--weight-decay must be non-negative, got NaN",
+            ),
+            (
+                TrainConfig {
+                    prior_dropout: 1.0,
+                    ..base()
+                },
+                "prior dropout must be in [0, 1), got 1",
+            ),
+            (
+                TrainConfig {
+                    device: "tpu".into(),
+                    ..base()
+                },
+                "--device must be cpu or cuda, got `tpu`",
+            ),
+        ];
+        for (c, message) in cases {
+            assert_eq!(refusal(c), message);
+        }
+        let knn = TrainConfig {
+            model: ModelKind::Knn,
+            epochs: 0,
+            ..base()
+        };
+        assert!(
+            knn.validate().is_ok(),
+            "kNN trains nothing, so needs no epochs"
+        );
+        assert_eq!(
+            "mlp".parse::<ModelKind>().unwrap_err().to_string(),
+            "unknown model `mlp` (expected raid, direct or knn)"
+        );
     }
 }

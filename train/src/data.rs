@@ -8,7 +8,8 @@
 //!   index holds validation transitions too and no query excludes itself.
 
 use crate::error::TrainError;
-use raid_bank::{Exclude, Payload};
+use raid_bank::payload::EpisodeCodes;
+use raid_bank::{Exclude, Index, Payload};
 use raid_schemas::run::RetrievalAudit;
 use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::Protocol;
@@ -79,74 +80,16 @@ pub fn prepare(payload: &Payload, protocol: Protocol, k: usize) -> Result<Prepar
             "the bank serves no transitions, so nothing can be retrieved".into(),
         ));
     }
-    let split_rows = |train: bool| -> Vec<usize> {
-        (0..payload.len())
-            .filter(|r| payload.train[*r] == train)
-            .collect()
+    let retriever = Retriever {
+        payload,
+        index,
+        index_rows,
+        codes,
+        protocol,
+        k,
     };
-    let build = |rows: Vec<usize>| -> (Split, RetrievalAudit) {
-        let d = payload.feat_dim;
-        let w = 2 * d;
-        let mut queries = Vec::with_capacity(rows.len() * w);
-        let mut x = Vec::with_capacity(rows.len() * w);
-        let mut y = Vec::with_capacity(rows.len() * A);
-        let mut exclude = Vec::with_capacity(rows.len());
-        for &r in &rows {
-            queries.extend_from_slice(payload.key(r));
-            x.extend_from_slice(&payload.feat_t[r * d..(r + 1) * d]);
-            x.extend_from_slice(&payload.feat_next[r * d..(r + 1) * d]);
-            y.extend_from_slice(&payload.action_norm[r * A..(r + 1) * A]);
-            exclude.push(match protocol {
-                Protocol::Honest => Exclude {
-                    episode: codes.code(&payload.episode_id[r]),
-                    task: None,
-                },
-                Protocol::Paper => Exclude::default(),
-            });
-        }
-        let nb = index.search(&queries, &exclude, k);
-        let nb_rows: Vec<i64> = nb
-            .rows
-            .iter()
-            .zip(&nb.valid)
-            .map(|(i, v)| {
-                if *v {
-                    index_rows[*i as usize] as i64
-                } else {
-                    -1
-                }
-            })
-            .collect();
-        let mut audit = RetrievalAudit {
-            queries: rows.len(),
-            ..Default::default()
-        };
-        for (q, &r) in rows.iter().enumerate() {
-            let hits = &nb_rows[q * k..(q + 1) * k];
-            if hits.iter().any(|h| *h < 0) {
-                audit.short_queries += 1;
-            }
-            for &h in hits.iter().filter(|h| **h >= 0) {
-                let h = h as usize;
-                audit.neighbours += 1;
-                audit.from_val += usize::from(!payload.train[h]);
-                audit.from_own_episode +=
-                    usize::from(payload.episode_id[h] == payload.episode_id[r]);
-                audit.self_hits += usize::from(h == r);
-            }
-        }
-        let split = Split {
-            rows,
-            x,
-            y,
-            nb_actions: nb.actions,
-            nb_valid: nb.valid,
-            nb_rows,
-        };
-        (split, audit)
-    };
-    let (train, train_audit) = build(split_rows(true));
-    let (val, val_audit) = build(split_rows(false));
+    let (train, train_audit) = retriever.split(retriever.rows(true));
+    let (val, val_audit) = retriever.split(retriever.rows(false));
     if train.is_empty() {
         return Err(TrainError::Invalid(
             "the bank has no training transitions".into(),
@@ -166,6 +109,97 @@ pub fn prepare(payload: &Payload, protocol: Protocol, k: usize) -> Result<Prepar
         train_audit,
         val_audit,
     })
+}
+
+/// A bank's payload with its index, retrieving neighbours as its protocol allows.
+struct Retriever<'a> {
+    payload: &'a Payload,
+    index: Index,
+    /// Payload row of each index row.
+    index_rows: Vec<usize>,
+    codes: EpisodeCodes,
+    protocol: Protocol,
+    k: usize,
+}
+
+impl Retriever<'_> {
+    /// Payload rows of the training (`train`) or validation split, in order.
+    fn rows(&self, train: bool) -> Vec<usize> {
+        (0..self.payload.len())
+            .filter(|r| self.payload.train[*r] == train)
+            .collect()
+    }
+
+    /// The split of payload `rows`: inputs, targets and their neighbours, audited.
+    fn split(&self, rows: Vec<usize>) -> (Split, RetrievalAudit) {
+        let (p, k) = (self.payload, self.k);
+        let d = p.feat_dim;
+        let w = 2 * d;
+        let mut queries = Vec::with_capacity(rows.len() * w);
+        let mut x = Vec::with_capacity(rows.len() * w);
+        let mut y = Vec::with_capacity(rows.len() * A);
+        let mut exclude = Vec::with_capacity(rows.len());
+        for &r in &rows {
+            queries.extend_from_slice(p.key(r));
+            x.extend_from_slice(&p.feat_t[r * d..(r + 1) * d]);
+            x.extend_from_slice(&p.feat_next[r * d..(r + 1) * d]);
+            y.extend_from_slice(&p.action_norm[r * A..(r + 1) * A]);
+            exclude.push(match self.protocol {
+                Protocol::Honest => Exclude {
+                    episode: self.codes.code(&p.episode_id[r]),
+                    task: None,
+                },
+                Protocol::Paper => Exclude::default(),
+            });
+        }
+        let nb = self.index.search(&queries, &exclude, k);
+        let nb_rows: Vec<i64> = nb
+            .rows
+            .iter()
+            .zip(&nb.valid)
+            .map(|(i, v)| {
+                if *v {
+                    self.index_rows[*i as usize] as i64
+                } else {
+                    -1
+                }
+            })
+            .collect();
+        let audit = self.audit(&rows, &nb_rows);
+        let split = Split {
+            rows,
+            x,
+            y,
+            nb_actions: nb.actions,
+            nb_valid: nb.valid,
+            nb_rows,
+        };
+        (split, audit)
+    }
+
+    /// What the queries of `rows` retrieved (`nb_rows`: k payload rows each, `-1`
+    /// for none): validation rows, their own episode, themselves.
+    fn audit(&self, rows: &[usize], nb_rows: &[i64]) -> RetrievalAudit {
+        let (p, k) = (self.payload, self.k);
+        let mut audit = RetrievalAudit {
+            queries: rows.len(),
+            ..Default::default()
+        };
+        for (q, &r) in rows.iter().enumerate() {
+            let hits = &nb_rows[q * k..(q + 1) * k];
+            if hits.iter().any(|h| *h < 0) {
+                audit.short_queries += 1;
+            }
+            for &h in hits.iter().filter(|h| **h >= 0) {
+                let h = h as usize;
+                audit.neighbours += 1;
+                audit.from_val += usize::from(!p.train[h]);
+                audit.from_own_episode += usize::from(p.episode_id[h] == p.episode_id[r]);
+                audit.self_hits += usize::from(h == r);
+            }
+        }
+        audit
+    }
 }
 
 /// Per-dimension mean and std of the training inputs (std floored at 1e-6), the

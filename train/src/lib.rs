@@ -2,6 +2,7 @@
 //! gate with a cross-attention prior over retrieved actions), the direct-MLP and
 //! kNN baselines, the trainer (AdamW, cosine schedule, clipping, best-validation
 //! checkpoint), runs with their figures, and demo-count sweeps — on libtorch (tch).
+#![warn(missing_docs)]
 
 pub mod checkpoint;
 pub mod config;
@@ -16,6 +17,6 @@ pub mod trainer;
 
 pub use checkpoint::Checkpoint;
 pub use config::{ModelKind, TrainConfig};
-pub use error::TrainError;
+pub use error::{ConfigError, TrainError};
 pub use run::{train_run, RunReport};
 pub use sweep::{sweep, SweepReport, SweepSpec};

@@ -61,12 +61,15 @@ fn err(file: &str) -> impl Fn(String) -> TrainError + '_ {
     }
 }
 
+/// Why drawing on the bitmap failed (reported by [`canvas`] as a [`TrainError::Plot`]).
+type DrawError = DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>;
+
 /// Draws into a `w` x `h` white canvas and returns the RGB buffer.
 fn canvas(
     file: &str,
     w: u32,
     h: u32,
-    draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Result<(), String>,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Result<(), DrawError>,
 ) -> Result<Vec<u8>, TrainError> {
     REGISTER.call_once(|| {
         let _ = register_font("sans-serif", FontStyle::Normal, FONT);
@@ -74,7 +77,7 @@ fn canvas(
     let mut buf = vec![255u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        draw(&root).map_err(err(file))?;
+        draw(&root).map_err(|e| err(file)(format!("{e:?}")))?;
         root.present().map_err(|e| err(file)(format!("{e:?}")))?;
     }
     Ok(buf)
@@ -88,10 +91,6 @@ fn png(file: &str, w: u32, h: u32, rgb: Vec<u8>) -> Result<Vec<u8>, TrainError> 
         .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
         .map_err(|e| err(file)(e.to_string()))?;
     Ok(out)
-}
-
-fn e<E: std::fmt::Debug>(x: E) -> String {
-    format!("{x:?}")
 }
 
 /// A chart of this module: f64 x f64 on the bitmap backend.
@@ -115,18 +114,17 @@ fn titled_chart<'a, 'b>(
     title: &str,
     x: std::ops::Range<f64>,
     y: std::ops::Range<f64>,
-) -> Result<Chart<'a, 'b>, String> {
+) -> Result<Chart<'a, 'b>, DrawError> {
     ChartBuilder::on(root)
         .caption(title, ("sans-serif", 20))
         .margin(14)
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(x, y)
-        .map_err(e)
 }
 
 /// The legend box, upper right.
-fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, font: u32) -> Result<(), String> {
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, font: u32) -> Result<(), DrawError> {
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
@@ -134,7 +132,6 @@ fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, font: u32) -> Result<(), S
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()
-        .map_err(e)
 }
 
 /// Axis label at the middle of dimension bar i: its name.
@@ -156,7 +153,7 @@ pub fn loss_curves(
     let (w, h) = (900, 540);
     let file = "loss.png";
     let buf = canvas(file, w, h, |root| {
-        root.fill(&WHITE).map_err(e)?;
+        root.fill(&WHITE)?;
         let n = curves.len().max(2) as f64;
         let ymax = y_top(curves.iter().flat_map(|r| [r.train_mse, r.val_mse]), 1.08);
         let mut chart = titled_chart(root, title, 1f64..n, 0f64..ymax)?;
@@ -166,8 +163,7 @@ pub fn loss_curves(
             .x_label_formatter(&|x| format!("{x:.0}"))
             .y_desc("MSE (z-scored actions)")
             .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
+            .draw()?;
         let series = [
             (
                 "train loss",
@@ -185,8 +181,7 @@ pub fn loss_curves(
         ];
         for (label, color, pts) in series {
             chart
-                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
-                .map_err(e)?
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))?
                 .label(label)
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
@@ -198,8 +193,7 @@ pub fn loss_curves(
                     (b.epoch as f64, b.val_mse),
                     5,
                     RED.filled(),
-                )))
-                .map_err(e)?
+                )))?
                 .label(format!("best epoch {} (val {:.4})", b.epoch, b.val_mse))
                 .legend(|(x, y)| Circle::new((x + 10, y), 5, RED.filled()));
         }
@@ -214,7 +208,7 @@ pub fn per_dim_bars(title: &str, per_dim: &[f64]) -> Result<Vec<u8>, TrainError>
     let (w, h) = (800, 480);
     let file = "val_mse_per_dim.png";
     let buf = canvas(file, w, h, |root| {
-        root.fill(&WHITE).map_err(e)?;
+        root.fill(&WHITE)?;
         let ymax = y_top(per_dim.iter().copied(), 1.15);
         let mut chart = titled_chart(root, title, 0f64..A as f64, 0f64..ymax)?;
         chart
@@ -224,25 +218,20 @@ pub fn per_dim_bars(title: &str, per_dim: &[f64]) -> Result<Vec<u8>, TrainError>
             .x_label_formatter(&dim_label)
             .y_desc("val MSE (z-scored)")
             .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
-        chart
-            .draw_series(per_dim.iter().enumerate().map(|(i, v)| {
-                Rectangle::new(
-                    [(i as f64 + 0.15, 0.0), (i as f64 + 0.85, *v)],
-                    BLUE.mix(0.7).filled(),
-                )
-            }))
-            .map_err(e)?;
-        chart
-            .draw_series(per_dim.iter().enumerate().map(|(i, v)| {
-                Text::new(
-                    format!("{v:.3}"),
-                    (i as f64 + 0.2, *v + ymax * 0.02),
-                    ("sans-serif", 13),
-                )
-            }))
-            .map_err(e)?;
+            .draw()?;
+        chart.draw_series(per_dim.iter().enumerate().map(|(i, v)| {
+            Rectangle::new(
+                [(i as f64 + 0.15, 0.0), (i as f64 + 0.85, *v)],
+                BLUE.mix(0.7).filled(),
+            )
+        }))?;
+        chart.draw_series(per_dim.iter().enumerate().map(|(i, v)| {
+            Text::new(
+                format!("{v:.3}"),
+                (i as f64 + 0.2, *v + ymax * 0.02),
+                ("sans-serif", 13),
+            )
+        }))?;
         Ok(())
     })?;
     png(file, w, h, buf)
@@ -261,75 +250,14 @@ pub fn transitions(title: &str, rows: &[TransitionRow]) -> Result<Vec<u8>, Train
     let (w, h) = (1000usize, head + ROW_H * rows.len().max(1));
     let left = 2 * THUMB + 30;
     let mut buf = canvas(file, w as u32, h as u32, |root| {
-        root.fill(&WHITE).map_err(e)?;
-        root.draw(&Text::new(title.to_string(), (10, 10), ("sans-serif", 18)))
-            .map_err(e)?;
+        root.fill(&WHITE)?;
+        root.draw(&Text::new(title.to_string(), (10, 10), ("sans-serif", 18)))?;
         for (i, row) in rows.iter().enumerate() {
             let y0 = (head + i * ROW_H) as i32;
             let area = root.clone().shrink((0, y0), (w as u32, ROW_H as u32));
             let (frames, bars) = area.split_horizontally(left as u32);
-            frames
-                .draw(&Text::new(row.title.clone(), (10, 2), ("sans-serif", 12)))
-                .map_err(e)?;
-            for (j, f) in [&row.frame_t, &row.frame_next].iter().enumerate() {
-                if f.is_none() {
-                    let x = (10 + j * (THUMB + 10)) as i32;
-                    frames
-                        .draw(&Rectangle::new(
-                            [(x, 18), (x + THUMB as i32, 18 + THUMB as i32)],
-                            RGBColor(200, 200, 200).filled(),
-                        ))
-                        .map_err(e)?;
-                    frames
-                        .draw(&Text::new(
-                            "frame not in store",
-                            (x + 8, 70),
-                            ("sans-serif", 12),
-                        ))
-                        .map_err(e)?;
-                }
-            }
-            let m = row
-                .truth
-                .iter()
-                .chain(&row.predicted)
-                .map(|v| v.abs())
-                .fold(0.5f32, f32::max) as f64
-                * 1.15;
-            let mut chart = ChartBuilder::on(&bars)
-                .margin(6)
-                .x_label_area_size(18)
-                .y_label_area_size(40)
-                .build_cartesian_2d(0f64..A as f64, -m..m)
-                .map_err(e)?;
-            chart
-                .configure_mesh()
-                .disable_x_mesh()
-                .y_labels(5)
-                .x_labels(A * 2 + 1)
-                .x_label_formatter(&dim_label)
-                .label_style(("sans-serif", 11))
-                .draw()
-                .map_err(e)?;
-            let series = [
-                (&row.truth, 0.1, "ground truth", RGBColor(90, 90, 90)),
-                (&row.predicted, 0.52, "predicted", RGBColor(220, 90, 30)),
-            ];
-            for (values, left, label, color) in series {
-                chart
-                    .draw_series(values.iter().enumerate().map(|(d, v)| {
-                        let x = d as f64 + left;
-                        Rectangle::new([(x, 0.0), (x + 0.38, *v as f64)], color.filled())
-                    }))
-                    .map_err(e)?
-                    .label(label)
-                    .legend(move |(x, y)| {
-                        Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled())
-                    });
-            }
-            if i == 0 {
-                draw_legend(&mut chart, 11)?;
-            }
+            draw_caption_and_gaps(&frames, row)?;
+            draw_action_bars(&bars, row, i == 0)?;
         }
         Ok(())
     })?;
@@ -342,6 +270,76 @@ pub fn transitions(title: &str, rows: &[TransitionRow]) -> Result<Vec<u8>, Train
         }
     }
     png(file, w as u32, h as u32, buf)
+}
+
+/// A row's caption, and a grey box where a frame is not in the store (the frames
+/// that are get copied in after drawing, by [`blit`]).
+fn draw_caption_and_gaps(
+    area: &DrawingArea<BitMapBackend, Shift>,
+    row: &TransitionRow,
+) -> Result<(), DrawError> {
+    area.draw(&Text::new(row.title.clone(), (10, 2), ("sans-serif", 12)))?;
+    for (j, f) in [&row.frame_t, &row.frame_next].iter().enumerate() {
+        if f.is_none() {
+            let x = (10 + j * (THUMB + 10)) as i32;
+            area.draw(&Rectangle::new(
+                [(x, 18), (x + THUMB as i32, 18 + THUMB as i32)],
+                RGBColor(200, 200, 200).filled(),
+            ))?;
+            area.draw(&Text::new(
+                "frame not in store",
+                (x + 8, 70),
+                ("sans-serif", 12),
+            ))?;
+        }
+    }
+    Ok(())
+}
+
+/// A row's bars: ground-truth and predicted action per dimension, the legend
+/// when `legend`.
+fn draw_action_bars(
+    area: &DrawingArea<BitMapBackend, Shift>,
+    row: &TransitionRow,
+    legend: bool,
+) -> Result<(), DrawError> {
+    let m = row
+        .truth
+        .iter()
+        .chain(&row.predicted)
+        .map(|v| v.abs())
+        .fold(0.5f32, f32::max) as f64
+        * 1.15;
+    let mut chart = ChartBuilder::on(area)
+        .margin(6)
+        .x_label_area_size(18)
+        .y_label_area_size(40)
+        .build_cartesian_2d(0f64..A as f64, -m..m)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .y_labels(5)
+        .x_labels(A * 2 + 1)
+        .x_label_formatter(&dim_label)
+        .label_style(("sans-serif", 11))
+        .draw()?;
+    let series = [
+        (&row.truth, 0.1, "ground truth", RGBColor(90, 90, 90)),
+        (&row.predicted, 0.52, "predicted", RGBColor(220, 90, 30)),
+    ];
+    for (values, left, label, color) in series {
+        chart
+            .draw_series(values.iter().enumerate().map(|(d, v)| {
+                let x = d as f64 + left;
+                Rectangle::new([(x, 0.0), (x + 0.38, *v as f64)], color.filled())
+            }))?
+            .label(label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled()));
+    }
+    if legend {
+        draw_legend(&mut chart, 11)?;
+    }
+    Ok(())
 }
 
 /// Copies `f`, scaled (nearest) to THUMB x THUMB, into the canvas at (x0, y0).
@@ -368,7 +366,7 @@ pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
     let (w, h) = (900, 560);
     let file = "sweep.png";
     let buf = canvas(file, w, h, |root| {
-        root.fill(&WHITE).map_err(e)?;
+        root.fill(&WHITE)?;
         let xs: Vec<f64> = lines
             .iter()
             .flat_map(|l| l.points.iter().map(|p| p.0))
@@ -397,29 +395,22 @@ pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
             .x_label_formatter(&|x| format!("{x:.0}"))
             .y_desc("val MSE (z-scored actions)")
             .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
+            .draw()?;
         let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
         for (i, l) in lines.iter().enumerate() {
             let color = palette[i % palette.len()];
             let style = color.stroke_width(2);
             let pts: Vec<(f64, f64)> = l.points.iter().map(|p| (p.0, p.1)).collect();
             let anno = if l.dashed {
-                chart
-                    .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
-                    .map_err(e)?
+                chart.draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))?
             } else {
-                chart
-                    .draw_series(LineSeries::new(pts.clone(), style))
-                    .map_err(e)?
+                chart.draw_series(LineSeries::new(pts.clone(), style))?
             };
             anno.label(l.label.clone())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-            chart
-                .draw_series(l.points.iter().map(|p| {
-                    ErrorBar::new_vertical(p.0, p.1 - p.2, p.1, p.1 + p.2, color.filled(), 8)
-                }))
-                .map_err(e)?;
+            chart.draw_series(l.points.iter().map(|p| {
+                ErrorBar::new_vertical(p.0, p.1 - p.2, p.1, p.1 + p.2, color.filled(), 8)
+            }))?;
         }
         draw_legend(&mut chart, 14)?;
         Ok(())

@@ -13,7 +13,8 @@ use raid_bank::{load, resolve, Bank};
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{run_dir, RUN_MANIFEST};
 use raid_schemas::run::{RunBank, RunMetrics, RunRetrieval, RunTiming, RUN_FORMAT};
-use raid_schemas::RunManifest;
+use raid_schemas::{short_id, RunManifest};
+use raid_store::objects::{IfFileExists, PublishOutcome};
 use raid_store::Store;
 use rand::seq::index::sample;
 use rand::SeedableRng;
@@ -82,7 +83,7 @@ impl RunReport {
             id = m.id,
             model = m.model,
             name = m.bank.name,
-            bid = &m.bank.id[..12],
+            bid = short_id(&m.bank.id),
             protocol = m.bank.protocol,
             seed = m.seed,
             dev = m.device,
@@ -106,7 +107,7 @@ pub async fn train_run(
     progress: bool,
 ) -> Result<RunReport, TrainError> {
     let started = Instant::now();
-    config.validate().map_err(TrainError::Invalid)?;
+    config.validate()?;
     let r = resolve(store, reference).await?;
     let bank = load(store, &r.name, &r.id).await?;
     let retrieval = Instant::now();
@@ -202,44 +203,62 @@ struct RunInputs<'a> {
     trained: &'a Trained,
 }
 
+/// Writes `runs/<run_id>/`: the checkpoint and figures, then the manifest last.
 async fn write_run(
     store: &Store,
     run: RunInputs<'_>,
     timing: RunTiming,
     started: Instant,
 ) -> Result<RunReport, TrainError> {
-    let RunInputs {
-        reference,
-        bank,
-        data,
-        config: c,
-        trained,
-    } = run;
-    let m = &bank.manifest;
-    let model = c.model.as_str();
-    let meta = CheckpointMeta {
-        format: CHECKPOINT_FORMAT,
-        config: c.clone(),
-        feat_dim: data.feat_dim,
-        bank_id: m.id.clone(),
-        encoder_id: m.encoder_id.clone(),
-        protocol: m.protocol.to_string(),
-        alignment: m.alignment.clone(),
-        best_epoch: trained.best_epoch,
-    };
-    let mean: Vec<f32> = m.action_stats.dims.iter().map(|d| d.mean as f32).collect();
-    let std: Vec<f32> = m
-        .action_stats
-        .dims
+    let files = run_files(store, &run).await?;
+    let config_json = serde_json::to_value(run.config).expect("config serialises");
+    let id = unique_run_id(
+        run.config.model.as_str(),
+        &run.bank.manifest.id,
+        &config_json.to_string(),
+    );
+    let hashes: BTreeMap<String, String> = files
         .iter()
-        .map(|d| d.std_used as f32)
+        .map(|(name, bytes)| (name.to_string(), sha256_hex(bytes)))
         .collect();
-    let checkpoint = Checkpoint::capture(meta, &trained.vs, &mean, &std).to_bytes();
+    let mut made = None;
+    let outcome = store
+        .publish_files(
+            &run_dir(&id),
+            files,
+            RUN_MANIFEST,
+            IfFileExists::Refuse,
+            || {
+                // Made once the files are in, so `created_at` and `wall_seconds`
+                // count their writes.
+                let manifest = run_manifest(&run, id.clone(), config_json, timing, hashes, started);
+                let bytes = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
+                made = Some(manifest);
+                bytes
+            },
+        )
+        .await?;
+    match outcome {
+        PublishOutcome::FileExists(path) => {
+            Err(TrainError::Invalid(format!("{path} already exists")))
+        }
+        PublishOutcome::Published | PublishOutcome::AlreadyPublished => Ok(RunReport {
+            manifest: made.expect("the manifest is made once the files are in"),
+        }),
+    }
+}
 
+/// The files of a run folder, in writing order: checkpoint, curves and figures.
+async fn run_files(
+    store: &Store,
+    run: &RunInputs<'_>,
+) -> Result<Vec<(&'static str, Vec<u8>)>, TrainError> {
+    let (m, c, trained) = (&run.bank.manifest, run.config, run.trained);
+    let model = c.model.as_str();
     let title = format!(
         "{model} on {}@{} ({}), seed {}",
         m.name,
-        &m.id[..12],
+        short_id(&m.id),
         m.protocol,
         c.seed
     );
@@ -251,8 +270,10 @@ async fn write_run(
         epochs: &trained.curves,
     })
     .expect("curves serialise");
-    let mut out: Vec<(&str, Vec<u8>)> =
-        vec![(files::CHECKPOINT, checkpoint), (files::CURVES, curves)];
+    let mut out = vec![
+        (files::CHECKPOINT, checkpoint_bytes(run)),
+        (files::CURVES, curves),
+    ];
     if !trained.curves.is_empty() {
         out.push((
             files::LOSS_PNG,
@@ -266,7 +287,7 @@ async fn write_run(
             &trained.best_val_per_dim,
         )?,
     ));
-    let rows = figure_rows(store, bank, data, trained, c.seed).await?;
+    let rows = figure_rows(store, run.bank, run.data, trained, c.seed).await?;
     out.push((
         files::TRANSITIONS_PNG,
         plots::transitions(
@@ -274,29 +295,53 @@ async fn write_run(
             &rows,
         )?,
     ));
+    Ok(out)
+}
 
-    let config_json = serde_json::to_value(c).expect("config serialises");
-    let id = unique_run_id(model, &m.id, &config_json.to_string());
-    let dir = run_dir(&id);
-    let mut hashes = BTreeMap::new();
-    for (name, bytes) in out {
-        hashes.insert(name.to_string(), sha256_hex(&bytes));
-        let path = format!("{dir}/{name}");
-        if !store.put_if_absent(&path, bytes).await? {
-            return Err(TrainError::Invalid(format!("{path} already exists")));
-        }
-    }
-    let manifest = RunManifest {
+/// The safetensors checkpoint: best weights, provenance and action statistics.
+fn checkpoint_bytes(run: &RunInputs<'_>) -> Vec<u8> {
+    let (m, trained) = (&run.bank.manifest, run.trained);
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT,
+        config: run.config.clone(),
+        feat_dim: run.data.feat_dim,
+        bank_id: m.id.clone(),
+        encoder_id: m.encoder_id.clone(),
+        protocol: m.protocol.to_string(),
+        alignment: m.alignment.clone(),
+        best_epoch: trained.best_epoch,
+    };
+    let mean: Vec<f32> = m.action_stats.dims.iter().map(|d| d.mean as f32).collect();
+    let std: Vec<f32> = m
+        .action_stats
+        .dims
+        .iter()
+        .map(|d| d.std_used as f32)
+        .collect();
+    Checkpoint::capture(meta, &trained.vs, &mean, &std).to_bytes()
+}
+
+/// The run manifest of run `id`, listing `files` (name → sha256).
+fn run_manifest(
+    run: &RunInputs<'_>,
+    id: String,
+    config: serde_json::Value,
+    timing: RunTiming,
+    files: BTreeMap<String, String>,
+    started: Instant,
+) -> RunManifest {
+    let (m, c, data, trained) = (&run.bank.manifest, run.config, run.data, run.trained);
+    RunManifest {
         format: RUN_FORMAT,
-        id: id.clone(),
+        id,
         kind: "train".into(),
         created_at: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
         raidstore_version: env!("CARGO_PKG_VERSION").into(),
         device: c.device.clone(),
-        model: model.into(),
+        model: c.model.as_str().into(),
         seed: c.seed,
         bank: RunBank {
-            reference: reference.into(),
+            reference: run.reference.into(),
             name: m.name.clone(),
             id: m.id.clone(),
             protocol: m.protocol.to_string(),
@@ -304,7 +349,7 @@ async fn write_run(
             alignment: m.alignment.clone(),
             tables: m.lineage.tables.clone(),
         },
-        config: config_json,
+        config,
         metrics: RunMetrics {
             best_epoch: trained.best_epoch,
             best_val_mse: trained.best_val_mse,
@@ -326,11 +371,6 @@ async fn write_run(
         },
         wall_seconds: started.elapsed().as_secs_f64(),
         timing,
-        files: hashes,
-    };
-    let bytes = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
-    store
-        .put_if_absent(&format!("{dir}/{RUN_MANIFEST}"), bytes)
-        .await?;
-    Ok(RunReport { manifest })
+        files,
+    }
 }

@@ -12,7 +12,7 @@ use raid_bank::build_bank;
 use raid_schemas::bank::Selection;
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::SWEEPS_DIR;
-use raid_schemas::Protocol;
+use raid_schemas::{short_id, Protocol};
 use raid_store::Store;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -135,16 +135,7 @@ pub async fn sweep(
     spec: &SweepSpec,
     progress: bool,
 ) -> Result<SweepReport, TrainError> {
-    if spec.demos.is_empty()
-        || spec.seeds.is_empty()
-        || spec.models.is_empty()
-        || spec.protocols.is_empty()
-    {
-        return Err(TrainError::Invalid(
-            "a sweep needs at least one of each: --demos, --seeds, --models, --protocol".into(),
-        ));
-    }
-    spec.train.validate().map_err(TrainError::Invalid)?;
+    check(spec)?;
     let id = spec.id();
     let dir = format!("{SWEEPS_DIR}/{id}");
     store
@@ -156,99 +147,28 @@ pub async fn sweep(
     let (mut cells, mut trained, mut resumed) = (Vec::new(), 0, 0);
     for &protocol in &spec.protocols {
         for &n in &spec.demos {
-            let name = bank_name(&spec.dataset, protocol, n);
-            let sel = Selection {
-                dataset: spec.dataset.clone(),
-                encoder_id: spec.encoder_id.clone(),
-                camera: spec.camera.clone(),
-                tasks: None,
-                demos_per_task: None,
-                demos: Some(n),
-                val_fraction: spec.val_fraction,
-                seed: spec.split_seed,
-                alignment: spec.alignment.clone(),
-                protocol,
-            };
-            let built = build_bank(store, &name, sel).await?;
-            let bank_id = built.manifest.id.clone();
-            tracing::info!("{}", built.summary());
+            let bank = sweep_bank(store, spec, protocol, n).await?;
             for &model in &spec.models {
                 for &seed in &spec.seeds {
-                    let key = cell_key(protocol, n, model, seed);
-                    let path = format!("{dir}/cells/{key}.json");
-                    if let Some(bytes) = store.get_object(&path).await? {
-                        let cell: Cell = serde_json::from_slice(&bytes)
-                            .map_err(|e| TrainError::Invalid(format!("{path}: {e}")))?;
-                        if cell.bank_id == bank_id
-                            && store.run_manifest(&cell.run_id).await?.is_some()
-                        {
-                            resumed += 1;
-                            cells.push(cell);
-                            continue;
-                        }
+                    let (cell, resumed_cell) =
+                        cell(store, spec, &dir, &bank, model, seed, progress).await?;
+                    if resumed_cell {
+                        resumed += 1;
+                    } else {
+                        trained += 1;
                     }
-                    let config = TrainConfig {
-                        model,
-                        seed,
-                        ..spec.train.clone()
-                    };
-                    let run =
-                        train_run(store, &format!("{name}@{bank_id}"), &config, progress).await?;
-                    if progress {
-                        eprintln!(
-                            "{key}: val MSE {:.4} (run {})",
-                            run.manifest.metrics.best_val_mse, run.manifest.id
-                        );
-                    }
-                    let cell = Cell {
-                        protocol,
-                        demos: n,
-                        model,
-                        seed,
-                        bank_name: name.clone(),
-                        bank_id: bank_id.clone(),
-                        run_id: run.manifest.id.clone(),
-                        val_mse: run.manifest.metrics.best_val_mse,
-                    };
-                    store
-                        .put_object(
-                            &path,
-                            serde_json::to_vec_pretty(&cell).expect("cell serialises"),
-                        )
-                        .await?;
-                    trained += 1;
                     cells.push(cell);
                 }
             }
         }
     }
-    let table = aggregate(&cells);
     let summary = SweepSummary {
-        id: id.clone(),
+        id,
         spec: spec.clone(),
+        table: aggregate(&cells),
         cells,
-        table,
     };
-    let markdown = markdown(&summary);
-    let lines = plot_lines(&summary);
-    let png = plots::sweep(
-        &format!(
-            "val MSE vs demos: {} / {}",
-            spec.dataset,
-            &spec.encoder_id[..spec.encoder_id.len().min(12)]
-        ),
-        &lines,
-    )?;
-    store
-        .put_object(
-            &format!("{dir}/sweep.json"),
-            serde_json::to_vec_pretty(&summary).expect("summary serialises"),
-        )
-        .await?;
-    store
-        .put_object(&format!("{dir}/sweep.md"), markdown.clone().into_bytes())
-        .await?;
-    store.put_object(&format!("{dir}/sweep.png"), png).await?;
+    let markdown = write_summary(store, &dir, &summary).await?;
     Ok(SweepReport {
         summary,
         trained,
@@ -256,6 +176,151 @@ pub async fn sweep(
         markdown,
         dir,
     })
+}
+
+/// Refuses a spec with nothing to sweep or a training config that cannot run.
+fn check(spec: &SweepSpec) -> Result<(), TrainError> {
+    if spec.demos.is_empty()
+        || spec.seeds.is_empty()
+        || spec.models.is_empty()
+        || spec.protocols.is_empty()
+    {
+        return Err(TrainError::Invalid(
+            "a sweep needs at least one of each: --demos, --seeds, --models, --protocol".into(),
+        ));
+    }
+    Ok(spec.train.validate()?)
+}
+
+/// The bank of one (protocol, N): its name, protocol, demos and snapshot id.
+struct SweepBank {
+    name: String,
+    protocol: Protocol,
+    demos: usize,
+    id: String,
+}
+
+/// Builds (or finds, by id) the bank of `n` demos under `protocol`.
+async fn sweep_bank(
+    store: &Store,
+    spec: &SweepSpec,
+    protocol: Protocol,
+    n: usize,
+) -> Result<SweepBank, TrainError> {
+    let name = bank_name(&spec.dataset, protocol, n);
+    let sel = Selection {
+        dataset: spec.dataset.clone(),
+        encoder_id: spec.encoder_id.clone(),
+        camera: spec.camera.clone(),
+        tasks: None,
+        demos_per_task: None,
+        demos: Some(n),
+        val_fraction: spec.val_fraction,
+        seed: spec.split_seed,
+        alignment: spec.alignment.clone(),
+        protocol,
+    };
+    let built = build_bank(store, &name, sel).await?;
+    tracing::info!("{}", built.summary());
+    Ok(SweepBank {
+        name,
+        protocol,
+        demos: n,
+        id: built.manifest.id,
+    })
+}
+
+/// One cell: the recorded one when it is finished on this bank snapshot (and
+/// `true`), else a new run, recorded (and `false`).
+async fn cell(
+    store: &Store,
+    spec: &SweepSpec,
+    dir: &str,
+    bank: &SweepBank,
+    model: ModelKind,
+    seed: u64,
+    progress: bool,
+) -> Result<(Cell, bool), TrainError> {
+    let key = cell_key(bank.protocol, bank.demos, model, seed);
+    let path = format!("{dir}/cells/{key}.json");
+    if let Some(cell) = finished_cell(store, &path, &bank.id).await? {
+        return Ok((cell, true));
+    }
+    let config = TrainConfig {
+        model,
+        seed,
+        ..spec.train.clone()
+    };
+    let reference = format!("{}@{}", bank.name, bank.id);
+    let run = train_run(store, &reference, &config, progress).await?;
+    if progress {
+        eprintln!(
+            "{key}: val MSE {:.4} (run {})",
+            run.manifest.metrics.best_val_mse, run.manifest.id
+        );
+    }
+    let cell = Cell {
+        protocol: bank.protocol,
+        demos: bank.demos,
+        model,
+        seed,
+        bank_name: bank.name.clone(),
+        bank_id: bank.id.clone(),
+        run_id: run.manifest.id.clone(),
+        val_mse: run.manifest.metrics.best_val_mse,
+    };
+    store
+        .put_object(
+            &path,
+            serde_json::to_vec_pretty(&cell).expect("cell serialises"),
+        )
+        .await?;
+    Ok((cell, false))
+}
+
+/// The cell recorded at `path`, if it trained on snapshot `bank_id` and its run is
+/// still in the store.
+async fn finished_cell(
+    store: &Store,
+    path: &str,
+    bank_id: &str,
+) -> Result<Option<Cell>, TrainError> {
+    let Some(bytes) = store.get_object(path).await? else {
+        return Ok(None);
+    };
+    let cell: Cell =
+        serde_json::from_slice(&bytes).map_err(|e| TrainError::Invalid(format!("{path}: {e}")))?;
+    let finished = cell.bank_id == bank_id && store.run_manifest(&cell.run_id).await?.is_some();
+    Ok(finished.then_some(cell))
+}
+
+/// Writes `sweep.json`, `sweep.md` and `sweep.png`; returns the markdown.
+async fn write_summary(
+    store: &Store,
+    dir: &str,
+    summary: &SweepSummary,
+) -> Result<String, TrainError> {
+    let spec = &summary.spec;
+    let markdown = markdown(summary);
+    let png = plots::sweep(
+        &format!(
+            "val MSE vs demos: {} / {}",
+            spec.dataset,
+            short_id(&spec.encoder_id)
+        ),
+        &plot_lines(summary),
+    )?;
+    store
+        .put_object(
+            &format!("{dir}/sweep.json"),
+            serde_json::to_vec_pretty(summary).expect("summary serialises"),
+        )
+        .await?;
+    store
+        .put_object(&format!("{dir}/sweep.md"), markdown.clone().into_bytes())
+        .await?;
+    store.put_object(&format!("{dir}/sweep.png"), png).await?;
+    Ok(markdown)
 }
 
 /// Mean ± sample sd over seeds of every (protocol, model, N).
@@ -362,7 +427,7 @@ pub fn markdown(s: &SweepSummary) -> String {
                         format!(
                             "N={n} `{}@{}`",
                             bank_name(&s.spec.dataset, p, n),
-                            &a.bank_id[..12]
+                            short_id(&a.bank_id)
                         )
                     })
             })
@@ -379,7 +444,7 @@ pub fn markdown(s: &SweepSummary) -> String {
             c.model,
             c.seed,
             c.val_mse,
-            &c.bank_id[..12],
+            short_id(&c.bank_id),
             c.run_id
         ));
     }

@@ -136,8 +136,9 @@ pub fn cosine_lr(lr: f64, epoch: usize, epochs: usize) -> f64 {
 /// Trains `c.model` on `data` (kNN: evaluates it) and keeps the best-validation
 /// weights. Deterministic on CPU for equal data, config and seed.
 pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained, TrainError> {
-    c.validate().map_err(TrainError::Invalid)?;
+    c.validate()?;
     let device = device(c)?;
+    // Seeded before the variables exist: their initialisation draws from it.
     tch::manual_seed(c.seed as i64);
     let in_dim = data.in_dim();
     let (mean_x, std_x) = input_stats(&data.train, in_dim);
@@ -145,23 +146,68 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
     let policy = Policy::new(&vs.root(), in_dim, c, &mean_x, &std_x);
     let train_t = Tensors::of(&data.train, in_dim, data.k, device);
     let val_t = Tensors::of(&data.val, in_dim, data.k, device);
-
     if !c.model.trains() {
-        let (per_dim, pred) = evaluate(&policy, &val_t, c.batch);
-        let (train_dims, _) = evaluate(&policy, &train_t, c.batch);
-        return Ok(Trained {
-            best_val_mse: mean(&per_dim),
-            best_val_per_dim: per_dim,
-            final_train_mse: mean(&train_dims),
-            val_predictions: to_vec(&pred),
-            vs,
-            policy,
-            curves: Vec::new(),
-            best_epoch: 0,
-            train_seconds: 0.0,
-        });
+        return Ok(evaluated(vs, policy, &train_t, &val_t, c));
     }
+    let Fit {
+        curves,
+        best,
+        train_seconds,
+    } = fit(&vs, &policy, &train_t, &val_t, c, progress)?;
+    best.restore(&vs);
+    let (_, pred) = evaluate(&policy, &val_t, c.batch);
+    Ok(Trained {
+        final_train_mse: curves.last().map(|r| r.train_mse).unwrap_or(f64::NAN),
+        vs,
+        policy,
+        curves,
+        best_epoch: best.epoch,
+        best_val_mse: best.val_mse,
+        best_val_per_dim: best.per_dim,
+        val_predictions: to_vec(&pred),
+        train_seconds,
+    })
+}
 
+/// A model with nothing to train (kNN), evaluated on both splits.
+fn evaluated(
+    vs: VarStore,
+    policy: Policy,
+    train_t: &Tensors,
+    val_t: &Tensors,
+    c: &TrainConfig,
+) -> Trained {
+    let (per_dim, pred) = evaluate(&policy, val_t, c.batch);
+    let (train_dims, _) = evaluate(&policy, train_t, c.batch);
+    Trained {
+        best_val_mse: mean(&per_dim),
+        best_val_per_dim: per_dim,
+        final_train_mse: mean(&train_dims),
+        val_predictions: to_vec(&pred),
+        vs,
+        policy,
+        curves: Vec::new(),
+        best_epoch: 0,
+        train_seconds: 0.0,
+    }
+}
+
+/// What the epochs produced: their records, the best one and their seconds.
+struct Fit {
+    curves: Vec<EpochRecord>,
+    best: Best,
+    train_seconds: f64,
+}
+
+/// Runs the `c.epochs` epochs, evaluating after each and keeping the best weights.
+fn fit(
+    vs: &VarStore,
+    policy: &Policy,
+    train_t: &Tensors,
+    val_t: &Tensors,
+    c: &TrainConfig,
+    progress: bool,
+) -> Result<Fit, TrainError> {
     let mut opt = nn::AdamW {
         beta1: 0.9,
         beta2: 0.999,
@@ -169,9 +215,77 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
         eps: 1e-8,
         amsgrad: false,
     }
-    .build(&vs, c.lr)?;
+    .build(vs, c.lr)?;
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
     let mut order: Vec<i64> = (0..train_t.n as i64).collect();
+    let bar = progress_bar(c, progress);
+    let mut curves = Vec::with_capacity(c.epochs);
+    let mut best: Option<Best> = None;
+    let started = std::time::Instant::now();
+    for epoch in 0..c.epochs {
+        let lr = cosine_lr(c.lr, epoch, c.epochs);
+        opt.set_lr(lr);
+        order.shuffle(&mut rng);
+        let train_mse = train_epoch(policy, &mut opt, train_t, &order, c, &bar);
+        if !train_mse.is_finite() {
+            return Err(TrainError::Invalid(format!(
+                "training diverged at epoch {} (loss {train_mse}); lower --lr",
+                epoch + 1
+            )));
+        }
+        let (per_dim, _) = evaluate(policy, val_t, c.batch);
+        let val_mse = mean(&per_dim);
+        if best.as_ref().is_none_or(|b| val_mse < b.val_mse) {
+            best = Some(Best::capture(vs, epoch + 1, val_mse, &per_dim));
+        }
+        bar.set_message(format!("train {train_mse:.4} val {val_mse:.4}"));
+        bar.inc(1);
+        curves.push(EpochRecord {
+            epoch: epoch + 1,
+            lr,
+            train_mse,
+            val_mse,
+            val_mse_per_dim: per_dim,
+        });
+    }
+    bar.finish_and_clear();
+    Ok(Fit {
+        curves,
+        best: best.expect("at least one epoch"),
+        train_seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// One pass over the training transitions in `order`, one optimiser step per
+/// batch; returns the mean training loss.
+fn train_epoch(
+    policy: &Policy,
+    opt: &mut nn::Optimizer,
+    t: &Tensors,
+    order: &[i64],
+    c: &TrainConfig,
+    bar: &ProgressBar,
+) -> f64 {
+    let (mut loss_sum, mut seen) = (0f64, 0usize);
+    for chunk in order.chunks(c.batch) {
+        let idx = Tensor::from_slice(chunk).to_device(t.x.device());
+        let pred = policy.forward(
+            &t.x.index_select(0, &idx),
+            &t.nb.index_select(0, &idx),
+            &t.valid.index_select(0, &idx),
+            true,
+        );
+        let loss = pred.mse_loss(&t.y.index_select(0, &idx), tch::Reduction::Mean);
+        opt.backward_step_clip_norm(&loss, c.grad_clip);
+        loss_sum += loss.double_value(&[]) * chunk.len() as f64;
+        seen += chunk.len();
+        bar.set_message(format!("loss {:.4}", loss_sum / seen as f64));
+    }
+    loss_sum / seen.max(1) as f64
+}
+
+/// The epoch bar (hidden without `progress`), showing the live loss.
+fn progress_bar(c: &TrainConfig, progress: bool) -> ProgressBar {
     let bar = if progress {
         ProgressBar::new(c.epochs as u64)
     } else {
@@ -185,88 +299,35 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
         .progress_chars("=> "),
     );
     bar.set_prefix(format!("train {}", c.model));
+    bar
+}
 
-    let mut curves = Vec::with_capacity(c.epochs);
-    let mut best: Option<Best> = None;
-    let started = std::time::Instant::now();
-    for epoch in 0..c.epochs {
-        let lr = cosine_lr(c.lr, epoch, c.epochs);
-        opt.set_lr(lr);
-        order.shuffle(&mut rng);
-        let (mut loss_sum, mut seen) = (0f64, 0usize);
-        for chunk in order.chunks(c.batch) {
-            let idx = Tensor::from_slice(chunk).to_device(device);
-            let pred = policy.forward(
-                &train_t.x.index_select(0, &idx),
-                &train_t.nb.index_select(0, &idx),
-                &train_t.valid.index_select(0, &idx),
-                true,
-            );
-            let loss = pred.mse_loss(&train_t.y.index_select(0, &idx), tch::Reduction::Mean);
-            opt.backward_step_clip_norm(&loss, c.grad_clip);
-            loss_sum += loss.double_value(&[]) * chunk.len() as f64;
-            seen += chunk.len();
-            bar.set_message(format!("loss {:.4}", loss_sum / seen as f64));
-        }
-        let train_mse = loss_sum / seen.max(1) as f64;
-        if !train_mse.is_finite() {
-            return Err(TrainError::Invalid(format!(
-                "training diverged at epoch {} (loss {train_mse}); lower --lr",
-                epoch + 1
-            )));
-        }
-        let (per_dim, _) = evaluate(&policy, &val_t, c.batch);
-        let val_mse = mean(&per_dim);
-        if best.as_ref().is_none_or(|b| val_mse < b.val_mse) {
-            let weights = vs
-                .variables()
-                .into_iter()
-                .map(|(n, t)| (n, t.detach().copy()))
-                .collect();
-            best = Some(Best {
-                epoch: epoch + 1,
-                val_mse,
-                per_dim: per_dim.clone(),
-                weights,
-            });
-        }
-        bar.set_message(format!("train {train_mse:.4} val {val_mse:.4}"));
-        bar.inc(1);
-        curves.push(EpochRecord {
-            epoch: epoch + 1,
-            lr,
-            train_mse,
+impl Best {
+    /// A copy of `vs`'s weights after `epoch` (from 1), with its validation MSE.
+    fn capture(vs: &VarStore, epoch: usize, val_mse: f64, per_dim: &[f64]) -> Best {
+        let weights = vs
+            .variables()
+            .into_iter()
+            .map(|(n, t)| (n, t.detach().copy()))
+            .collect();
+        Best {
+            epoch,
             val_mse,
-            val_mse_per_dim: per_dim,
+            per_dim: per_dim.to_vec(),
+            weights,
+        }
+    }
+
+    /// Puts the kept weights back into `vs`.
+    fn restore(&self, vs: &VarStore) {
+        let vars = vs.variables();
+        tch::no_grad(|| {
+            for (name, saved) in &self.weights {
+                let mut v = vars[name].shallow_clone();
+                v.copy_(saved);
+            }
         });
     }
-    bar.finish_and_clear();
-    let train_seconds = started.elapsed().as_secs_f64();
-    let Best {
-        epoch: best_epoch,
-        val_mse: best_val_mse,
-        per_dim: best_val_per_dim,
-        weights,
-    } = best.expect("at least one epoch");
-    let vars = vs.variables();
-    tch::no_grad(|| {
-        for (name, saved) in &weights {
-            let mut v = vars[name].shallow_clone();
-            v.copy_(saved);
-        }
-    });
-    let (_, pred) = evaluate(&policy, &val_t, c.batch);
-    Ok(Trained {
-        final_train_mse: curves.last().map(|r| r.train_mse).unwrap_or(f64::NAN),
-        vs,
-        policy,
-        curves,
-        best_epoch,
-        best_val_mse,
-        best_val_per_dim,
-        val_predictions: to_vec(&pred),
-        train_seconds,
-    })
 }
 
 fn to_vec(t: &Tensor) -> Vec<f32> {
