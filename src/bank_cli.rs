@@ -2,13 +2,13 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use raid_bank::admin::{diff, gc};
+use raid_bank::admin;
 use raid_bank::query::neighbours_of;
 use raid_bank::selection::parse_tasks;
-use raid_bank::{build_bank, load, move_tag, resolve};
+use raid_bank::{build_bank, describe, load, move_tag, Resolved};
 use raid_features::registry::resolve_id;
 use raid_schemas::bank::Selection;
-use raid_schemas::{Alignment, Protocol};
+use raid_schemas::{short_id, Alignment, BankManifest, Protocol};
 use raid_store::session::DEFAULT_CAMERA;
 use raid_store::Store;
 
@@ -149,224 +149,209 @@ pub struct QueryArgs {
 /// Runs `raidstore bank ...`.
 pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
     match cmd {
-        BankCommand::Build(a) => {
-            let encoder_id = a.source.encoder_id(store).await?;
-            let tasks = a
-                .tasks
-                .as_deref()
-                .map(parse_tasks)
-                .transpose()
-                .map_err(anyhow::Error::msg)?;
-            let sel = Selection {
-                dataset: a.source.dataset,
-                encoder_id,
-                camera: a.source.camera,
-                tasks,
-                demos_per_task: a.demos_per_task,
-                demos: a.demos,
-                val_fraction: a.source.val_fraction,
-                seed: a.seed,
-                alignment: a.source.alignment.as_str().to_string(),
-                protocol: a.protocol,
-            };
-            let report = build_bank(store, &a.name, sel).await?;
-            println!("{}", report.summary());
-        }
-        BankCommand::Resolve { reference } => println!("{}", resolve(store, &reference).await?.id),
-        BankCommand::Tag { reference, tag } => {
-            let r = resolve(store, &reference).await?;
-            let moved = move_tag(store, &r.name, &tag, &r.id, "bank tag").await?;
-            println!(
-                "{}@{tag} {} {}",
-                r.name,
-                if moved {
-                    "now points at"
-                } else {
-                    "already points at"
-                },
-                r.id
-            );
-        }
-        BankCommand::List { name } => {
-            println!(
-                "{:<16} {:<14} {:<25} {:<8} {:>7} {:>7} {:>9} tags",
-                "name", "id", "created_at", "protocol", "train", "val", "served"
-            );
-            for e in store.bank_catalog().await? {
-                let m = &e.manifest;
-                if name.as_ref().is_some_and(|n| *n != m.name) {
-                    continue;
-                }
-                println!(
-                    "{:<16} {:<14} {:<25} {:<8} {:>7} {:>7} {:>9} {}",
-                    m.name,
-                    &m.id[..12],
-                    m.lineage.created_at,
-                    m.protocol,
-                    m.counts.train_episodes,
-                    m.counts.val_episodes,
-                    m.counts.served,
-                    e.tags.join(",")
-                );
-            }
-        }
-        BankCommand::Show { reference, json } => {
-            let r = resolve(store, &reference).await?;
-            let m = store
-                .bank_manifest(&r.name, &r.id)
-                .await?
-                .with_context(|| format!("{reference}: no manifest"))?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&m)?);
-                return Ok(());
-            }
-            println!("bank {} snapshot {} ({})", m.name, m.id, r.via);
-            println!("protocol: {}", m.protocol.label());
-            println!(
-                "created {} by raidstore {}",
-                m.lineage.created_at, m.lineage.raidstore_version
-            );
-            let s = &m.selection;
-            println!(
-                "selection: dataset {}, tasks {}, {}, val fraction {}, seed {}, alignment {}",
-                s.dataset,
-                s.tasks.as_ref().map_or("all".into(), |t| format!("{t:?}")),
-                match (s.demos_per_task, s.demos) {
-                    (Some(k), _) => format!("{k} demos per task"),
-                    (None, Some(n)) => format!("{n} demos"),
-                    _ => "all demos".into(),
-                },
-                s.val_fraction,
-                s.seed,
-                m.alignment
-            );
-            println!(
-                "encoder: {} ({}), feature dim {}, key dim {}",
-                m.encoder_id, s.camera, m.payload.feat_dim, m.payload.key_dim
-            );
-            let c = &m.counts;
-            println!(
-                "episodes: {} train, {} val; transitions: {} train, {} val; served: {}",
-                c.train_episodes, c.val_episodes, c.train_transitions, c.val_transitions, c.served
-            );
-            println!(
-                "payload: {} ({} bytes, sha256 {})",
-                m.payload.file, m.payload.bytes, m.payload.sha256
-            );
-            let t: Vec<String> = m
-                .lineage
-                .tables
-                .iter()
-                .map(|(k, v)| format!("{k}@{}", v.map_or("-".into(), |v| v.to_string())))
-                .collect();
-            println!("read: {}", t.join(", "));
-            println!(
-                "action statistics from {} ({} episodes; std floored at {}):",
-                m.action_stats.from, m.action_stats.episodes, m.action_stats.std_floor
-            );
-            for (d, n) in m.action_stats.dims.iter().enumerate() {
-                println!(
-                    "  dim {d}: mean {:>9.5} std {:>8.5} (used {:>8.5}) min {:>8.4} max {:>8.4}",
-                    n.mean, n.std, n.std_used, n.min, n.max
-                );
-            }
-        }
-        BankCommand::Diff { a, b } => {
-            let (ra, rb) = (resolve(store, &a).await?, resolve(store, &b).await?);
-            let ma = store
-                .bank_manifest(&ra.name, &ra.id)
-                .await?
-                .with_context(|| format!("{a}: no manifest"))?;
-            let mb = store
-                .bank_manifest(&rb.name, &rb.id)
-                .await?
-                .with_context(|| format!("{b}: no manifest"))?;
-            println!(
-                "{}@{} -> {}@{}",
-                ra.name,
-                &ra.id[..12],
-                rb.name,
-                &rb.id[..12]
-            );
-            print!("{}", diff(&ma, &mb));
-        }
-        BankCommand::Verify { reference } => {
-            let r = resolve(store, &reference).await?;
-            let bank = load(store, &r.name, &r.id).await?;
-            println!(
-                "{}@{}: ok (manifest hashes to its id; payload {} bytes, sha256 matches; {} rows)",
-                r.name,
-                &r.id[..12],
-                bank.manifest.payload.bytes,
-                bank.payload.len()
-            );
-        }
+        BankCommand::Build(a) => build(store, *a).await,
+        BankCommand::Resolve { reference } => resolve(store, &reference).await,
+        BankCommand::Tag { reference, tag: t } => tag(store, &reference, &t).await,
+        BankCommand::List { name } => list(store, name.as_deref()).await,
+        BankCommand::Show { reference, json } => show(store, &reference, json).await,
+        BankCommand::Diff { a, b } => diff(store, &a, &b).await,
+        BankCommand::Verify { reference } => verify(store, &reference).await,
         BankCommand::Gc {
             dry_run,
             orphan_age,
-        } => {
-            let rep = gc(store, dry_run, chrono::Duration::seconds(orphan_age)).await?;
-            let verb = if dry_run { "would remove" } else { "removed" };
-            for (n, id) in &rep.removed {
-                println!("{verb} {n}@{}", &id[..12]);
-            }
-            for o in &rep.orphans {
-                println!("{verb} unpublished leftover {o}");
-            }
-            println!(
-                "{verb} {} snapshot(s) and {} leftover(s), {:.1} MB; kept {} snapshot(s)",
-                rep.removed.len(),
-                rep.orphans.len(),
-                rep.bytes as f64 / 1e6,
-                rep.kept
-            );
+        } => gc(store, dry_run, orphan_age).await,
+        BankCommand::Query(q) => query(store, &q).await,
+    }
+}
+
+/// `bank build`.
+async fn build(store: &Store, a: BuildArgs) -> Result<()> {
+    let encoder_id = a.source.encoder_id(store).await?;
+    let tasks = a.tasks.as_deref().map(parse_tasks).transpose()?;
+    let sel = Selection {
+        dataset: a.source.dataset,
+        encoder_id,
+        camera: a.source.camera,
+        tasks,
+        demos_per_task: a.demos_per_task,
+        demos: a.demos,
+        val_fraction: a.source.val_fraction,
+        seed: a.seed,
+        alignment: a.source.alignment.as_str().to_string(),
+        protocol: a.protocol,
+    };
+    let report = build_bank(store, &a.name, sel).await?;
+    println!("{}", report.summary());
+    Ok(())
+}
+
+/// `bank resolve`.
+async fn resolve(store: &Store, reference: &str) -> Result<()> {
+    println!("{}", raid_bank::resolve(store, reference).await?.id);
+    Ok(())
+}
+
+/// `bank tag`.
+async fn tag(store: &Store, reference: &str, tag: &str) -> Result<()> {
+    let r = raid_bank::resolve(store, reference).await?;
+    let moved = move_tag(store, &r.name, tag, &r.id, "bank tag").await?;
+    println!(
+        "{}@{tag} {} {}",
+        r.name,
+        if moved {
+            "now points at"
+        } else {
+            "already points at"
+        },
+        r.id
+    );
+    Ok(())
+}
+
+/// `bank list`.
+async fn list(store: &Store, name: Option<&str>) -> Result<()> {
+    println!(
+        "{:<16} {:<14} {:<25} {:<8} {:>7} {:>7} {:>9} tags",
+        "name", "id", "created_at", "protocol", "train", "val", "served"
+    );
+    for e in store.bank_catalog().await? {
+        let m = &e.manifest;
+        if name.is_some_and(|n| n != m.name) {
+            continue;
         }
-        BankCommand::Query(q) => {
-            let r = resolve(store, &q.reference).await?;
-            let bank = load(store, &r.name, &r.id).await?;
-            let hits = neighbours_of(&bank, &q.episode, q.step, q.k, q.exclude_task)?;
-            if q.json {
-                println!("{}", serde_json::to_string_pretty(&hits)?);
-                return Ok(());
-            }
-            println!(
-                "bank {}@{} ({}); query ({}, step {}), own episode excluded{}",
-                r.name,
-                &r.id[..12],
-                bank.manifest.protocol,
-                q.episode,
-                q.step,
-                if q.exclude_task {
-                    ", own task excluded"
-                } else {
-                    ""
-                }
-            );
-            println!(
-                "{:>4} {:>8} {:<34} {:>5} {:>4} {:<5} action",
-                "rank", "cosine", "episode", "step", "task", "split"
-            );
-            for h in &hits {
-                let a: Vec<String> = h.action.iter().map(|v| format!("{v:.3}")).collect();
-                println!(
-                    "{:>4} {:>8.4} {:<34} {:>5} {:>4} {:<5} [{}]",
-                    h.rank,
-                    h.score,
-                    h.episode_id,
-                    h.step,
-                    h.task,
-                    h.split,
-                    a.join(", ")
-                );
-            }
-            if hits.len() < q.k {
-                println!(
-                    "({} of {} neighbours: no more rows outside the excluded ones)",
-                    hits.len(),
-                    q.k
-                );
-            }
+        println!(
+            "{:<16} {:<14} {:<25} {:<8} {:>7} {:>7} {:>9} {}",
+            m.name,
+            short_id(&m.id),
+            m.lineage.created_at,
+            m.protocol,
+            m.counts.train_episodes,
+            m.counts.val_episodes,
+            m.counts.served,
+            e.tags.join(",")
+        );
+    }
+    Ok(())
+}
+
+/// The manifest of the snapshot `r` (`reference`, as given) resolved to.
+async fn manifest_of(store: &Store, r: &Resolved, reference: &str) -> Result<BankManifest> {
+    store
+        .bank_manifest(&r.name, &r.id)
+        .await?
+        .with_context(|| format!("{reference}: no manifest"))
+}
+
+/// `bank show`.
+async fn show(store: &Store, reference: &str, json: bool) -> Result<()> {
+    let r = raid_bank::resolve(store, reference).await?;
+    let m = manifest_of(store, &r, reference).await?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&m)?);
+    } else {
+        print!("{}", describe(&m, &r.via));
+    }
+    Ok(())
+}
+
+/// `bank diff`.
+async fn diff(store: &Store, a: &str, b: &str) -> Result<()> {
+    let (ra, rb) = (
+        raid_bank::resolve(store, a).await?,
+        raid_bank::resolve(store, b).await?,
+    );
+    let ma = manifest_of(store, &ra, a).await?;
+    let mb = manifest_of(store, &rb, b).await?;
+    println!(
+        "{}@{} -> {}@{}",
+        ra.name,
+        short_id(&ra.id),
+        rb.name,
+        short_id(&rb.id)
+    );
+    print!("{}", admin::diff(&ma, &mb));
+    Ok(())
+}
+
+/// `bank verify`.
+async fn verify(store: &Store, reference: &str) -> Result<()> {
+    let r = raid_bank::resolve(store, reference).await?;
+    let bank = load(store, &r.name, &r.id).await?;
+    println!(
+        "{}@{}: ok (manifest hashes to its id; payload {} bytes, sha256 matches; {} rows)",
+        r.name,
+        short_id(&r.id),
+        bank.manifest.payload.bytes,
+        bank.payload.len()
+    );
+    Ok(())
+}
+
+/// `bank gc`.
+async fn gc(store: &Store, dry_run: bool, orphan_age: i64) -> Result<()> {
+    let rep = admin::gc(store, dry_run, chrono::Duration::seconds(orphan_age)).await?;
+    let verb = if dry_run { "would remove" } else { "removed" };
+    for (n, id) in &rep.removed {
+        println!("{verb} {n}@{}", short_id(id));
+    }
+    for o in &rep.orphans {
+        println!("{verb} unpublished leftover {o}");
+    }
+    println!(
+        "{verb} {} snapshot(s) and {} leftover(s), {:.1} MB; kept {} snapshot(s)",
+        rep.removed.len(),
+        rep.orphans.len(),
+        rep.bytes as f64 / 1e6,
+        rep.kept
+    );
+    Ok(())
+}
+
+/// `bank query`.
+async fn query(store: &Store, q: &QueryArgs) -> Result<()> {
+    let r = raid_bank::resolve(store, &q.reference).await?;
+    let bank = load(store, &r.name, &r.id).await?;
+    let hits = neighbours_of(&bank, &q.episode, q.step, q.k, q.exclude_task)?;
+    if q.json {
+        println!("{}", serde_json::to_string_pretty(&hits)?);
+        return Ok(());
+    }
+    println!(
+        "bank {}@{} ({}); query ({}, step {}), own episode excluded{}",
+        r.name,
+        short_id(&r.id),
+        bank.manifest.protocol,
+        q.episode,
+        q.step,
+        if q.exclude_task {
+            ", own task excluded"
+        } else {
+            ""
         }
+    );
+    println!(
+        "{:>4} {:>8} {:<34} {:>5} {:>4} {:<5} action",
+        "rank", "cosine", "episode", "step", "task", "split"
+    );
+    for h in &hits {
+        let a: Vec<String> = h.action.iter().map(|v| format!("{v:.3}")).collect();
+        println!(
+            "{:>4} {:>8.4} {:<34} {:>5} {:>4} {:<5} [{}]",
+            h.rank,
+            h.score,
+            h.episode_id,
+            h.step,
+            h.task,
+            h.split,
+            a.join(", ")
+        );
+    }
+    if hits.len() < q.k {
+        println!(
+            "({} of {} neighbours: no more rows outside the excluded ones)",
+            hits.len(),
+            q.k
+        );
     }
     Ok(())
 }

@@ -40,11 +40,11 @@ fn build(store: &str, name: &str, extra: &[&str]) -> String {
     ok(store, &args)
 }
 
-/// A build that aborts at the fault point `at` (see `RAIDSTORE_FAULT_BANK`).
+/// A build that aborts at the fault point `at` (see `raid_store::fault`).
 fn crashing_build(store: &str, name: &str, at: &str, extra: &[&str]) {
     let mut args = vec!["bank", "build", name, "--dataset", DATASET];
     args.extend_from_slice(extra);
-    let out = run_env(store, &args, &[("RAIDSTORE_FAULT_BANK", at)]);
+    let out = run_env(store, &args, &[("RAIDSTORE_FAULT", at)]);
     assert!(!out.status.success(), "the build did not crash at {at}");
 }
 
@@ -352,7 +352,7 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     add_demos(dir.path(), &store, "more", 2, 1, 7);
 
     // Crash after the payload: nothing visible changed.
-    crashing_build(&store, "b", "after-payload", &[]);
+    crashing_build(&store, "b", "bank.after_payload", &[]);
     assert_eq!(id_of(&store, "b"), v1);
     assert_eq!(ok(&store, &["bank", "list"]).lines().count(), 2);
     let gc = ok(&store, &["bank", "gc", "--dry-run", "--orphan-age", "0"]);
@@ -368,7 +368,7 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     // Crash after the manifest, before the tag: `b` still means v2; the snapshot
     // exists by id only, and a rebuild moves the tag without writing it again.
     add_demos(dir.path(), &store, "more2", 2, 1, 8);
-    crashing_build(&store, "b", "after-manifest", &[]);
+    crashing_build(&store, "b", "bank.after_manifest", &[]);
     assert_eq!(id_of(&store, "b"), v2);
     let before = banks_tree(&store);
     let out = build(&store, "b", &[]);
@@ -385,7 +385,7 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     // two untagged snapshots of `other` (crashed before their tag), one named by a run.
     let mut untagged = Vec::new();
     for seed in ["1", "2"] {
-        crashing_build(&store, "other", "after-manifest", &["--seed", seed]);
+        crashing_build(&store, "other", "bank.after_manifest", &["--seed", seed]);
         let list = ok(&store, &["bank", "list", "other"]);
         let ids: Vec<String> = list
             .lines()

@@ -2,6 +2,7 @@
 //! episode-level split, train-split statistics, an Arrow IPC payload, a manifest
 //! whose id hashes the content, crash-safe publishing, append-only tags,
 //! references, verification, gc — and exact cosine top-k retrieval over the keys.
+#![warn(missing_docs)]
 
 pub mod admin;
 pub mod build;
@@ -14,12 +15,14 @@ pub mod query;
 pub mod refs;
 pub mod retrieval;
 pub mod selection;
+pub mod show;
 pub mod topk;
 
 pub use build::{build_bank, BuildReport};
-pub use error::BankError;
+pub use error::{BankError, IndexError, PrefixError, SelectionError};
 pub use load::{load, load_ref, Bank};
 pub use payload::Payload;
 pub use publish::{move_tag, LATEST};
 pub use refs::{resolve, Resolved};
 pub use retrieval::{Exclude, Index, Neighbours};
+pub use show::describe;

@@ -6,7 +6,7 @@ use crate::payload::Payload;
 use crate::refs::resolve;
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::bank_dir;
-use raid_schemas::BankManifest;
+use raid_schemas::{short_id, BankManifest};
 use raid_store::Store;
 
 /// A verified snapshot in memory.
@@ -63,8 +63,8 @@ pub async fn read_verified(
     if sha != manifest.payload.sha256 {
         return Err(corrupt(format!(
             "{path} has sha256 {}, the manifest says {}: the payload was changed after publishing",
-            &sha[..12],
-            &manifest.payload.sha256[..12]
+            short_id(&sha),
+            short_id(&manifest.payload.sha256)
         )));
     }
     Ok((manifest, bytes))

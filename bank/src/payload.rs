@@ -207,7 +207,7 @@ impl Payload {
             .map(|r| codes.code(&self.episode_id[*r]).expect("own episode"))
             .collect();
         let task = rows.iter().map(|r| self.task[*r]).collect();
-        let index = Index::new(w, keys, episode, task, actions).map_err(BankError::Invalid)?;
+        let index = Index::new(w, keys, episode, task, actions)?;
         Ok((index, rows, codes))
     }
 }

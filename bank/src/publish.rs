@@ -11,21 +11,11 @@ use crate::error::BankError;
 use raid_schemas::bank::{check_tag_name, TagRecord};
 use raid_schemas::layout::{bank_dir, tag_record_path, BANK_MANIFEST, BANK_PAYLOAD};
 use raid_schemas::BankManifest;
+use raid_store::fault::{abort_at, BANK_AFTER_MANIFEST, BANK_AFTER_PAYLOAD};
 use raid_store::Store;
 
 /// The tag every build moves.
 pub const LATEST: &str = "latest";
-
-/// Crash-test hook: `after-payload` or `after-manifest` aborts the process right
-/// after that write (tests use it to show a crash never leaves a visible half).
-pub const FAULT_ENV: &str = "RAIDSTORE_FAULT_BANK";
-
-fn fault(point: &str) {
-    if std::env::var(FAULT_ENV).is_ok_and(|v| v == point) {
-        eprintln!("{FAULT_ENV}={point}: aborting");
-        std::process::abort();
-    }
-}
 
 /// Publishes `manifest` (its id already set) with its payload `bytes`. When a
 /// snapshot with that id exists, nothing is written and the stored manifest is
@@ -43,12 +33,13 @@ pub async fn publish(
     store
         .put_if_absent(&format!("{dir}/{BANK_PAYLOAD}"), bytes)
         .await?;
-    fault("after-payload");
+    // Crash-test hooks: tests abort here to show a crash never leaves a visible half.
+    abort_at(BANK_AFTER_PAYLOAD);
     let text = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
     let created = store
         .put_if_absent(&format!("{dir}/{BANK_MANIFEST}"), text)
         .await?;
-    fault("after-manifest");
+    abort_at(BANK_AFTER_MANIFEST);
     if !created {
         // A concurrent build of the same content won the race: use its manifest.
         let existing = store

@@ -3,6 +3,7 @@
 use crate::error::BankError;
 use crate::load::Bank;
 use crate::retrieval::{Exclude, Neighbours};
+use raid_schemas::short_id;
 
 /// One neighbour of a query.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -41,7 +42,7 @@ pub fn neighbours_of(
             BankError::Invalid(format!(
                 "bank {}@{} has no transition ({episode}, step {step})",
                 bank.manifest.name,
-                &bank.manifest.id[..12]
+                short_id(&bank.manifest.id)
             ))
         })?;
     let (index, rows, codes) = p.index()?;

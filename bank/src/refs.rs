@@ -1,9 +1,10 @@
 //! Bank references: `NAME` (its `latest` tag), `NAME@TAG`, `NAME@<id or unique
 //! prefix>`. Every consumer resolves a reference to an id once and records the id.
 
-use crate::error::BankError;
+use crate::error::{BankError, PrefixError};
 use crate::publish::LATEST;
 use raid_schemas::bank::looks_like_id;
+use raid_schemas::short_id;
 use raid_store::Store;
 
 /// A resolved reference.
@@ -80,19 +81,15 @@ pub async fn resolve(store: &Store, reference: &str) -> Result<Resolved, BankErr
 }
 
 /// The one id in `ids` starting with `prefix`.
-pub fn match_prefix(ids: &[String], prefix: &str) -> Result<String, String> {
+pub fn match_prefix(ids: &[String], prefix: &str) -> Result<String, PrefixError> {
     let hits: Vec<&String> = ids.iter().filter(|id| id.starts_with(prefix)).collect();
     match hits.as_slice() {
         [one] => Ok((*one).clone()),
-        [] => Err(format!("no tag or snapshot id `{prefix}`")),
-        many => Err(format!(
-            "`{prefix}` matches {} snapshots ({}); give more of the id",
-            many.len(),
-            many.iter()
-                .map(|i| &i[..i.len().min(12)])
-                .collect::<Vec<_>>()
-                .join(", ")
-        )),
+        [] => Err(PrefixError::NoMatch(prefix.to_string())),
+        many => Err(PrefixError::Ambiguous {
+            prefix: prefix.to_string(),
+            matches: many.iter().map(|i| short_id(i).to_string()).collect(),
+        }),
     }
 }
 
@@ -107,9 +104,11 @@ mod tests {
         assert_eq!(match_prefix(&ids, "cd56").unwrap(), "cd56");
         assert!(match_prefix(&ids, "ab")
             .unwrap_err()
+            .to_string()
             .contains("matches 2 snapshots (ab12, ab34)"));
         assert!(match_prefix(&ids, "ff")
             .unwrap_err()
+            .to_string()
             .contains("no tag or snapshot id `ff`"));
         assert_eq!(parse("b@latest"), ("b", Some("latest")));
         assert_eq!(parse("b"), ("b", None));

@@ -13,6 +13,7 @@
 //! score (f16 rounding moves a unit key's dot product by at most 2^-11 |q|) and
 //! rescored against the f32 keys.
 
+use crate::error::IndexError;
 use crate::kernels::{dots_f16, dots_f32, scores_block};
 use crate::topk::{TopK, EMPTY};
 use half::f16;
@@ -72,21 +73,22 @@ impl Index {
         episode: Vec<u32>,
         task: Vec<i64>,
         actions: Vec<f32>,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, IndexError> {
         let n = episode.len();
         if dim == 0 || keys.len() != n * dim || task.len() != n || actions.len() != n * A {
-            return Err(format!(
-                "index: {} key values, {n} episodes, {} tasks, {} action values do not describe {n} rows of dim {dim}",
-                keys.len(),
-                task.len(),
-                actions.len()
-            ));
+            return Err(IndexError::Shape {
+                keys: keys.len(),
+                rows: n,
+                tasks: task.len(),
+                actions: actions.len(),
+                dim,
+            });
         }
         if n >= EMPTY as usize {
-            return Err(format!(
-                "index: {n} rows is more than {} supported",
-                EMPTY - 1
-            ));
+            return Err(IndexError::TooManyRows {
+                rows: n,
+                max: EMPTY - 1,
+            });
         }
         Ok(Index {
             dim,

@@ -12,6 +12,7 @@
 //! order and holds out the last `n_val`. `n_val = max(1, floor(K * val_fraction))`
 //! when `val_fraction > 0` (at most K - 1), else 0.
 
+use crate::error::SelectionError;
 use raid_schemas::bank::{Protocol, Splits};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
@@ -47,8 +48,8 @@ pub struct Request {
 }
 
 /// Parses a task list such as `0-9` or `0,2,5-7` (sorted, deduplicated).
-pub fn parse_tasks(s: &str) -> Result<Vec<i64>, String> {
-    let bad = || format!("task list `{s}`: expected e.g. `0-9` or `0,2,5-7`");
+pub fn parse_tasks(s: &str) -> Result<Vec<i64>, SelectionError> {
+    let bad = || SelectionError::TaskList(s.to_string());
     let mut out = Vec::new();
     for part in s.split(',').map(str::trim) {
         match part.split_once('-') {
@@ -103,12 +104,9 @@ fn seeded_rank(seed: u64, episode_id: &str) -> [u8; 32] {
 }
 
 /// Selects and splits `candidates` as `req` says.
-pub fn select(candidates: &[Candidate], req: &Request) -> Result<Splits, String> {
+pub fn select(candidates: &[Candidate], req: &Request) -> Result<Splits, SelectionError> {
     if !(0.0..1.0).contains(&req.val_fraction) {
-        return Err(format!(
-            "--val-fraction {} must be in [0, 1)",
-            req.val_fraction
-        ));
+        return Err(SelectionError::ValFraction(req.val_fraction));
     }
     let mut by_task: BTreeMap<i64, Vec<&Candidate>> = BTreeMap::new();
     for c in candidates {
@@ -119,31 +117,31 @@ pub fn select(candidates: &[Candidate], req: &Request) -> Result<Splits, String>
         None => by_task.keys().copied().collect(),
     };
     if tasks.is_empty() {
-        return Err("no episodes with a task index to select from".into());
+        return Err(SelectionError::NoTasks);
     }
     let per_task = match (req.demos_per_task, req.demos) {
-        (Some(_), Some(_)) => return Err("give --demos-per-task or --demos, not both".into()),
+        (Some(_), Some(_)) => return Err(SelectionError::BothSizes),
         (Some(k), None) => Some(k),
         (None, Some(n)) => {
             let k = n / tasks.len();
             if k == 0 {
-                return Err(format!(
-                    "--demos {n} over {} tasks is less than one per task",
-                    tasks.len()
-                ));
+                return Err(SelectionError::LessThanOnePerTask {
+                    demos: n,
+                    tasks: tasks.len(),
+                });
             }
             Some(k)
         }
         (None, None) => None,
     };
     if per_task == Some(0) {
-        return Err("--demos-per-task must be at least 1".into());
+        return Err(SelectionError::ZeroPerTask);
     }
     let mut splits = Splits::default();
     for task in tasks {
         let mut pool: Vec<&Candidate> = by_task.get(&task).cloned().unwrap_or_default();
         if pool.is_empty() {
-            return Err(format!("task {task} has no episodes"));
+            return Err(SelectionError::EmptyTask(task));
         }
         pool.sort_by(|a, b| {
             (
@@ -164,16 +162,15 @@ pub fn select(candidates: &[Candidate], req: &Request) -> Result<Splits, String>
         }
         let k = per_task.unwrap_or(pool.len());
         if pool.len() < k {
-            return Err(format!(
-                "task {task} has {} episode(s), {k} requested",
-                pool.len()
-            ));
+            return Err(SelectionError::TooFewEpisodes {
+                task,
+                found: pool.len(),
+                requested: k,
+            });
         }
         let nv = n_val(k, req.val_fraction);
         if req.val_fraction > 0.0 && nv == 0 {
-            return Err(format!(
-                "task {task}: {k} episode(s) selected, too few for a validation split (need 2; or --val-fraction 0)"
-            ));
+            return Err(SelectionError::NoValidation { task, selected: k });
         }
         let chosen = &pool[..k];
         splits
@@ -298,9 +295,11 @@ mod tests {
         };
         assert!(select(&c, &r(4))
             .unwrap_err()
+            .to_string()
             .contains("task 0 has 3 episode(s), 4 requested"));
         assert!(select(&c, &r(1))
             .unwrap_err()
+            .to_string()
             .contains("too few for a validation split"));
         assert!(select(
             &c,
@@ -310,6 +309,7 @@ mod tests {
             }
         )
         .unwrap_err()
+        .to_string()
         .contains("task 7 has no episodes"));
         assert!(select(&[], &r(1)).is_err());
         assert!(select(

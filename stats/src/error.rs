@@ -9,21 +9,28 @@ pub enum StatsError {
     /// Stored statistics or a user-supplied selection are unusable.
     #[error("{0}")]
     Invalid(String),
+    /// A row read from `episode_stats` lacks a column the statistics need.
+    #[error("{table}: the rows read have no column `{column}`")]
+    MissingColumn {
+        /// The table read.
+        table: String,
+        /// The column expected.
+        column: String,
+    },
     /// A store operation failed.
     #[error(transparent)]
     Store(#[from] StoreError),
 }
 
+// DataFusion and Arrow errors convert as the store converts them (one place).
 impl From<deltalake::datafusion::error::DataFusionError> for StatsError {
     fn from(e: deltalake::datafusion::error::DataFusionError) -> Self {
-        StatsError::Store(StoreError::from(e))
+        StatsError::Store(e.into())
     }
 }
 
 impl From<deltalake::arrow::error::ArrowError> for StatsError {
     fn from(e: deltalake::arrow::error::ArrowError) -> Self {
-        StatsError::Store(StoreError::from(
-            deltalake::datafusion::error::DataFusionError::ArrowError(Box::new(e), None),
-        ))
+        StatsError::Store(e.into())
     }
 }

@@ -4,9 +4,10 @@ use crate::error::StatsError;
 use crate::histogram::{Histogram, SCHEME};
 use crate::moments::Moments;
 use crate::summary::{DimStats, DimSummary, QUANTILES, STD_FLOOR};
-use deltalake::arrow::array::AsArray;
+use deltalake::arrow::array::{ArrayRef, AsArray, Int64Array, ListArray, RecordBatch, StringArray};
 use deltalake::arrow::compute::cast;
 use deltalake::arrow::datatypes::{DataType, Field, Float64Type, Int32Type, Int64Type};
+use deltalake::datafusion::prelude::SessionContext;
 use raid_schemas::columns::{episode_stats as st, episodes as e};
 use raid_schemas::layout::{EPISODES, EPISODE_STATS};
 use raid_store::columns::{i64s, strings};
@@ -14,7 +15,7 @@ use raid_store::output::query_read_only;
 use raid_store::session::sql_literal;
 use raid_store::{SessionOptions, Store};
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::fmt;
 use std::sync::Arc;
 
@@ -56,7 +57,8 @@ pub async fn dataset_stats(
             format!(" WHERE {}", conds.join(" AND "))
         }
     );
-    let (episodes, merged) = merged_stats(store, &selection).await?;
+    let ctx = store.session(SessionOptions::default()).await?;
+    let (episodes, merged) = merged_stats(&ctx, &selection).await?;
     Ok(StatsReport {
         dataset: dataset.map(str::to_string),
         filter: filter.map(str::to_string),
@@ -71,11 +73,12 @@ pub async fn dataset_stats(
 
 /// Merged statistics of the episodes `selection` (a SQL query returning
 /// `episode_id`) selects, merged in episode-id order; also the episode count.
+/// Reads `episode_stats` through `ctx`, so a caller that pinned table versions
+/// (a bank build) reads the statistics at those versions too.
 pub async fn merged_stats(
-    store: &Store,
+    ctx: &SessionContext,
     selection: &str,
 ) -> Result<(usize, BTreeMap<String, Vec<DimStats>>), StatsError> {
-    let ctx = store.session(SessionOptions::default()).await?;
     let q = format!(
         "SELECT * FROM {EPISODE_STATS} WHERE {} IN ({selection}) ORDER BY {}, {}, {}",
         st::EPISODE_ID,
@@ -84,68 +87,98 @@ pub async fn merged_stats(
         st::DIM
     );
     let mut out: BTreeMap<String, Vec<DimStats>> = BTreeMap::new();
-    let mut episodes = std::collections::HashSet::new();
-    let list = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
-    for b in query_read_only(&ctx, &q).await? {
-        let ep = strings(&b, st::EPISODE_ID)?;
-        let field = strings(&b, st::FIELD)?;
-        let dim = i64s(&b, st::DIM)?;
-        let count = i64s(&b, st::COUNT)?;
-        let f64col = |name: &str| -> Result<Vec<f64>, StatsError> {
-            let c = cast(
-                b.column_by_name(name).expect("stats column"),
-                &DataType::Float64,
-            )?;
-            Ok(c.as_primitive::<Float64Type>().values().to_vec())
-        };
-        let (mean, m2, min, max) = (
-            f64col(st::MEAN)?,
-            f64col(st::M2)?,
-            f64col(st::MIN)?,
-            f64col(st::MAX)?,
-        );
-        let scheme = strings(&b, st::HIST_SCHEME)?;
-        let bins = cast(
-            b.column_by_name(st::HIST_BINS).expect("bins"),
-            &list(DataType::Int32),
-        )?;
-        let counts = cast(
-            b.column_by_name(st::HIST_COUNTS).expect("counts"),
-            &list(DataType::Int64),
-        )?;
-        let (bins, counts) = (bins.as_list::<i32>(), counts.as_list::<i32>());
+    let mut episodes = HashSet::new();
+    for b in query_read_only(ctx, &q).await? {
+        let rows = StatsRows::of(&b)?;
         for i in 0..b.num_rows() {
-            if scheme.value(i) != SCHEME {
-                return Err(StatsError::Invalid(format!(
-                    "episode {}: histogram scheme `{}` is not `{SCHEME}`; run `raidstore stats --recompute`",
-                    ep.value(i),
-                    scheme.value(i)
-                )));
+            let (episode, field, dim, d) = rows.row(i)?;
+            episodes.insert(episode.to_string());
+            let dims = out.entry(field.to_string()).or_default();
+            if dims.len() <= dim {
+                dims.resize(dim + 1, DimStats::default());
             }
-            episodes.insert(ep.value(i).to_string());
-            let hist = Histogram::from_pairs(
-                bins.value(i).as_primitive::<Int32Type>().values(),
-                counts.value(i).as_primitive::<Int64Type>().values(),
-            );
-            let d = DimStats {
-                moments: Moments {
-                    count: count.value(i).max(0) as u64,
-                    mean: mean[i],
-                    m2: m2[i],
-                    min: min[i],
-                    max: max[i],
-                },
-                hist,
-            };
-            let dims = out.entry(field.value(i).to_string()).or_default();
-            let k = dim.value(i).max(0) as usize;
-            if dims.len() <= k {
-                dims.resize(k + 1, DimStats::default());
-            }
-            dims[k].merge(&d);
+            dims[dim].merge(&d);
         }
     }
     Ok((episodes.len(), out))
+}
+
+/// The columns of one batch of `episode_stats` rows, cast to the types merged.
+struct StatsRows {
+    episode: StringArray,
+    field: StringArray,
+    dim: Int64Array,
+    count: Int64Array,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+    min: Vec<f64>,
+    max: Vec<f64>,
+    scheme: StringArray,
+    bins: ListArray,
+    counts: ListArray,
+}
+
+impl StatsRows {
+    /// Reads the columns of batch `b`.
+    fn of(b: &RecordBatch) -> Result<Self, StatsError> {
+        let list = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
+        let f64col = |name: &str| -> Result<Vec<f64>, StatsError> {
+            let c = cast(column(b, name)?, &DataType::Float64)?;
+            Ok(c.as_primitive::<Float64Type>().values().to_vec())
+        };
+        Ok(StatsRows {
+            episode: strings(b, st::EPISODE_ID)?,
+            field: strings(b, st::FIELD)?,
+            dim: i64s(b, st::DIM)?,
+            count: i64s(b, st::COUNT)?,
+            mean: f64col(st::MEAN)?,
+            m2: f64col(st::M2)?,
+            min: f64col(st::MIN)?,
+            max: f64col(st::MAX)?,
+            scheme: strings(b, st::HIST_SCHEME)?,
+            bins: cast(column(b, st::HIST_BINS)?, &list(DataType::Int32))?
+                .as_list::<i32>()
+                .clone(),
+            counts: cast(column(b, st::HIST_COUNTS)?, &list(DataType::Int64))?
+                .as_list::<i32>()
+                .clone(),
+        })
+    }
+
+    /// Row `i`: its episode, field, dimension and statistics.
+    fn row(&self, i: usize) -> Result<(&str, &str, usize, DimStats), StatsError> {
+        let (episode, scheme) = (self.episode.value(i), self.scheme.value(i));
+        if scheme != SCHEME {
+            return Err(StatsError::Invalid(format!(
+                "episode {episode}: histogram scheme `{scheme}` is not `{SCHEME}`; run `raidstore stats --recompute`"
+            )));
+        }
+        let hist = Histogram::from_pairs(
+            self.bins.value(i).as_primitive::<Int32Type>().values(),
+            self.counts.value(i).as_primitive::<Int64Type>().values(),
+        );
+        let d = DimStats {
+            moments: Moments {
+                count: self.count.value(i).max(0) as u64,
+                mean: self.mean[i],
+                m2: self.m2[i],
+                min: self.min[i],
+                max: self.max[i],
+            },
+            hist,
+        };
+        let dim = self.dim.value(i).max(0) as usize;
+        Ok((episode, self.field.value(i), dim, d))
+    }
+}
+
+/// Column `name` of a batch of `episode_stats` rows.
+fn column<'a>(b: &'a RecordBatch, name: &str) -> Result<&'a ArrayRef, StatsError> {
+    b.column_by_name(name)
+        .ok_or_else(|| StatsError::MissingColumn {
+            table: EPISODE_STATS.to_string(),
+            column: name.to_string(),
+        })
 }
 
 impl fmt::Display for StatsReport {

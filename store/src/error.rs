@@ -117,3 +117,13 @@ impl From<deltalake::datafusion::error::DataFusionError> for StoreError {
         StoreError::Sql(Box::new(e))
     }
 }
+
+impl From<deltalake::arrow::error::ArrowError> for StoreError {
+    fn from(e: deltalake::arrow::error::ArrowError) -> Self {
+        // As DataFusion reports it, so the message is the same whichever layer failed.
+        StoreError::from(deltalake::datafusion::error::DataFusionError::ArrowError(
+            Box::new(e),
+            None,
+        ))
+    }
+}
