@@ -5,6 +5,10 @@
 //! `RAIDSTORE_FAULT=<point>` aborts at `point`; `RAIDSTORE_FAULT_PAUSE=<point>:<ms>`
 //! sleeps there for `ms` milliseconds. Neither is set in normal use.
 //! `RAIDSTORE_FAULT_ABORT_AFTER_COMMITS=<n>` aborts a writer right after its n-th commit.
+//!
+//! The hooks are compiled only with the `fault-injection` feature, which the test
+//! builds turn on (a dev-dependency of the binary); in every other build each hook
+//! is an empty function and the variables are ignored.
 
 /// Environment variable naming the point to abort at.
 pub const ABORT_ENV: &str = "RAIDSTORE_FAULT";
@@ -25,6 +29,7 @@ pub const BANK_AFTER_PAYLOAD: &str = "bank.after_payload";
 pub const BANK_AFTER_MANIFEST: &str = "bank.after_manifest";
 
 /// Aborts the process if `RAIDSTORE_FAULT` names `point`.
+#[cfg(feature = "fault-injection")]
 pub fn abort_at(point: &str) {
     if std::env::var(ABORT_ENV).is_ok_and(|v| v == point) {
         eprintln!("{ABORT_ENV}={point}: aborting");
@@ -33,6 +38,7 @@ pub fn abort_at(point: &str) {
 }
 
 /// Sleeps if `RAIDSTORE_FAULT_PAUSE` names `point` (blocking the calling thread).
+#[cfg(feature = "fault-injection")]
 pub fn pause_at(point: &str) {
     let Ok(v) = std::env::var(PAUSE_ENV) else {
         return;
@@ -52,6 +58,7 @@ pub const ABORT_AFTER_COMMITS_ENV: &str = "RAIDSTORE_FAULT_ABORT_AFTER_COMMITS";
 
 /// Aborts the process if `RAIDSTORE_FAULT_ABORT_AFTER_COMMITS` is `commits`; a writer
 /// calls it right after each commit with the number it has made so far.
+#[cfg(feature = "fault-injection")]
 pub fn abort_after_commits(commits: u64) {
     let limit = std::env::var(ABORT_AFTER_COMMITS_ENV)
         .ok()
@@ -61,3 +68,18 @@ pub fn abort_after_commits(commits: u64) {
         std::process::abort();
     }
 }
+
+/// Without `fault-injection`: does nothing.
+#[cfg(not(feature = "fault-injection"))]
+#[inline(always)]
+pub fn abort_at(_point: &str) {}
+
+/// Without `fault-injection`: does nothing.
+#[cfg(not(feature = "fault-injection"))]
+#[inline(always)]
+pub fn pause_at(_point: &str) {}
+
+/// Without `fault-injection`: does nothing.
+#[cfg(not(feature = "fault-injection"))]
+#[inline(always)]
+pub fn abort_after_commits(_commits: u64) {}
