@@ -96,8 +96,8 @@ fn honest_bank_serves_only_train_rows_and_never_the_querys_own_episode() {
     );
     let b = bank(&store, "spatial");
     let m = &b.manifest;
-    let val: HashSet<&String> = m.splits.val.iter().collect();
-    let train: HashSet<&String> = m.splits.train.iter().collect();
+    let val: HashSet<&str> = m.splits.val.iter().map(|e| e.as_str()).collect();
+    let train: HashSet<&str> = m.splits.train.iter().map(|e| e.as_str()).collect();
     assert!(val.is_disjoint(&train) && val.len() == 3);
     assert_eq!(m.action_stats.from, "train");
     assert_eq!(m.action_stats.episodes, 12);
@@ -107,7 +107,7 @@ fn honest_bank_serves_only_train_rows_and_never_the_querys_own_episode() {
     // No validation transition is in the served index.
     assert!(rows
         .iter()
-        .all(|r| p.train[*r] && !val.contains(&p.episode_id[*r])));
+        .all(|r| p.train[*r] && !val.contains(p.episode_id[*r].as_str())));
     assert_eq!(rows.len(), m.counts.train_transitions);
     assert!(
         m.counts.val_transitions > 0
@@ -212,13 +212,14 @@ fn paper_protocol_reproduces_the_references_leaks_and_says_so() {
         "SELECT episode_id, task_index, demo_key FROM episodes ORDER BY task_index, demo_key",
         &[],
     );
-    let id = |t: i64, d: &str| -> String {
-        rows.iter()
-            .find(|r| r["task_index"] == t && r["demo_key"] == d)
-            .unwrap()["episode_id"]
-            .as_str()
-            .unwrap()
-            .to_string()
+    let id = |t: i64, d: &str| -> raid_schemas::EpisodeId {
+        raid_schemas::EpisodeId::from_stored(
+            rows.iter()
+                .find(|r| r["task_index"] == t && r["demo_key"] == d)
+                .unwrap()["episode_id"]
+                .as_str()
+                .unwrap(),
+        )
     };
     assert_eq!(
         m.splits.train,

@@ -29,12 +29,12 @@ pub fn diff(a: &BankManifest, b: &BankManifest) -> BankDiff {
             .train
             .iter()
             .chain(&m.splits.val)
-            .cloned()
+            .map(|e| e.as_str().to_string())
             .collect()
     };
     let (ea, eb) = (eps(a), eps(b));
-    let train_a: HashSet<&String> = a.splits.train.iter().collect();
-    let train_b: HashSet<&String> = b.splits.train.iter().collect();
+    let train_a: HashSet<&str> = a.splits.train.iter().map(|e| e.as_str()).collect();
+    let train_b: HashSet<&str> = b.splits.train.iter().map(|e| e.as_str()).collect();
     let mut settings = Vec::new();
     let mut cmp = |what: &str, x: String, y: String| {
         if x != y {
@@ -42,8 +42,16 @@ pub fn diff(a: &BankManifest, b: &BankManifest) -> BankDiff {
         }
     };
     cmp("protocol", a.protocol.to_string(), b.protocol.to_string());
-    cmp("encoder", a.encoder_id.clone(), b.encoder_id.clone());
-    cmp("alignment", a.alignment.clone(), b.alignment.clone());
+    cmp(
+        "encoder",
+        a.encoder_id.to_string(),
+        b.encoder_id.to_string(),
+    );
+    cmp(
+        "alignment",
+        a.alignment.to_string(),
+        b.alignment.to_string(),
+    );
     cmp(
         "dataset",
         a.selection.dataset.clone(),
@@ -59,7 +67,7 @@ pub fn diff(a: &BankManifest, b: &BankManifest) -> BankDiff {
         removed: ea.difference(&eb).cloned().collect(),
         moved: ea
             .intersection(&eb)
-            .filter(|e| train_a.contains(e) != train_b.contains(e))
+            .filter(|e| train_a.contains(e.as_str()) != train_b.contains(e.as_str()))
             .cloned()
             .collect(),
         stats: a
@@ -174,7 +182,7 @@ pub async fn gc(
                     .tag_history(&name, &tag)
                     .await?
                     .into_iter()
-                    .map(|r| r.bank_id),
+                    .map(|r| r.bank_id.as_str().to_string()),
             );
         }
         for dir in store.list_dirs(&format!("{BANKS_DIR}/{name}")).await? {

@@ -17,7 +17,7 @@ use raid_schemas::columns::{episodes as e, transitions as t};
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{encoder_path, BANK_PAYLOAD, EPISODES};
 use raid_schemas::schema::ACTION_DIM;
-use raid_schemas::{short_id, Alignment, BankManifest, Protocol};
+use raid_schemas::{short_id, BankId, BankManifest, EpisodeId, Protocol};
 use raid_stats::{merged_stats, STD_FLOOR};
 use raid_store::columns::{f32_matrix, i64s, strings};
 use raid_store::output::query_read_only;
@@ -49,7 +49,7 @@ impl BuildReport {
             "bank {}@{} ({}): {} train / {} val episodes, {} / {} transitions, {} served; {}; \
              payload {:.1} MB; latest {} ({:.2} s)\nprotocol: {}",
             m.name,
-            short_id(&m.id),
+            short_id(m.id.as_str()),
             if self.created {
                 "new snapshot"
             } else {
@@ -97,13 +97,9 @@ pub async fn build_bank(
     sel: Selection,
 ) -> Result<BuildReport, BankError> {
     let started = Instant::now();
-    raid_schemas::bank::check_name("bank", name).map_err(BankError::Invalid)?;
-    let alignment: Alignment = sel
-        .alignment
-        .parse()
-        .map_err(|e: raid_schemas::SchemaError| BankError::Invalid(e.to_string()))?;
-    let dim = encoder_dim(store, &sel.encoder_id).await?;
-    let (ctx, versions) = pinned_session(store, &sel, alignment).await?;
+    raid_schemas::bank::check_name("bank", name).map_err(|e| BankError::Invalid(e.to_string()))?;
+    let dim = encoder_dim(store, sel.encoder_id.as_str()).await?;
+    let (ctx, versions) = pinned_session(store, &sel).await?;
     let candidates = load_candidates(&ctx, &sel.dataset).await?;
     let splits = split(&candidates, &sel)?;
     let action_stats = action_stats(&ctx, &splits, sel.protocol).await?;
@@ -117,9 +113,9 @@ pub async fn build_bank(
         action_stats,
         payload: payload_info(&payload, &bytes),
     };
-    let manifest = manifest(name, sel, alignment, contents, versions);
+    let manifest = manifest(name, sel, contents, versions);
     let (manifest, created) = publish(store, manifest, bytes).await?;
-    let tag_moved = move_tag(store, name, LATEST, &manifest.id, "bank build").await?;
+    let tag_moved = move_tag(store, name, LATEST, manifest.id.as_str(), "bank build").await?;
     Ok(BuildReport {
         manifest,
         created,
@@ -133,12 +129,11 @@ pub async fn build_bank(
 async fn pinned_session(
     store: &Store,
     sel: &Selection,
-    alignment: Alignment,
 ) -> Result<(SessionContext, BTreeMap<String, Option<u64>>), BankError> {
     Ok(store
         .session_with_versions(SessionOptions {
-            alignment,
-            encoder: Some(sel.encoder_id.clone()),
+            alignment: sel.alignment,
+            encoder: Some(sel.encoder_id.to_string()),
             camera: Some(sel.camera.clone()),
             batch_size: Some(8192),
             catalog: false,
@@ -224,7 +219,7 @@ async fn action_stats(
     splits: &Splits,
     protocol: Protocol,
 ) -> Result<ActionStats, BankError> {
-    let all: Vec<String> = splits.train.iter().chain(&splits.val).cloned().collect();
+    let all: Vec<EpisodeId> = splits.train.iter().chain(&splits.val).cloned().collect();
     let (from, stat_eps) = match protocol {
         Protocol::Honest => ("train", &splits.train),
         Protocol::Paper => ("all", &all),
@@ -289,7 +284,7 @@ async fn read_transitions(
     splits: &Splits,
     dim: usize,
 ) -> Result<HashMap<String, Vec<Transition>>, BankError> {
-    let all: Vec<String> = splits.train.iter().chain(&splits.val).cloned().collect();
+    let all: Vec<&EpisodeId> = splits.train.iter().chain(&splits.val).collect();
     let q = format!(
         "SELECT {ep}, {st}, {nx}, {task}, {act}, {ft}, {fnx} FROM transitions WHERE {}",
         sql_in_list(t::EPISODE_ID, &all),
@@ -357,10 +352,10 @@ fn assemble_payload(
     for (ids, train) in [(&splits.train, true), (&splits.val, false)] {
         let served = train || protocol == Protocol::Paper;
         for id in ids {
-            let mut rows = by_episode.remove(id).unwrap_or_default();
+            let mut rows = by_episode.remove(id.as_str()).unwrap_or_default();
             rows.sort_by_key(|r| r.step);
             for r in rows {
-                push_row(&mut p, id, r, train, served, dims);
+                push_row(&mut p, id.as_str(), r, train, served, dims);
                 if train {
                     counts.train_transitions += 1;
                 } else {
@@ -426,19 +421,18 @@ struct Contents {
 fn manifest(
     name: &str,
     sel: Selection,
-    alignment: Alignment,
     contents: Contents,
     versions: BTreeMap<String, Option<u64>>,
 ) -> BankManifest {
     let protocol = sel.protocol;
     let mut manifest = BankManifest {
         format: MANIFEST_FORMAT,
-        id: String::new(),
+        id: BankId::from_stored(""),
         name: name.to_string(),
         protocol,
         protocol_label: protocol.label().to_string(),
         encoder_id: sel.encoder_id.clone(),
-        alignment: alignment.as_str().to_string(),
+        alignment: sel.alignment,
         action_stats: contents.action_stats,
         selection: sel,
         splits: contents.splits,

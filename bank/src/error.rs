@@ -41,6 +41,18 @@ pub enum BankError {
         /// What does not verify.
         reason: String,
     },
+    /// A snapshot another build published while this one did, gone before it could
+    /// be read back (removed by a concurrent `bank gc`).
+    #[error(
+        "bank {name}@{id}: a concurrent build published this snapshot, but its manifest \
+         was gone before it could be read back (removed by a concurrent `bank gc`?); build again"
+    )]
+    Vanished {
+        /// Bank name.
+        name: String,
+        /// Snapshot id.
+        id: String,
+    },
     /// A user-supplied argument is invalid.
     #[error("{0}")]
     Invalid(String),

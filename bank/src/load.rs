@@ -35,13 +35,13 @@ pub async fn read_verified(
         .await?
         .ok_or_else(|| corrupt("no manifest.json".into()))?;
     let content = manifest.content_id();
-    if manifest.id != id {
+    if manifest.id.as_str() != id {
         return Err(corrupt(format!(
             "the snapshot folder is named {id} but its manifest says {}: the folder was renamed or copied after publishing",
             manifest.id
         )));
     }
-    if content != id {
+    if content.as_str() != id {
         return Err(corrupt(format!(
             "manifest.json does not hash to its id (content hashes to {content}, manifest says {}): it was changed after publishing",
             manifest.id

@@ -10,7 +10,7 @@
 use crate::error::BankError;
 use raid_schemas::bank::{check_tag_name, TagRecord};
 use raid_schemas::layout::{bank_dir, tag_record_path, BANK_MANIFEST, BANK_PAYLOAD};
-use raid_schemas::BankManifest;
+use raid_schemas::{BankId, BankManifest};
 use raid_store::fault::{abort_at, BANK_AFTER_MANIFEST, BANK_AFTER_PAYLOAD};
 use raid_store::Store;
 
@@ -25,8 +25,11 @@ pub async fn publish(
     manifest: BankManifest,
     bytes: Vec<u8>,
 ) -> Result<(BankManifest, bool), BankError> {
-    let dir = bank_dir(&manifest.name, &manifest.id);
-    if let Some(existing) = store.bank_manifest(&manifest.name, &manifest.id).await? {
+    let dir = bank_dir(&manifest.name, manifest.id.as_str());
+    if let Some(existing) = store
+        .bank_manifest(&manifest.name, manifest.id.as_str())
+        .await?
+    {
         return Ok((existing, false));
     }
     // A payload left by a crashed build of the same content has the same bytes.
@@ -42,10 +45,14 @@ pub async fn publish(
     abort_at(BANK_AFTER_MANIFEST);
     if !created {
         // A concurrent build of the same content won the race: use its manifest.
+        // Read back, it may be gone already: a gc that raced the two builds.
         let existing = store
-            .bank_manifest(&manifest.name, &manifest.id)
+            .bank_manifest(&manifest.name, manifest.id.as_str())
             .await?
-            .expect("manifest just seen");
+            .ok_or_else(|| BankError::Vanished {
+                name: manifest.name.to_string(),
+                id: manifest.id.to_string(),
+            })?;
         return Ok((existing, false));
     }
     Ok((manifest, true))
@@ -60,16 +67,16 @@ pub async fn move_tag(
     bank_id: &str,
     by: &str,
 ) -> Result<bool, BankError> {
-    check_tag_name(tag).map_err(BankError::Invalid)?;
+    check_tag_name(tag).map_err(|e| BankError::Invalid(e.to_string()))?;
     for _ in 0..64 {
         let head = store.tag_head(name, tag).await?;
-        if head.as_ref().is_some_and(|h| h.bank_id == bank_id) {
+        if head.as_ref().is_some_and(|h| h.bank_id.as_str() == bank_id) {
             return Ok(false);
         }
         let seq = head.map_or(1, |h| h.seq + 1);
         let rec = TagRecord {
             seq,
-            bank_id: bank_id.to_string(),
+            bank_id: BankId::from_stored(bank_id),
             at: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
             by: by.to_string(),
         };

@@ -3,7 +3,10 @@
 use crate::error::BankError;
 use crate::load::Bank;
 use crate::retrieval::{Exclude, Neighbours};
+use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::short_id;
+
+const A: usize = ACTION_DIM as usize;
 
 /// One neighbour of a query.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -42,7 +45,7 @@ pub fn neighbours_of(
             BankError::Invalid(format!(
                 "bank {}@{} has no transition ({episode}, step {step})",
                 bank.manifest.name,
-                short_id(&bank.manifest.id)
+                short_id(bank.manifest.id.as_str())
             ))
         })?;
     let (index, rows, codes) = p.index()?;
@@ -71,8 +74,8 @@ pub fn neighbours_of(
                 } else {
                     "val".into()
                 },
-                action: p.action[r * 7..(r + 1) * 7].to_vec(),
-                action_norm: p.action_norm[r * 7..(r + 1) * 7].to_vec(),
+                action: p.action[r * A..(r + 1) * A].to_vec(),
+                action_norm: p.action_norm[r * A..(r + 1) * A].to_vec(),
             }
         })
         .collect())

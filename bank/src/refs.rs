@@ -63,7 +63,7 @@ pub async fn resolve(store: &Store, reference: &str) -> Result<Resolved, BankErr
         if let Some(h) = store.tag_head(name, tag).await? {
             return Ok(Resolved {
                 name: name.into(),
-                id: h.bank_id,
+                id: h.bank_id.as_str().to_string(),
                 via: format!("tag {tag}"),
             });
         }

@@ -14,6 +14,7 @@
 
 use crate::error::SelectionError;
 use raid_schemas::bank::{Protocol, Splits};
+use raid_schemas::EpisodeId;
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 
@@ -173,12 +174,16 @@ pub fn select(candidates: &[Candidate], req: &Request) -> Result<Splits, Selecti
             return Err(SelectionError::NoValidation { task, selected: k });
         }
         let chosen = &pool[..k];
-        splits
-            .train
-            .extend(chosen[..k - nv].iter().map(|c| c.episode_id.clone()));
-        splits
-            .val
-            .extend(chosen[k - nv..].iter().map(|c| c.episode_id.clone()));
+        splits.train.extend(
+            chosen[..k - nv]
+                .iter()
+                .map(|c| EpisodeId::from_stored(&c.episode_id)),
+        );
+        splits.val.extend(
+            chosen[k - nv..]
+                .iter()
+                .map(|c| EpisodeId::from_stored(&c.episode_id)),
+        );
     }
     Ok(splits)
 }
@@ -227,8 +232,8 @@ mod tests {
         let s = select(&cands(10, 12), &req(Protocol::Paper)).unwrap();
         assert_eq!(s.train.len(), 10);
         assert_eq!(s.val.len(), 10);
-        assert_eq!(s.train[0], "ep0_0");
-        assert_eq!(s.val[0], "ep0_1");
+        assert_eq!(s.train[0].as_str(), "ep0_0");
+        assert_eq!(s.val[0].as_str(), "ep0_1");
         // Demo order is numeric: demo_10 after demo_2.
         let mut c = cands(1, 12);
         c.reverse();
@@ -241,7 +246,8 @@ mod tests {
             },
         )
         .unwrap();
-        assert_eq!(s.val, vec!["ep0_9", "ep0_10"]);
+        let val: Vec<&str> = s.val.iter().map(|e| e.as_str()).collect();
+        assert_eq!(val, vec!["ep0_9", "ep0_10"]);
         assert_eq!(n_val(5, 0.2), 1);
         assert_eq!(n_val(10, 0.2), 2);
         assert_eq!(n_val(20, 0.2), 4);

@@ -1,7 +1,9 @@
 //! Bank snapshots: the manifest every consumer pins, its id, tag records, and
 //! the rules for names.
 
-use crate::ids::sha256_hex;
+use crate::alignment::Alignment;
+use crate::error::SchemaError;
+use crate::ids::{BankId, EncoderId, EpisodeId};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;
@@ -51,12 +53,12 @@ impl fmt::Display for Protocol {
 }
 
 impl std::str::FromStr for Protocol {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = SchemaError;
+    fn from_str(s: &str) -> Result<Self, SchemaError> {
         match s {
             "honest" => Ok(Protocol::Honest),
             "paper" => Ok(Protocol::Paper),
-            o => Err(format!("unknown protocol `{o}` (expected honest or paper)")),
+            o => Err(SchemaError::UnknownProtocol(o.to_string())),
         }
     }
 }
@@ -67,7 +69,7 @@ pub struct Selection {
     /// Dataset the episodes come from.
     pub dataset: String,
     /// Encoder whose features make the keys.
-    pub encoder_id: String,
+    pub encoder_id: EncoderId,
     /// Camera of those features.
     pub camera: String,
     /// Task indices selected (`None`: every task of the dataset).
@@ -81,7 +83,7 @@ pub struct Selection {
     /// Seed of the honest protocol's shuffle.
     pub seed: u64,
     /// Which recorded action a transition carries (`next` or `same`).
-    pub alignment: String,
+    pub alignment: Alignment,
     /// Selection and leakage protocol.
     pub protocol: Protocol,
 }
@@ -90,9 +92,9 @@ pub struct Selection {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Splits {
     /// Training episodes (their transitions are the index under `honest`).
-    pub train: Vec<String>,
+    pub train: Vec<EpisodeId>,
     /// Validation episodes.
-    pub val: Vec<String>,
+    pub val: Vec<EpisodeId>,
 }
 
 /// Normalisation of one action dimension.
@@ -179,7 +181,7 @@ pub struct BankManifest {
     /// Layout version ([`MANIFEST_FORMAT`]).
     pub format: u32,
     /// The bank id: see [`BankManifest::content_id`].
-    pub id: String,
+    pub id: BankId,
     /// Bank name.
     pub name: String,
     /// Protocol (also inside `selection`; repeated so no reader can miss it).
@@ -187,9 +189,9 @@ pub struct BankManifest {
     /// Label of the protocol for humans.
     pub protocol_label: String,
     /// Encoder of the keys.
-    pub encoder_id: String,
+    pub encoder_id: EncoderId,
     /// Action alignment.
-    pub alignment: String,
+    pub alignment: Alignment,
     /// The inputs of the build.
     pub selection: Selection,
     /// Episodes of each split.
@@ -208,14 +210,14 @@ impl BankManifest {
     /// The id this manifest's content hashes to: sha256 over the canonical JSON of
     /// every field except `id`, `name` and `lineage` — which includes the payload's
     /// sha256, so the id covers the payload bytes too.
-    pub fn content_id(&self) -> String {
+    pub fn content_id(&self) -> BankId {
         let mut v = serde_json::to_value(self).expect("manifest serialises");
         let obj = v.as_object_mut().expect("manifest is an object");
         for k in ["id", "name", "lineage"] {
             obj.remove(k);
         }
         // serde_json's map is ordered by key: the text is canonical.
-        sha256_hex(serde_json::to_string(&v).expect("json").as_bytes())
+        BankId::derive(serde_json::to_string(&v).expect("json").as_bytes())
     }
 }
 
@@ -226,7 +228,7 @@ pub struct TagRecord {
     /// Position in the tag's history, from 1.
     pub seq: u64,
     /// Bank id the tag points to from this move on.
-    pub bank_id: String,
+    pub bank_id: BankId,
     /// When the move was made (RFC 3339, UTC).
     pub at: String,
     /// What made the move (`bank build`, `bank tag`).
@@ -235,19 +237,22 @@ pub struct TagRecord {
 
 /// Checks a bank or tag name: 1-64 of `A-Z a-z 0-9 _ - .`, not starting with `.`
 /// or `-`, and not the reserved `tags`.
-pub fn check_name(kind: &str, name: &str) -> Result<(), String> {
+pub fn check_name(kind: &str, name: &str) -> Result<(), SchemaError> {
     let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.');
     if name.is_empty()
         || name.len() > 64
         || !name.chars().all(ok_char)
         || name.starts_with(['.', '-'])
     {
-        return Err(format!(
-            "{kind} name `{name}`: use 1-64 letters, digits, `_`, `-` or `.` (not first)"
-        ));
+        return Err(SchemaError::BadName {
+            kind: kind.to_string(),
+            name: name.to_string(),
+        });
     }
     if name == "tags" {
-        return Err(format!("{kind} name `tags` is reserved"));
+        return Err(SchemaError::ReservedName {
+            kind: kind.to_string(),
+        });
     }
     Ok(())
 }
@@ -262,12 +267,12 @@ pub fn looks_like_id(selector: &str) -> bool {
 }
 
 /// Checks a tag name: a valid name that cannot be mistaken for an id prefix.
-pub fn check_tag_name(tag: &str) -> Result<(), String> {
+pub fn check_tag_name(tag: &str) -> Result<(), SchemaError> {
     check_name("tag", tag)?;
     if looks_like_id(tag) {
-        return Err(format!(
-            "tag name `{tag}` looks like a snapshot id or id prefix (hex, {MIN_ID_PREFIX}+ characters) and would shadow it; choose another"
-        ));
+        return Err(SchemaError::TagLooksLikeId {
+            tag: tag.to_string(),
+        });
     }
     Ok(())
 }
@@ -284,6 +289,26 @@ mod tests {
         for good in ["latest", "prod", "abc", "cc6b-nightly", "v1.2", "deadbeefx"] {
             assert!(check_tag_name(good).is_ok(), "{good}");
         }
+    }
+
+    #[test]
+    fn errors_keep_their_messages() {
+        assert_eq!(
+            "x".parse::<Protocol>().unwrap_err().to_string(),
+            "unknown protocol `x` (expected honest or paper)"
+        );
+        assert_eq!(
+            check_name("bank", "a b").unwrap_err().to_string(),
+            "bank name `a b`: use 1-64 letters, digits, `_`, `-` or `.` (not first)"
+        );
+        assert_eq!(
+            check_tag_name("tags").unwrap_err().to_string(),
+            "tag name `tags` is reserved"
+        );
+        assert_eq!(
+            check_tag_name("cafe").unwrap_err().to_string(),
+            "tag name `cafe` looks like a snapshot id or id prefix (hex, 4+ characters) and would shadow it; choose another"
+        );
     }
 
     #[test]
@@ -311,27 +336,27 @@ mod id_tests {
         };
         BankManifest {
             format: MANIFEST_FORMAT,
-            id: String::new(),
+            id: BankId::from_stored(""),
             name: "b".into(),
             protocol: Protocol::Honest,
             protocol_label: Protocol::Honest.label().into(),
-            encoder_id: "enc-1".into(),
-            alignment: "next".into(),
+            encoder_id: EncoderId::from_stored("enc-1"),
+            alignment: Alignment::Next,
             selection: Selection {
                 dataset: "d".into(),
-                encoder_id: "enc-1".into(),
+                encoder_id: EncoderId::from_stored("enc-1"),
                 camera: "agentview".into(),
                 tasks: Some(vec![0, 1]),
                 demos_per_task: Some(2),
                 demos: None,
                 val_fraction: 0.2,
                 seed: u64::MAX,
-                alignment: "next".into(),
+                alignment: Alignment::Next,
                 protocol: Protocol::Honest,
             },
             splits: Splits {
-                train: vec!["e1".into()],
-                val: vec!["e2".into()],
+                train: vec![EpisodeId::from_stored("e1")],
+                val: vec![EpisodeId::from_stored("e2")],
             },
             action_stats: ActionStats {
                 from: "train".into(),
@@ -369,7 +394,7 @@ mod id_tests {
         renamed.lineage.created_at = "later".into();
         assert_eq!(renamed.content_id(), m.id);
         let mut changed = back;
-        changed.splits.val.push("e3".into());
+        changed.splits.val.push(EpisodeId::from_stored("e3"));
         assert_ne!(changed.content_id(), m.id);
     }
 }

@@ -16,5 +16,5 @@ pub use alignment::Alignment;
 pub use bank::{BankManifest, Protocol};
 pub use deltalake::arrow;
 pub use error::SchemaError;
-pub use ids::{short_id, EncoderId, EpisodeId};
+pub use ids::{short_id, BankId, EncoderId, EpisodeId, RunId};
 pub use run::RunManifest;

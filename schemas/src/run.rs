@@ -1,5 +1,8 @@
 //! Runs: `runs/<run_id>/manifest.json`, what every training run pins and reports.
 
+use crate::alignment::Alignment;
+use crate::bank::Protocol;
+use crate::ids::{BankId, EncoderId, RunId};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -14,13 +17,13 @@ pub struct RunBank {
     /// Bank name.
     pub name: String,
     /// Snapshot id the reference resolved to (what the run pins).
-    pub id: String,
+    pub id: BankId,
     /// `honest` or `paper`.
-    pub protocol: String,
+    pub protocol: Protocol,
     /// Encoder of the features.
-    pub encoder_id: String,
+    pub encoder_id: EncoderId,
     /// Action alignment of the transitions.
-    pub alignment: String,
+    pub alignment: Alignment,
     /// Delta versions of the tables the bank was built from.
     pub tables: BTreeMap<String, Option<u64>>,
 }
@@ -95,7 +98,7 @@ pub struct RunManifest {
     /// Layout version ([`RUN_FORMAT`]).
     pub format: u32,
     /// Run id (the folder name).
-    pub id: String,
+    pub id: RunId,
     /// Job that made it, e.g. `train`.
     pub kind: String,
     /// When it finished (RFC 3339, UTC).

@@ -98,11 +98,14 @@ impl Store {
             for id in self.bank_ids(&name).await? {
                 // A folder whose manifest names another id (renamed or copied by
                 // hand) is not that snapshot: list snapshots by manifest id only.
-                if let Some(manifest) = self.bank_manifest(&name, &id).await?.filter(|m| m.id == id)
+                if let Some(manifest) = self
+                    .bank_manifest(&name, &id)
+                    .await?
+                    .filter(|m| m.id.as_str() == id)
                 {
                     let tags = heads
                         .iter()
-                        .filter(|(_, b)| *b == id)
+                        .filter(|(_, b)| b.as_str() == id)
                         .map(|(t, _)| t.clone())
                         .collect();
                     entries.push(CatalogEntry { manifest, tags });

@@ -140,9 +140,9 @@ const DECIMAL_UNITS: [(&str, u64); 4] = [
 ];
 
 impl FromStr for ByteSize {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("invalid size `{s}` (expected e.g. 4GiB, 512MB, 1048576)");
+    type Err = StoreError;
+    fn from_str(s: &str) -> Result<Self, StoreError> {
+        let bad = || StoreError::InvalidSize(s.to_string());
         let t = s.trim();
         let split = t
             .find(|c: char| !(c.is_ascii_digit() || c == '.'))
@@ -164,7 +164,7 @@ impl FromStr for ByteSize {
         };
         let bytes = (num * scale as f64).round();
         if !(bytes >= 1.0 && bytes < u64::MAX as f64) {
-            return Err(format!("invalid size `{s}`: must be at least one byte"));
+            return Err(StoreError::SizeTooSmall(s.to_string()));
         }
         Ok(ByteSize(bytes as u64))
     }
@@ -196,8 +196,8 @@ impl fmt::Display for ByteSize {
 
 /// Reads a duration: plain seconds (`300`, `1.5`) or amounts with units, as in
 /// `500ms`, `30s`, `5m`, `1h`, `1m30s`.
-pub fn parse_duration(s: &str) -> Result<Duration, String> {
-    let bad = || format!("invalid duration `{s}` (expected e.g. 300, 30s, 5m, 1h30m)");
+pub fn parse_duration(s: &str) -> Result<Duration, StoreError> {
+    let bad = || StoreError::InvalidDuration(s.to_string());
     let t = s.trim();
     let mut total = 0.0;
     let mut rest = t;
@@ -226,7 +226,7 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
         first = false;
     }
     if !(total > 0.0 && total < 1e12) {
-        return Err(format!("invalid duration `{s}`: must be more than zero"));
+        return Err(StoreError::DurationNotPositive(s.to_string()));
     }
     Ok(Duration::from_secs_f64(total))
 }
@@ -315,13 +315,13 @@ impl Store {
         let tags = tags.finish();
         let columns: Vec<ArrayRef> = vec![
             m(|e| e.manifest.name.clone()),
-            m(|e| e.manifest.id.clone()),
+            m(|e| e.manifest.id.to_string()),
             m(|e| e.manifest.lineage.created_at.clone()),
             Arc::new(tags),
             m(|e| e.manifest.protocol.to_string()),
             m(|e| e.manifest.selection.dataset.clone()),
-            m(|e| e.manifest.encoder_id.clone()),
-            m(|e| e.manifest.alignment.clone()),
+            m(|e| e.manifest.encoder_id.to_string()),
+            m(|e| e.manifest.alignment.to_string()),
             n(|e| e.manifest.counts.train_episodes),
             n(|e| e.manifest.counts.val_episodes),
             n(|e| e.manifest.counts.train_transitions),
@@ -353,14 +353,14 @@ impl Store {
             dims.append(true);
         }
         let columns: Vec<ArrayRef> = vec![
-            s(|r| r.id.clone()),
+            s(|r| r.id.to_string()),
             s(|r| r.created_at.clone()),
             s(|r| r.kind.clone()),
             s(|r| r.model.clone()),
             s(|r| r.bank.name.clone()),
-            s(|r| r.bank.id.clone()),
-            s(|r| r.bank.protocol.clone()),
-            s(|r| r.bank.encoder_id.clone()),
+            s(|r| r.bank.id.to_string()),
+            s(|r| r.bank.protocol.to_string()),
+            s(|r| r.bank.encoder_id.to_string()),
             i(|r| r.seed as i64),
             i(|r| r.metrics.epochs as i64),
             i(|r| r.metrics.best_epoch as i64),
@@ -496,16 +496,22 @@ mod tests {
 
     #[test]
     fn sizes_read_in_decimal_and_binary_units() {
-        let b = |s: &str| s.parse::<ByteSize>().map(|b| b.0);
-        assert_eq!(b("4GiB"), Ok(4 << 30));
-        assert_eq!(b("2G"), Ok(2 << 30));
-        assert_eq!(b("512MB"), Ok(512_000_000));
-        assert_eq!(b("512 mib"), Ok(512 << 20));
-        assert_eq!(b("1.5GiB"), Ok(3 << 29));
-        assert_eq!(b("1048576"), Ok(1 << 20));
+        let b = |s: &str| s.parse::<ByteSize>().map(|b| b.0).ok();
+        assert_eq!(b("4GiB"), Some(4 << 30));
+        assert_eq!(b("2G"), Some(2 << 30));
+        assert_eq!(b("512MB"), Some(512_000_000));
+        assert_eq!(b("512 mib"), Some(512 << 20));
+        assert_eq!(b("1.5GiB"), Some(3 << 29));
+        assert_eq!(b("1048576"), Some(1 << 20));
         for bad in ["", "GiB", "4 parsecs", "0", "-1G"] {
-            assert!(b(bad).is_err(), "{bad}");
+            assert!(b(bad).is_none(), "{bad}");
         }
+        let e = |s: &str| s.parse::<ByteSize>().unwrap_err().to_string();
+        assert_eq!(
+            e("4 parsecs"),
+            "invalid size `4 parsecs` (expected e.g. 4GiB, 512MB, 1048576)"
+        );
+        assert_eq!(e("0"), "invalid size `0`: must be at least one byte");
     }
 
     #[test]
@@ -515,22 +521,28 @@ mod tests {
         assert_eq!(ByteSize(1536 << 20).to_string(), "1.5 GiB");
         assert_eq!(ByteSize(100).to_string(), "100 B");
         let s = ByteSize(3 << 29);
-        assert_eq!(s.to_string().parse::<ByteSize>(), Ok(s));
+        assert_eq!(s.to_string().parse::<ByteSize>().ok(), Some(s));
     }
 
     #[test]
     fn durations_read_as_seconds_or_with_units() {
-        let d = |s: &str| parse_duration(s);
-        assert_eq!(d("300"), Ok(Duration::from_secs(300)));
-        assert_eq!(d("30s"), Ok(Duration::from_secs(30)));
-        assert_eq!(d("5m"), Ok(Duration::from_secs(300)));
-        assert_eq!(d("1h30m"), Ok(Duration::from_secs(5400)));
-        assert_eq!(d("1m 30s"), Ok(Duration::from_secs(90)));
-        assert_eq!(d("500ms"), Ok(Duration::from_millis(500)));
-        assert_eq!(d("1.5"), Ok(Duration::from_millis(1500)));
+        let d = |s: &str| parse_duration(s).ok();
+        assert_eq!(d("300"), Some(Duration::from_secs(300)));
+        assert_eq!(d("30s"), Some(Duration::from_secs(30)));
+        assert_eq!(d("5m"), Some(Duration::from_secs(300)));
+        assert_eq!(d("1h30m"), Some(Duration::from_secs(5400)));
+        assert_eq!(d("1m 30s"), Some(Duration::from_secs(90)));
+        assert_eq!(d("500ms"), Some(Duration::from_millis(500)));
+        assert_eq!(d("1.5"), Some(Duration::from_millis(1500)));
         for bad in ["", "0", "soon", "5 fortnights", "1m30", "-3s"] {
-            assert!(d(bad).is_err(), "{bad}");
+            assert!(d(bad).is_none(), "{bad}");
         }
+        let e = |s: &str| parse_duration(s).unwrap_err().to_string();
+        assert_eq!(
+            e("soon"),
+            "invalid duration `soon` (expected e.g. 300, 30s, 5m, 1h30m)"
+        );
+        assert_eq!(e("0"), "invalid duration `0`: must be more than zero");
     }
 
     #[tokio::test]

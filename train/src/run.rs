@@ -13,7 +13,7 @@ use raid_bank::{load, resolve, Bank};
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{run_dir, RUN_MANIFEST};
 use raid_schemas::run::{RunBank, RunMetrics, RunRetrieval, RunTiming, RUN_FORMAT};
-use raid_schemas::{short_id, RunManifest};
+use raid_schemas::{short_id, RunId, RunManifest};
 use raid_store::objects::{IfFileExists, PublishOutcome};
 use raid_store::Store;
 use rand::seq::index::sample;
@@ -83,7 +83,7 @@ impl RunReport {
             id = m.id,
             model = m.model,
             name = m.bank.name,
-            bid = short_id(&m.bank.id),
+            bid = short_id(m.bank.id.as_str()),
             protocol = m.bank.protocol,
             seed = m.seed,
             dev = m.device,
@@ -94,7 +94,7 @@ impl RunReport {
             wall = m.wall_seconds,
             spe = m.timing.seconds_per_epoch,
             ret = m.timing.retrieval_seconds,
-            dir = run_dir(&m.id),
+            dir = run_dir(m.id.as_str()),
         )
     }
 }
@@ -130,18 +130,18 @@ pub async fn train_run(
     write_run(store, run, timing, started).await
 }
 
-fn unique_run_id(model: &str, bank_id: &str, config_json: &str) -> String {
+fn unique_run_id(model: &str, bank_id: &str, config_json: &str) -> RunId {
     let now = chrono::Utc::now();
     let salt = format!(
         "{bank_id}|{config_json}|{}|{}",
         now.timestamp_nanos_opt().unwrap_or_default(),
         std::process::id()
     );
-    format!(
+    RunId::new(format!(
         "{}-{model}-{}",
         now.format("%Y%m%dT%H%M%SZ"),
         &sha256_hex(salt.as_bytes())[..8]
-    )
+    ))
 }
 
 async fn figure_rows(
@@ -214,7 +214,7 @@ async fn write_run(
     let config_json = serde_json::to_value(run.config).expect("config serialises");
     let id = unique_run_id(
         run.config.model.as_str(),
-        &run.bank.manifest.id,
+        run.bank.manifest.id.as_str(),
         &config_json.to_string(),
     );
     let hashes: BTreeMap<String, String> = files
@@ -224,7 +224,7 @@ async fn write_run(
     let mut made = None;
     let outcome = store
         .publish_files(
-            &run_dir(&id),
+            &run_dir(id.as_str()),
             files,
             RUN_MANIFEST,
             IfFileExists::Refuse,
@@ -239,9 +239,7 @@ async fn write_run(
         )
         .await?;
     match outcome {
-        PublishOutcome::FileExists(path) => {
-            Err(TrainError::Invalid(format!("{path} already exists")))
-        }
+        PublishOutcome::FileExists(path) => Err(TrainError::RunExists(path)),
         PublishOutcome::Published | PublishOutcome::AlreadyPublished => Ok(RunReport {
             manifest: made.expect("the manifest is made once the files are in"),
         }),
@@ -258,13 +256,13 @@ async fn run_files(
     let title = format!(
         "{model} on {}@{} ({}), seed {}",
         m.name,
-        short_id(&m.id),
+        short_id(m.id.as_str()),
         m.protocol,
         c.seed
     );
     let curves = serde_json::to_vec_pretty(&Curves {
         model: model.into(),
-        bank_id: &m.id,
+        bank_id: m.id.as_str(),
         protocol: m.protocol.to_string(),
         best_epoch: trained.best_epoch,
         epochs: &trained.curves,
@@ -305,10 +303,10 @@ fn checkpoint_bytes(run: &RunInputs<'_>) -> Vec<u8> {
         format: CHECKPOINT_FORMAT,
         config: run.config.clone(),
         feat_dim: run.data.feat_dim,
-        bank_id: m.id.clone(),
-        encoder_id: m.encoder_id.clone(),
+        bank_id: m.id.to_string(),
+        encoder_id: m.encoder_id.to_string(),
         protocol: m.protocol.to_string(),
-        alignment: m.alignment.clone(),
+        alignment: m.alignment.to_string(),
         best_epoch: trained.best_epoch,
     };
     let mean: Vec<f32> = m.action_stats.dims.iter().map(|d| d.mean as f32).collect();
@@ -324,7 +322,7 @@ fn checkpoint_bytes(run: &RunInputs<'_>) -> Vec<u8> {
 /// The run manifest of run `id`, listing `files` (name → sha256).
 fn run_manifest(
     run: &RunInputs<'_>,
-    id: String,
+    id: RunId,
     config: serde_json::Value,
     timing: RunTiming,
     files: BTreeMap<String, String>,
@@ -344,9 +342,9 @@ fn run_manifest(
             reference: run.reference.into(),
             name: m.name.clone(),
             id: m.id.clone(),
-            protocol: m.protocol.to_string(),
+            protocol: m.protocol,
             encoder_id: m.encoder_id.clone(),
-            alignment: m.alignment.clone(),
+            alignment: m.alignment,
             tables: m.lineage.tables.clone(),
         },
         config,

@@ -12,10 +12,11 @@ use raid_bank::build_bank;
 use raid_schemas::bank::Selection;
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::SWEEPS_DIR;
-use raid_schemas::{short_id, Protocol};
+use raid_schemas::{short_id, Alignment, EncoderId, Protocol};
 use raid_store::Store;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::io::Write;
 
 /// What a sweep covers; its hash is the sweep id.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,11 +24,11 @@ pub struct SweepSpec {
     /// Dataset the banks select from.
     pub dataset: String,
     /// Encoder of the features.
-    pub encoder_id: String,
+    pub encoder_id: EncoderId,
     /// Camera of those features.
     pub camera: String,
     /// Action alignment.
-    pub alignment: String,
+    pub alignment: Alignment,
     /// Numbers of demos (over all tasks) to sweep.
     pub demos: Vec<usize>,
     /// Training seeds.
@@ -185,9 +186,7 @@ fn check(spec: &SweepSpec) -> Result<(), TrainError> {
         || spec.models.is_empty()
         || spec.protocols.is_empty()
     {
-        return Err(TrainError::Invalid(
-            "a sweep needs at least one of each: --demos, --seeds, --models, --protocol".into(),
-        ));
+        return Err(TrainError::EmptySweep);
     }
     Ok(spec.train.validate()?)
 }
@@ -217,7 +216,7 @@ async fn sweep_bank(
         demos: Some(n),
         val_fraction: spec.val_fraction,
         seed: spec.split_seed,
-        alignment: spec.alignment.clone(),
+        alignment: spec.alignment,
         protocol,
     };
     let built = build_bank(store, &name, sel).await?;
@@ -226,7 +225,7 @@ async fn sweep_bank(
         name,
         protocol,
         demos: n,
-        id: built.manifest.id,
+        id: built.manifest.id.to_string(),
     })
 }
 
@@ -254,9 +253,12 @@ async fn cell(
     let reference = format!("{}@{}", bank.name, bank.id);
     let run = train_run(store, &reference, &config, progress).await?;
     if progress {
-        eprintln!(
+        // Not `eprintln!`: a progress note on a closed standard error is no reason to panic.
+        let _ = writeln!(
+            std::io::stderr(),
             "{key}: val MSE {:.4} (run {})",
-            run.manifest.metrics.best_val_mse, run.manifest.id
+            run.manifest.metrics.best_val_mse,
+            run.manifest.id
         );
     }
     let cell = Cell {
@@ -266,7 +268,7 @@ async fn cell(
         seed,
         bank_name: bank.name.clone(),
         bank_id: bank.id.clone(),
-        run_id: run.manifest.id.clone(),
+        run_id: run.manifest.id.to_string(),
         val_mse: run.manifest.metrics.best_val_mse,
     };
     store
@@ -288,8 +290,10 @@ async fn finished_cell(
     let Some(bytes) = store.get_object(path).await? else {
         return Ok(None);
     };
-    let cell: Cell =
-        serde_json::from_slice(&bytes).map_err(|e| TrainError::Invalid(format!("{path}: {e}")))?;
+    let cell: Cell = serde_json::from_slice(&bytes).map_err(|error| TrainError::Cell {
+        path: path.to_string(),
+        error,
+    })?;
     let finished = cell.bank_id == bank_id && store.run_manifest(&cell.run_id).await?.is_some();
     Ok(finished.then_some(cell))
 }
@@ -306,7 +310,7 @@ async fn write_summary(
         &format!(
             "val MSE vs demos: {} / {}",
             spec.dataset,
-            short_id(&spec.encoder_id)
+            short_id(spec.encoder_id.as_str())
         ),
         &plot_lines(summary),
     )?;
@@ -481,9 +485,9 @@ mod tests {
         assert!((h.mean - 0.5).abs() < 1e-12 && (h.sd - 0.02f64.sqrt()).abs() < 1e-12);
         let spec = SweepSpec {
             dataset: "d".into(),
-            encoder_id: "e".into(),
+            encoder_id: EncoderId::from_stored("e"),
             camera: "agentview".into(),
-            alignment: "next".into(),
+            alignment: Alignment::Next,
             demos: vec![25],
             seeds: vec![1, 2],
             models: vec![ModelKind::Raid],
