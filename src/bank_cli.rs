@@ -1,5 +1,6 @@
 //! Flags and wiring of `raidstore bank ...`.
 
+use crate::out::{note, out, outln};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use raid_bank::admin;
@@ -8,7 +9,7 @@ use raid_bank::selection::parse_tasks;
 use raid_bank::{build_bank, describe, load, move_tag, Resolved};
 use raid_features::registry::resolve_id;
 use raid_schemas::bank::Selection;
-use raid_schemas::{short_id, Alignment, BankManifest, Protocol};
+use raid_schemas::{short_id, Alignment, BankManifest, EncoderId, Protocol};
 use raid_store::session::DEFAULT_CAMERA;
 use raid_store::Store;
 
@@ -89,15 +90,25 @@ pub struct SourceArgs {
 }
 
 impl SourceArgs {
-    /// The encoder's id (names and spec files resolved), after filling in the
-    /// statistics of episodes ingested before statistics existed.
-    pub async fn encoder_id(&self, store: &Store) -> Result<String> {
+    /// The encoder's id (names and spec files resolved).
+    pub async fn encoder_id(&self, store: &Store) -> Result<EncoderId> {
         let id = resolve_id(store, &self.encoder, &self.camera)
             .await
             .with_context(|| format!("encoder `{}`", self.encoder))?;
-        raid_stats::fill_missing(store).await?;
-        Ok(id)
+        Ok(EncoderId::from_stored(&id))
     }
+}
+
+/// The step before a bank is built (by `bank build` or a sweep): computes the
+/// statistics of every episode that has none (ingested before statistics existed,
+/// or by an ingest that stopped before computing them), so that the bank's action
+/// statistics can be merged from `episode_stats`.
+pub async fn fill_missing_stats(store: &Store) -> Result<()> {
+    let added = raid_stats::fill_missing(store).await?;
+    if added > 0 {
+        note!("computed statistics of {added} episode(s)");
+    }
+    Ok(())
 }
 
 /// `raidstore bank build`.
@@ -167,6 +178,7 @@ pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
 /// `bank build`.
 async fn build(store: &Store, a: BuildArgs) -> Result<()> {
     let encoder_id = a.source.encoder_id(store).await?;
+    fill_missing_stats(store).await?;
     let tasks = a.tasks.as_deref().map(parse_tasks).transpose()?;
     let sel = Selection {
         dataset: a.source.dataset,
@@ -177,17 +189,17 @@ async fn build(store: &Store, a: BuildArgs) -> Result<()> {
         demos: a.demos,
         val_fraction: a.source.val_fraction,
         seed: a.seed,
-        alignment: a.source.alignment.as_str().to_string(),
+        alignment: a.source.alignment,
         protocol: a.protocol,
     };
     let report = build_bank(store, &a.name, sel).await?;
-    println!("{}", report.summary());
+    outln!("{}", report.summary())?;
     Ok(())
 }
 
 /// `bank resolve`.
 async fn resolve(store: &Store, reference: &str) -> Result<()> {
-    println!("{}", raid_bank::resolve(store, reference).await?.id);
+    outln!("{}", raid_bank::resolve(store, reference).await?.id)?;
     Ok(())
 }
 
@@ -195,7 +207,7 @@ async fn resolve(store: &Store, reference: &str) -> Result<()> {
 async fn tag(store: &Store, reference: &str, tag: &str) -> Result<()> {
     let r = raid_bank::resolve(store, reference).await?;
     let moved = move_tag(store, &r.name, tag, &r.id, "bank tag").await?;
-    println!(
+    outln!(
         "{}@{tag} {} {}",
         r.name,
         if moved {
@@ -204,32 +216,38 @@ async fn tag(store: &Store, reference: &str, tag: &str) -> Result<()> {
             "already points at"
         },
         r.id
-    );
+    )?;
     Ok(())
 }
 
 /// `bank list`.
 async fn list(store: &Store, name: Option<&str>) -> Result<()> {
-    println!(
+    outln!(
         "{:<16} {:<14} {:<25} {:<8} {:>7} {:>7} {:>9} tags",
-        "name", "id", "created_at", "protocol", "train", "val", "served"
-    );
+        "name",
+        "id",
+        "created_at",
+        "protocol",
+        "train",
+        "val",
+        "served"
+    )?;
     for e in store.bank_catalog().await? {
         let m = &e.manifest;
         if name.is_some_and(|n| n != m.name) {
             continue;
         }
-        println!(
+        outln!(
             "{:<16} {:<14} {:<25} {:<8} {:>7} {:>7} {:>9} {}",
             m.name,
-            short_id(&m.id),
+            short_id(m.id.as_str()),
             m.lineage.created_at,
             m.protocol,
             m.counts.train_episodes,
             m.counts.val_episodes,
             m.counts.served,
             e.tags.join(",")
-        );
+        )?;
     }
     Ok(())
 }
@@ -247,9 +265,9 @@ async fn show(store: &Store, reference: &str, json: bool) -> Result<()> {
     let r = raid_bank::resolve(store, reference).await?;
     let m = manifest_of(store, &r, reference).await?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&m)?);
+        outln!("{}", serde_json::to_string_pretty(&m)?)?;
     } else {
-        print!("{}", describe(&m, &r.via));
+        out!("{}", describe(&m, &r.via))?;
     }
     Ok(())
 }
@@ -262,14 +280,14 @@ async fn diff(store: &Store, a: &str, b: &str) -> Result<()> {
     );
     let ma = manifest_of(store, &ra, a).await?;
     let mb = manifest_of(store, &rb, b).await?;
-    println!(
+    outln!(
         "{}@{} -> {}@{}",
         ra.name,
         short_id(&ra.id),
         rb.name,
         short_id(&rb.id)
-    );
-    print!("{}", admin::diff(&ma, &mb));
+    )?;
+    out!("{}", admin::diff(&ma, &mb))?;
     Ok(())
 }
 
@@ -277,13 +295,13 @@ async fn diff(store: &Store, a: &str, b: &str) -> Result<()> {
 async fn verify(store: &Store, reference: &str) -> Result<()> {
     let r = raid_bank::resolve(store, reference).await?;
     let bank = load(store, &r.name, &r.id).await?;
-    println!(
+    outln!(
         "{}@{}: ok (manifest hashes to its id; payload {} bytes, sha256 matches; {} rows)",
         r.name,
         short_id(&r.id),
         bank.manifest.payload.bytes,
         bank.payload.len()
-    );
+    )?;
     Ok(())
 }
 
@@ -292,18 +310,18 @@ async fn gc(store: &Store, dry_run: bool, orphan_age: i64) -> Result<()> {
     let rep = admin::gc(store, dry_run, chrono::Duration::seconds(orphan_age)).await?;
     let verb = if dry_run { "would remove" } else { "removed" };
     for (n, id) in &rep.removed {
-        println!("{verb} {n}@{}", short_id(id));
+        outln!("{verb} {n}@{}", short_id(id))?;
     }
     for o in &rep.orphans {
-        println!("{verb} unpublished leftover {o}");
+        outln!("{verb} unpublished leftover {o}")?;
     }
-    println!(
+    outln!(
         "{verb} {} snapshot(s) and {} leftover(s), {:.1} MB; kept {} snapshot(s)",
         rep.removed.len(),
         rep.orphans.len(),
         rep.bytes as f64 / 1e6,
         rep.kept
-    );
+    )?;
     Ok(())
 }
 
@@ -313,10 +331,10 @@ async fn query(store: &Store, q: &QueryArgs) -> Result<()> {
     let bank = load(store, &r.name, &r.id).await?;
     let hits = neighbours_of(&bank, &q.episode, q.step, q.k, q.exclude_task)?;
     if q.json {
-        println!("{}", serde_json::to_string_pretty(&hits)?);
+        outln!("{}", serde_json::to_string_pretty(&hits)?)?;
         return Ok(());
     }
-    println!(
+    outln!(
         "bank {}@{} ({}); query ({}, step {}), own episode excluded{}",
         r.name,
         short_id(&r.id),
@@ -328,14 +346,19 @@ async fn query(store: &Store, q: &QueryArgs) -> Result<()> {
         } else {
             ""
         }
-    );
-    println!(
+    )?;
+    outln!(
         "{:>4} {:>8} {:<34} {:>5} {:>4} {:<5} action",
-        "rank", "cosine", "episode", "step", "task", "split"
-    );
+        "rank",
+        "cosine",
+        "episode",
+        "step",
+        "task",
+        "split"
+    )?;
     for h in &hits {
         let a: Vec<String> = h.action.iter().map(|v| format!("{v:.3}")).collect();
-        println!(
+        outln!(
             "{:>4} {:>8.4} {:<34} {:>5} {:>4} {:<5} [{}]",
             h.rank,
             h.score,
@@ -344,14 +367,14 @@ async fn query(store: &Store, q: &QueryArgs) -> Result<()> {
             h.task,
             h.split,
             a.join(", ")
-        );
+        )?;
     }
     if hits.len() < q.k {
-        println!(
+        outln!(
             "({} of {} neighbours: no more rows outside the excluded ones)",
             hits.len(),
             q.k
-        );
+        )?;
     }
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! Flags and wiring of `raidstore features`, `raidstore stats` and `raidstore encoders`.
 
+use crate::out::{note, out, outln};
 use anyhow::{Context, Result};
 use clap::Args;
 use raid_features::registry::{self, list, load_encoder};
@@ -7,7 +8,6 @@ use raid_features::{featurise, Device, FeatureOptions};
 use raid_stats::{dataset_stats, fill_missing};
 use raid_store::session::DEFAULT_CAMERA;
 use raid_store::Store;
-use std::io::Write;
 
 /// `raidstore features`.
 #[derive(Args)]
@@ -61,7 +61,7 @@ pub async fn features(store: &Store, a: FeaturesArgs) -> Result<()> {
         progress: true,
     };
     let report = featurise(store, encoder, spec.as_ref(), &opts).await?;
-    println!("{}", report.summary());
+    outln!("{}", report.summary())?;
     Ok(())
 }
 
@@ -70,7 +70,7 @@ pub async fn features(store: &Store, a: FeaturesArgs) -> Result<()> {
 pub async fn stats(store: &Store, a: StatsArgs) -> Result<()> {
     let added = fill_missing(store).await?;
     if added > 0 {
-        eprintln!("computed statistics of {added} episode(s)");
+        note!("computed statistics of {added} episode(s)");
     }
     let report = dataset_stats(store, a.dataset.as_deref(), a.episodes.as_deref()).await?;
     let text = if a.json {
@@ -78,25 +78,30 @@ pub async fn stats(store: &Store, a: StatsArgs) -> Result<()> {
     } else {
         report.to_string()
     };
-    // A closed pipe (`| head`) is not an error worth a panic.
-    match std::io::stdout().lock().write_all(text.as_bytes()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
-        _ => Ok(()),
-    }
+    out!("{text}")?;
+    Ok(())
 }
 
 /// Runs `raidstore encoders`: the registered encoders.
 pub async fn encoders(store: &Store) -> Result<()> {
-    println!(
+    outln!(
         "{:<22} {:<12} {:<6} {:>5} {:<12}",
-        "id", "name", "kind", "dim", "camera"
-    );
+        "id",
+        "name",
+        "kind",
+        "dim",
+        "camera"
+    )?;
     for e in list(store).await? {
         let i = e.info;
-        println!(
+        outln!(
             "{:<22} {:<12} {:<6} {:>5} {:<12}",
-            i.id, i.name, i.kind, i.dim, i.camera
-        );
+            i.id,
+            i.name,
+            i.kind,
+            i.dim,
+            i.camera
+        )?;
     }
     Ok(())
 }

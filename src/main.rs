@@ -3,6 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
+use out::{note, outln};
 use raid_ingest::synth::{write_dataset, SynthOptions};
 use raid_ingest::{
     ingest_paths, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader, TopicMapping,
@@ -17,6 +18,7 @@ use std::sync::Arc;
 
 mod bank_cli;
 mod features_cli;
+mod out;
 mod train_cli;
 
 /// Data pipeline and feature store for retrieval-augmented inverse dynamics.
@@ -228,9 +230,10 @@ fn main() {
             default_hook(info)
         }
     }));
-    if let Err(e) = run(Cli::parse()) {
-        // `raidstore sql … | head`: the reader leaving early ends the pipeline, it is
-        // not a failure of this command.
+    let result = run(Cli::parse()).and_then(|()| out::flush().context("writing output"));
+    if let Err(e) = result {
+        // `raidstore sql … | head`, `raidstore bank show fx | head -1`: the reader
+        // leaving early ends the pipeline, it is not a failure of this command.
         let broken_pipe = e.chain().any(|c| {
             c.downcast_ref::<std::io::Error>()
                 .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
@@ -241,8 +244,7 @@ fn main() {
             return;
         }
         tracing::debug!("{e:?}");
-        // Not `eprintln!`: it panics when standard error is that closed pipe too (`2>&1`).
-        let _ = writeln!(std::io::stderr(), "error: {e:#}");
+        note!("error: {e:#}");
         std::process::exit(1);
     }
 }
@@ -292,23 +294,21 @@ async fn ingest(
     let report = ingest_paths(store, reader, &paths, &opts).await?;
     for (path, outcome) in &report.files {
         match outcome {
-            FileOutcome::AlreadyIngested { sha256 } => {
-                println!(
-                    "{}: already ingested (sha256 {}), nothing added",
-                    path.display(),
-                    raid_schemas::short_id(sha256)
-                )
-            }
-            FileOutcome::Failed(err) => eprintln!("error: {err}"),
+            FileOutcome::AlreadyIngested { sha256 } => outln!(
+                "{}: already ingested (sha256 {}), nothing added",
+                path.display(),
+                raid_schemas::short_id(sha256)
+            )?,
+            FileOutcome::Failed(err) => note!("error: {err}"),
             FileOutcome::Ingested { .. } => {}
         }
     }
-    println!("{}", report.summary());
+    outln!("{}", report.summary())?;
     // Normalisation statistics of the new episodes (a crash here is repaired by the
     // next ingest or `raidstore stats`: episodes without statistics get them then).
     let added = raid_stats::fill_missing(store).await?;
     if added > 0 {
-        println!("episode_stats: statistics of {added} new episode(s)");
+        outln!("episode_stats: statistics of {added} new episode(s)")?;
     }
     if report.failed() > 0 {
         bail!(
@@ -355,13 +355,13 @@ async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
 }
 
 async fn tables(store: &Store) -> Result<()> {
-    println!("{:<14} {:>8} {:>10}", "table", "version", "rows");
+    outln!("{:<14} {:>8} {:>10}", "table", "version", "rows")?;
     for t in store.table_info().await? {
         let v = t
             .version
             .map(|v| v.to_string())
             .unwrap_or_else(|| "-".into());
-        println!("{:<14} {:>8} {:>10}", t.name, v, t.rows);
+        outln!("{:<14} {:>8} {:>10}", t.name, v, t.rows)?;
     }
     Ok(())
 }
@@ -377,12 +377,12 @@ fn synth(a: SynthArgs) -> Result<()> {
         seed: a.seed,
     };
     let files = write_dataset(&opts).map_err(anyhow::Error::msg)?;
-    println!(
+    outln!(
         "wrote {} synthetic files ({} demos each) to {} (dataset `{}`)",
         files.len(),
         opts.demos,
         opts.out.display(),
         raid_ingest::synth::DATASET
-    );
+    )?;
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! Flags and wiring of `raidstore train`, `raidstore runs ...` and `raidstore sweep`.
 
-use crate::bank_cli::SourceArgs;
+use crate::bank_cli::{fill_missing_stats, SourceArgs};
+use crate::out::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use raid_bank::refs::match_prefix;
@@ -107,9 +108,9 @@ pub async fn train(store: &Store, a: TrainArgs) -> Result<()> {
         .await
         .with_context(|| format!("training {} on bank `{}`", a.model, a.bank))?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report.manifest)?);
+        outln!("{}", serde_json::to_string_pretty(&report.manifest)?)?;
     } else {
-        println!("{}", report.summary());
+        outln!("{}", report.summary())?;
     }
     Ok(())
 }
@@ -118,27 +119,34 @@ pub async fn train(store: &Store, a: TrainArgs) -> Result<()> {
 pub async fn runs(store: &Store, cmd: RunsCommand) -> Result<()> {
     match cmd {
         RunsCommand::List => {
-            println!(
+            outln!(
                 "{:<34} {:<7} {:<22} {:<7} {:>6} {:>7} {:>10} {:>8}",
-                "run", "model", "bank", "proto", "seed", "epochs", "val_mse", "wall_s"
-            );
+                "run",
+                "model",
+                "bank",
+                "proto",
+                "seed",
+                "epochs",
+                "val_mse",
+                "wall_s"
+            )?;
             for m in store.run_manifests().await? {
-                println!(
+                outln!(
                     "{:<34} {:<7} {:<22} {:<7} {:>6} {:>7} {:>10.4} {:>8.1}",
                     m.id,
                     m.model,
-                    format!("{}@{}", m.bank.name, &m.bank.id[..8]),
+                    format!("{}@{}", m.bank.name, &m.bank.id.as_str()[..8]),
                     m.bank.protocol,
                     m.seed,
                     m.metrics.epochs,
                     m.metrics.best_val_mse,
                     m.wall_seconds
-                );
+                )?;
             }
         }
         RunsCommand::Show { id } => {
             let all = store.run_manifests().await?;
-            let ids: Vec<String> = all.iter().map(|m| m.id.clone()).collect();
+            let ids: Vec<String> = all.iter().map(|m| m.id.to_string()).collect();
             let full = match match_prefix(&ids, &id) {
                 Ok(full) => full,
                 Err(PrefixError::NoMatch(_)) => {
@@ -149,9 +157,12 @@ pub async fn runs(store: &Store, cmd: RunsCommand) -> Result<()> {
                     matches.len()
                 ),
             };
-            let m = all.iter().find(|m| m.id == full).expect("matched id");
-            println!("{}", serde_json::to_string_pretty(m)?);
-            eprintln!("files in {}/", run_dir(&m.id));
+            let m = all
+                .iter()
+                .find(|m| m.id.as_str() == full)
+                .expect("matched id");
+            outln!("{}", serde_json::to_string_pretty(m)?)?;
+            note!("files in {}/", run_dir(m.id.as_str()));
         }
     }
     Ok(())
@@ -161,14 +172,15 @@ pub async fn runs(store: &Store, cmd: RunsCommand) -> Result<()> {
 pub async fn run_sweep(store: &Store, a: SweepArgs) -> Result<()> {
     let protocols = match a.protocol.as_str() {
         "both" => vec![Protocol::Honest, Protocol::Paper],
-        p => vec![p.parse::<Protocol>().map_err(anyhow::Error::msg)?],
+        p => vec![p.parse::<Protocol>()?],
     };
     let encoder_id = a.source.encoder_id(store).await?;
+    fill_missing_stats(store).await?;
     let spec = SweepSpec {
         dataset: a.source.dataset,
         encoder_id,
         camera: a.source.camera,
-        alignment: a.source.alignment.as_str().to_string(),
+        alignment: a.source.alignment,
         demos: a.demos,
         seeds: a.seeds,
         models: a.models,
@@ -178,10 +190,13 @@ pub async fn run_sweep(store: &Store, a: SweepArgs) -> Result<()> {
         train: a.optim.config(ModelKind::Raid, 0),
     };
     let report = sweep(store, &spec, true).await?;
-    println!("{}", report.markdown);
-    println!(
+    outln!("{}", report.markdown)?;
+    outln!(
         "sweep {}: {} cells trained, {} already finished; sweep.md, sweep.json, sweep.png in {}/",
-        report.summary.id, report.trained, report.resumed, report.dir
-    );
+        report.summary.id,
+        report.trained,
+        report.resumed,
+        report.dir
+    )?;
     Ok(())
 }

@@ -25,7 +25,7 @@ pub enum FeatureError {
     },
     /// ONNX Runtime could not be loaded or failed.
     #[error("ONNX Runtime: {0}")]
-    Runtime(String),
+    Runtime(#[from] RuntimeError),
     /// A frame or an encoder output was not what the encoder promised.
     #[error("episode {episode_id} step {step}, {field}: {reason}")]
     Frame {
@@ -55,6 +55,43 @@ pub enum FeatureError {
     /// A store operation failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+}
+
+/// Why ONNX Runtime cannot be used. Cloneable: the process keeps the first failure
+/// to load the library and returns it to every later caller.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum RuntimeError {
+    /// No library was found where it is looked up (see [`crate::runtime::locate`]).
+    #[error(
+        "libonnxruntime not found: run `make setup` (installs onnxruntime 1.32.0 into .venv) \
+         or set ORT_DYLIB_PATH to a libonnxruntime.so"
+    )]
+    NotFound,
+    /// The library was found but does not load.
+    #[error("loading {}: {reason}", path.display())]
+    Load {
+        /// The library.
+        path: PathBuf,
+        /// ort's error, as text (ort's errors are not `Clone`).
+        reason: String,
+    },
+    /// The library loaded but its environment does not start.
+    #[error("starting ONNX Runtime from {}: {reason}", path.display())]
+    Start {
+        /// The library.
+        path: PathBuf,
+        /// ort's error, as text.
+        reason: String,
+    },
+    /// `--device cuda` with a library that has no CUDA execution provider.
+    #[error(
+        "--device cuda: this ONNX Runtime has no CUDA execution provider \
+         (install onnxruntime-gpu and point ORT_DYLIB_PATH at its library)"
+    )]
+    NoCuda,
+    /// The CUDA execution provider does not register.
+    #[error("CUDA execution provider: {0}")]
+    Cuda(String),
 }
 
 impl From<deltalake::datafusion::error::DataFusionError> for FeatureError {

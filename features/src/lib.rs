@@ -18,7 +18,7 @@ pub mod spec;
 
 pub use builtin::BuiltinEncoder;
 pub use encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
-pub use error::FeatureError;
+pub use error::{FeatureError, RuntimeError};
 pub use frame::{Frame, Orientation};
 pub use job::{featurise, FeatureOptions, FeatureReport};
 pub use onnx::{Device, OnnxEncoder};

@@ -1,7 +1,7 @@
 //! ONNX encoders run through ONNX Runtime (`ort`), on CPU or CUDA.
 
 use crate::encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
-use crate::error::FeatureError;
+use crate::error::{FeatureError, RuntimeError};
 use crate::preprocess::ImagePreprocess;
 use crate::registry::{EncoderKind, Loaded, Registered};
 use crate::runtime::environment;
@@ -72,15 +72,11 @@ impl OnnxEncoder {
         if device == Device::Cuda {
             let cuda = ort::ep::CUDA::default();
             if !ort::ep::CUDA::is_available().unwrap_or(false) {
-                return Err(FeatureError::Runtime(
-                    "--device cuda: this ONNX Runtime has no CUDA execution provider \
-                     (install onnxruntime-gpu and point ORT_DYLIB_PATH at its library)"
-                        .into(),
-                ));
+                return Err(RuntimeError::NoCuda.into());
             }
             builder = builder
                 .with_execution_providers([cuda.build().error_on_failure()])
-                .map_err(|e| FeatureError::Runtime(format!("CUDA execution provider: {e}")))?;
+                .map_err(|e| FeatureError::from(RuntimeError::Cuda(e.to_string())))?;
         }
         let session = builder
             .commit_from_file(&spec.model)

@@ -5,27 +5,29 @@
 //! onnxruntime 1.32.0 there), then a `.venv` beside the executable or the working
 //! directory, walking up.
 
-use crate::error::FeatureError;
+use crate::error::{FeatureError, RuntimeError};
 use ort::environment::Environment;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
+static ENV: OnceLock<Result<Environment, RuntimeError>> = OnceLock::new();
 
 /// The process-wide ONNX Runtime environment, loading the library on first use.
 pub fn environment() -> Result<&'static Environment, FeatureError> {
     ENV.get_or_init(|| {
-        let path = locate().ok_or_else(|| {
-            "libonnxruntime not found: run `make setup` (installs onnxruntime 1.32.0 into .venv) \
-             or set ORT_DYLIB_PATH to a libonnxruntime.so"
-                .to_string()
-        })?;
+        let path = locate().ok_or(RuntimeError::NotFound)?;
         tracing::debug!(path = %path.display(), "loading ONNX Runtime");
         ort::init_from(&path)
-            .map_err(|e| format!("loading {}: {e}", path.display()))?
+            .map_err(|e| RuntimeError::Load {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?
             .with_name("raidstore")
             .build()
-            .map_err(|e| format!("starting ONNX Runtime from {}: {e}", path.display()))
+            .map_err(|e| RuntimeError::Start {
+                path: path.clone(),
+                reason: e.to_string(),
+            })
     })
     .as_ref()
     .map_err(|e| FeatureError::Runtime(e.clone()))

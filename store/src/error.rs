@@ -16,6 +16,39 @@ pub enum StoreError {
         /// Why it is not usable.
         reason: String,
     },
+    /// A local store path that is not UTF-8 (the table layer addresses it by URL).
+    #[error("invalid store location `{location}`: the path is not valid UTF-8")]
+    PathNotUtf8 {
+        /// What the user passed.
+        location: String,
+    },
+    /// A local store path with a `%`, which the table layer would read as an escape.
+    #[error(
+        "invalid store location `{location}`: `%` in a local store path is not supported \
+         (the table layer would read `{path}` as a different, percent-decoded path); \
+         choose a path without `%`"
+    )]
+    PercentInPath {
+        /// What the user passed.
+        location: String,
+        /// The absolute path that holds the `%`.
+        path: String,
+    },
+    /// A size (`--memory-limit`) that does not parse.
+    #[error("invalid size `{0}` (expected e.g. 4GiB, 512MB, 1048576)")]
+    InvalidSize(String),
+    /// A size below one byte.
+    #[error("invalid size `{0}`: must be at least one byte")]
+    SizeTooSmall(String),
+    /// A duration (`--timeout`) that does not parse.
+    #[error("invalid duration `{0}` (expected e.g. 300, 30s, 5m, 1h30m)")]
+    InvalidDuration(String),
+    /// A duration that is not more than zero.
+    #[error("invalid duration `{0}`: must be more than zero")]
+    DurationNotPositive(String),
+    /// An output format other than table, csv, json and parquet.
+    #[error("unknown format `{0}` (expected table, csv, json, parquet)")]
+    UnknownFormat(String),
     /// A Delta Lake operation failed. Shown as one line: the chain of a Delta error
     /// repeats itself and a kernel error carries a backtrace (logged at debug level).
     #[error("table `{table}`: {}", one_line(error))]

@@ -47,10 +47,10 @@ impl Store {
             url
         } else {
             let given = std::path::absolute(location).map_err(|e| bad(e.to_string()))?;
-            check_local_path(&given).map_err(bad)?;
+            check_local_path(location, &given)?;
             std::fs::create_dir_all(location).map_err(|e| bad(e.to_string()))?;
             let abs = std::fs::canonicalize(location).map_err(|e| bad(e.to_string()))?;
-            check_local_path(&abs).map_err(bad)?;
+            check_local_path(location, &abs)?;
             Url::from_directory_path(&abs).map_err(|_| bad("not an absolute path".into()))?
         };
         Ok(Store {
@@ -82,13 +82,15 @@ impl Store {
 /// path is a path, never URL-encoded text, but object_store turns a file URL into an
 /// object path by percent-decoding it and then reads `%XX` in the result as an
 /// escape once more, so `p%41/` would be written as `p%41/` and read as `pA/`.
-fn check_local_path(abs: &std::path::Path) -> Result<(), String> {
-    let text = abs.to_str().ok_or("the path is not valid UTF-8")?;
+fn check_local_path(location: &str, abs: &std::path::Path) -> Result<(), StoreError> {
+    let text = abs.to_str().ok_or_else(|| StoreError::PathNotUtf8 {
+        location: location.to_string(),
+    })?;
     if text.contains('%') {
-        return Err(format!(
-            "`%` in a local store path is not supported (the table layer would read `{text}` \
-             as a different, percent-decoded path); choose a path without `%`"
-        ));
+        return Err(StoreError::PercentInPath {
+            location: location.to_string(),
+            path: text.to_string(),
+        });
     }
     Ok(())
 }

@@ -37,16 +37,14 @@ pub enum OutputFormat {
 }
 
 impl FromStr for OutputFormat {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = StoreError;
+    fn from_str(s: &str) -> Result<Self, StoreError> {
         match s {
             "table" => Ok(Self::Table),
             "csv" => Ok(Self::Csv),
             "json" => Ok(Self::Json),
             "parquet" => Ok(Self::Parquet),
-            o => Err(format!(
-                "unknown format `{o}` (expected table, csv, json, parquet)"
-            )),
+            o => Err(StoreError::UnknownFormat(o.to_string())),
         }
     }
 }

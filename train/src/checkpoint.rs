@@ -220,10 +220,15 @@ impl Checkpoint {
             || nb_actions.len() != n * k * A
             || nb_valid.len() != n * k
         {
-            return Err(TrainError::Invalid(format!(
-                "predict: {} + {} feature values, {} neighbour actions and {} flags do not describe {n} transitions (feat_dim {d}, k {k})",
-                f_t.len(), f_next.len(), nb_actions.len(), nb_valid.len()
-            )));
+            return Err(TrainError::PredictShape {
+                f_t: f_t.len(),
+                f_next: f_next.len(),
+                actions: nb_actions.len(),
+                flags: nb_valid.len(),
+                n,
+                feat_dim: d,
+                k,
+            });
         }
         let x: Vec<f32> = (0..n)
             .flat_map(|i| {

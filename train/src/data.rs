@@ -76,9 +76,7 @@ impl Prepared {
 pub fn prepare(payload: &Payload, protocol: Protocol, k: usize) -> Result<Prepared, TrainError> {
     let (index, index_rows, codes) = payload.index()?;
     if index.is_empty() {
-        return Err(TrainError::Invalid(
-            "the bank serves no transitions, so nothing can be retrieved".into(),
-        ));
+        return Err(TrainError::EmptyIndex);
     }
     let retriever = Retriever {
         payload,
@@ -91,14 +89,10 @@ pub fn prepare(payload: &Payload, protocol: Protocol, k: usize) -> Result<Prepar
     let (train, train_audit) = retriever.split(retriever.rows(true));
     let (val, val_audit) = retriever.split(retriever.rows(false));
     if train.is_empty() {
-        return Err(TrainError::Invalid(
-            "the bank has no training transitions".into(),
-        ));
+        return Err(TrainError::NoTrainTransitions);
     }
     if val.is_empty() {
-        return Err(TrainError::Invalid(
-            "the bank has no validation transitions (build it with --val-fraction > 0)".into(),
-        ));
+        return Err(TrainError::NoValTransitions);
     }
     Ok(Prepared {
         feat_dim: payload.feat_dim,

@@ -19,9 +19,65 @@ pub enum TrainError {
     /// libtorch refused an operation.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
-    /// A configuration or input that cannot be trained on.
-    #[error("{0}")]
-    Invalid(String),
+    /// A sweep spec with an empty list of demos, seeds, models or protocols.
+    #[error("a sweep needs at least one of each: --demos, --seeds, --models, --protocol")]
+    EmptySweep,
+    /// A sweep's record of a finished cell that does not parse.
+    #[error("{path}: {error}")]
+    Cell {
+        /// Where the cell record was read from.
+        path: String,
+        /// Why it does not parse (in the message, not the `source()`, so that
+        /// printing the chain does not print it twice).
+        error: serde_json::Error,
+    },
+    /// The bank serves no transition to retrieve from.
+    #[error("the bank serves no transitions, so nothing can be retrieved")]
+    EmptyIndex,
+    /// The bank has no training transition.
+    #[error("the bank has no training transitions")]
+    NoTrainTransitions,
+    /// The bank has no validation transition.
+    #[error("the bank has no validation transitions (build it with --val-fraction > 0)")]
+    NoValTransitions,
+    /// A camera with no frame column.
+    #[error("unknown camera `{0}`")]
+    UnknownCamera(String),
+    /// `--device cuda` where libtorch sees no CUDA device.
+    #[error("--device cuda: libtorch sees no CUDA device on this machine (tch::Cuda::is_available() is false)")]
+    NoCuda,
+    /// The loss stopped being a finite number.
+    #[error("training diverged at epoch {epoch} (loss {loss}); lower --lr")]
+    Diverged {
+        /// The epoch (from 1) whose training loss was not finite.
+        epoch: usize,
+        /// That loss.
+        loss: f64,
+    },
+    /// Inputs to `predict` whose lengths do not describe whole transitions.
+    #[error(
+        "predict: {f_t} + {f_next} feature values, {actions} neighbour actions and {flags} flags \
+         do not describe {n} transitions (feat_dim {feat_dim}, k {k})"
+    )]
+    PredictShape {
+        /// Values of `f_t`.
+        f_t: usize,
+        /// Values of `f_next`.
+        f_next: usize,
+        /// Values of the neighbours' actions.
+        actions: usize,
+        /// Neighbour validity flags.
+        flags: usize,
+        /// Transitions `f_t` describes.
+        n: usize,
+        /// The checkpoint's feature width.
+        feat_dim: usize,
+        /// The checkpoint's neighbours per transition.
+        k: usize,
+    },
+    /// A run folder that already holds the file a run would write.
+    #[error("{0} already exists")]
+    RunExists(String),
     /// A checkpoint that cannot be read.
     #[error("checkpoint {path}: {reason}")]
     Checkpoint {

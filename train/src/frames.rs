@@ -23,8 +23,7 @@ pub async fn frames(
     if wanted.is_empty() {
         return Ok(out);
     }
-    let col = camera_column(camera)
-        .ok_or_else(|| TrainError::Invalid(format!("unknown camera `{camera}`")))?;
+    let col = camera_column(camera).ok_or_else(|| TrainError::UnknownCamera(camera.to_string()))?;
     let ctx = store
         .session(SessionOptions {
             batch_size: Some(64),

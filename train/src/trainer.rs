@@ -3,7 +3,7 @@
 
 use crate::config::TrainConfig;
 use crate::data::{input_stats, Prepared, Split, A};
-use crate::error::TrainError;
+use crate::error::{ConfigError, TrainError};
 use crate::model::Policy;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
@@ -94,10 +94,8 @@ pub fn device(c: &TrainConfig) -> Result<Device, TrainError> {
     match c.device.as_str() {
         "cpu" => Ok(Device::Cpu),
         "cuda" if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-        "cuda" => Err(TrainError::Invalid(
-            "--device cuda: libtorch sees no CUDA device on this machine (tch::Cuda::is_available() is false)".into(),
-        )),
-        o => Err(TrainError::Invalid(format!("unknown device `{o}`"))),
+        "cuda" => Err(TrainError::NoCuda),
+        o => Err(ConfigError::Device(o.to_string()).into()),
     }
 }
 
@@ -228,10 +226,10 @@ fn fit(
         order.shuffle(&mut rng);
         let train_mse = train_epoch(policy, &mut opt, train_t, &order, c, &bar);
         if !train_mse.is_finite() {
-            return Err(TrainError::Invalid(format!(
-                "training diverged at epoch {} (loss {train_mse}); lower --lr",
-                epoch + 1
-            )));
+            return Err(TrainError::Diverged {
+                epoch: epoch + 1,
+                loss: train_mse,
+            });
         }
         let (per_dim, _) = evaluate(policy, val_t, c.batch);
         let val_mse = mean(&per_dim);

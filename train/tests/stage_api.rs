@@ -1,0 +1,143 @@
+//! The training stage driven as a library, without the binary: `train_run` of a
+//! tiny RAID head on a bank that the ingest, features, stats and bank libraries
+//! built in a temporary store.
+
+use raid_bank::build_bank;
+use raid_features::{featurise, BuiltinEncoder, FeatureOptions};
+use raid_ingest::synth::{write_dataset, SynthOptions, DATASET};
+use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
+use raid_schemas::bank::Selection;
+use raid_schemas::ids::{sha256_hex, EncoderId};
+use raid_schemas::layout::{RUNS_DIR, RUN_MANIFEST};
+use raid_schemas::{Alignment, BankManifest, Protocol};
+use raid_store::Store;
+use raid_train::run::files;
+use raid_train::{train_run, ModelKind, TrainConfig};
+use std::path::Path;
+use std::sync::Arc;
+
+const CAMERA: &str = "agentview";
+
+/// A store with bank `fx` (honest) over 2 tasks x 3 synthetic demos of 8-10 steps
+/// (32 px) and their built-in features; returns it with the bank's manifest.
+async fn store_with_bank(root: &Path) -> (Store, BankManifest) {
+    let data = root.join("synth");
+    write_dataset(&SynthOptions {
+        out: data.clone(),
+        tasks: 2,
+        demos: 3,
+        min_steps: 8,
+        max_steps: 10,
+        image_size: 32,
+        seed: 6,
+    })
+    .unwrap();
+    let store = Store::open(root.join("store").to_str().unwrap()).unwrap();
+    ingest_paths(
+        &store,
+        Arc::new(LiberoReader),
+        &[data],
+        &IngestOptions::default(),
+    )
+    .await
+    .unwrap();
+    let opts = FeatureOptions {
+        batch: 32,
+        commit_every: 4096,
+        limit: None,
+        progress: false,
+    };
+    let features = featurise(&store, Box::new(BuiltinEncoder::new(CAMERA)), None, &opts)
+        .await
+        .unwrap();
+    raid_stats::fill_missing(&store).await.unwrap();
+    let sel = Selection {
+        dataset: DATASET.into(),
+        encoder_id: EncoderId::from_stored(&features.encoder.id.to_string()),
+        camera: CAMERA.into(),
+        tasks: None,
+        demos_per_task: None,
+        demos: None,
+        val_fraction: 0.2,
+        seed: 0,
+        alignment: Alignment::Next,
+        protocol: Protocol::Honest,
+    };
+    let built = build_bank(&store, "fx", sel).await.unwrap();
+    (store, built.manifest)
+}
+
+#[tokio::test]
+async fn train_run_pins_the_bank_and_lists_files_that_exist() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, bank) = store_with_bank(dir.path()).await;
+    let config = TrainConfig {
+        model: ModelKind::Raid,
+        epochs: 2,
+        batch: 16,
+        hidden: 32,
+        attn_dim: 16,
+        ..Default::default()
+    };
+    let report = train_run(&store, "fx", &config, false).await.unwrap();
+    let m = &report.manifest;
+
+    // The run pins the snapshot `fx` resolved to, not the name.
+    assert_eq!(m.bank.reference, "fx");
+    assert_eq!(m.bank.name, "fx");
+    assert_eq!(m.bank.id, bank.id);
+    assert_eq!(m.bank.protocol, Protocol::Honest);
+    assert_eq!(m.bank.encoder_id, bank.encoder_id);
+    assert_eq!(m.model, "raid");
+    assert_eq!(m.config, serde_json::to_value(&config).unwrap());
+
+    // Finite metrics of both epochs, over the bank's transitions.
+    let x = &m.metrics;
+    assert_eq!(x.epochs, 2);
+    assert!((1..=2).contains(&x.best_epoch), "{x:?}");
+    assert_eq!(x.val_mse_per_dim.len(), 7);
+    assert!(
+        [x.best_val_mse, x.final_train_mse, x.final_val_mse]
+            .iter()
+            .chain(&x.val_mse_per_dim)
+            .all(|v| v.is_finite() && *v >= 0.0),
+        "{x:?}"
+    );
+    assert_eq!(x.train_transitions, bank.counts.train_transitions);
+    assert_eq!(x.val_transitions, bank.counts.val_transitions);
+    // Honest retrieval: no validation neighbour, never the query's own episode.
+    assert_eq!(m.retrieval.val.from_val + m.retrieval.train.from_val, 0);
+    assert_eq!(m.retrieval.train.from_own_episode, 0);
+    assert_eq!(m.retrieval.val.queries, x.val_transitions);
+
+    // Every file the manifest lists is in the run folder, with its hash.
+    let run_dir = dir
+        .path()
+        .join("store")
+        .join(RUNS_DIR)
+        .join(m.id.to_string());
+    for name in [
+        files::CHECKPOINT,
+        files::CURVES,
+        files::LOSS_PNG,
+        files::PER_DIM_PNG,
+        files::TRANSITIONS_PNG,
+    ] {
+        assert!(
+            m.files.contains_key(name),
+            "{name} not listed: {:?}",
+            m.files
+        );
+    }
+    for (name, sha) in &m.files {
+        let bytes = std::fs::read(run_dir.join(name))
+            .unwrap_or_else(|e| panic!("{}: {e}", run_dir.join(name).display()));
+        assert_eq!(&sha256_hex(&bytes), sha, "{name}");
+    }
+    assert!(run_dir.join(RUN_MANIFEST).is_file());
+
+    // The store lists the run with the manifest returned.
+    let listed = store.run_manifests().await.unwrap();
+    assert_eq!(listed.len(), 1);
+    assert_eq!(listed[0], *m);
+}
