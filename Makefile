@@ -11,15 +11,27 @@ PY := $(VENV)/bin/python
 STORE ?= ./raidstore-data
 DEMO_DATA ?= ./demo-data/synthetic_libero
 
-.PHONY: setup apt venv libtorch build demo test lint bench clean-demo
+.PHONY: setup apt venv libtorch setup-sim build demo test lint bench clean-demo
 
-setup: apt venv libtorch
+setup: apt venv libtorch setup-sim
+
+APT_PACKAGES := libhdf5-dev pkg-config libegl1 libegl-mesa0 libgl1-mesa-dri
 
 apt:
-	@if ! dpkg -s libhdf5-dev pkg-config >/dev/null 2>&1; then \
-		echo "installing libhdf5-dev pkg-config"; \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libhdf5-dev pkg-config; \
+	@if ! dpkg -s $(APT_PACKAGES) >/dev/null 2>&1; then \
+		echo "installing $(APT_PACKAGES)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PACKAGES); \
 	fi
+
+# The LIBERO simulator runs in its own venv: its [compatible] extra pins numpy 1.26.4,
+# which the project venv's numpy 2 would clash with. MuJoCo renders through Mesa's EGL.
+SIM_VENV := .venv-sim
+setup-sim: $(SIM_VENV)/.installed
+
+$(SIM_VENV)/.installed: sim/requirements.txt
+	@test -x $(SIM_VENV)/bin/python || python3 -m venv $(SIM_VENV)
+	$(SIM_VENV)/bin/python -m pip install -q --disable-pip-version-check -r sim/requirements.txt
+	@touch $@
 
 venv: $(VENV)/.installed
 
