@@ -223,15 +223,16 @@ impl WorkerEnv {
     }
 
     fn observation(&mut self, reply: &Message) -> Result<Observation, EnvError> {
-        let cameras = self
-            .request
-            .as_ref()
-            .map(|r| (r.cameras.clone(), r.size as usize))
-            .unwrap_or_default();
-        parse_observation(reply, &cameras.0, cameras.1).inspect_err(|_| {
+        let (cameras, size) = match &self.request {
+            Some(r) => (r.cameras.as_slice(), r.size as usize),
+            None => (&[][..], 0),
+        };
+        let parsed = parse_observation(reply, cameras, size);
+        if parsed.is_err() {
             // A worker that garbles an observation is not trusted with the next.
             self.worker.discard();
-        })
+        }
+        parsed
     }
 }
 

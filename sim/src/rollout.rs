@@ -81,7 +81,7 @@ pub fn expert_episode(
     request: &ResetRequest,
     limit: usize,
 ) -> Result<Rollout, RolloutError> {
-    let (task, mut obs) = start(env, request)?;
+    let (task, first) = start(env, request)?;
     let goals = place_goals(&task.bddl).map_err(|source| RolloutError::Goal {
         task: request.task,
         name: task.task_name.clone(),
@@ -105,12 +105,16 @@ pub fn expert_episode(
     };
     // Goals are reached one after another; the last expert keeps the arm still.
     let mut current = 0;
-    while rollout.actions.len() < limit && !obs.success {
+    loop {
+        let obs = rollout.observations.last().unwrap_or(&first);
+        if rollout.actions.len() >= limit || obs.success {
+            break;
+        }
         if current + 1 < experts.len() && experts[current].finished() {
             current += 1;
         }
         let before = experts[current].phase();
-        let action = experts[current].act(&obs);
+        let action = experts[current].act(obs);
         if experts[current].phase() != before {
             tracing::debug!(
                 step = rollout.actions.len(),
@@ -120,10 +124,10 @@ pub fn expert_episode(
                 "expert"
             );
         }
-        obs = env.step(&action)?;
+        let next = env.step(&action)?;
         rollout.actions.push(action);
-        rollout.observations.push(obs.clone());
+        rollout.observations.push(next);
     }
-    rollout.success = obs.success;
+    rollout.success = rollout.observations.last().unwrap_or(&first).success;
     Ok(rollout)
 }
