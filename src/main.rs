@@ -19,6 +19,7 @@ use std::sync::Arc;
 mod bank_cli;
 mod features_cli;
 mod out;
+mod sim_cli;
 mod train_cli;
 
 /// Data pipeline and feature store for retrieval-augmented inverse dynamics.
@@ -59,6 +60,11 @@ enum Command {
     Tables,
     /// Write a synthetic LIBERO-layout dataset (procedurally rendered, labelled synthetic).
     Synth(SynthArgs),
+    /// The real LIBERO simulator: scripted-expert demonstrations.
+    #[command(subcommand)]
+    Sim(sim_cli::SimCommand),
+    /// Closed-loop evaluation of a trained run in the real LIBERO simulator; writes runs/<eval_id>/.
+    Eval(Box<sim_cli::EvalArgs>),
 }
 
 #[derive(Subcommand)]
@@ -274,6 +280,8 @@ fn run(cli: Cli) -> Result<()> {
                     Command::Sweep(a) => train_cli::run_sweep(&store, *a).await,
                     Command::Sql(a) => sql(&store, a).await,
                     Command::Tables => tables(&store).await,
+                    Command::Sim(cmd) => sim_cli::sim(&store, cmd).await,
+                    Command::Eval(a) => sim_cli::eval(&store, *a).await,
                     Command::Synth(_) => unreachable!("handled above"),
                 }
             }
@@ -281,7 +289,8 @@ fn run(cli: Cli) -> Result<()> {
     })
 }
 
-async fn ingest(
+/// Ingests `paths` with `reader`, prints what happened, fills in statistics.
+pub(crate) async fn ingest(
     store: &Store,
     reader: Arc<dyn SourceReader>,
     paths: Vec<PathBuf>,

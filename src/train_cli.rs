@@ -9,6 +9,7 @@ use raid_bank::PrefixError;
 use raid_schemas::layout::run_dir;
 use raid_schemas::Protocol;
 use raid_store::Store;
+use raid_train::forward::{train_forward_run, ForwardConfig, FORWARD};
 use raid_train::{sweep, train_run, ModelKind, SweepSpec, TrainConfig};
 
 /// Optimiser and schedule flags shared by `train` and `sweep`.
@@ -52,9 +53,9 @@ pub struct TrainArgs {
     /// The bank: NAME (its `latest`), NAME@TAG or NAME@ID-PREFIX; the run pins the id.
     #[arg(long)]
     bank: String,
-    /// `raid`, `direct` or `knn`.
+    /// `raid`, `direct`, `knn`, or `forward` (a latent world model f_t -> f_{t+1}).
     #[arg(long, default_value = "raid")]
-    model: ModelKind,
+    model: String,
     /// Seed of initialisation, shuffling, dropout and jitter.
     #[arg(long, default_value_t = 42)]
     seed: u64,
@@ -103,10 +104,41 @@ pub struct SweepArgs {
 
 /// Runs `raidstore train`.
 pub async fn train(store: &Store, a: TrainArgs) -> Result<()> {
-    let config = a.optim.config(a.model, a.seed);
+    if a.model == FORWARD {
+        return train_forward(store, a).await;
+    }
+    let model: ModelKind = a.model.parse()?;
+    let config = a.optim.config(model, a.seed);
     let report = train_run(store, &a.bank, &config, true)
         .await
         .with_context(|| format!("training {} on bank `{}`", a.model, a.bank))?;
+    if a.json {
+        outln!("{}", serde_json::to_string_pretty(&report.manifest)?)?;
+    } else {
+        outln!("{}", report.summary())?;
+    }
+    Ok(())
+}
+
+/// `raidstore train --model forward`: the latent world model for deployment.
+async fn train_forward(store: &Store, a: TrainArgs) -> Result<()> {
+    let config = ForwardConfig {
+        epochs: a.optim.epochs,
+        batch: a.optim.batch,
+        lr: a.optim.lr,
+        weight_decay: a.optim.weight_decay,
+        seed: a.seed,
+        ..Default::default()
+    };
+    if a.optim.device != "cpu" {
+        bail!(
+            "the forward model trains on the CPU only (got --device {})",
+            a.optim.device
+        );
+    }
+    let report = train_forward_run(store, &a.bank, &config)
+        .await
+        .with_context(|| format!("training a forward model on bank `{}`", a.bank))?;
     if a.json {
         outln!("{}", serde_json::to_string_pretty(&report.manifest)?)?;
     } else {

@@ -157,6 +157,17 @@ pub async fn load_encoder(
     kind_of(&entry)?.reload(&entry, camera, device)
 }
 
+/// The registry entry of encoder `id`, if registered.
+pub async fn registered(store: &Store, id: &str) -> Result<Option<Registered>, FeatureError> {
+    Ok(list(store).await?.into_iter().find(|e| e.info.id == id))
+}
+
+/// Loads a registered encoder again, for the camera it was registered with (one
+/// per thread: encoders are not shared).
+pub fn reload(entry: &Registered, device: Device) -> Result<Loaded, FeatureError> {
+    kind_of(entry)?.reload(entry, &entry.info.camera, device)
+}
+
 /// The encoder id `arg` refers to, without loading a model: `builtin`, a registered
 /// name or id, or a spec file (hashing its model).
 pub async fn resolve_id(store: &Store, arg: &str, camera: &str) -> Result<String, FeatureError> {

@@ -11,6 +11,7 @@ pub mod libero;
 pub mod mapping;
 pub mod mcap;
 pub mod resample;
+pub mod robomimic;
 pub mod ros2msg;
 pub mod ros_types;
 pub mod source;
@@ -19,7 +20,7 @@ pub mod validate;
 
 pub use error::IngestError;
 pub use job::{ingest_paths, FileOutcome, IngestOptions, IngestReport};
-pub use libero::LiberoReader;
+pub use libero::{LiberoReader, SimRolloutReader};
 pub use mapping::{MappingError, TopicMapping};
 pub use mcap::McapReader;
 pub use source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};

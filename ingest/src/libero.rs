@@ -142,6 +142,28 @@ fn read_error(e: hdf5::Error) -> String {
     }
 }
 
+/// `source_format` of simulator rollouts (`raidstore sim collect`, `eval --record`).
+pub const SIM_FORMAT: &str = "sim";
+
+/// Reads robomimic files of simulator rollouts: the same layout, validation and
+/// commit path as [`LiberoReader`], recorded with `source_format = "sim"`.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct SimRolloutReader;
+
+impl SourceReader for SimRolloutReader {
+    fn format(&self) -> &'static str {
+        SIM_FORMAT
+    }
+
+    fn extensions(&self) -> &'static [&'static str] {
+        LiberoReader.extensions()
+    }
+
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError> {
+        LiberoReader.read(path, dataset)
+    }
+}
+
 /// Episode facts shared by every demo of one file.
 struct FileInfo {
     dataset: String,

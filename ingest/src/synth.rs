@@ -10,14 +10,12 @@
 //! actions[t+1]) and frames are stored bottom-up (`opengl`). Everything is labelled
 //! synthetic: the dataset name, the file attributes, the instructions.
 
-use hdf5::types::VarLenUnicode;
-use hdf5::{Group, H5Type};
+use crate::robomimic::{write_file, DemoRecord, FileAttrs};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde_json::json;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 use thiserror::Error;
 
 /// Dataset name of the synthetic files (the bddl folder they claim).
@@ -348,66 +346,55 @@ fn write_task(opts: &SynthOptions, task: usize, path: &Path) -> hdf5::Result<()>
     let mut rng =
         ChaCha8Rng::seed_from_u64(opts.seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let size = opts.image_size;
-    let tmp = path.with_extension("hdf5.partial");
-    {
-        let f = hdf5::File::create(&tmp)?;
-        let data = f.create_group("data")?;
-        let task_name = format!("synthetic_task_{task}");
-        let bddl = format!("{DATASET}/{task_name}.bddl");
-        let language = format!("move the synthetic marker to target ring {task} and lift it");
-        let env_args = json!({
-            "type": 1, "env_name": "Synthetic_Marker", "problem_name": "raidstore_synthetic", "bddl_file": bddl,
-            "env_kwargs": {"control_freq": 20, "camera_heights": size, "camera_widths": size,
-                           "camera_names": ["robot0_eye_in_hand", "agentview"], "synthetic": true}
-        });
-        let problem = json!({"problem_name": "raidstore_synthetic", "domain_name": "raidstore_synthetic", "language_instruction": language});
-        str_attr(&data, "env_name", "Synthetic_Marker")?;
-        str_attr(&data, "problem_info", &problem.to_string())?;
-        str_attr(&data, "macros_image_convention", "opengl")?;
-        str_attr(&data, "bddl_file_name", &bddl)?;
-        str_attr(&data, "bddl_file_content", &format!("(define (problem {task_name}) ; synthetic, rendered by raidstore synth\n  (:language {language}))"))?;
-        str_attr(&data, "env_args", &env_args.to_string())?;
-        str_attr(&data, "tag", "raidstore-synthetic-v1")?;
-        str_attr(
-            &data,
-            "synthetic",
-            &format!("procedural marker renderer, seed {}", opts.seed),
-        )?;
-        scalar_attr(&data, crate::libero::TASK_INDEX_ATTR, task as i64)?;
-        scalar_attr(&data, "num_demos", opts.demos as i64)?;
-        let mut total = 0i64;
-        for d in 0..opts.demos {
+    let task_name = format!("synthetic_task_{task}");
+    let bddl = format!("{DATASET}/{task_name}.bddl");
+    let language = format!("move the synthetic marker to target ring {task} and lift it");
+    let env_args = json!({
+        "type": 1, "env_name": "Synthetic_Marker", "problem_name": "raidstore_synthetic", "bddl_file": bddl,
+        "env_kwargs": {"control_freq": 20, "camera_heights": size, "camera_widths": size,
+                       "camera_names": ["robot0_eye_in_hand", "agentview"], "synthetic": true}
+    });
+    let problem = json!({"problem_name": "raidstore_synthetic", "domain_name": "raidstore_synthetic", "language_instruction": language});
+    let attrs = FileAttrs {
+        env_name: "Synthetic_Marker".into(),
+        problem_info: problem.to_string(),
+        bddl_file_name: bddl,
+        bddl_file_content: format!("(define (problem {task_name}) ; synthetic, rendered by raidstore synth\n  (:language {language}))"),
+        env_args: env_args.to_string(),
+        text: vec![
+            ("tag".into(), "raidstore-synthetic-v1".into()),
+            (
+                "synthetic".into(),
+                format!("procedural marker renderer, seed {}", opts.seed),
+            ),
+        ],
+        ints: vec![(crate::libero::TASK_INDEX_ATTR.into(), task as i64)],
+    };
+    let demos: Vec<DemoRecord> = (0..opts.demos)
+        .map(|_| {
             let len = rng.random_range(opts.min_steps..=opts.max_steps);
-            total += len as i64;
-            let demo = simulate(&mut rng, task, len, size);
-            write_demo(&data.create_group(&format!("demo_{d}"))?, &demo, len, size)?;
-        }
-        scalar_attr(&data, "total", total)?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| hdf5::Error::from(e.to_string().as_str()))?;
-    Ok(())
+            demo_record(&simulate(&mut rng, task, len, size), len, size)
+        })
+        .collect();
+    write_file(path, &attrs, &demos)
 }
 
-fn write_demo(g: &Group, d: &Demo, len: usize, size: usize) -> hdf5::Result<()> {
-    scalar_attr(g, "num_samples", len as i64)?;
-    str_attr(g, "model_file", "<mujoco model=\"raidstore_synthetic\"/>")?;
-    let init = state_vector(&d.init);
-    g.new_attr::<f64>()
-        .shape(STATE_DIM)
-        .create("init_state")?
-        .write_raw(&init)?;
+/// The robomimic columns of a simulated demo.
+fn demo_record(d: &Demo, len: usize, size: usize) -> DemoRecord {
     let rows = |f: &dyn Fn(&Pose) -> Vec<f64>| -> Vec<f64> { d.poses.iter().flat_map(f).collect() };
-    dataset(g, "actions", &[len, 7], &d.actions)?;
     // `states` holds the state *before* each step, as in LIBERO.
     let mut before = vec![d.init];
     before.extend_from_slice(&d.poses[..len - 1]);
-    let states: Vec<f64> = before.iter().flat_map(state_vector).collect();
-    dataset(g, "states", &[len, STATE_DIM], &states)?;
-    dataset(
-        g,
-        "robot_states",
-        &[len, 9],
-        &rows(&|p| {
+    let mut rewards = vec![0u8; len];
+    rewards[len - 1] = 1;
+    DemoRecord {
+        len,
+        model_file: "<mujoco model=\"raidstore_synthetic\"/>".into(),
+        init_state: state_vector(&d.init),
+        ints: Vec::new(),
+        actions: d.actions.clone(),
+        states: before.iter().flat_map(state_vector).collect(),
+        robot_states: rows(&|p| {
             let q = yaw_quat(p.yaw);
             vec![
                 grip_qpos(p.grip),
@@ -421,19 +408,12 @@ fn write_demo(g: &Group, d: &Demo, len: usize, size: usize) -> hdf5::Result<()> 
                 q[3],
             ]
         }),
-    )?;
-    let mut rewards = vec![0u8; len];
-    rewards[len - 1] = 1;
-    dataset(g, "rewards", &[len], &rewards)?;
-    dataset(g, "dones", &[len], &rewards)?;
-    let obs = g.create_group("obs")?;
-    dataset(&obs, "agentview_rgb", &[len, size, size, 3], &d.frames)?;
-    dataset(&obs, "eye_in_hand_rgb", &[len, size, size, 3], &d.wrist)?;
-    dataset(
-        &obs,
-        "joint_states",
-        &[len, 7],
-        &rows(&|p| {
+        dones: rewards.clone(),
+        rewards,
+        image_size: size,
+        agentview: d.frames.clone(),
+        eye_in_hand: d.wrist.clone(),
+        joint_states: rows(&|p| {
             vec![
                 p.x / 100.0,
                 p.y / 100.0,
@@ -444,27 +424,10 @@ fn write_demo(g: &Group, d: &Demo, len: usize, size: usize) -> hdf5::Result<()> 
                 p.grip,
             ]
         }),
-    )?;
-    dataset(
-        &obs,
-        "gripper_states",
-        &[len, 2],
-        &rows(&|p| vec![grip_qpos(p.grip), -grip_qpos(p.grip)]),
-    )?;
-    dataset(&obs, "ee_pos", &[len, 3], &rows(&|p| vec![p.x, p.y, p.z]))?;
-    dataset(
-        &obs,
-        "ee_ori",
-        &[len, 3],
-        &rows(&|p| vec![p.roll, p.pitch, p.yaw]),
-    )?;
-    dataset(
-        &obs,
-        "ee_states",
-        &[len, 6],
-        &rows(&|p| vec![p.x, p.y, p.z, p.roll, p.pitch, p.yaw]),
-    )?;
-    Ok(())
+        gripper_states: rows(&|p| vec![grip_qpos(p.grip), -grip_qpos(p.grip)]),
+        ee_pos: rows(&|p| vec![p.x, p.y, p.z]),
+        ee_ori: rows(&|p| vec![p.roll, p.pitch, p.yaw]),
+    }
 }
 
 fn grip_qpos(grip: f64) -> f64 {
@@ -479,29 +442,6 @@ fn state_vector(p: &Pose) -> Vec<f64> {
     let mut v = vec![0.0; STATE_DIM];
     v[..7].copy_from_slice(&[p.x, p.y, p.z, p.yaw, p.roll, p.pitch, p.grip]);
     v
-}
-
-fn dataset<T: H5Type>(g: &Group, name: &str, shape: &[usize], values: &[T]) -> hdf5::Result<()> {
-    g.new_dataset::<T>()
-        .shape(shape.to_vec())
-        .create(name)?
-        .write_raw(values)
-}
-
-fn str_attr(g: &Group, name: &str, value: &str) -> hdf5::Result<()> {
-    let v =
-        VarLenUnicode::from_str(value).map_err(|e| hdf5::Error::from(e.to_string().as_str()))?;
-    g.new_attr::<VarLenUnicode>()
-        .shape(())
-        .create(name)?
-        .write_scalar(&v)
-}
-
-fn scalar_attr(g: &Group, name: &str, value: i64) -> hdf5::Result<()> {
-    g.new_attr::<i64>()
-        .shape(())
-        .create(name)?
-        .write_scalar(&value)
 }
 
 #[cfg(test)]

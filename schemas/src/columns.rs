@@ -245,3 +245,35 @@ pub mod runs {
     /// Wall time in seconds.
     pub const WALL_SECONDS: &str = "wall_seconds";
 }
+
+/// Columns of the `evals` catalog table (one row per evaluated episode).
+pub mod evals {
+    /// Eval id.
+    pub const EVAL_ID: &str = "eval_id";
+    /// When the eval finished.
+    pub const CREATED_AT: &str = "created_at";
+    /// The evaluated run.
+    pub const RUN_ID: &str = "run_id";
+    /// Its model.
+    pub const MODEL: &str = "model";
+    /// Bank snapshot retrieved from.
+    pub const BANK_ID: &str = "bank_id";
+    /// World model.
+    pub const WORLD_MODEL: &str = "world_model";
+    /// Suite.
+    pub const SUITE: &str = "suite";
+    /// Task index.
+    pub const TASK: &str = "task";
+    /// Init state index.
+    pub const INIT_STATE: &str = "init_state";
+    /// Seed.
+    pub const SEED: &str = "seed";
+    /// Whether the episode succeeded.
+    pub const SUCCESS: &str = "success";
+    /// Policy steps.
+    pub const STEPS: &str = "steps";
+    /// Sum of rewards.
+    pub const RETURN: &str = "return";
+    /// Why it failed without an answer (worker crash, timeout), or null.
+    pub const FAILURE: &str = "failure";
+}

@@ -41,6 +41,8 @@ pub const RUNS_DIR: &str = "runs";
 
 /// Table name of the runs catalog in SQL.
 pub const RUNS: &str = "runs";
+/// Table name of the evaluations catalog in SQL (one row per episode).
+pub const EVALS: &str = "evals";
 /// File name of a run's manifest (written last).
 pub const RUN_MANIFEST: &str = "manifest.json";
 /// Folder of sweep outputs (`sweeps/<sweep_id>/`).

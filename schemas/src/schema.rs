@@ -175,3 +175,24 @@ pub fn runs_schema() -> SchemaRef {
         Field::new(r::WALL_SECONDS, DataType::Float64, false),
     ]))
 }
+
+/// The `evals` catalog table: one row per evaluated episode, from the eval manifests.
+pub fn evals_schema() -> SchemaRef {
+    use crate::columns::evals as e;
+    Arc::new(Schema::new(vec![
+        Field::new(e::EVAL_ID, DataType::Utf8, false),
+        Field::new(e::CREATED_AT, DataType::Utf8, false),
+        Field::new(e::RUN_ID, DataType::Utf8, false),
+        Field::new(e::MODEL, DataType::Utf8, false),
+        Field::new(e::BANK_ID, DataType::Utf8, false),
+        Field::new(e::WORLD_MODEL, DataType::Utf8, false),
+        Field::new(e::SUITE, DataType::Utf8, false),
+        Field::new(e::TASK, DataType::Int64, false),
+        Field::new(e::INIT_STATE, DataType::Int64, false),
+        Field::new(e::SEED, DataType::Int64, false),
+        Field::new(e::SUCCESS, DataType::Boolean, false),
+        Field::new(e::STEPS, DataType::Int64, false),
+        Field::new(e::RETURN, DataType::Float64, false),
+        Field::new(e::FAILURE, DataType::Utf8, true),
+    ]))
+}

@@ -141,6 +141,17 @@ impl EnvError {
     pub fn is_worker_fault(&self) -> bool {
         matches!(self, EnvError::Worker(_) | EnvError::Malformed { .. })
     }
+
+    /// Whether the request itself is wrong for every episode (no simulator, an
+    /// unknown task, an init state out of range), so a job should stop.
+    pub fn is_request_error(&self) -> bool {
+        matches!(
+            self,
+            EnvError::MissingSimulator { .. }
+                | EnvError::UnknownTask(_)
+                | EnvError::InitStateOutOfRange(_)
+        )
+    }
 }
 
 /// A simulator: reset to an init state, step actions.

@@ -4,12 +4,21 @@
 #![warn(missing_docs)]
 
 pub mod bddl;
+pub mod collect;
 pub mod env;
+pub mod eval;
 pub mod expert;
+pub mod figures;
+pub mod indices;
 pub mod install;
+pub mod policy;
+pub mod pool;
+pub mod progress;
 pub mod protocol;
+pub mod record;
 pub mod rollout;
 pub mod worker;
+pub mod world;
 
 pub use env::{Env, EnvError, Observation, ResetRequest, Timeouts, WorkerEnv};
 pub use expert::{Extent, PickPlace};

@@ -34,6 +34,8 @@ pub struct Rollout {
     pub task: TaskInfo,
     /// Where it started.
     pub request: ResetRequest,
+    /// The observation after the warm-up, before `actions[0]`.
+    pub initial: Observation,
     /// `actions[t]`, applied after the warm-up.
     pub actions: Vec<[f64; ACTION_DIM]>,
     /// `observations[t]`: what followed `actions[t]`.
@@ -99,6 +101,7 @@ pub fn expert_episode(
     let mut rollout = Rollout {
         task,
         request: request.clone(),
+        initial: first,
         actions: Vec::new(),
         observations: Vec::new(),
         success: false,
@@ -106,7 +109,7 @@ pub fn expert_episode(
     // Goals are reached one after another; the last expert keeps the arm still.
     let mut current = 0;
     loop {
-        let obs = rollout.observations.last().unwrap_or(&first);
+        let obs = rollout.observations.last().unwrap_or(&rollout.initial);
         if rollout.actions.len() >= limit || obs.success {
             break;
         }
@@ -128,6 +131,10 @@ pub fn expert_episode(
         rollout.actions.push(action);
         rollout.observations.push(next);
     }
-    rollout.success = rollout.observations.last().unwrap_or(&first).success;
+    rollout.success = rollout
+        .observations
+        .last()
+        .unwrap_or(&rollout.initial)
+        .success;
     Ok(rollout)
 }

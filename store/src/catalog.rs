@@ -5,10 +5,11 @@
 use crate::error::StoreError;
 use crate::location::Store;
 use raid_schemas::bank::TagRecord;
+use raid_schemas::eval::EVAL_KIND;
 use raid_schemas::layout::{
     bank_dir, run_dir, tag_dir, BANKS_DIR, BANK_MANIFEST, RUNS_DIR, RUN_MANIFEST,
 };
-use raid_schemas::{BankManifest, RunManifest};
+use raid_schemas::{BankManifest, EvalManifest, RunManifest};
 
 /// One published snapshot and the tags that point at it now.
 #[derive(Debug, Clone)]
@@ -122,22 +123,55 @@ impl Store {
         Ok(out)
     }
 
-    /// The manifest of run `id`, if it finished.
+    /// The manifest of training run `id`, if it finished (evaluations are not runs
+    /// of this kind: see [`Store::eval_manifest`]).
     pub async fn run_manifest(&self, id: &str) -> Result<Option<RunManifest>, StoreError> {
-        let path = format!("{}/{RUN_MANIFEST}", run_dir(id));
-        match self.get_object(&path).await? {
-            None => Ok(None),
-            Some(bytes) => serde_json::from_slice(&bytes)
-                .map(Some)
-                .map_err(|e| StoreError::Object(format!("{path}: {e}"))),
-        }
+        self.manifest_of_kind(id, false).await
     }
 
-    /// Every finished run (folders under `runs/` with a manifest), oldest first.
+    /// The manifest of evaluation `id`, if it finished.
+    pub async fn eval_manifest(&self, id: &str) -> Result<Option<EvalManifest>, StoreError> {
+        self.manifest_of_kind(id, true).await
+    }
+
+    /// `runs/<id>/manifest.json` parsed as `T` when it is an eval manifest exactly
+    /// when `eval` says so.
+    async fn manifest_of_kind<T: serde::de::DeserializeOwned>(
+        &self,
+        id: &str,
+        eval: bool,
+    ) -> Result<Option<T>, StoreError> {
+        let path = format!("{}/{RUN_MANIFEST}", run_dir(id));
+        let Some(bytes) = self.get_object(&path).await? else {
+            return Ok(None);
+        };
+        let value: serde_json::Value = serde_json::from_slice(&bytes)
+            .map_err(|e| StoreError::Object(format!("{path}: {e}")))?;
+        if (value.get("kind").and_then(|k| k.as_str()) == Some(EVAL_KIND)) != eval {
+            return Ok(None);
+        }
+        serde_json::from_value(value)
+            .map(Some)
+            .map_err(|e| StoreError::Object(format!("{path}: {e}")))
+    }
+
+    /// Every finished training run (folders under `runs/` with a manifest), oldest first.
     pub async fn run_manifests(&self) -> Result<Vec<RunManifest>, StoreError> {
         let mut out = Vec::new();
         for id in self.list_dirs(RUNS_DIR).await? {
             if let Some(m) = self.run_manifest(&id).await? {
+                out.push(m);
+            }
+        }
+        out.sort_by(|a, b| a.created_at.cmp(&b.created_at).then(a.id.cmp(&b.id)));
+        Ok(out)
+    }
+
+    /// Every finished evaluation, oldest first.
+    pub async fn eval_manifests(&self) -> Result<Vec<EvalManifest>, StoreError> {
+        let mut out = Vec::new();
+        for id in self.list_dirs(RUNS_DIR).await? {
+            if let Some(m) = self.eval_manifest(&id).await? {
                 out.push(m);
             }
         }

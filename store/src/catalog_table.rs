@@ -20,6 +20,8 @@ pub(crate) enum Catalog {
     Banks,
     /// One row per finished run.
     Runs,
+    /// One row per evaluated episode.
+    Evals,
 }
 
 /// A catalog table, listed from the manifests at each scan.
@@ -45,6 +47,7 @@ impl CatalogTable {
         match self.catalog {
             Catalog::Banks => self.store.banks_table().await,
             Catalog::Runs => self.store.runs_table().await,
+            Catalog::Evals => self.store.evals_table().await,
         }
     }
 }

@@ -5,7 +5,8 @@ use crate::catalog_table::{Catalog, CatalogTable};
 use crate::error::StoreError;
 use crate::location::Store;
 use deltalake::arrow::array::{
-    ArrayRef, Float64Array, Float64Builder, Int64Array, ListBuilder, StringArray, StringBuilder,
+    ArrayRef, BooleanArray, Float64Array, Float64Builder, Int64Array, ListBuilder, StringArray,
+    StringBuilder,
 };
 use deltalake::arrow::datatypes::SchemaRef;
 use deltalake::arrow::record_batch::RecordBatch;
@@ -14,13 +15,16 @@ use deltalake::datafusion::datasource::TableProvider;
 use deltalake::datafusion::execution::memory_pool::{GreedyMemoryPool, TrackConsumersPool};
 use deltalake::datafusion::execution::runtime_env::{RuntimeEnv, RuntimeEnvBuilder};
 use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
-use raid_schemas::layout::{BANKS, EPISODES, EPISODE_STATS, FEATURES, RUNS, STEPS, TRANSITIONS};
+use raid_schemas::eval::EvalEpisode;
+use raid_schemas::layout::{
+    BANKS, EPISODES, EPISODE_STATS, EVALS, FEATURES, RUNS, STEPS, TRANSITIONS,
+};
 use raid_schemas::schema::{
-    banks_schema, episode_stats_schema, episodes_schema, features_read_schema, runs_schema,
-    steps_schema,
+    banks_schema, episode_stats_schema, episodes_schema, evals_schema, features_read_schema,
+    runs_schema, steps_schema,
 };
 use raid_schemas::Alignment;
-use raid_schemas::RunManifest;
+use raid_schemas::{EvalManifest, RunManifest};
 use std::collections::BTreeMap;
 use std::fmt;
 use std::num::NonZeroUsize;
@@ -278,6 +282,8 @@ impl Store {
             ctx.register_table(BANKS, Arc::new(banks))?;
             let runs = CatalogTable::new(self.clone(), Catalog::Runs, runs_schema());
             ctx.register_table(RUNS, Arc::new(runs))?;
+            let evals = CatalogTable::new(self.clone(), Catalog::Evals, evals_schema());
+            ctx.register_table(EVALS, Arc::new(evals))?;
         }
         ctx.sql(&format!(
             "CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS} \
@@ -372,6 +378,55 @@ impl Store {
         ];
         let batch = RecordBatch::try_new(schema.clone(), columns)
             .map_err(|e| StoreError::Column(format!("runs table: {e}")))?;
+        Ok(MemTable::try_new(schema, vec![vec![batch]])?)
+    }
+
+    /// The `evals` table: one row per evaluated episode, from the eval manifests.
+    pub(crate) async fn evals_table(&self) -> Result<MemTable, StoreError> {
+        let evals = self.eval_manifests().await?;
+        let rows: Vec<(&EvalManifest, &EvalEpisode)> = evals
+            .iter()
+            .flat_map(|m| m.episodes.iter().map(move |e| (m, e)))
+            .collect();
+        let schema = evals_schema();
+        let s = |f: fn(&EvalManifest, &EvalEpisode) -> String| -> ArrayRef {
+            Arc::new(StringArray::from(
+                rows.iter().map(|(m, e)| f(m, e)).collect::<Vec<_>>(),
+            ))
+        };
+        let i = |f: fn(&EvalManifest, &EvalEpisode) -> i64| -> ArrayRef {
+            Arc::new(Int64Array::from(
+                rows.iter().map(|(m, e)| f(m, e)).collect::<Vec<_>>(),
+            ))
+        };
+        let columns: Vec<ArrayRef> = vec![
+            s(|m, _| m.id.to_string()),
+            s(|m, _| m.created_at.clone()),
+            s(|m, _| m.subject.run_id.to_string()),
+            s(|m, _| m.subject.model.clone()),
+            s(|m, _| m.subject.bank_id.to_string()),
+            s(|m, _| m.subject.world_model.clone()),
+            s(|m, _| m.suite.clone()),
+            i(|_, e| e.task as i64),
+            i(|_, e| e.init_state as i64),
+            i(|m, _| m.seed as i64),
+            Arc::new(BooleanArray::from(
+                rows.iter().map(|(_, e)| e.success).collect::<Vec<_>>(),
+            )),
+            i(|_, e| e.steps as i64),
+            Arc::new(Float64Array::from(
+                rows.iter()
+                    .map(|(_, e)| e.episode_return)
+                    .collect::<Vec<_>>(),
+            )),
+            Arc::new(StringArray::from(
+                rows.iter()
+                    .map(|(_, e)| e.failure.clone())
+                    .collect::<Vec<_>>(),
+            )),
+        ];
+        let batch = RecordBatch::try_new(schema.clone(), columns)
+            .map_err(|e| StoreError::Column(format!("evals table: {e}")))?;
         Ok(MemTable::try_new(schema, vec![vec![batch]])?)
     }
 

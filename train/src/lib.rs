@@ -8,6 +8,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod error;
+pub mod forward;
 pub mod frames;
 pub mod model;
 pub mod plots;

@@ -130,7 +130,8 @@ pub async fn train_run(
     write_run(store, run, timing, started).await
 }
 
-fn unique_run_id(model: &str, bank_id: &str, config_json: &str) -> RunId {
+/// A fresh run id: time, model and a hash of what makes the run unique.
+pub(crate) fn unique_run_id(model: &str, bank_id: &str, config_json: &str) -> RunId {
     let now = chrono::Utc::now();
     let salt = format!(
         "{bank_id}|{config_json}|{}|{}",

@@ -1,0 +1,230 @@
+//! `raidstore sim collect`: scripted-expert demonstrations in the real simulator,
+//! with both cameras, on N workers; per-task success rates; the kept rollouts
+//! written as robomimic files (one per task) for the ingest path.
+
+use crate::env::{Timeouts, WorkerEnv};
+use crate::install::{WorkerKind, WorkerScripts};
+use crate::pool::run_parallel;
+use crate::progress::EpisodeBar;
+use crate::record::{recording_cameras, write_task_file, RecordError};
+use crate::rollout::{expert_episode, Rollout, RolloutError, EXPERT_STEP_LIMIT};
+use crate::ResetRequest;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// What to collect.
+#[derive(Debug, Clone)]
+pub struct CollectOptions {
+    /// Suite, e.g. `libero_spatial`.
+    pub suite: String,
+    /// Task indices.
+    pub tasks: Vec<usize>,
+    /// Init states tried per task, in order; the first `episodes` of them are run.
+    pub init_states: Vec<usize>,
+    /// Episodes per task.
+    pub episodes: usize,
+    /// Frame size of both cameras.
+    pub image_size: u32,
+    /// Worker processes side by side.
+    pub workers: usize,
+    /// Step limit of one episode.
+    pub step_limit: usize,
+    /// Keep failed rollouts too.
+    pub keep_failures: bool,
+    /// The worker's Python.
+    pub python: PathBuf,
+    /// Draw a progress bar.
+    pub progress: bool,
+}
+
+/// One attempted episode.
+#[derive(Debug)]
+pub struct Attempt {
+    /// Task.
+    pub task: usize,
+    /// Init state.
+    pub init_state: usize,
+    /// The rollout, or why there is none (a worker fault, a goal the expert cannot read).
+    pub outcome: Result<Rollout, RolloutError>,
+}
+
+impl Attempt {
+    /// Whether the expert solved it.
+    pub fn solved(&self) -> bool {
+        matches!(&self.outcome, Ok(r) if r.success)
+    }
+}
+
+/// Per-task tally.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskTally {
+    /// Task.
+    pub task: usize,
+    /// Task name (empty when no episode reached the simulator).
+    pub task_name: String,
+    /// Episodes attempted.
+    pub attempted: usize,
+    /// Episodes solved.
+    pub solved: usize,
+    /// Episodes that failed for a reason other than the expert (worker faults).
+    pub errors: Vec<String>,
+}
+
+/// A finished collection.
+#[derive(Debug)]
+pub struct Collection {
+    /// Every attempt, task by task, in init-state order.
+    pub attempts: Vec<Attempt>,
+    /// Wall time.
+    pub seconds: f64,
+}
+
+/// Why a collection could not run at all.
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    /// Nothing to do.
+    #[error("need at least one task, one episode and as many init states (got {tasks} tasks, {episodes} episodes, {inits} init states)")]
+    Empty {
+        /// Tasks.
+        tasks: usize,
+        /// Episodes.
+        episodes: usize,
+        /// Init states.
+        inits: usize,
+    },
+    /// The worker scripts could not be unpacked.
+    #[error("cannot unpack the simulator worker: {0}")]
+    Unpack(std::io::Error),
+    /// The simulator is not installed, or refused the request as a whole.
+    #[error(transparent)]
+    Env(#[from] crate::EnvError),
+    /// A file could not be written.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+/// Runs the scripted expert on every task and init state asked for.
+pub fn collect(opts: &CollectOptions) -> Result<Collection, CollectError> {
+    if opts.tasks.is_empty() || opts.episodes == 0 || opts.init_states.len() < opts.episodes {
+        return Err(CollectError::Empty {
+            tasks: opts.tasks.len(),
+            episodes: opts.episodes,
+            inits: opts.init_states.len(),
+        });
+    }
+    let started = std::time::Instant::now();
+    let scripts = WorkerScripts::unpack().map_err(CollectError::Unpack)?;
+    let jobs: Vec<ResetRequest> = opts
+        .tasks
+        .iter()
+        .flat_map(|&task| {
+            opts.init_states[..opts.episodes]
+                .iter()
+                .map(move |&init_state| (task, init_state))
+        })
+        .map(|(task, init_state)| ResetRequest {
+            suite: opts.suite.clone(),
+            task,
+            init_state,
+            cameras: recording_cameras(),
+            size: opts.image_size,
+        })
+        .collect();
+    let bar = EpisodeBar::new(jobs.len(), opts.progress, "solved");
+    let attempts = run_parallel(
+        &jobs,
+        opts.workers,
+        |_| -> Result<WorkerEnv, CollectError> {
+            let spec = scripts.spec(WorkerKind::Libero, &opts.python, vec![]);
+            let mut env = WorkerEnv::new(spec, Timeouts::default());
+            env.hello()?;
+            Ok(env)
+        },
+        |env, req| Attempt {
+            task: req.task,
+            init_state: req.init_state,
+            outcome: expert_episode(env, req, opts.step_limit),
+        },
+        |_, a| bar.finished(a.solved()),
+    )?;
+    bar.done();
+    // A request the simulator refuses as a whole (unknown task, init state out of
+    // range, no install) fails the collection rather than counting as unsolved.
+    if let Some(e) = attempts.iter().find_map(|a| match &a.outcome {
+        Err(RolloutError::Env(e)) if e.is_request_error() => Some(e.clone()),
+        _ => None,
+    }) {
+        return Err(CollectError::Env(e));
+    }
+    Ok(Collection {
+        attempts,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+impl Collection {
+    /// Per-task tallies, in task order.
+    pub fn tallies(&self) -> Vec<TaskTally> {
+        let mut by_task: BTreeMap<usize, TaskTally> = BTreeMap::new();
+        for a in &self.attempts {
+            let t = by_task.entry(a.task).or_insert_with(|| TaskTally {
+                task: a.task,
+                task_name: String::new(),
+                attempted: 0,
+                solved: 0,
+                errors: Vec::new(),
+            });
+            t.attempted += 1;
+            t.solved += usize::from(a.solved());
+            match &a.outcome {
+                Ok(r) => t.task_name.clone_from(&r.task.task_name),
+                Err(e) => t.errors.push(format!("init state {}: {e}", a.init_state)),
+            }
+        }
+        by_task.into_values().collect()
+    }
+
+    /// The rollouts kept: the solved ones, and the failed ones when `keep_failures`.
+    pub fn kept(&self, keep_failures: bool) -> Vec<&Rollout> {
+        self.attempts
+            .iter()
+            .filter_map(|a| a.outcome.as_ref().ok())
+            .filter(|r| r.success || keep_failures)
+            .filter(|r| !r.actions.is_empty())
+            .collect()
+    }
+
+    /// Writes the kept rollouts into `dir`, one file per task; returns the paths.
+    pub fn write(
+        &self,
+        dir: &Path,
+        keep_failures: bool,
+        provenance: &[(String, String)],
+    ) -> Result<Vec<PathBuf>, CollectError> {
+        write_rollouts(dir, &self.kept(keep_failures), provenance)
+    }
+}
+
+/// Writes `rollouts` into `dir` (created), one robomimic file per task, tasks in
+/// order; returns the paths.
+pub fn write_rollouts(
+    dir: &Path,
+    rollouts: &[&Rollout],
+    provenance: &[(String, String)],
+) -> Result<Vec<PathBuf>, CollectError> {
+    std::fs::create_dir_all(dir).map_err(|e| RecordError::Write {
+        path: dir.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    let mut by_task: BTreeMap<usize, Vec<&Rollout>> = BTreeMap::new();
+    for r in rollouts {
+        by_task.entry(r.request.task).or_default().push(r);
+    }
+    by_task
+        .values()
+        .map(|rs| Ok(write_task_file(dir, rs, provenance)?))
+        .collect()
+}
+
+/// The default step limit of an expert episode.
+pub const DEFAULT_STEP_LIMIT: usize = EXPERT_STEP_LIMIT;

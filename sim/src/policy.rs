@@ -1,0 +1,274 @@
+//! The policy at deployment: frame → the run's encoder → f_t; a world model
+//! dreams f_{t+1}; the pinned bank retrieves the k nearest transitions by
+//! cos(concat(f_t, f_{t+1})); the trained head predicts; the de-standardised
+//! action is clipped to [−1, 1].
+//!
+//! Everything is loaded once into a [`PolicySource`] (verified against the
+//! manifests); each worker thread makes its own [`DeployPolicy`] from it.
+
+use crate::env::{Observation, ACTION_DIM};
+use crate::record::sim_camera;
+use crate::world::{Dreamer, WorldModel, WorldSource};
+use raid_bank::retrieval::normalise;
+use raid_bank::{load, load_ref, Bank, BankError, Index};
+use raid_features::encoder::encode_frames;
+use raid_features::registry::{registered, reload, Registered};
+use raid_features::{Device, Encoder, FeatureError, Frame};
+use raid_schemas::ids::sha256_hex;
+use raid_schemas::layout::run_dir;
+use raid_schemas::{short_id, RunManifest};
+use raid_store::{Store, StoreError};
+use raid_train::checkpoint::Checkpoint;
+use raid_train::model::Policy;
+use raid_train::run::files::CHECKPOINT;
+use raid_train::TrainError;
+use std::time::Instant;
+use tch::nn::VarStore;
+
+/// Why a policy cannot be made or cannot act.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The bank could not be loaded.
+    #[error(transparent)]
+    Bank(#[from] BankError),
+    /// The checkpoint could not be read or run.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// The encoder or an ONNX world model failed.
+    #[error(transparent)]
+    Feature(#[from] FeatureError),
+    /// No finished run has this id.
+    #[error("no finished run `{0}` in the store (see `raidstore runs list`)")]
+    NoRun(String),
+    /// The run's files do not match its manifest.
+    #[error("run {run}: {reason}")]
+    Corrupt {
+        /// Run id.
+        run: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The run and the bank disagree on the encoder or the alignment.
+    #[error(
+        "run {run} cannot use bank {bank}: {what} differ (run: {run_value}, bank: {bank_value})"
+    )]
+    Mismatch {
+        /// Run id.
+        run: String,
+        /// Bank id.
+        bank: String,
+        /// `encoders` or `alignments`.
+        what: &'static str,
+        /// The run's.
+        run_value: String,
+        /// The bank's.
+        bank_value: String,
+    },
+    /// The run's encoder is not in the registry.
+    #[error("encoder {0} of the run is not registered in this store")]
+    UnknownEncoder(String),
+    /// The observation lacks the encoder's camera.
+    #[error("step {step}: the observation has no `{camera}` frame")]
+    MissingFrame {
+        /// Step.
+        step: usize,
+        /// Camera.
+        camera: String,
+    },
+}
+
+/// What every thread's policy is made from, loaded and verified once.
+pub struct PolicySource {
+    /// The run's manifest.
+    pub run: RunManifest,
+    /// The run's checkpoint.
+    pub checkpoint: Checkpoint,
+    /// sha256 of the checkpoint file (checked against the manifest).
+    pub checkpoint_sha256: String,
+    /// The bank retrieved from.
+    pub bank: Bank,
+    /// The bank's served keys.
+    index: Index,
+    /// The registered encoder.
+    pub encoder: Registered,
+    /// Where f_{t+1} comes from.
+    pub world: WorldSource,
+}
+
+impl PolicySource {
+    /// Loads run `run_id`, the bank `bank_ref` names (default: the one the run
+    /// pinned), the run's encoder and the world model. Refuses a bank whose
+    /// encoder or alignment is not the run's.
+    pub async fn load(
+        store: &Store,
+        run_id: &str,
+        bank_ref: Option<&str>,
+        world: &WorldModel,
+    ) -> Result<PolicySource, PolicyError> {
+        let (run, checkpoint, checkpoint_sha256) = load_run(store, run_id).await?;
+        let bank = match bank_ref {
+            Some(r) => load_ref(store, r).await?,
+            None => load(store, &run.bank.name, run.bank.id.as_str()).await?,
+        };
+        check_compatible(run_id, &checkpoint, &bank)?;
+        let encoder = registered(store, &checkpoint.meta.encoder_id)
+            .await?
+            .ok_or_else(|| PolicyError::UnknownEncoder(checkpoint.meta.encoder_id.clone()))?;
+        let (index, _, _) = bank.payload.index()?;
+        let world = WorldSource::load(store, world, &bank, &checkpoint.meta.encoder_id).await?;
+        Ok(PolicySource {
+            run,
+            checkpoint,
+            checkpoint_sha256,
+            bank,
+            index,
+            encoder,
+            world,
+        })
+    }
+
+    /// The simulator camera the encoder reads.
+    pub fn camera(&self) -> &str {
+        sim_camera(&self.encoder.info.camera)
+    }
+
+    /// A policy for one thread: its own encoder, head and world model.
+    pub fn instantiate(&self) -> Result<DeployPolicy<'_>, PolicyError> {
+        let (encoder, _) = reload(&self.encoder, Device::Cpu)?;
+        let (vs, head) = self.checkpoint.policy(tch::Device::Cpu)?;
+        let dreamer = self.world.dreamer(&self.encoder.info.camera)?;
+        Ok(DeployPolicy {
+            source: self,
+            encoder,
+            _vs: vs,
+            head,
+            dreamer,
+            latencies_ms: Vec::new(),
+        })
+    }
+}
+
+/// Reads a finished run's manifest and checkpoint, checking the checkpoint's hash.
+async fn load_run(
+    store: &Store,
+    run_id: &str,
+) -> Result<(RunManifest, Checkpoint, String), PolicyError> {
+    let run = store
+        .run_manifest(run_id)
+        .await?
+        .ok_or_else(|| PolicyError::NoRun(run_id.into()))?;
+    let corrupt = |reason: String| PolicyError::Corrupt {
+        run: run_id.into(),
+        reason,
+    };
+    let path = format!("{}/{CHECKPOINT}", run_dir(run_id));
+    let bytes = store
+        .get_object(&path)
+        .await?
+        .ok_or_else(|| corrupt(format!("{path} is missing")))?;
+    let sha = sha256_hex(&bytes);
+    if run.files.get(CHECKPOINT) != Some(&sha) {
+        return Err(corrupt(format!(
+            "{path} has sha256 {}, the manifest lists {}",
+            short_id(&sha),
+            run.files.get(CHECKPOINT).map_or("nothing", |s| short_id(s))
+        )));
+    }
+    let checkpoint = Checkpoint::from_bytes(&bytes, &path)?;
+    Ok((run, checkpoint, sha))
+}
+
+/// A run may use a bank only with the encoder and alignment it was trained on.
+fn check_compatible(run_id: &str, ck: &Checkpoint, bank: &Bank) -> Result<(), PolicyError> {
+    let m = &bank.manifest;
+    let mismatch = |what, run_value: &str, bank_value: &str| PolicyError::Mismatch {
+        run: run_id.into(),
+        bank: m.id.to_string(),
+        what,
+        run_value: run_value.into(),
+        bank_value: bank_value.into(),
+    };
+    if ck.meta.encoder_id != m.encoder_id.as_str() {
+        return Err(mismatch(
+            "encoders",
+            &ck.meta.encoder_id,
+            m.encoder_id.as_str(),
+        ));
+    }
+    if ck.meta.alignment != m.alignment.to_string() {
+        return Err(mismatch(
+            "alignments",
+            &ck.meta.alignment,
+            &m.alignment.to_string(),
+        ));
+    }
+    if ck.meta.feat_dim != m.payload.feat_dim {
+        return Err(mismatch(
+            "feature widths",
+            &ck.meta.feat_dim.to_string(),
+            &m.payload.feat_dim.to_string(),
+        ));
+    }
+    Ok(())
+}
+
+/// One thread's policy.
+pub struct DeployPolicy<'a> {
+    source: &'a PolicySource,
+    encoder: Box<dyn Encoder>,
+    _vs: VarStore,
+    head: Policy,
+    dreamer: Dreamer<'a>,
+    latencies_ms: Vec<f64>,
+}
+
+impl DeployPolicy<'_> {
+    /// The action for `obs` (its encoder camera's frame), clipped to [−1, 1].
+    pub fn act(&mut self, obs: &Observation) -> Result<[f64; ACTION_DIM], PolicyError> {
+        let started = Instant::now();
+        let camera = self.source.camera();
+        let frame = obs
+            .frames
+            .get(camera)
+            .ok_or_else(|| PolicyError::MissingFrame {
+                step: obs.step,
+                camera: camera.into(),
+            })?;
+        let frame = Frame {
+            pixels: &frame.pixels,
+            height: frame.height,
+            width: frame.width,
+            bottom_up: true,
+        };
+        let f_t = encode_frames(self.encoder.as_mut(), &[frame])?;
+        let f_next = self.dreamer.dream(&f_t, &frame)?;
+        let mut key = [f_t.as_slice(), f_next.as_slice()].concat();
+        normalise(&mut key);
+        let k = self.source.checkpoint.meta.config.k;
+        let nb = self.source.index.search(&key, &[], k);
+        let raw =
+            self.source
+                .checkpoint
+                .predict(&self.head, &f_t, &f_next, &nb.actions, &nb.valid)?;
+        let mut action = [0f64; ACTION_DIM];
+        for (a, r) in action.iter_mut().zip(&raw) {
+            *a = f64::from(*r).clamp(-1.0, 1.0);
+        }
+        self.latencies_ms
+            .push(started.elapsed().as_secs_f64() * 1e3);
+        Ok(action)
+    }
+
+    /// The simulator camera the policy reads.
+    pub fn camera(&self) -> &str {
+        self.source.camera()
+    }
+
+    /// Latency of every `act` so far, in milliseconds.
+    pub fn latencies_ms(&self) -> &[f64] {
+        &self.latencies_ms
+    }
+}

@@ -1,0 +1,172 @@
+//! Rollouts as robomimic-layout HDF5, the layout of the official LIBERO demos, so
+//! they enter the store through the normal ingest path (and other tools read them).
+//!
+//! One file per task, demos in the order given. Nothing in a file depends on when
+//! or by which job it was written: the same rollouts give the same bytes, and
+//! ingesting them again is a no-op.
+
+use crate::env::{Observation, ACTION_DIM};
+use crate::rollout::Rollout;
+use raid_ingest::libero::TASK_INDEX_ATTR;
+use raid_ingest::robomimic::{quat_to_axis_angle, write_file, DemoRecord, FileAttrs};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+/// The simulator's name of the third-person camera.
+pub const AGENTVIEW: &str = "agentview";
+/// The simulator's name of the wrist camera.
+pub const EYE_IN_HAND: &str = "robot0_eye_in_hand";
+/// Both cameras, as a recording needs them.
+pub fn recording_cameras() -> Vec<String> {
+    vec![AGENTVIEW.to_string(), EYE_IN_HAND.to_string()]
+}
+
+/// The simulator camera behind a store camera name (`agentview`, `eye_in_hand`).
+pub fn sim_camera(store_camera: &str) -> &str {
+    match store_camera {
+        "eye_in_hand" => EYE_IN_HAND,
+        other => other,
+    }
+}
+
+/// Why rollouts could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// A rollout lacks a camera the file needs (it was run without rendering it).
+    #[error("task {task}, init state {init_state}, step {step}: no `{camera}` frame (record with both cameras)")]
+    MissingFrame {
+        /// Task index.
+        task: usize,
+        /// Init state.
+        init_state: usize,
+        /// Step.
+        step: usize,
+        /// Camera.
+        camera: String,
+    },
+    /// The rollouts of one file are of different tasks.
+    #[error("rollouts of tasks {0} and {1} cannot share a file")]
+    MixedTasks(usize, usize),
+    /// HDF5 refused the file.
+    #[error("{}: {reason}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What HDF5 said.
+        reason: String,
+    },
+}
+
+/// Writes `rollouts` (all of one task, none empty) as `<dir>/<task name>_demo.hdf5`;
+/// returns the path. `provenance` becomes text attributes of the file.
+pub fn write_task_file(
+    dir: &Path,
+    rollouts: &[&Rollout],
+    provenance: &[(String, String)],
+) -> Result<PathBuf, RecordError> {
+    let first = rollouts.first().expect("at least one rollout");
+    if let Some(other) = rollouts
+        .iter()
+        .find(|r| r.request.task != first.request.task)
+    {
+        return Err(RecordError::MixedTasks(
+            first.request.task,
+            other.request.task,
+        ));
+    }
+    let demos = rollouts
+        .iter()
+        .map(|r| demo_record(r))
+        .collect::<Result<Vec<_>, _>>()?;
+    let path = dir.join(format!("{}_demo.hdf5", first.task.task_name));
+    write_file(&path, &file_attrs(first, provenance), &demos).map_err(|e| RecordError::Write {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    Ok(path)
+}
+
+/// The file attributes LIBERO's own demos carry, for `r`'s task.
+fn file_attrs(r: &Rollout, provenance: &[(String, String)]) -> FileAttrs {
+    let suite = &r.request.suite;
+    let bddl = format!("{suite}/{}.bddl", r.task.task_name);
+    let size = r.request.size;
+    let env_args = json!({
+        "type": 1,
+        "env_name": "Libero_Tabletop_Manipulation",
+        "problem_name": "libero_tabletop_manipulation",
+        "bddl_file": bddl,
+        "env_kwargs": {
+            "control_freq": 20, "camera_heights": size, "camera_widths": size,
+            "camera_names": r.request.cameras, "controller": "OSC_POSE",
+        },
+    });
+    let problem = json!({
+        "problem_name": "libero_tabletop_manipulation",
+        "domain_name": "robosuite",
+        "language_instruction": r.task.language,
+    });
+    FileAttrs {
+        env_name: "Libero_Tabletop_Manipulation".into(),
+        problem_info: problem.to_string(),
+        bddl_file_name: bddl,
+        bddl_file_content: r.task.bddl.clone(),
+        env_args: env_args.to_string(),
+        text: provenance.to_vec(),
+        ints: vec![(TASK_INDEX_ATTR.into(), r.request.task as i64)],
+    }
+}
+
+/// One rollout's columns: `states[t]` is the state before `actions[t]`, and
+/// `obs[t]` what followed it, as LIBERO records them.
+fn demo_record(r: &Rollout) -> Result<DemoRecord, RecordError> {
+    let len = r.actions.len();
+    let size = r.request.size as usize;
+    let mut d = DemoRecord {
+        len,
+        model_file: String::new(),
+        init_state: r.initial.sim_state.clone(),
+        ints: vec![
+            ("init_state_index".into(), r.request.init_state as i64),
+            ("success".into(), i64::from(r.success)),
+        ],
+        image_size: size,
+        ..Default::default()
+    };
+    let mut before: &Observation = &r.initial;
+    for (t, (action, obs)) in r.actions.iter().zip(&r.observations).enumerate() {
+        d.actions.extend_from_slice(&action[..ACTION_DIM]);
+        d.states.extend_from_slice(&before.sim_state);
+        let robot = &obs.robot;
+        d.robot_states.extend_from_slice(&robot.gripper_qpos);
+        d.robot_states.extend_from_slice(&robot.eef_pos);
+        d.robot_states.extend_from_slice(&robot.eef_quat);
+        d.rewards.push(u8::from(obs.reward > 0.0));
+        d.dones
+            .push(u8::from(obs.done || obs.success || t + 1 == len));
+        let mut joints = robot.joint_pos.clone();
+        joints.resize(7, 0.0);
+        d.joint_states.extend_from_slice(&joints);
+        d.gripper_states.extend_from_slice(&robot.gripper_qpos);
+        d.ee_pos.extend_from_slice(&robot.eef_pos);
+        d.ee_ori
+            .extend_from_slice(&quat_to_axis_angle(robot.eef_quat));
+        for (camera, out) in [
+            (AGENTVIEW, &mut d.agentview),
+            (EYE_IN_HAND, &mut d.eye_in_hand),
+        ] {
+            let frame = obs
+                .frames
+                .get(camera)
+                .ok_or_else(|| RecordError::MissingFrame {
+                    task: r.request.task,
+                    init_state: r.request.init_state,
+                    step: t,
+                    camera: camera.into(),
+                })?;
+            out.extend_from_slice(&frame.pixels);
+        }
+        before = obs;
+    }
+    Ok(d)
+}

@@ -1,0 +1,243 @@
+//! Flags and wiring of `raidstore sim collect` and `raidstore eval`.
+
+use crate::ingest;
+use crate::out::{note, outln};
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use raid_ingest::SimRolloutReader;
+use raid_sim::collect::{collect, write_rollouts, CollectOptions, DEFAULT_STEP_LIMIT};
+use raid_sim::eval::{evaluate, EvalOptions};
+use raid_sim::indices::parse_indices;
+use raid_sim::install::python;
+use raid_sim::rollout::max_steps;
+use raid_sim::world::WorldModel;
+use raid_sim::{Rollout, Timeouts};
+use raid_store::Store;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Dataset of scripted-expert demonstrations.
+pub const SCRIPTED_DATASET: &str = "libero_spatial_scripted";
+
+/// `raidstore sim ...`.
+#[derive(Subcommand)]
+pub enum SimCommand {
+    /// Scripted-expert demonstrations in the real LIBERO simulator, ingested into the store.
+    Collect(CollectArgs),
+}
+
+/// Flags shared by the jobs that drive the simulator.
+#[derive(Args, Clone)]
+pub struct SimArgs {
+    /// LIBERO suite.
+    #[arg(long, default_value = "libero_spatial")]
+    suite: String,
+    /// Tasks: indices and ranges, e.g. 0-9 or 0,3,5.
+    #[arg(long, default_value = "0-9")]
+    tasks: String,
+    /// Episodes per task: the first N of --init-states.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Init states to draw the episodes from, in order.
+    #[arg(long, default_value = "0-49")]
+    init_states: String,
+    /// Simulator workers side by side.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Camera frame size in pixels.
+    #[arg(long, default_value_t = 128)]
+    image_size: u32,
+    /// Python of the simulator worker (default: $RAIDSTORE_SIM_PYTHON, .venv-sim, python3).
+    #[arg(long)]
+    python: Option<PathBuf>,
+}
+
+impl SimArgs {
+    fn tasks(&self) -> Result<Vec<usize>> {
+        parse_indices(&self.tasks).map_err(anyhow::Error::msg)
+    }
+
+    /// The first `episodes` init states.
+    fn init_states(&self) -> Result<Vec<usize>> {
+        let all = parse_indices(&self.init_states).map_err(anyhow::Error::msg)?;
+        if all.len() < self.episodes {
+            bail!(
+                "--episodes {} needs as many init states, --init-states {} has {}",
+                self.episodes,
+                self.init_states,
+                all.len()
+            );
+        }
+        Ok(all[..self.episodes].to_vec())
+    }
+}
+
+/// `raidstore sim collect`.
+#[derive(Args)]
+pub struct CollectArgs {
+    #[command(flatten)]
+    sim: SimArgs,
+    /// Keep failed rollouts too (default: only the solved ones).
+    #[arg(long)]
+    keep_failures: bool,
+    /// Also keep the robomimic HDF5 files here (the official demos' layout).
+    #[arg(long)]
+    hdf5_out: Option<PathBuf>,
+    /// Step limit of one episode.
+    #[arg(long, default_value_t = DEFAULT_STEP_LIMIT)]
+    step_limit: usize,
+    /// Dataset name in the store.
+    #[arg(long, default_value = SCRIPTED_DATASET)]
+    dataset: String,
+}
+
+/// `raidstore eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// The trained run (id).
+    #[arg(long)]
+    run: String,
+    /// Bank to retrieve from (default: the one the run pinned).
+    #[arg(long)]
+    bank: Option<String>,
+    #[command(flatten)]
+    sim: SimArgs,
+    /// Step limit after the warm-up (default: 220 spatial, 280 object, 300 goal, 520 libero_10).
+    #[arg(long)]
+    max_steps: Option<usize>,
+    /// World model of f_{t+1}: knn, forward:RUN or onnx:SPEC.
+    #[arg(long, default_value = "knn")]
+    world_model: WorldModel,
+    /// Seed (recorded; the policy acts with its mean).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Store the rollouts as episodes of dataset `sim/<eval id>`.
+    #[arg(long)]
+    record: bool,
+    /// Also write an animated GIF of the first episode.
+    #[arg(long)]
+    video: bool,
+    /// Print the eval manifest as JSON instead of the summary.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `raidstore sim ...`.
+pub async fn sim(store: &Store, cmd: SimCommand) -> Result<()> {
+    match cmd {
+        SimCommand::Collect(a) => collect_demos(store, a).await,
+    }
+}
+
+async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
+    let opts = CollectOptions {
+        suite: a.sim.suite.clone(),
+        tasks: a.sim.tasks()?,
+        init_states: a.sim.init_states()?,
+        episodes: a.sim.episodes,
+        image_size: a.sim.image_size,
+        workers: a.sim.workers,
+        step_limit: a.step_limit,
+        keep_failures: a.keep_failures,
+        python: python(a.sim.python.as_deref()),
+        progress: true,
+    };
+    let collection = tokio::task::block_in_place(|| collect(&opts)).context("collecting")?;
+    outln!(
+        "scripted expert on {} (init states {}):",
+        opts.suite,
+        a.sim.init_states
+    )?;
+    for t in collection.tallies() {
+        outln!(
+            "  task {:>2}: {}/{} solved ({:.0}%)  {}",
+            t.task,
+            t.solved,
+            t.attempted,
+            100.0 * t.solved as f64 / t.attempted.max(1) as f64,
+            t.task_name
+        )?;
+        for e in &t.errors {
+            note!("  task {}: {e}", t.task);
+        }
+    }
+    let kept = collection.kept(a.keep_failures);
+    outln!(
+        "{} rollouts kept of {} ({:.1} s)",
+        kept.len(),
+        collection.attempts.len(),
+        collection.seconds
+    )?;
+    let provenance = vec![(
+        "raidstore_source".to_string(),
+        "scripted expert (raidstore sim collect)".to_string(),
+    )];
+    record(store, &kept, &a.dataset, a.hdf5_out, &provenance).await
+}
+
+/// Writes `rollouts` as robomimic files (into `keep`, or a temporary folder) and
+/// ingests them as `dataset` with `source_format = "sim"`.
+async fn record(
+    store: &Store,
+    rollouts: &[&Rollout],
+    dataset: &str,
+    keep: Option<PathBuf>,
+    provenance: &[(String, String)],
+) -> Result<()> {
+    if rollouts.is_empty() {
+        note!("nothing to ingest");
+        return Ok(());
+    }
+    let tmp = tempfile::tempdir().context("creating a temporary folder")?;
+    let dir = keep.unwrap_or_else(|| tmp.path().to_path_buf());
+    let files = write_rollouts(&dir, rollouts, provenance)?;
+    ingest(
+        store,
+        Arc::new(SimRolloutReader),
+        files,
+        Some(dataset.to_string()),
+    )
+    .await
+}
+
+/// Runs `raidstore eval`.
+pub async fn eval(store: &Store, a: EvalArgs) -> Result<()> {
+    let opts = EvalOptions {
+        run: a.run.clone(),
+        bank: a.bank.clone(),
+        suite: a.sim.suite.clone(),
+        tasks: a.sim.tasks()?,
+        init_states: a.sim.init_states()?,
+        max_steps: a.max_steps.unwrap_or_else(|| max_steps(&a.sim.suite)),
+        world_model: a.world_model.clone(),
+        workers: a.sim.workers,
+        seed: a.seed,
+        image_size: a.sim.image_size,
+        record: a.record,
+        video: a.video,
+        python: python(a.sim.python.as_deref()),
+        worker_env: Vec::new(),
+        timeouts: Timeouts::default(),
+        progress: true,
+    };
+    let report = evaluate(store, &opts)
+        .await
+        .with_context(|| format!("evaluating run {}", a.run))?;
+    if a.json {
+        outln!("{}", serde_json::to_string_pretty(&report.manifest)?)?;
+    } else {
+        outln!("{}", report.summary())?;
+    }
+    if let Some(dataset) = &report.manifest.recorded_dataset {
+        let rollouts: Vec<&Rollout> = report.rollouts.iter().collect();
+        let provenance = vec![(
+            "raidstore_source".to_string(),
+            format!(
+                "closed-loop rollouts of run {}",
+                report.manifest.subject.run_id
+            ),
+        )];
+        record(store, &rollouts, dataset, None, &provenance).await?;
+    }
+    Ok(())
+}
