@@ -1,7 +1,8 @@
 # raidstore: two entry points.
 #   make demo   set up this machine, build, and run the main job end to end on the synthetic dataset
 #               (synth -> ingest -> features with the built-in encoder -> stats -> bank -> RAID and
-#               direct training -> SQL)
+#               direct training -> SQL), then the closed loop in the LIBERO simulator (scripted demos
+#               -> bank -> RAID -> eval)
 #   make test   set up this machine and run the whole test suite
 # Both are idempotent: setup steps are skipped when already done.
 
@@ -64,6 +65,14 @@ demo: build
 	./target/release/raidstore --store $(STORE) sql \
 		"SELECT task, task_name, count(DISTINCT episode_id) AS episodes, count(*) AS transitions, \
 		        count(feat_next) AS with_features FROM transitions GROUP BY 1, 2 ORDER BY 1"
+	# The closed loop in the real LIBERO simulator: scripted-expert demos of task 0, a RAID
+	# run on them, and two closed-loop episodes from init states no demo started from.
+	./target/release/raidstore --store $(STORE) sim collect --tasks 0 --episodes 4
+	./target/release/raidstore --store $(STORE) features --encoder builtin
+	./target/release/raidstore --store $(STORE) bank build scripted --dataset libero_spatial_scripted --demos-per-task 4
+	run=$$(./target/release/raidstore --store $(STORE) train --bank scripted --model raid --epochs 30 --json \
+		| python3 -c 'import json, sys; print(json.load(sys.stdin)["id"])') && \
+	./target/release/raidstore --store $(STORE) eval --run $$run --tasks 0 --episodes 2 --init-states 40-49
 
 test: setup
 	cargo test --workspace
@@ -79,6 +88,8 @@ bench: setup
 	bash benches/features_vs_ort.sh tiny
 	bash benches/retrieval_vs_faiss.sh
 	bash benches/train_vs_pytorch.sh
+	bash benches/expert_rate.sh
+	bash benches/closed_loop.sh
 
 clean-demo:
 	rm -rf $(STORE) ./demo-data

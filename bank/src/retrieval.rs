@@ -140,6 +140,21 @@ impl Index {
     /// be normalised — ranking is the same) with per-query exclusions
     /// (`exclude.len()` is m, or 0 for none).
     pub fn search(&self, queries: &[f32], exclude: &[Exclude], k: usize) -> Neighbours {
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |t| t.get())
+            .min(8);
+        self.search_on(queries, exclude, k, threads)
+    }
+
+    /// [`Index::search`] on at most `threads` threads; with 1, on the calling
+    /// thread (a policy querying once per step, where a spawn costs more than the scan).
+    pub fn search_on(
+        &self,
+        queries: &[f32],
+        exclude: &[Exclude],
+        k: usize,
+        threads: usize,
+    ) -> Neighbours {
         let m = queries.len() / self.dim;
         assert_eq!(queries.len(), m * self.dim, "queries must be m x dim");
         assert!(
@@ -153,10 +168,10 @@ impl Index {
             exclude
         };
         let k = k.max(1);
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |t| t.get())
-            .min(8);
-        let top = if m >= FEW_QUERIES || threads == 1 {
+        let threads = threads.max(1);
+        let top = if threads == 1 {
+            self.gemm_range(queries, exclude, k)
+        } else if m >= FEW_QUERIES {
             self.search_many(queries, exclude, k, threads)
         } else {
             self.search_few(queries, exclude, k, threads)

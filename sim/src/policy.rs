@@ -147,6 +147,7 @@ impl PolicySource {
             head,
             dreamer,
             latencies_ms: Vec::new(),
+            stages: StageTimes::default(),
         })
     }
 }
@@ -215,6 +216,21 @@ fn check_compatible(run_id: &str, ck: &Checkpoint, bank: &Bank) -> Result<(), Po
     Ok(())
 }
 
+/// Time spent in each stage of the policy, summed over calls.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Calls timed.
+    pub calls: usize,
+    /// Encoder (preprocessing included), seconds.
+    pub encode: f64,
+    /// World model, seconds.
+    pub dream: f64,
+    /// Retrieval from the bank, seconds.
+    pub retrieve: f64,
+    /// The head and the de-standardisation, seconds.
+    pub head: f64,
+}
+
 /// One thread's policy.
 pub struct DeployPolicy<'a> {
     source: &'a PolicySource,
@@ -223,6 +239,7 @@ pub struct DeployPolicy<'a> {
     head: Policy,
     dreamer: Dreamer<'a>,
     latencies_ms: Vec<f64>,
+    stages: StageTimes,
 }
 
 impl DeployPolicy<'_> {
@@ -244,15 +261,25 @@ impl DeployPolicy<'_> {
             bottom_up: true,
         };
         let f_t = encode_frames(self.encoder.as_mut(), &[frame])?;
+        let encoded = Instant::now();
         let f_next = self.dreamer.dream(&f_t, &frame)?;
+        let dreamed = Instant::now();
         let mut key = [f_t.as_slice(), f_next.as_slice()].concat();
         normalise(&mut key);
         let k = self.source.checkpoint.meta.config.k;
-        let nb = self.source.index.search(&key, &[], k);
+        let nb = self.source.index.search_on(&key, &[], k, 1);
+        let retrieved = Instant::now();
         let raw =
             self.source
                 .checkpoint
                 .predict(&self.head, &f_t, &f_next, &nb.actions, &nb.valid)?;
+        let done = Instant::now();
+        let st = &mut self.stages;
+        st.calls += 1;
+        st.encode += (encoded - started).as_secs_f64();
+        st.dream += (dreamed - encoded).as_secs_f64();
+        st.retrieve += (retrieved - dreamed).as_secs_f64();
+        st.head += (done - retrieved).as_secs_f64();
         let mut action = [0f64; ACTION_DIM];
         for (a, r) in action.iter_mut().zip(&raw) {
             *a = f64::from(*r).clamp(-1.0, 1.0);
@@ -265,6 +292,11 @@ impl DeployPolicy<'_> {
     /// The simulator camera the policy reads.
     pub fn camera(&self) -> &str {
         self.source.camera()
+    }
+
+    /// Time per stage over every `act` so far.
+    pub fn stage_times(&self) -> StageTimes {
+        self.stages
     }
 
     /// Latency of every `act` so far, in milliseconds.

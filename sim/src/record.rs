@@ -170,3 +170,113 @@ fn demo_record(r: &Rollout) -> Result<DemoRecord, RecordError> {
     }
     Ok(d)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{Frame, RobotState, TaskInfo};
+    use raid_ingest::{SimRolloutReader, SourceReader};
+    use std::collections::BTreeMap;
+
+    /// An observation whose every number is `v` (frames of both cameras, 2x2).
+    fn obs(v: f64, cameras: bool) -> Observation {
+        let frame = |c: u8| Frame {
+            height: 2,
+            width: 2,
+            pixels: vec![c; 12],
+        };
+        let mut frames = BTreeMap::new();
+        if cameras {
+            frames.insert(AGENTVIEW.to_string(), frame(v as u8));
+            frames.insert(EYE_IN_HAND.to_string(), frame(v as u8 + 100));
+        }
+        Observation {
+            step: v as usize,
+            robot: RobotState {
+                joint_pos: vec![v; 7],
+                eef_pos: [v; 3],
+                eef_quat: [0.0, 0.0, 0.0, 1.0],
+                gripper_qpos: [v, -v],
+            },
+            objects: BTreeMap::new(),
+            frames,
+            sim_state: vec![v; 5],
+            reward: 0.0,
+            done: false,
+            success: false,
+        }
+    }
+
+    fn rollout(task: usize, steps: usize, cameras: bool) -> Rollout {
+        let mut observations: Vec<Observation> =
+            (1..=steps).map(|t| obs(t as f64, cameras)).collect();
+        observations.last_mut().unwrap().success = true;
+        observations.last_mut().unwrap().reward = 1.0;
+        Rollout {
+            task: TaskInfo {
+                task_name: format!("task_{task}"),
+                language: "put it there".into(),
+                bddl: "(define (problem p))".into(),
+                init_states: 50,
+                extents: BTreeMap::new(),
+            },
+            request: crate::env::ResetRequest {
+                suite: "libero_spatial".into(),
+                task,
+                init_state: 7,
+                cameras: recording_cameras(),
+                size: 2,
+            },
+            initial: obs(0.0, cameras),
+            actions: (0..steps).map(|t| [t as f64 / 10.0; ACTION_DIM]).collect(),
+            observations,
+            success: true,
+        }
+    }
+
+    #[test]
+    fn states_precede_their_action_and_observations_follow_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let r = rollout(3, 4, true);
+        let path = write_task_file(dir.path(), &[&r, &r], &[]).unwrap();
+        assert!(path.ends_with("task_3_demo.hdf5"));
+        let eps = SimRolloutReader.read(&path, Some("scripted")).unwrap();
+        assert_eq!(eps.len(), 2);
+        let (meta, s) = (&eps[0].meta, &eps[0].steps);
+        assert_eq!(meta.dataset, "scripted");
+        assert_eq!(meta.task_index, Some(3), "from the task index attribute");
+        assert_eq!(meta.image_convention, "opengl");
+        assert_eq!(s.len, 4);
+        // states[t] is the state before actions[t]: the initial one, then obs[t-1]'s.
+        let states = s.states.as_ref().unwrap();
+        assert_eq!(states.row(0), &[0.0; 5]);
+        assert_eq!(states.row(3), &[3.0; 5]);
+        // obs[t] is what followed actions[t].
+        assert_eq!(s.joint_states.as_ref().unwrap().row(0), &[1.0; 7]);
+        assert_eq!(s.actions[7], 0.1);
+        assert_eq!(&s.agentview[..12], &[1u8; 12]);
+        assert_eq!(&s.eye_in_hand.as_ref().unwrap()[..12], &[101u8; 12]);
+        assert_eq!(s.dones, [false, false, false, true]);
+        assert_eq!(s.rewards, [0.0, 0.0, 0.0, 1.0]);
+        // The same rollouts, the same bytes.
+        let again = tempfile::tempdir().unwrap();
+        let path2 = write_task_file(again.path(), &[&r, &r], &[]).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(path2).unwrap());
+    }
+
+    #[test]
+    fn a_rollout_without_both_cameras_or_of_another_task_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let blind = rollout(0, 2, false);
+        let err = write_task_file(dir.path(), &[&blind], &[]).unwrap_err();
+        assert!(err.to_string().contains("no `agentview` frame"), "{err}");
+        let (a, b) = (rollout(0, 2, true), rollout(1, 2, true));
+        let err = write_task_file(dir.path(), &[&a, &b], &[]).unwrap_err();
+        assert!(matches!(err, RecordError::MixedTasks(0, 1)), "{err}");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            0,
+            "nothing written"
+        );
+    }
+}

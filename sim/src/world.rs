@@ -194,7 +194,7 @@ impl Dreamer<'_> {
                 feat_next,
                 dim,
             } => {
-                let nb = index.search(f_t, &[], 1);
+                let nb = index.search_on(f_t, &[], 1, 1);
                 let r = nb.rows[0];
                 if r < 0 {
                     return Ok(f_t.to_vec());

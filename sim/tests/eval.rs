@@ -19,6 +19,7 @@ use raid_sim::policy::PolicyError;
 use raid_sim::world::WorldModel;
 use raid_sim::{EnvError, Timeouts};
 use raid_store::Store;
+use raid_train::forward::{train_forward_run, ForwardConfig};
 use raid_train::{train_run, ModelKind, TrainConfig};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -235,7 +236,20 @@ async fn a_worker_killed_mid_episode_fails_that_episode_and_the_eval_finishes() 
 async fn a_worker_that_crashes_every_episode_fails_each_and_the_eval_finishes() {
     let dir = tempfile::tempdir().unwrap();
     let (store, run) = store_with_run(dir.path(), "agentview", "fx").await;
+    // With the latent forward model as the world model this time.
+    let forward = train_forward_run(
+        &store,
+        "fx",
+        &ForwardConfig {
+            epochs: 2,
+            hidden: 16,
+            ..Default::default()
+        },
+    )
+    .await
+    .unwrap();
     let mut opts = options(&run, vec![0, 1], 50);
+    opts.world_model = WorldModel::Forward(forward.manifest.id.to_string());
     opts.worker_env = vec![("RAIDSIM_WORKER_FAULT".into(), "crash_at_step:3".into())];
     let report = evaluate(&store, &opts).await.unwrap();
     for e in &report.manifest.episodes {
@@ -246,6 +260,10 @@ async fn a_worker_that_crashes_every_episode_fails_each_and_the_eval_finishes() 
     }
     let listed = store.eval_manifests().await.unwrap();
     assert_eq!(listed.len(), 1);
+    assert_eq!(
+        listed[0].subject.world_model,
+        format!("forward:{}", forward.manifest.id)
+    );
 }
 
 #[tokio::test(flavor = "multi_thread")]

@@ -231,7 +231,7 @@ impl ForwardModel {
     /// Predicted f_{t+1} for `f_t` (n x feat_dim, row-major).
     pub fn predict(&self, f_t: &[f32]) -> Result<Vec<f32>, TrainError> {
         let d = self.meta.feat_dim;
-        if d == 0 || f_t.len() % d != 0 {
+        if d == 0 || !f_t.len().is_multiple_of(d) {
             return Err(TrainError::Checkpoint {
                 path: "forward model".into(),
                 reason: format!("input of {} values is not n x {d}", f_t.len()),
@@ -297,6 +297,93 @@ impl ForwardReport {
     }
 }
 
+/// Both splits, standardised with the training f_t's statistics.
+struct Standardised {
+    xt: Tensor,
+    yt: Tensor,
+    xv: Tensor,
+    yv: Tensor,
+}
+
+/// What the epochs produced; the best weights are back in the variables.
+struct Fit {
+    best_epoch: usize,
+    best_val: f64,
+    final_train: f64,
+    curves: Vec<serde_json::Value>,
+}
+
+/// AdamW with a cosine schedule and clipping for `c.epochs`, keeping (and
+/// restoring) the weights of the best validation epoch.
+fn fit(
+    vs: &VarStore,
+    net: &Net,
+    data: &Standardised,
+    c: &ForwardConfig,
+) -> Result<Fit, TrainError> {
+    let mut opt = nn::AdamW {
+        beta1: 0.9,
+        beta2: 0.999,
+        wd: c.weight_decay,
+        eps: 1e-8,
+        amsgrad: false,
+    }
+    .build(vs, c.lr)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
+    let mut order: Vec<i64> = (0..data.xt.size()[0]).collect();
+    let mut curves = Vec::new();
+    let mut best: Option<(usize, f64)> = None;
+    let mut best_weights: Vec<(String, Tensor)> = Vec::new();
+    let mut final_train = f64::NAN;
+    for epoch in 0..c.epochs {
+        opt.set_lr(cosine_lr(c.lr, epoch, c.epochs));
+        order.shuffle(&mut rng);
+        let (mut sum, mut batches) = (0.0, 0);
+        for chunk in order.chunks(c.batch.max(1)) {
+            let idx = Tensor::from_slice(chunk);
+            let pred = net.forward(&data.xt.index_select(0, &idx));
+            let loss = (pred - data.yt.index_select(0, &idx))
+                .square()
+                .mean(Kind::Float);
+            opt.backward_step_clip_norm(&loss, c.grad_clip);
+            sum += loss.double_value(&[]);
+            batches += 1;
+        }
+        final_train = sum / batches.max(1) as f64;
+        if !final_train.is_finite() {
+            return Err(TrainError::Diverged {
+                epoch: epoch + 1,
+                loss: final_train,
+            });
+        }
+        let val = tch::no_grad(|| mse(&net.forward(&data.xv), &data.yv));
+        curves.push(
+            serde_json::json!({"epoch": epoch + 1, "train_mse": final_train, "val_mse": val}),
+        );
+        if best.is_none_or(|b| val < b.1) {
+            best = Some((epoch + 1, val));
+            best_weights = vs
+                .variables()
+                .into_iter()
+                .map(|(n, t)| (n, t.detach().copy()))
+                .collect();
+        }
+    }
+    let (best_epoch, best_val) = best.ok_or(TrainError::NoTrainTransitions)?;
+    tch::no_grad(|| {
+        let vars = vs.variables();
+        for (n, t) in &best_weights {
+            vars[n].shallow_clone().copy_(t);
+        }
+    });
+    Ok(Fit {
+        best_epoch,
+        best_val,
+        final_train,
+        curves,
+    })
+}
+
 /// Trains a forward model on the bank `reference` resolves to and records the run.
 pub async fn train_forward_run(
     store: &Store,
@@ -324,60 +411,15 @@ pub async fn train_forward_run(
     let copy_val_mse = mse(&xv, &yv);
     let vs = VarStore::new(Device::Cpu);
     let net = Net::new(&vs.root(), d, c.hidden);
-    let mut opt = nn::AdamW {
-        beta1: 0.9,
-        beta2: 0.999,
-        wd: c.weight_decay,
-        eps: 1e-8,
-        amsgrad: false,
-    }
-    .build(&vs, c.lr)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
-    let mut order: Vec<i64> = (0..nt).collect();
-    let mut curves = Vec::new();
-    let mut best: Option<(usize, f64, Vec<(String, Tensor)>)> = None;
-    let mut final_train = f64::NAN;
-    for epoch in 0..c.epochs {
-        opt.set_lr(cosine_lr(c.lr, epoch, c.epochs));
-        order.shuffle(&mut rng);
-        let (mut sum, mut batches) = (0.0, 0);
-        for chunk in order.chunks(c.batch.max(1)) {
-            let idx = Tensor::from_slice(chunk);
-            let loss = (net.forward(&xt.index_select(0, &idx)) - yt.index_select(0, &idx))
-                .square()
-                .mean(Kind::Float);
-            opt.backward_step_clip_norm(&loss, c.grad_clip);
-            sum += loss.double_value(&[]);
-            batches += 1;
-        }
-        final_train = sum / batches.max(1) as f64;
-        let val = tch::no_grad(|| mse(&net.forward(&xv), &yv));
-        curves.push(
-            serde_json::json!({"epoch": epoch + 1, "train_mse": final_train, "val_mse": val}),
-        );
-        if best.as_ref().is_none_or(|b| val < b.1) {
-            let weights = vs
-                .variables()
-                .into_iter()
-                .map(|(n, t)| (n, t.detach().copy()))
-                .collect();
-            best = Some((epoch + 1, val, weights));
-        }
-    }
-    let (best_epoch, best_val, weights) = best.ok_or(TrainError::NoTrainTransitions)?;
-    tch::no_grad(|| {
-        let vars = vs.variables();
-        for (n, t) in &weights {
-            vars[n].shallow_clone().copy_(t);
-        }
-    });
+    let data = Standardised { xt, yt, xv, yv };
+    let fit = fit(&vs, &net, &data, c)?;
     let model = ForwardModel {
         meta: ForwardMeta {
             feat_dim: d,
             encoder_id: bank.manifest.encoder_id.to_string(),
             bank_id: bank.manifest.id.to_string(),
             config: c.clone(),
-            best_epoch,
+            best_epoch: fit.best_epoch,
         },
         vs,
         net,
@@ -388,18 +430,19 @@ pub async fn train_forward_run(
         (FORWARD_CHECKPOINT, model.to_bytes()),
         (
             "curves.json",
-            serde_json::to_vec_pretty(&curves).expect("curves serialise"),
+            serde_json::to_vec_pretty(&fit.curves).expect("curves serialise"),
         ),
     ];
     let metrics = RunMetrics {
-        best_epoch,
-        best_val_mse: best_val,
+        best_epoch: fit.best_epoch,
+        best_val_mse: fit.best_val,
         val_mse_per_dim: Vec::new(),
-        final_train_mse: final_train,
-        final_val_mse: curves
+        final_train_mse: fit.final_train,
+        final_val_mse: fit
+            .curves
             .last()
             .and_then(|c| c["val_mse"].as_f64())
-            .unwrap_or(best_val),
+            .unwrap_or(fit.best_val),
         epochs: c.epochs,
         train_transitions: nt as usize,
         val_transitions: nv as usize,

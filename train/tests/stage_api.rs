@@ -11,6 +11,9 @@ use raid_schemas::ids::{sha256_hex, EncoderId};
 use raid_schemas::layout::{RUNS_DIR, RUN_MANIFEST};
 use raid_schemas::{Alignment, BankManifest, Protocol};
 use raid_store::Store;
+use raid_train::forward::{
+    train_forward_run, ForwardConfig, ForwardModel, FORWARD, FORWARD_CHECKPOINT,
+};
 use raid_train::run::files;
 use raid_train::{train_run, ModelKind, TrainConfig};
 use std::path::Path;
@@ -140,4 +143,59 @@ async fn train_run_pins_the_bank_and_lists_files_that_exist() {
     let listed = store.run_manifests().await.unwrap();
     assert_eq!(listed.len(), 1);
     assert_eq!(listed[0], *m);
+}
+
+#[tokio::test]
+async fn a_forward_model_is_a_run_that_loads_back_and_predicts_next_features() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, bank) = store_with_bank(dir.path()).await;
+    let config = ForwardConfig {
+        epochs: 30,
+        batch: 16,
+        hidden: 32,
+        ..Default::default()
+    };
+    let report = train_forward_run(&store, "fx", &config).await.unwrap();
+    let m = &report.manifest;
+    assert_eq!(m.model, FORWARD);
+    assert_eq!(m.bank.id, bank.id);
+    assert_eq!(m.metrics.epochs, 30);
+    assert!(m.metrics.best_val_mse.is_finite() && report.copy_val_mse.is_finite());
+    // Training lowers the training loss.
+    let curves: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(
+            dir.path()
+                .join("store")
+                .join(RUNS_DIR)
+                .join(m.id.to_string())
+                .join("curves.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let train_mse = |i: usize| curves[i]["train_mse"].as_f64().unwrap();
+    assert!(train_mse(29) < train_mse(0), "{curves}");
+    assert!(m.files.contains_key(FORWARD_CHECKPOINT));
+    let model = ForwardModel::load(&store, m.id.as_str()).await.unwrap();
+    assert_eq!(model.encoder_id(), bank.encoder_id.as_str());
+    let d = model.feat_dim();
+    let next = model.predict(&vec![0.1; 2 * d]).unwrap();
+    assert_eq!(next.len(), 2 * d);
+    assert!(next.iter().all(|v| v.is_finite()));
+    // A head run is not a forward model.
+    let head = train_run(
+        &store,
+        "fx",
+        &TrainConfig {
+            model: ModelKind::Knn,
+            ..Default::default()
+        },
+        false,
+    )
+    .await
+    .unwrap();
+    let err = ForwardModel::load(&store, head.manifest.id.as_str())
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("not a forward model"), "{err}");
 }
