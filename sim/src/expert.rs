@@ -30,6 +30,8 @@ const GRIP_STEPS: usize = 12;
 const DESCENT_STEPS: usize = 60;
 /// Steps without progress after which a descent counts as blocked.
 const STALL_STEPS: usize = 8;
+/// Steps to get above the grasp point before trying the next axis.
+const ABOVE_STEPS: usize = 80;
 
 /// An object's collision box as offsets from its position: `[lo; 3]`, `[hi; 3]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -224,9 +226,16 @@ impl PickPlace {
                 }
                 let g = [obj[0] + off[0], obj[1] + off[1], obj[2] + off[2] + 0.10];
                 let e = sub(g, eef);
-                if max_abs(&e[..2]) < 0.01 && e[2].abs() < 0.02 && self.yaw_error(obs).abs() < 0.05
-                {
+                let (xy, z, yaw) = (max_abs(&e[..2]), e[2].abs(), self.yaw_error(obs).abs());
+                let aligned = xy < 0.01 && z < 0.02 && yaw < 0.05;
+                // A neighbour (or the wrist's joint limit) can keep the hand a
+                // little off: near enough after a while is good enough, and a
+                // hand that never gets near tries the next axis.
+                let near = xy < 0.02 && z < 0.03 && yaw < 0.15;
+                if aligned || (near && self.in_phase > ABOVE_STEPS / 2) {
                     self.enter(Phase::Descend);
+                } else if self.in_phase > ABOVE_STEPS {
+                    self.retry(eef);
                 }
                 (g, -1.0)
             }
