@@ -6,12 +6,10 @@
 mod common;
 
 use common::*;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 fn sim_python() -> String {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-sim/bin/python");
-    assert!(p.exists(), "{} missing: run `make setup`", p.display());
-    p.display().to_string()
+    raid_testkit::sim_python().display().to_string()
 }
 
 fn ok_sim(store: &str, args: &[&str]) -> String {
@@ -33,9 +31,8 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
     let h5s = h5.display().to_string();
 
     // Two expert demos of task 0, both cameras at 64 px, into the store and DIR.
-    let out = ok_sim(
-        &store,
-        &[
+    let collect = |extra: &[&str]| {
+        let mut args = vec![
             "sim",
             "collect",
             "--tasks",
@@ -44,10 +41,11 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
             "2",
             "--image-size",
             "64",
-            "--hdf5-out",
-            &h5s,
-        ],
-    );
+        ];
+        args.extend_from_slice(extra);
+        ok_sim(&store, &args)
+    };
+    let out = collect(&["--hdf5-out", &h5s]);
     assert!(out.contains("task  0: 2/2 solved"), "{out}");
     assert!(out.contains("ingested 1 of 1 files"), "{out}");
     let rows = sql_json(
@@ -60,6 +58,9 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
     assert_eq!(rows[0]["source_format"], "sim");
     assert_eq!(rows[0]["task_index"], 0);
     assert_eq!(rows[0]["n"], 2);
+    // Collecting the same rollouts again writes the same bytes: an ingest no-op.
+    let again = collect(&[]);
+    assert!(again.contains("1 already in the store"), "{again}");
     // The files are the official layout: `ingest libero` reads them, and the same
     // bytes are already in the store.
     let again = ok(&store, &["ingest", "libero", &h5s]);

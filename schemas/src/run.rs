@@ -28,6 +28,21 @@ pub struct RunBank {
     pub tables: BTreeMap<String, Option<u64>>,
 }
 
+impl RunBank {
+    /// The snapshot `m` that `reference` resolved to, as a run pins it.
+    pub fn pinned(reference: &str, m: &crate::BankManifest) -> RunBank {
+        RunBank {
+            reference: reference.into(),
+            name: m.name.clone(),
+            id: m.id.clone(),
+            protocol: m.protocol,
+            encoder_id: m.encoder_id.clone(),
+            alignment: m.alignment,
+            tables: m.lineage.tables.clone(),
+        }
+    }
+}
+
 /// What a run measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunMetrics {

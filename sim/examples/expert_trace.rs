@@ -11,7 +11,10 @@ fn main() {
         .with_ansi(false)
         .with_writer(std::io::stderr)
         .init();
-    let args: Vec<usize> = std::env::args().skip(1).map(|a| a.parse().unwrap()).collect();
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().unwrap())
+        .collect();
     let scripts = WorkerScripts::unpack().unwrap();
     let mut env = WorkerEnv::new(
         scripts.spec(WorkerKind::Libero, &python(None), vec![]),

@@ -6,14 +6,8 @@
 //! simulator, the worker and the policy path are the real ones. What is tested
 //! is the machinery (determinism, faults, refusals, files), not the success rate.
 
-use raid_bank::build_bank;
-use raid_features::{featurise, BuiltinEncoder, FeatureOptions};
-use raid_ingest::synth::{write_dataset, SynthOptions, DATASET};
-use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
-use raid_schemas::bank::Selection;
-use raid_schemas::ids::{sha256_hex, EncoderId};
+use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{RUNS_DIR, RUN_MANIFEST};
-use raid_schemas::{Alignment, Protocol};
 use raid_sim::eval::{evaluate, EvalError, EvalOptions};
 use raid_sim::policy::PolicyError;
 use raid_sim::world::WorldModel;
@@ -22,68 +16,16 @@ use raid_store::Store;
 use raid_train::forward::{train_forward_run, ForwardConfig};
 use raid_train::{train_run, ModelKind, TrainConfig};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Duration;
 
 fn libero_python() -> PathBuf {
-    let p = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../.venv-sim/bin/python"
-    ));
-    assert!(
-        p.exists(),
-        "{} missing: run `make setup` (it installs the simulator)",
-        p.display()
-    );
-    p
+    raid_testkit::sim_python()
 }
 
-/// A store with bank `fx` over synthetic demos (built-in features of `camera`)
+/// A store with bank `bank` over synthetic demos (built-in features of `camera`)
 /// and a tiny RAID run on it; returns the store and the run id.
 async fn store_with_run(root: &Path, camera: &str, bank: &str) -> (Store, String) {
-    let data = root.join(format!("synth-{camera}"));
-    write_dataset(&SynthOptions {
-        out: data.clone(),
-        tasks: 2,
-        demos: 3,
-        min_steps: 8,
-        max_steps: 10,
-        image_size: 32,
-        seed: 6,
-    })
-    .unwrap();
-    let store = Store::open(root.join("store").to_str().unwrap()).unwrap();
-    ingest_paths(
-        &store,
-        Arc::new(LiberoReader),
-        &[data],
-        &IngestOptions::default(),
-    )
-    .await
-    .unwrap();
-    let opts = FeatureOptions {
-        batch: 32,
-        commit_every: 4096,
-        limit: None,
-        progress: false,
-    };
-    let features = featurise(&store, Box::new(BuiltinEncoder::new(camera)), None, &opts)
-        .await
-        .unwrap();
-    raid_stats::fill_missing(&store).await.unwrap();
-    let sel = Selection {
-        dataset: DATASET.into(),
-        encoder_id: EncoderId::from_stored(&features.encoder.id.to_string()),
-        camera: camera.into(),
-        tasks: None,
-        demos_per_task: None,
-        demos: None,
-        val_fraction: 0.2,
-        seed: 0,
-        alignment: Alignment::Next,
-        protocol: Protocol::Honest,
-    };
-    build_bank(&store, bank, sel).await.unwrap();
+    let (store, _) = raid_testkit::store_with_bank(root, camera, bank).await;
     let config = TrainConfig {
         model: ModelKind::Raid,
         epochs: 2,

@@ -8,16 +8,7 @@ use raid_sim::rollout::{expert_episode, EXPERT_STEP_LIMIT};
 use std::path::PathBuf;
 
 fn libero_python() -> PathBuf {
-    let p = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../.venv-sim/bin/python"
-    ));
-    assert!(
-        p.exists(),
-        "{} missing: run `make setup` (it installs the simulator)",
-        p.display()
-    );
-    p
+    raid_testkit::sim_python()
 }
 
 fn solves(task: usize, init_state: usize) -> (bool, usize) {

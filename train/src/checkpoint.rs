@@ -59,6 +59,28 @@ fn f32_values(t: &Tensor) -> Vec<f32> {
         .expect("f32 tensor")
 }
 
+/// f32 `tensors` (name → shape, values; serialised in name order, so the bytes
+/// are deterministic) as safetensors, with `meta` under metadata key `key`.
+pub(crate) fn f32_safetensors(
+    tensors: &BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    key: &str,
+    meta: String,
+) -> Vec<u8> {
+    let bytes: Vec<(&String, Vec<u8>, &Vec<usize>)> = tensors
+        .iter()
+        .map(|(n, (shape, v))| (n, v.iter().flat_map(|x| x.to_le_bytes()).collect(), shape))
+        .collect();
+    let views: Vec<(&str, TensorView)> = bytes
+        .iter()
+        .map(|(n, b, shape)| {
+            let view = TensorView::new(Dtype::F32, shape.to_vec(), b).expect("consistent view");
+            (n.as_str(), view)
+        })
+        .collect();
+    let info = Some(HashMap::from([(key.to_string(), meta)]));
+    safetensors::tensor::serialize(views, &info).expect("serialise")
+}
+
 impl Checkpoint {
     /// A checkpoint of `vs`'s variables plus the action statistics.
     pub fn capture(
@@ -82,21 +104,8 @@ impl Checkpoint {
 
     /// The safetensors bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let bytes: Vec<(&String, Vec<u8>, &Vec<usize>)> = self
-            .tensors
-            .iter()
-            .map(|(n, (shape, v))| (n, v.iter().flat_map(|x| x.to_le_bytes()).collect(), shape))
-            .collect();
-        let views: Vec<(&str, TensorView)> = bytes
-            .iter()
-            .map(|(n, b, shape)| {
-                let view = TensorView::new(Dtype::F32, shape.to_vec(), b).expect("consistent view");
-                (n.as_str(), view)
-            })
-            .collect();
         let meta = serde_json::to_string(&self.meta).expect("meta serialises");
-        let info = Some(HashMap::from([(META_KEY.to_string(), meta)]));
-        safetensors::tensor::serialize(views, &info).expect("serialise")
+        f32_safetensors(&self.tensors, META_KEY, meta)
     }
 
     /// Reads a checkpoint; `path` names it in errors.

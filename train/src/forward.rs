@@ -3,23 +3,23 @@
 //! bank's training transitions and validated on its validation ones
 //! (`raidstore train --model forward`). Stored as a run like the heads are.
 
+use crate::checkpoint::f32_safetensors;
 use crate::error::TrainError;
-use crate::trainer::cosine_lr;
+use crate::trainer::{adamw, cosine_lr};
 use raid_bank::{load, resolve, Bank};
 use raid_schemas::ids::sha256_hex;
-use raid_schemas::layout::{run_dir, RUN_MANIFEST};
+use raid_schemas::layout::run_dir;
 use raid_schemas::run::{RunBank, RunMetrics, RunRetrieval, RunTiming, RUN_FORMAT};
-use raid_schemas::{RunId, RunManifest};
-use raid_store::objects::{IfFileExists, PublishOutcome};
+use raid_schemas::RunManifest;
 use raid_store::Store;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::time::Instant;
-use tch::nn::{self, Module, OptimizerConfig, VarStore};
+use tch::nn::{self, Module, VarStore};
 use tch::{Device, Kind, Tensor};
 
 /// The model name of forward-model runs.
@@ -198,24 +198,16 @@ impl ForwardModel {
         let mut named: BTreeMap<String, Tensor> = self.vs.variables().into_iter().collect();
         named.insert("norm.feat_mean".into(), self.mean.shallow_clone());
         named.insert("norm.feat_std".into(), self.std.shallow_clone());
-        let data: Vec<(String, Vec<usize>, Vec<u8>)> = named
+        let tensors = named
             .into_iter()
             .map(|(n, t)| {
                 let shape = t.size().iter().map(|d| *d as usize).collect();
                 let v = Vec::<f32>::try_from(t.flatten(0, -1)).expect("f32 tensor");
-                (n, shape, v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            })
-            .collect();
-        let views: Vec<(&str, TensorView)> = data
-            .iter()
-            .map(|(n, s, b)| {
-                let view = TensorView::new(Dtype::F32, s.clone(), b).expect("consistent view");
-                (n.as_str(), view)
+                (n, (shape, v))
             })
             .collect();
         let meta = serde_json::to_string(&self.meta).expect("meta serialises");
-        let info = Some(HashMap::from([(META_KEY.to_string(), meta)]));
-        safetensors::tensor::serialize(views, &info).expect("serialise")
+        f32_safetensors(&tensors, META_KEY, meta)
     }
 
     /// The encoder of the features it was trained on.
@@ -321,14 +313,7 @@ fn fit(
     data: &Standardised,
     c: &ForwardConfig,
 ) -> Result<Fit, TrainError> {
-    let mut opt = nn::AdamW {
-        beta1: 0.9,
-        beta2: 0.999,
-        wd: c.weight_decay,
-        eps: 1e-8,
-        amsgrad: false,
-    }
-    .build(vs, c.lr)?;
+    let mut opt = adamw(vs, c.lr, c.weight_decay)?;
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
     let mut order: Vec<i64> = (0..data.xt.size()[0]).collect();
     let mut curves = Vec::new();
@@ -467,57 +452,27 @@ async fn publish(
     let m = &bank.manifest;
     let config = serde_json::to_value(c).expect("config serialises");
     let id = crate::run::unique_run_id(FORWARD, m.id.as_str(), &config.to_string());
-    let hashes: BTreeMap<String, String> = files
-        .iter()
-        .map(|(n, b)| (n.to_string(), sha256_hex(b)))
-        .collect();
-    let mut made = None;
-    let outcome = store
-        .publish_files(
-            &run_dir(id.as_str()),
-            files,
-            RUN_MANIFEST,
-            IfFileExists::Refuse,
-            || {
-                let manifest = RunManifest {
-                    format: RUN_FORMAT,
-                    id: RunId::new(id.to_string()),
-                    kind: "train".into(),
-                    created_at: chrono::Utc::now()
-                        .to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
-                    raidstore_version: env!("CARGO_PKG_VERSION").into(),
-                    device: "cpu".into(),
-                    model: FORWARD.into(),
-                    seed: c.seed,
-                    bank: RunBank {
-                        reference: reference.into(),
-                        name: m.name.clone(),
-                        id: m.id.clone(),
-                        protocol: m.protocol,
-                        encoder_id: m.encoder_id.clone(),
-                        alignment: m.alignment,
-                        tables: m.lineage.tables.clone(),
-                    },
-                    config,
-                    metrics,
-                    retrieval: RunRetrieval::default(),
-                    wall_seconds: started.elapsed().as_secs_f64(),
-                    timing: RunTiming {
-                        torch_threads: tch::get_num_threads() as i64,
-                        ..Default::default()
-                    },
-                    files: hashes,
-                };
-                let bytes = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
-                made = Some(manifest);
-                bytes
-            },
-        )
-        .await?;
-    match outcome {
-        PublishOutcome::FileExists(path) => Err(TrainError::RunExists(path)),
-        _ => Ok(made.expect("the manifest is made once the files are in")),
-    }
+    crate::run::publish_run(store, &id, files, |hashes| RunManifest {
+        format: RUN_FORMAT,
+        id: id.clone(),
+        kind: "train".into(),
+        created_at: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
+        raidstore_version: env!("CARGO_PKG_VERSION").into(),
+        device: "cpu".into(),
+        model: FORWARD.into(),
+        seed: c.seed,
+        bank: RunBank::pinned(reference, m),
+        config,
+        metrics,
+        retrieval: RunRetrieval::default(),
+        wall_seconds: started.elapsed().as_secs_f64(),
+        timing: RunTiming {
+            torch_threads: tch::get_num_threads() as i64,
+            ..Default::default()
+        },
+        files: hashes,
+    })
+    .await
 }
 
 #[cfg(test)]

@@ -218,6 +218,22 @@ async fn write_run(
         run.bank.manifest.id.as_str(),
         &config_json.to_string(),
     );
+    let manifest = publish_run(store, &id, files, |hashes| {
+        run_manifest(&run, id.clone(), config_json, timing, hashes, started)
+    })
+    .await?;
+    Ok(RunReport { manifest })
+}
+
+/// Publishes `runs/<id>/`: `files` put-if-absent, then the manifest `make` builds
+/// from their sha256s, last — made only once the files are in, so its
+/// `created_at` and `wall_seconds` count their writes.
+pub(crate) async fn publish_run(
+    store: &Store,
+    id: &RunId,
+    files: Vec<(&str, Vec<u8>)>,
+    make: impl FnOnce(BTreeMap<String, String>) -> RunManifest,
+) -> Result<RunManifest, TrainError> {
     let hashes: BTreeMap<String, String> = files
         .iter()
         .map(|(name, bytes)| (name.to_string(), sha256_hex(bytes)))
@@ -230,9 +246,7 @@ async fn write_run(
             RUN_MANIFEST,
             IfFileExists::Refuse,
             || {
-                // Made once the files are in, so `created_at` and `wall_seconds`
-                // count their writes.
-                let manifest = run_manifest(&run, id.clone(), config_json, timing, hashes, started);
+                let manifest = make(hashes);
                 let bytes = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
                 made = Some(manifest);
                 bytes
@@ -241,9 +255,9 @@ async fn write_run(
         .await?;
     match outcome {
         PublishOutcome::FileExists(path) => Err(TrainError::RunExists(path)),
-        PublishOutcome::Published | PublishOutcome::AlreadyPublished => Ok(RunReport {
-            manifest: made.expect("the manifest is made once the files are in"),
-        }),
+        PublishOutcome::Published | PublishOutcome::AlreadyPublished => {
+            Ok(made.expect("the manifest is made once the files are in"))
+        }
     }
 }
 
@@ -339,15 +353,7 @@ fn run_manifest(
         device: c.device.clone(),
         model: c.model.as_str().into(),
         seed: c.seed,
-        bank: RunBank {
-            reference: run.reference.into(),
-            name: m.name.clone(),
-            id: m.id.clone(),
-            protocol: m.protocol,
-            encoder_id: m.encoder_id.clone(),
-            alignment: m.alignment,
-            tables: m.lineage.tables.clone(),
-        },
+        bank: RunBank::pinned(run.reference, m),
         config,
         metrics: RunMetrics {
             best_epoch: trained.best_epoch,

@@ -126,6 +126,19 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
+/// AdamW over `vs` (β 0.9/0.999, ε 1e-8, decoupled weight decay `wd`), as
+/// `torch.optim.AdamW` on `model.parameters()`.
+pub(crate) fn adamw(vs: &VarStore, lr: f64, wd: f64) -> Result<nn::Optimizer, TrainError> {
+    Ok(nn::AdamW {
+        beta1: 0.9,
+        beta2: 0.999,
+        wd,
+        eps: 1e-8,
+        amsgrad: false,
+    }
+    .build(vs, lr)?)
+}
+
 /// Cosine-annealed learning rate of `epoch` (from 0) of `epochs`.
 pub fn cosine_lr(lr: f64, epoch: usize, epochs: usize) -> f64 {
     0.5 * lr * (1.0 + (std::f64::consts::PI * epoch as f64 / epochs.max(1) as f64).cos())
@@ -206,14 +219,7 @@ fn fit(
     c: &TrainConfig,
     progress: bool,
 ) -> Result<Fit, TrainError> {
-    let mut opt = nn::AdamW {
-        beta1: 0.9,
-        beta2: 0.999,
-        wd: c.weight_decay,
-        eps: 1e-8,
-        amsgrad: false,
-    }
-    .build(vs, c.lr)?;
+    let mut opt = adamw(vs, c.lr, c.weight_decay)?;
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
     let mut order: Vec<i64> = (0..train_t.n as i64).collect();
     let bar = progress_bar(c, progress);

@@ -2,14 +2,9 @@
 //! tiny RAID head on a bank that the ingest, features, stats and bank libraries
 //! built in a temporary store.
 
-use raid_bank::build_bank;
-use raid_features::{featurise, BuiltinEncoder, FeatureOptions};
-use raid_ingest::synth::{write_dataset, SynthOptions, DATASET};
-use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
-use raid_schemas::bank::Selection;
-use raid_schemas::ids::{sha256_hex, EncoderId};
+use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{RUNS_DIR, RUN_MANIFEST};
-use raid_schemas::{Alignment, BankManifest, Protocol};
+use raid_schemas::{BankManifest, Protocol};
 use raid_store::Store;
 use raid_train::forward::{
     train_forward_run, ForwardConfig, ForwardModel, FORWARD, FORWARD_CHECKPOINT,
@@ -17,57 +12,10 @@ use raid_train::forward::{
 use raid_train::run::files;
 use raid_train::{train_run, ModelKind, TrainConfig};
 use std::path::Path;
-use std::sync::Arc;
 
-const CAMERA: &str = "agentview";
-
-/// A store with bank `fx` (honest) over 2 tasks x 3 synthetic demos of 8-10 steps
-/// (32 px) and their built-in features; returns it with the bank's manifest.
+/// The shared fixture: bank `fx` over synthetic demos with built-in features.
 async fn store_with_bank(root: &Path) -> (Store, BankManifest) {
-    let data = root.join("synth");
-    write_dataset(&SynthOptions {
-        out: data.clone(),
-        tasks: 2,
-        demos: 3,
-        min_steps: 8,
-        max_steps: 10,
-        image_size: 32,
-        seed: 6,
-    })
-    .unwrap();
-    let store = Store::open(root.join("store").to_str().unwrap()).unwrap();
-    ingest_paths(
-        &store,
-        Arc::new(LiberoReader),
-        &[data],
-        &IngestOptions::default(),
-    )
-    .await
-    .unwrap();
-    let opts = FeatureOptions {
-        batch: 32,
-        commit_every: 4096,
-        limit: None,
-        progress: false,
-    };
-    let features = featurise(&store, Box::new(BuiltinEncoder::new(CAMERA)), None, &opts)
-        .await
-        .unwrap();
-    raid_stats::fill_missing(&store).await.unwrap();
-    let sel = Selection {
-        dataset: DATASET.into(),
-        encoder_id: EncoderId::from_stored(&features.encoder.id.to_string()),
-        camera: CAMERA.into(),
-        tasks: None,
-        demos_per_task: None,
-        demos: None,
-        val_fraction: 0.2,
-        seed: 0,
-        alignment: Alignment::Next,
-        protocol: Protocol::Honest,
-    };
-    let built = build_bank(&store, "fx", sel).await.unwrap();
-    (store, built.manifest)
+    raid_testkit::store_with_bank(root, "agentview", "fx").await
 }
 
 #[tokio::test]
