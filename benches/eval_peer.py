@@ -95,7 +95,10 @@ def main():
         env.seed(0)
         init_states = bench.get_task_init_states(task)
         for i in map(int, inits.split(",")):
+            np.random.seed(0)  # as raidstore's worker: nothing carried over from the last episode
             env.reset()
+            for robot in env.env.robots:
+                robot.gripper.current_action = np.zeros(robot.gripper.dof)
             obs = env.set_init_state(init_states[i])
             for _ in range(10):
                 obs, _, _, _ = env.step(np.array([0.0] * 6 + [-1.0]))

@@ -65,6 +65,8 @@ enum Command {
     Sim(sim_cli::SimCommand),
     /// Closed-loop evaluation of a trained run in the real LIBERO simulator; writes runs/<eval_id>/.
     Eval(Box<sim_cli::EvalArgs>),
+    /// GRPO fine-tuning of a RAID run in the real LIBERO simulator (bank pinned; resumable).
+    Grpo(Box<sim_cli::GrpoArgs>),
 }
 
 #[derive(Subcommand)]
@@ -282,6 +284,7 @@ fn run(cli: Cli) -> Result<()> {
                     Command::Tables => tables(&store).await,
                     Command::Sim(cmd) => sim_cli::sim(&store, cmd).await,
                     Command::Eval(a) => sim_cli::eval(&store, *a).await,
+                    Command::Grpo(a) => sim_cli::grpo(&store, *a).await,
                     Command::Synth(_) => unreachable!("handled above"),
                 }
             }

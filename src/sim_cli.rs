@@ -7,6 +7,7 @@ use clap::{Args, Subcommand};
 use raid_ingest::SimRolloutReader;
 use raid_sim::collect::{collect, write_rollouts, CollectOptions, DEFAULT_STEP_LIMIT};
 use raid_sim::eval::{evaluate, EvalOptions};
+use raid_sim::grpo::{GrpoConfig, GrpoOptions};
 use raid_sim::indices::parse_indices;
 use raid_sim::install::python;
 use raid_sim::rollout::max_steps;
@@ -120,6 +121,109 @@ pub struct EvalArgs {
     /// Print the eval manifest as JSON instead of the summary.
     #[arg(long)]
     json: bool,
+}
+
+/// `raidstore grpo`.
+#[derive(Args)]
+pub struct GrpoArgs {
+    /// The RAID run to fine-tune (its bank stays frozen and pinned).
+    #[arg(long)]
+    run: String,
+    /// Task index.
+    #[arg(long)]
+    task: usize,
+    /// LIBERO suite.
+    #[arg(long, default_value = "libero_spatial")]
+    suite: String,
+    /// Rollouts per group, all from the same init state.
+    #[arg(long, default_value_t = 4)]
+    group: usize,
+    /// Updates in all (a resumed run continues to this many).
+    #[arg(long, default_value_t = 200)]
+    updates: usize,
+    /// Steps per rollout after the warm-up.
+    #[arg(long, default_value_t = 150)]
+    horizon: usize,
+    /// KL weight.
+    #[arg(long, default_value_t = 0.08)]
+    beta: f64,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-5)]
+    lr: f64,
+    /// Gradient-norm clip.
+    #[arg(long, default_value_t = 0.5)]
+    grad_clip: f64,
+    /// `shaped` (from the BDDL goal) or `sparse` (success only).
+    #[arg(long, default_value = "shaped")]
+    reward: raid_sim::grpo::RewardKind,
+    /// Init states, one per update, cycled.
+    #[arg(long, default_value = "0-49")]
+    init_states: String,
+    /// Simulator workers side by side.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Seed of the action noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Camera frame size in pixels.
+    #[arg(long, default_value_t = 128)]
+    image_size: u32,
+    /// Rewrite the run folder every this many updates (and at the end).
+    #[arg(long, default_value_t = 10)]
+    checkpoint_every: usize,
+    /// Continue this GRPO run (same bank and configuration) to --updates.
+    #[arg(long)]
+    resume: Option<String>,
+    /// Python of the simulator worker.
+    #[arg(long)]
+    python: Option<PathBuf>,
+}
+
+/// Runs `raidstore grpo`.
+pub async fn grpo(store: &Store, a: GrpoArgs) -> Result<()> {
+    let opts = GrpoOptions {
+        config: GrpoConfig {
+            run: a.run.clone(),
+            suite: a.suite,
+            task: a.task,
+            group: a.group,
+            updates: a.updates,
+            horizon: a.horizon,
+            beta: a.beta,
+            lr: a.lr,
+            grad_clip: a.grad_clip,
+            reward: a.reward,
+            init_states: parse_indices(&a.init_states).map_err(anyhow::Error::msg)?,
+            seed: a.seed,
+            image_size: a.image_size,
+            checkpoint_every: a.checkpoint_every,
+        },
+        workers: a.workers,
+        python: python(a.python.as_deref()),
+        worker_env: Vec::new(),
+        timeouts: Timeouts::default(),
+        resume: a.resume,
+        progress: true,
+    };
+    let report = raid_sim::grpo::grpo(store, &opts)
+        .await
+        .with_context(|| format!("GRPO on run {}", a.run))?;
+    let m = &report.manifest;
+    let g = m.grpo.as_ref().expect("a GRPO manifest");
+    outln!(
+        "grpo {}: {} updates ({} skipped) of run {} on task {}; best mean reward {:.3} at update {}, best group success {:.2} at update {}\nfiles: {}/",
+        m.id,
+        g.updates_done,
+        g.updates_skipped,
+        g.initial_run,
+        opts.config.task,
+        g.best_mean_reward,
+        g.best_reward_update,
+        g.best_success_rate,
+        g.best_success_update,
+        raid_schemas::layout::run_dir(m.id.as_str())
+    )?;
+    Ok(())
 }
 
 /// Runs `raidstore sim ...`.

@@ -1,7 +1,7 @@
 //! The CI smoke on the real LIBERO simulator, through the binary: `sim collect`
 //! makes scripted-expert demos and ingests them (re-ingesting the same files is a
 //! no-op), a RAID run is trained on them, and `eval` runs it closed-loop for one
-//! short episode, recording the rollout.
+//! short episode, recording the rollout; `grpo` fine-tunes the run for 2 updates.
 
 mod common;
 
@@ -144,4 +144,45 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
         &[],
     );
     assert_eq!(recorded[0]["n"], 1);
+
+    // GRPO from the run: 2 updates of 2 rollouts, 15 steps each.
+    let out = ok_sim(
+        &store,
+        &[
+            "grpo",
+            "--run",
+            run_id,
+            "--task",
+            "0",
+            "--group",
+            "2",
+            "--updates",
+            "2",
+            "--horizon",
+            "15",
+            "--image-size",
+            "64",
+        ],
+    );
+    assert!(out.contains("2 updates (0 skipped)"), "{out}");
+    let rows = sql_json(
+        &store,
+        "SELECT run_id, kind FROM runs WHERE kind = 'grpo'",
+        &[],
+    );
+    assert_eq!(rows.len(), 1, "{rows:?}");
+    let folder = dir
+        .path()
+        .join("store/runs")
+        .join(rows[0]["run_id"].as_str().unwrap());
+    for name in [
+        "manifest.json",
+        "reward.png",
+        "success.png",
+        "kl.png",
+        "updates.json",
+        "model.safetensors",
+    ] {
+        assert!(folder.join(name).is_file(), "{name}");
+    }
 }

@@ -142,4 +142,30 @@ pub struct RunManifest {
     pub timing: RunTiming,
     /// Files of the run folder, with their sha256.
     pub files: BTreeMap<String, String>,
+    /// What a GRPO fine-tuning run did (`kind = "grpo"` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grpo: Option<GrpoSummary>,
+}
+
+/// The summary of a GRPO run, in its manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GrpoSummary {
+    /// The run fine-tuned.
+    pub initial_run: RunId,
+    /// sha256 of its checkpoint.
+    pub initial_checkpoint_sha256: String,
+    /// Updates done so far (including skipped ones).
+    pub updates_done: usize,
+    /// Updates skipped after a rollout failed twice.
+    pub updates_skipped: usize,
+    /// Best mean group reward, and its update (`model.safetensors` holds it).
+    pub best_mean_reward: f64,
+    /// Update of the best mean reward (from 1).
+    pub best_reward_update: usize,
+    /// Best group success rate, and its update (`best_success.safetensors`).
+    pub best_success_rate: f64,
+    /// Update of the best success rate (from 1).
+    pub best_success_update: usize,
+    /// How actions reach the simulator.
+    pub action_clipping: String,
 }

@@ -103,7 +103,16 @@ class Worker:
         n = len(self.init_states)
         if not 0 <= i < n:
             return proto.error("init_state_out_of_range", f"init state {i} out of range: task has {n} (0-{n - 1})"), []
+        # An episode must not depend on the ones before it. Two things carry over a
+        # soft reset (hard_reset=False), both measured here: NumPy's global
+        # generator, which the reset draws visual randomness from (frames of the
+        # same init state differed), and each gripper's speed-integrated command
+        # (1 mm apart after 40 steps). The generator restarts as `env.seed(0)` left
+        # it; the policy samples nothing from it (all sampling is in Rust).
+        np.random.seed(0)
         self.env.reset()
+        for robot in self.env.env.robots:
+            robot.gripper.current_action = np.zeros(robot.gripper.dof)
         obs = self.env.set_init_state(self.init_states[i])
         if self.objects is None:
             self.objects = sorted(k[: -len("_pos")] for k in obs if k.endswith("_pos") and not k.startswith("robot0"))

@@ -9,6 +9,7 @@ pub mod env;
 pub mod eval;
 pub mod expert;
 pub mod figures;
+pub mod grpo;
 pub mod indices;
 pub mod install;
 pub mod policy;

@@ -143,7 +143,7 @@ impl PolicySource {
         Ok(DeployPolicy {
             source: self,
             encoder,
-            _vs: vs,
+            vs,
             head,
             dreamer,
             latencies_ms: Vec::new(),
@@ -216,6 +216,19 @@ fn check_compatible(run_id: &str, ck: &Checkpoint, bank: &Bank) -> Result<(), Po
     Ok(())
 }
 
+/// What the head reads at one step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeadInput {
+    /// The encoder's feature of the current frame.
+    pub f_t: Vec<f32>,
+    /// The world model's f_{t+1}.
+    pub f_next: Vec<f32>,
+    /// k x 7 z-scored actions of the retrieved neighbours.
+    pub nb_actions: Vec<f32>,
+    /// k validity flags.
+    pub nb_valid: Vec<bool>,
+}
+
 /// Time spent in each stage of the policy, summed over calls.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StageTimes {
@@ -235,7 +248,7 @@ pub struct StageTimes {
 pub struct DeployPolicy<'a> {
     source: &'a PolicySource,
     encoder: Box<dyn Encoder>,
-    _vs: VarStore,
+    vs: VarStore,
     head: Policy,
     dreamer: Dreamer<'a>,
     latencies_ms: Vec<f64>,
@@ -245,6 +258,30 @@ pub struct DeployPolicy<'a> {
 impl DeployPolicy<'_> {
     /// The action for `obs` (its encoder camera's frame), clipped to [−1, 1].
     pub fn act(&mut self, obs: &Observation) -> Result<[f64; ACTION_DIM], PolicyError> {
+        let started = Instant::now();
+        let input = self.head_input(obs)?;
+        let head_started = Instant::now();
+        let raw = self.source.checkpoint.predict(
+            &self.head,
+            &input.f_t,
+            &input.f_next,
+            &input.nb_actions,
+            &input.nb_valid,
+        )?;
+        self.stages.head += head_started.elapsed().as_secs_f64();
+        self.stages.calls += 1;
+        let mut action = [0f64; ACTION_DIM];
+        for (a, r) in action.iter_mut().zip(&raw) {
+            *a = f64::from(*r).clamp(-1.0, 1.0);
+        }
+        self.latencies_ms
+            .push(started.elapsed().as_secs_f64() * 1e3);
+        Ok(action)
+    }
+
+    /// Everything the head reads for `obs`: f_t (the encoder), f_{t+1} (the world
+    /// model) and the k neighbours retrieved by cos(concat(f_t, f_{t+1})).
+    pub fn head_input(&mut self, obs: &Observation) -> Result<HeadInput, PolicyError> {
         let started = Instant::now();
         let camera = self.source.camera();
         let frame = obs
@@ -268,25 +305,49 @@ impl DeployPolicy<'_> {
         normalise(&mut key);
         let k = self.source.checkpoint.meta.config.k;
         let nb = self.source.index.search_on(&key, &[], k, 1);
-        let retrieved = Instant::now();
-        let raw =
-            self.source
-                .checkpoint
-                .predict(&self.head, &f_t, &f_next, &nb.actions, &nb.valid)?;
-        let done = Instant::now();
         let st = &mut self.stages;
-        st.calls += 1;
         st.encode += (encoded - started).as_secs_f64();
         st.dream += (dreamed - encoded).as_secs_f64();
-        st.retrieve += (retrieved - dreamed).as_secs_f64();
-        st.head += (done - retrieved).as_secs_f64();
-        let mut action = [0f64; ACTION_DIM];
-        for (a, r) in action.iter_mut().zip(&raw) {
-            *a = f64::from(*r).clamp(-1.0, 1.0);
-        }
-        self.latencies_ms
-            .push(started.elapsed().as_secs_f64() * 1e3);
-        Ok(action)
+        st.retrieve += dreamed.elapsed().as_secs_f64();
+        Ok(HeadInput {
+            f_t,
+            f_next,
+            nb_actions: nb.actions,
+            nb_valid: nb.valid,
+        })
+    }
+
+    /// The head's z-scored output (the mean of the GRPO policy) for `input`.
+    pub fn mean_z(&self, input: &HeadInput) -> Vec<f32> {
+        let x: Vec<f32> = [input.f_t.as_slice(), input.f_next.as_slice()].concat();
+        let k = self.source.checkpoint.meta.config.k as i64;
+        let z = tch::no_grad(|| {
+            self.head.forward(
+                &tch::Tensor::from_slice(&x).reshape([1, x.len() as i64]),
+                &tch::Tensor::from_slice(&input.nb_actions).reshape([1, k, ACTION_DIM as i64]),
+                &tch::Tensor::from_slice(&input.nb_valid).reshape([1, k]),
+                false,
+            )
+        });
+        Vec::<f32>::try_from(z.flatten(0, -1)).expect("7 values")
+    }
+
+    /// Replaces the head's weights (GRPO: the learner's, before each group).
+    pub fn set_head_weights(&mut self, weights: &crate::grpo::learner::Tensors) {
+        tch::no_grad(|| {
+            for (name, var) in self.vs.variables() {
+                if let Some((shape, v)) = weights.get(&name) {
+                    let shape: Vec<i64> = shape.iter().map(|d| *d as i64).collect();
+                    var.shallow_clone()
+                        .copy_(&tch::Tensor::from_slice(v).reshape(shape));
+                }
+            }
+        });
+    }
+
+    /// The action statistics that undo the z-scoring (mean, std).
+    pub fn action_stats(&self) -> (&[f32], &[f32]) {
+        self.source.checkpoint.action_stats()
     }
 
     /// The simulator camera the policy reads.

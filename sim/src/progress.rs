@@ -53,3 +53,40 @@ impl EpisodeBar {
         self.bar.finish_and_clear();
     }
 }
+
+/// The progress bar of GRPO updates: updates done, updates/s, the live mean reward.
+pub struct UpdateBar {
+    bar: ProgressBar,
+}
+
+impl UpdateBar {
+    /// A bar over `total` updates of which `done` are already done.
+    pub fn new(total: usize, done: usize, show: bool) -> Self {
+        let bar = if show {
+            let b = ProgressBar::new(total as u64);
+            b.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} updates ({per_sec}) {msg}",
+                )
+                .expect("valid progress template"),
+            );
+            b.set_position(done as u64);
+            b
+        } else {
+            ProgressBar::hidden()
+        };
+        UpdateBar { bar }
+    }
+
+    /// Counts one update with its mean reward.
+    pub fn update(&self, mean_reward: f64) {
+        self.bar
+            .set_message(format!("mean reward {mean_reward:.3}"));
+        self.bar.inc(1);
+    }
+
+    /// Clears the bar.
+    pub fn done(&self) {
+        self.bar.finish_and_clear();
+    }
+}

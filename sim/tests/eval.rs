@@ -76,20 +76,25 @@ async fn two_evals_act_identically_and_write_whole_folders() {
     let mut opts = options(&run, vec![0], 12);
     opts.video = true;
     let a = evaluate(&store, &opts).await.unwrap();
-    let b = evaluate(&store, &opts).await.unwrap();
+    // The second eval runs init state 1 first, in the same worker: an episode
+    // must not depend on the one before it.
+    let mut after_another = opts.clone();
+    after_another.init_states = vec![1, 0];
+    let b = evaluate(&store, &after_another).await.unwrap();
     let (ma, mb) = (&a.manifest, &b.manifest);
     assert_ne!(ma.id, mb.id);
     assert_eq!(ma.episodes.len(), 1);
+    assert_eq!(mb.episodes.len(), 2);
     let e = &ma.episodes[0];
     assert!(e.failure.is_none(), "{e:?}");
     assert!(e.success || e.steps == 12, "{e:?}");
     // Same run, bank, seed and init state: the same actions, step by step.
-    assert_eq!(ma.episodes, mb.episodes);
+    assert_eq!(ma.episodes[0], mb.episodes[1]);
     let (xa, xb) = (
         actions_of(dir.path(), ma.id.as_str()),
         actions_of(dir.path(), mb.id.as_str()),
     );
-    assert_eq!(xa, xb);
+    assert_eq!(xa[0], xb[1]);
     let steps = xa[0]["actions"].as_array().unwrap();
     assert_eq!(steps.len(), e.steps);
     assert!(steps

@@ -61,7 +61,7 @@ fn f32_values(t: &Tensor) -> Vec<f32> {
 
 /// f32 `tensors` (name → shape, values; serialised in name order, so the bytes
 /// are deterministic) as safetensors, with `meta` under metadata key `key`.
-pub(crate) fn f32_safetensors(
+pub fn f32_safetensors(
     tensors: &BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     key: &str,
     meta: String,

@@ -471,6 +471,7 @@ async fn publish(
             ..Default::default()
         },
         files: hashes,
+        grpo: None,
     })
     .await
 }

@@ -363,8 +363,23 @@ fn blit(buf: &mut [u8], w: usize, f: &Frame, x0: usize, y0: usize) {
 /// `sweep.png`: validation MSE vs number of demos, one line per model and
 /// protocol (mean ± sd over seeds).
 pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
+    line_chart(
+        "sweep.png",
+        title,
+        ("demos (N)", "val MSE (z-scored actions)"),
+        lines,
+    )
+}
+
+/// A line chart (PNG bytes) of `lines` with ± sd error bars, axes labelled
+/// `desc` (x, y); `file` names it in errors.
+pub fn line_chart(
+    file: &str,
+    title: &str,
+    desc: (&str, &str),
+    lines: &[SweepLine],
+) -> Result<Vec<u8>, TrainError> {
     let (w, h) = (900, 560);
-    let file = "sweep.png";
     let buf = canvas(file, w, h, |root| {
         root.fill(&WHITE)?;
         let xs: Vec<f64> = lines
@@ -381,19 +396,23 @@ pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
             (x0 - 1.0, x0 + 1.0)
         };
         let pad = (x1 - x0) * 0.05;
-        // Headroom for the legend.
+        // From 0, or below it for negative values (rewards); headroom for the legend.
+        let ymin = lines
+            .iter()
+            .flat_map(|l| l.points.iter().map(|p| p.1 - p.2))
+            .fold(0.0, f64::min);
         let ymax = y_top(
             lines
                 .iter()
-                .flat_map(|l| l.points.iter().map(|p| p.1 + p.2)),
+                .flat_map(|l| l.points.iter().map(|p| p.1 + p.2 - ymin)),
             1.4,
-        );
-        let mut chart = titled_chart(root, title, (x0 - pad)..(x1 + pad), 0f64..ymax)?;
+        ) + ymin;
+        let mut chart = titled_chart(root, title, (x0 - pad)..(x1 + pad), ymin * 1.1..ymax)?;
         chart
             .configure_mesh()
-            .x_desc("demos (N)")
+            .x_desc(desc.0)
             .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_desc("val MSE (z-scored actions)")
+            .y_desc(desc.1)
             .label_style(("sans-serif", 14))
             .draw()?;
         let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];

@@ -377,5 +377,6 @@ fn run_manifest(
         wall_seconds: started.elapsed().as_secs_f64(),
         timing,
         files,
+        grpo: None,
     }
 }
