@@ -63,6 +63,31 @@ pub struct EvalOptions {
     pub progress: bool,
 }
 
+impl EvalOptions {
+    /// The LIBERO-Spatial defaults for `run`: tasks 0–9, init states 0–9, the
+    /// 220-step limit, the kNN world model, 2 workers, 128 px, seed 0.
+    pub fn for_run(run: &str, python: PathBuf) -> EvalOptions {
+        EvalOptions {
+            run: run.into(),
+            bank: None,
+            suite: "libero_spatial".into(),
+            tasks: (0..10).collect(),
+            init_states: (0..10).collect(),
+            max_steps: crate::rollout::max_steps("libero_spatial"),
+            world_model: WorldModel::Knn,
+            workers: 2,
+            seed: 0,
+            image_size: 128,
+            record: false,
+            video: false,
+            python,
+            worker_env: Vec::new(),
+            timeouts: Timeouts::default(),
+            progress: false,
+        }
+    }
+}
+
 /// Why an evaluation could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {

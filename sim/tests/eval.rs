@@ -11,7 +11,7 @@ use raid_schemas::layout::{RUNS_DIR, RUN_MANIFEST};
 use raid_sim::eval::{evaluate, EvalError, EvalOptions};
 use raid_sim::policy::PolicyError;
 use raid_sim::world::WorldModel;
-use raid_sim::{EnvError, Timeouts};
+use raid_sim::EnvError;
 use raid_store::Store;
 use raid_train::forward::{train_forward_run, ForwardConfig};
 use raid_train::{train_run, ModelKind, TrainConfig};
@@ -40,22 +40,12 @@ async fn store_with_run(root: &Path, camera: &str, bank: &str) -> (Store, String
 
 fn options(run: &str, init_states: Vec<usize>, max_steps: usize) -> EvalOptions {
     EvalOptions {
-        run: run.into(),
-        bank: None,
-        suite: "libero_spatial".into(),
         tasks: vec![0],
         init_states,
         max_steps,
-        world_model: WorldModel::Knn,
         workers: 1,
-        seed: 0,
         image_size: 64,
-        record: false,
-        video: false,
-        python: libero_python(),
-        worker_env: Vec::new(),
-        timeouts: Timeouts::default(),
-        progress: false,
+        ..EvalOptions::for_run(run, libero_python())
     }
 }
 

@@ -7,7 +7,6 @@ use raid_schemas::layout::RUNS_DIR;
 use raid_sim::eval::{evaluate, EvalOptions};
 use raid_sim::grpo::job::files;
 use raid_sim::grpo::{grpo, GrpoConfig, GrpoError, GrpoOptions, RewardKind, UpdateRecord};
-use raid_sim::world::WorldModel;
 use raid_sim::Timeouts;
 use raid_store::Store;
 use raid_train::{train_run, ModelKind, TrainConfig};
@@ -128,22 +127,12 @@ async fn four_updates_equal_two_plus_a_two_update_resume_and_eval_takes_the_run(
     let report = evaluate(
         &store,
         &EvalOptions {
-            run: w.id.to_string(),
-            bank: None,
-            suite: "libero_spatial".into(),
             tasks: vec![0],
             init_states: vec![0],
             max_steps: 5,
-            world_model: WorldModel::Knn,
             workers: 1,
-            seed: 0,
             image_size: 64,
-            record: false,
-            video: false,
-            python: raid_testkit::sim_python(),
-            worker_env: Vec::new(),
-            timeouts: Timeouts::default(),
-            progress: false,
+            ..EvalOptions::for_run(w.id.as_str(), raid_testkit::sim_python())
         },
     )
     .await

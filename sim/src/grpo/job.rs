@@ -205,7 +205,16 @@ fn group_rollouts(
                         .map(|j| {
                             (
                                 j,
-                                rollout_with_retry(seat, c, update, j, init_state, log_std),
+                                rollout_with_retry(
+                                    seat,
+                                    Draw {
+                                        c,
+                                        update,
+                                        j,
+                                        init_state,
+                                        log_std,
+                                    },
+                                ),
                             )
                         })
                         .collect::<Vec<_>>()
@@ -233,19 +242,27 @@ fn group_rollouts(
         .collect()))
 }
 
-/// A rollout, retried once after a worker fault.
-fn rollout_with_retry(
-    seat: &mut Seat<'_>,
-    c: &GrpoConfig,
+/// Which rollout to run: rollout `j` of update `update` (from 0), from
+/// `init_state`, with the policy's current `log_std`.
+#[derive(Clone, Copy)]
+struct Draw<'a> {
+    c: &'a GrpoConfig,
     update: usize,
     j: usize,
     init_state: usize,
-    log_std: &[f64],
-) -> Result<RolloutRun, GrpoError> {
-    match rollout(seat, c, update, j, init_state, log_std) {
+    log_std: &'a [f64],
+}
+
+/// A rollout, retried once after a worker fault.
+fn rollout_with_retry(seat: &mut Seat<'_>, d: Draw<'_>) -> Result<RolloutRun, GrpoError> {
+    match rollout(seat, d) {
         Err(GrpoError::Env(e)) if e.is_worker_fault() => {
-            tracing::warn!("update {}, rollout {j}: {e}; retrying once", update + 1);
-            rollout(seat, c, update, j, init_state, log_std)
+            tracing::warn!(
+                "update {}, rollout {}: {e}; retrying once",
+                d.update + 1,
+                d.j
+            );
+            rollout(seat, d)
         }
         other => other,
     }
@@ -259,15 +276,15 @@ fn noise(seed: u64, update: usize, j: usize) -> ChaCha8Rng {
     rng
 }
 
-/// One rollout from `init_state`: sampled actions, their head inputs, the rewards.
-fn rollout(
-    seat: &mut Seat<'_>,
-    c: &GrpoConfig,
-    update: usize,
-    j: usize,
-    init_state: usize,
-    log_std: &[f64],
-) -> Result<RolloutRun, GrpoError> {
+/// One rollout: sampled actions, their head inputs, the rewards.
+fn rollout(seat: &mut Seat<'_>, d: Draw<'_>) -> Result<RolloutRun, GrpoError> {
+    let Draw {
+        c,
+        update,
+        j,
+        init_state,
+        log_std,
+    } = d;
     let req = ResetRequest {
         suite: c.suite.clone(),
         task: c.task,
