@@ -169,7 +169,11 @@ impl Index {
         };
         let k = k.max(1);
         let threads = threads.max(1);
-        let top = if threads == 1 {
+        let top = if threads == 1 && m < FEW_QUERIES {
+            // SGEMM pads one query to a full panel and packs every key per call:
+            // a per-step query is ~30x faster through the dot kernel.
+            self.scan_range(queries, exclude, k, 0, self.len())
+        } else if threads == 1 {
             self.gemm_range(queries, exclude, k)
         } else if m >= FEW_QUERIES {
             self.search_many(queries, exclude, k, threads)
@@ -455,9 +459,10 @@ mod tests {
         queries: &[f32],
         ex: &[Exclude],
         k: usize,
+        threads: usize,
     ) -> Result<(), TestCaseError> {
         let dim = index.dim();
-        let got = index.search(queries, ex, k);
+        let got = index.search_on(queries, ex, k, threads);
         for (qi, q) in queries.chunks(dim).enumerate() {
             let want = reference(keys, index, q, &ex[qi], k);
             for j in 0..k {
@@ -512,8 +517,12 @@ mod tests {
                     task: (exclude_task && q % 3 == 0).then_some((q % 3) as i64),
                 })
                 .collect();
-            check(&index, &keys, &queries, &ex, k)?;
-            check(&index, &keys, &queries[..dim], &ex[..1], k)?;
+            // Every path: threads split the queries or the keys, or one thread
+            // runs SGEMM tiles or (few queries) the dot kernel.
+            for threads in [2, 1] {
+                check(&index, &keys, &queries, &ex, k, threads)?;
+                check(&index, &keys, &queries[..dim], &ex[..1], k, threads)?;
+            }
         }
     }
 
