@@ -25,7 +25,8 @@ mkdir -p "$OUT"
 
 $R sim collect --tasks 0-9 --episodes "$DEMOS" --workers 2 | tee "$OUT/collect.txt"
 $R features --encoder builtin
-$R bank build scripted --dataset libero_spatial_scripted --demos-per-task "$DEMOS"
+# every kept demo: the expert may solve fewer than DEMOS of a task
+$R bank build scripted --dataset libero_spatial_scripted
 train() { $R train --bank scripted --json "$@" | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])'; }
 RAID=$(train --model raid)
 DIRECT=$(train --model direct)
@@ -43,22 +44,4 @@ evaluate direct_knn "$DIRECT" knn
 evaluate knn_knn "$KNN" knn
 evaluate raid_forward "$RAID" "forward:$FORWARD"
 
-python3 - "$OUT" <<'PY' | tee "$OUT/closed_loop.md"
-import json, sys, pathlib
-out = pathlib.Path(sys.argv[1])
-rows = [("RAID, kNN world model", "raid_knn"), ("direct, kNN world model", "direct_knn"),
-        ("kNN, kNN world model", "knn_knn"), ("RAID, forward world model", "raid_forward")]
-evals = {k: json.loads((out / f"{k}.json").read_text()) for _, k in rows}
-first = next(iter(evals.values()))
-print(f"init states {first['init_states']} per task, step limit {first['max_steps']}\n")
-print("| policy | " + " | ".join(f"task {t['task']}" for t in first["tasks"]) + " | all (95% CI) | env steps/s | policy ms/step |")
-print("|---" * (len(first["tasks"]) + 4) + "|")
-for label, k in rows:
-    m = evals[k]
-    s = sum(t["successes"] for t in m["tasks"]); n = sum(t["episodes"] for t in m["tasks"])
-    z = 1.959963984540054; p = s / n; d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d; h = z * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5 / d
-    cells = " | ".join(f"{t['successes']}/{t['episodes']}" for t in m["tasks"])
-    print(f"| {label} | {cells} | {s}/{n} ({max(0,c-h):.0%}–{min(1,c+h):.0%}) | "
-          f"{m['timing']['env_steps_per_second']:.1f} | {m['timing']['policy_ms_mean']:.2f} |")
-PY
+python3 benches/closed_loop_table.py "$OUT" | tee "$OUT/closed_loop.md"

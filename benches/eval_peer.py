@@ -55,7 +55,9 @@ class Policy:
         return torch.nn.functional.linear(x, g(f"{p}.l3.weight"), g(f"{p}.l3.bias"))
 
     @torch.no_grad()
-    def act(self, frame):
+    def head_input(self, frame):
+        """The head's standardised input (f_t, kNN-dreamed f_next) and the k
+        retrieved neighbours' z-scored actions (1 x k x 7)."""
         f_t = self.encode(frame)
         u = f_t / f_t.norm().clamp_min(1e-12)
         f_next = self.t["world.next"][int((self.t["world.keys"] @ u[0]).argmax())].reshape(1, -1)
@@ -63,8 +65,11 @@ class Policy:
         key = x / x.norm().clamp_min(1e-12)
         scores = self.t["bank.keys"] @ key[0]
         top = scores.topk(min(self.k, scores.numel())).indices
-        acts = self.t["bank.actions"][top].unsqueeze(0)  # 1 x k x 7
-        xs = (x - self.mean_x) / self.std_x
+        return (x - self.mean_x) / self.std_x, self.t["bank.actions"][top].unsqueeze(0)
+
+    @torch.no_grad()
+    def act(self, frame):
+        xs, acts = self.head_input(frame)
         if self.model == "knn":
             z = acts.mean(dim=1)
         elif self.model == "direct":

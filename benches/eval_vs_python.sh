@@ -14,14 +14,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STORE=$1; RUN=$2; TASKS=${3:-0,1}; INITS=${4:-40,41}; MAX=${5:-100}
-if [ -z "${RAIDSTORE_BIN:-}" ]; then
-  make -s setup-sim
-  cargo build --release -q --bins
-  cargo build --release -q -p raid-sim --examples
-  RAIDSTORE_BIN=target/release/raidstore
-  RAIDSTORE_EXAMPLES=target/release/examples
-fi
-EX=${RAIDSTORE_EXAMPLES:-target/release/examples}
+. benches/sim_bins.sh
 N=$(echo "$INITS" | tr ',' '\n' | wc -l)
 OUT=bench-data/eval-vs-python; mkdir -p "$OUT"
 "$EX/export_policy" "$STORE" "$RUN" "$OUT/policy.safetensors" >/dev/null
