@@ -171,7 +171,7 @@ impl Index {
         let threads = threads.max(1);
         let top = if threads == 1 && m < FEW_QUERIES {
             // SGEMM pads one query to a full panel and packs every key per call:
-            // a per-step query is ~30x faster through the dot kernel.
+            // one query on a 6807-key bank took 45 ms that way, 4 ms through the dot kernel.
             self.scan_range(queries, exclude, k, 0, self.len())
         } else if threads == 1 {
             self.gemm_range(queries, exclude, k)
