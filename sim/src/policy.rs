@@ -117,7 +117,9 @@ impl PolicySource {
         let encoder = registered(store, &checkpoint.meta.encoder_id)
             .await?
             .ok_or_else(|| PolicyError::UnknownEncoder(checkpoint.meta.encoder_id.clone()))?;
-        let (index, _, _) = bank.payload.index()?;
+        // One query a step: f16 keys halve the bytes scanned, and the rescoring
+        // against the f32 keys keeps the neighbours exactly those of the f32 scan.
+        let index = bank.payload.index()?.0.with_f16();
         let world = WorldSource::load(store, world, &bank, &checkpoint.meta.encoder_id).await?;
         Ok(PolicySource {
             run,

@@ -159,8 +159,10 @@ fn knn_source(bank: &Bank) -> Result<WorldSource, PolicyError> {
         .flat_map(|r| p.action_norm[r * 7..(r + 1) * 7].iter().copied())
         .collect();
     let task = rows.iter().map(|r| p.task[*r]).collect();
+    // f16 keys, exactly rescored: half the bytes of the per-step scan.
     let index = Index::new(d, keys, vec![0; rows.len()], task, actions)
-        .map_err(raid_bank::BankError::from)?;
+        .map_err(raid_bank::BankError::from)?
+        .with_f16();
     Ok(WorldSource::Knn {
         index,
         feat_next,
