@@ -22,7 +22,7 @@ fn main() {
     let tasks = range(args.get(1).map(String::as_str).unwrap_or("0-9"));
     let inits: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(10);
     let scripts = WorkerScripts::unpack().expect("unpack the worker");
-    let spec = scripts.spec(WorkerKind::Libero, &python(None), vec![]);
+    let spec = scripts.spec(WorkerKind::Libero, &python(None), vec![], 1);
     let mut env = WorkerEnv::new(spec, Timeouts::default());
     let mut total = 0;
     for &task in &tasks {

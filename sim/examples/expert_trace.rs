@@ -17,7 +17,7 @@ fn main() {
         .collect();
     let scripts = WorkerScripts::unpack().unwrap();
     let mut env = WorkerEnv::new(
-        scripts.spec(WorkerKind::Libero, &python(None), vec![]),
+        scripts.spec(WorkerKind::Libero, &python(None), vec![], 1),
         Timeouts::default(),
     );
     let req = ResetRequest {

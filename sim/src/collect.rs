@@ -135,7 +135,7 @@ pub fn collect(opts: &CollectOptions) -> Result<Collection, CollectError> {
         &jobs,
         opts.workers,
         |_| -> Result<WorkerEnv, CollectError> {
-            let spec = scripts.spec(WorkerKind::Libero, &opts.python, vec![]);
+            let spec = scripts.spec(WorkerKind::Libero, &opts.python, vec![], opts.workers);
             let mut env = WorkerEnv::new(spec, Timeouts::default());
             env.hello()?;
             Ok(env)

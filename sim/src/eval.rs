@@ -236,7 +236,12 @@ fn run_episodes(
             // One intra-op thread per worker: the workers already fill the cores,
             // and a fixed thread count keeps the head's arithmetic reproducible.
             tch::set_num_threads(1);
-            let spec = scripts.spec(WorkerKind::Libero, &opts.python, opts.worker_env.clone());
+            let spec = scripts.spec(
+                WorkerKind::Libero,
+                &opts.python,
+                opts.worker_env.clone(),
+                opts.workers,
+            );
             let mut env = WorkerEnv::new(spec, opts.timeouts);
             let hello = env.hello()?;
             versions.get_or_init(|| hello);

@@ -66,12 +66,26 @@ impl WorkerScripts {
         self.dir.path()
     }
 
-    /// How to start a worker of `kind` with interpreter `python` and extra `env`.
-    pub fn spec(&self, kind: WorkerKind, python: &Path, env: Vec<(String, String)>) -> WorkerSpec {
+    /// How to start one of `workers` side-by-side workers of `kind` with
+    /// interpreter `python` and extra `env`.
+    pub fn spec(
+        &self,
+        kind: WorkerKind,
+        python: &Path,
+        env: Vec<(String, String)>,
+        workers: usize,
+    ) -> WorkerSpec {
         let script = self.dir.path().join(kind.script().0);
         let mut env = env;
         if kind == WorkerKind::Libero && std::env::var_os("MUJOCO_GL").is_none() {
             env.push(("MUJOCO_GL".into(), "egl".into()));
+        }
+        if kind == WorkerKind::Libero && std::env::var_os(RENDER_THREADS_ENV).is_none() {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            env.push((
+                RENDER_THREADS_ENV.into(),
+                render_threads(cores, workers).to_string(),
+            ));
         }
         WorkerSpec {
             program: python.to_path_buf(),
@@ -80,6 +94,17 @@ impl WorkerScripts {
             label: kind.label().into(),
         }
     }
+}
+
+/// Mesa llvmpipe's rasteriser thread count (MuJoCo's EGL rendering on a machine
+/// without a GPU).
+const RENDER_THREADS_ENV: &str = "LP_NUM_THREADS";
+
+/// Rasteriser threads for each of `workers` workers on `cores` cores: the cores
+/// shared out, at least 1. Left alone, llvmpipe starts one per core in every
+/// worker, and N workers would oversubscribe the cores N times over.
+fn render_threads(cores: usize, workers: usize) -> usize {
+    (cores / workers.max(1)).max(1)
 }
 
 /// The interpreter to run workers with: `explicit`, else `RAIDSTORE_SIM_PYTHON`, else
@@ -96,4 +121,18 @@ pub fn python(explicit: Option<&Path>) -> PathBuf {
         return venv.to_path_buf();
     }
     PathBuf::from("python3")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn workers_share_the_cores_out_for_rendering() {
+        assert_eq!(render_threads(2, 2), 1);
+        assert_eq!(render_threads(16, 2), 8);
+        assert_eq!(render_threads(16, 3), 5);
+        assert_eq!(render_threads(2, 4), 1);
+        assert_eq!(render_threads(8, 0), 8);
+    }
 }

@@ -12,7 +12,7 @@ fn env_with(scripts: &WorkerScripts, fault: Option<&str>, step_timeout: f64) -> 
     let env = fault
         .map(|f| vec![("RAIDSIM_WORKER_FAULT".to_string(), f.to_string())])
         .unwrap_or_default();
-    let spec = scripts.spec(WorkerKind::PointMass, Path::new("python3"), env);
+    let spec = scripts.spec(WorkerKind::PointMass, Path::new("python3"), env, 1);
     let timeouts = Timeouts {
         reset: Duration::from_secs(30),
         step: Duration::from_secs_f64(step_timeout),
@@ -121,6 +121,7 @@ fn a_missing_interpreter_or_libero_install_says_how_to_install() {
         WorkerKind::PointMass,
         Path::new("/nonexistent/python"),
         vec![],
+        1,
     );
     let mut env = WorkerEnv::new(spec, Timeouts::default());
     let err = env.reset(&request(0)).unwrap_err();
@@ -130,7 +131,7 @@ fn a_missing_interpreter_or_libero_install_says_how_to_install() {
     );
 
     // The system python3 has no LIBERO: the LIBERO worker refuses with the fix.
-    let spec = scripts.spec(WorkerKind::Libero, Path::new("python3"), vec![]);
+    let spec = scripts.spec(WorkerKind::Libero, Path::new("python3"), vec![], 1);
     let mut env = WorkerEnv::new(spec, Timeouts::default());
     let mut req = request(0);
     req.suite = "libero_spatial".into();

@@ -13,7 +13,7 @@ fn libero_python() -> PathBuf {
 
 fn solves(task: usize, init_state: usize) -> (bool, usize) {
     let scripts = WorkerScripts::unpack().unwrap();
-    let spec = scripts.spec(WorkerKind::Libero, &libero_python(), vec![]);
+    let spec = scripts.spec(WorkerKind::Libero, &libero_python(), vec![], 1);
     let mut env = WorkerEnv::new(spec, Timeouts::default());
     let req = ResetRequest {
         suite: "libero_spatial".into(),
