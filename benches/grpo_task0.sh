@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# GRPO in the real simulator, measured: a RAID run (e.g. benches/closed_loop.sh's,
+# trained on the scripted demos) is evaluated on task 0, fine-tuned with GRPO for
+# UPDATES updates on task 0, and the fine-tuned run evaluated again on the same
+# init states. GRPO cycles through init states 0-29 and the evals use 30-49, so
+# no eval episode starts from a state GRPO trained on (the demos used 0-9).
+#
+#   bash benches/grpo_task0.sh STORE RUN [UPDATES] [EVAL_INIT_STATES]
+#   (default 50 updates; eval init states 30-49)
+#
+# Resumable: each finished stage is kept under STORE/grpo_task0/ and skipped on a
+# re-run; an unfinished GRPO run continues with `raidstore grpo --resume`.
+# RAIDSTORE_BIN picks the binary (default: a release build).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+STORE=$1; RUN=$2; UPDATES=${3:-50}; EVAL_INITS=${4:-30-49}
+if [ -z "${RAIDSTORE_BIN:-}" ]; then
+  make -s setup-sim
+  cargo build --release -q
+  RAIDSTORE_BIN=target/release/raidstore
+fi
+R="$RAIDSTORE_BIN --store $STORE"
+OUT="$STORE/grpo_task0"; mkdir -p "$OUT"
+N=$(python3 -c "a,b='$EVAL_INITS'.split('-'); print(int(b)-int(a)+1)")
+evaluate() { # NAME RUN
+  [ -s "$OUT/$1.json" ] && return
+  $R eval --run "$2" --tasks 0 --episodes "$N" --init-states "$EVAL_INITS" --workers 2 --json \
+    > "$OUT/$1.json.part"
+  mv "$OUT/$1.json.part" "$OUT/$1.json"
+}
+evaluate before "$RUN"
+
+GRPO=(--task 0 --group 4 --updates "$UPDATES" --horizon 150 --init-states 0-29 --workers 2 --seed 0)
+# The newest GRPO run of RUN in the store (its folder appears at the first checkpoint).
+latest() {
+  python3 - "$STORE" "$RUN" <<'PY'
+import json, sys, pathlib
+runs = []
+for m in pathlib.Path(sys.argv[1], "runs").glob("*-grpo-*/manifest.json"):
+    d = json.loads(m.read_text())
+    if (d.get("grpo") or {}).get("initial_run") == sys.argv[2]:
+        runs.append((d["created_at"], d["id"]))
+print(max(runs)[1] if runs else "")
+PY
+}
+ID=$(latest)
+if [ -z "$ID" ]; then
+  $R grpo --run "$RUN" "${GRPO[@]}" | tee "$OUT/grpo.txt"
+  ID=$(latest)
+fi
+done_updates=$(python3 -c "import json; print(len(json.load(open('$STORE/runs/$ID/updates.json'))))")
+if [ "$done_updates" -lt "$UPDATES" ]; then
+  $R grpo --run "$RUN" "${GRPO[@]}" --resume "$ID" | tee -a "$OUT/grpo.txt"
+fi
+evaluate after "$ID"
+
+python3 - "$OUT" "$STORE/runs/$ID/updates.json" <<'PY'
+import json, sys, pathlib
+out, log = pathlib.Path(sys.argv[1]), json.loads(pathlib.Path(sys.argv[2]).read_text())
+for name in ("before", "after"):
+    t = json.loads((out / f"{name}.json").read_text())["tasks"][0]
+    print(f"{name}: {t['successes']}/{t['episodes']} solved "
+          f"({t['wilson_low']:.0%}-{t['wilson_high']:.0%} Wilson 95%)")
+done = [u for u in log if not u.get("skipped")]
+print(f"{len(done)} updates ({len(log) - len(done)} skipped); mean reward per update:")
+print(" ".join(f"{u['mean_reward']:.1f}" for u in done))
+print("group success per update:", " ".join(f"{u['success_rate']:.2f}" for u in done))
+PY
