@@ -4,8 +4,7 @@
 //! Both writers are held at the same point of their plan (a fault-point pause), so
 //! each plans before the other commits: the race happens on every run.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::path::Path;
 use std::process::{Command, Output};
 

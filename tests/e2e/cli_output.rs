@@ -2,9 +2,7 @@
 //! whose reader has gone ends quietly with status 0, never with a panic, and a
 //! command that fails still says why.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Output, Stdio};
 

@@ -1,9 +1,7 @@
 //! End-to-end tests of `raidstore bank`: honest and paper protocols, content ids,
 //! tamper detection, crash-safe publishing, tags, gc and bad input.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use raid_bank::{load_ref, Bank, Exclude};
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;

@@ -2,8 +2,7 @@
 //! have read as they are: Polars (`pl.read_delta`) and Python `deltalake` read every
 //! table, and agree with `raidstore sql` row for row.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::path::Path;
 
 /// Ingests the LIBERO fixture and an MCAP log of it, adds built-in features and

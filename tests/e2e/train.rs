@@ -3,9 +3,7 @@
 //! protocol's leak is reproduced (and the honest one has none), CPU runs are
 //! bit-identical, runs are listed and queryable, sweeps resume.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use raid_bank::load_ref;
 use serde_json::Value;
 use std::path::Path;

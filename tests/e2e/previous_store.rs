@@ -2,9 +2,7 @@
 //! tests/data/store_69f6664, never modified: every command runs on a copy) lists,
 //! shows, queries and trains with the same bank and run ids as when it was written.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 

@@ -3,8 +3,7 @@
 //! long cells cut short, ends quietly when its reader leaves, and reports a broken
 //! table in one line.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::io::Read;
 use std::path::Path;
 use std::process::{Command, Stdio};

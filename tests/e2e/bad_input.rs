@@ -1,8 +1,7 @@
 //! End-to-end: every kind of bad input gets an error naming file, demo and dataset,
 //! and leaves the store exactly as it was.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::path::{Path, PathBuf};
 
 /// Ingesting `bad` is refused with every part of `expect`; the store is unchanged.

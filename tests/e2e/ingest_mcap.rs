@@ -2,8 +2,7 @@
 //! `mcap-ros2-support`, and the Rust `mcap` crate for JSON channels) ingest into the
 //! same tables as LIBERO files, with the same guarantees.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

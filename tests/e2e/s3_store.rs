@@ -1,8 +1,7 @@
 //! End-to-end: the same ingest + SQL against an S3-compatible server (moto_server,
 //! started on 127.0.0.1 by this test) behaves as on a local folder.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::path::Path;
 
 #[test]

@@ -1,7 +1,6 @@
 //! End-to-end: the built-in synthetic dataset ingests and answers SQL.
 
-mod common;
-use common::*;
+use crate::common::*;
 
 #[test]
 fn synthetic_dataset_ingests_and_groups_by_task() {

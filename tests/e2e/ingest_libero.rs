@@ -1,7 +1,6 @@
 //! End-to-end: ingesting the real LIBERO fixture, idempotence, SQL, alignment.
 
-mod common;
-use common::*;
+use crate::common::*;
 
 fn ingested() -> (tempfile::TempDir, String) {
     let dir = tempfile::tempdir().unwrap();

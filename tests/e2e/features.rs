@@ -1,9 +1,7 @@
 //! End-to-end tests of `raidstore features` and `raidstore stats` on the real
 //! fixture and the synthetic dataset, with a real ONNX model through ONNX Runtime.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::{Path, PathBuf};
 
 fn onnx_dir() -> PathBuf {

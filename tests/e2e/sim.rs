@@ -3,9 +3,7 @@
 //! no-op), a RAID run is trained on them, and `eval` runs it closed-loop for one
 //! short episode, recording the rollout; `grpo` fine-tunes the run for 2 updates.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::PathBuf;
 
 fn sim_python() -> String {

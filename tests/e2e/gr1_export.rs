@@ -2,9 +2,7 @@
 //! key names and shapes: ONNX Runtime agrees with PyTorch, the exported encoder runs
 //! through `raidstore features`, and renamed or missing keys fail loudly.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

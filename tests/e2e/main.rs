@@ -1,0 +1,21 @@
+//! The end-to-end tests: each module drives the built binary the way a user does.
+//! They are one test binary, not one per file, so the stack (DataFusion, libtorch,
+//! ONNX Runtime) is linked once rather than once per file.
+
+mod common;
+
+mod bad_input;
+mod banks;
+mod cli_output;
+mod concurrent_writers;
+mod external_readers;
+mod features;
+mod gr1_export;
+mod ingest_libero;
+mod ingest_mcap;
+mod previous_store;
+mod s3_store;
+mod sim;
+mod sql_limits;
+mod synthetic;
+mod train;
