@@ -12,7 +12,7 @@ PY := $(VENV)/bin/python
 STORE ?= ./raidstore-data
 DEMO_DATA ?= ./demo-data/synthetic_libero
 
-.PHONY: setup apt venv libtorch setup-sim build demo test lint bench clean-demo
+.PHONY: setup apt venv libtorch setup-sim build demo test lint fmt-check bench clean-demo
 
 setup: apt venv libtorch setup-sim
 
@@ -74,12 +74,25 @@ demo: build
 		| python3 -c 'import json, sys; print(json.load(sys.stdin)["id"])') && \
 	./target/release/raidstore --store $(STORE) eval --run $$run --tasks 0 --episodes 2 --init-states 40-49
 
+# `make test LINT=1` (what CI runs) lints while it builds: clippy-driver, which is rustc
+# plus clippy's lints, compiles the workspace's own crates, so one build both enforces
+# `clippy -D warnings` on every target the tests build (libraries, binaries, unit and
+# integration tests, examples) and makes the test binaries. A separate `cargo clippy`
+# would type-check the whole dependency stack a second time.
+ifeq ($(LINT),1)
+LINT_ENV := RUSTC_WORKSPACE_WRAPPER=clippy-driver \
+	CLIPPY_ARGS=-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__
+endif
+
 test: setup
-	cargo test --workspace
+	$(LINT_ENV) cargo test --workspace
 
 lint: setup
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
+
+fmt-check:
+	cargo fmt --all -- --check
 
 bench: setup
 	bash benches/ingest_vs_h5py.sh
