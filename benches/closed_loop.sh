@@ -15,11 +15,7 @@ cd "$(dirname "$0")/.."
 INITS=${1:-3}
 DEMOS=${2:-10}
 STORE=${STORE:-bench-data/closed-loop}
-if [ -z "${RAIDSTORE_BIN:-}" ]; then
-  make -s setup-sim
-  cargo build --release -q
-  RAIDSTORE_BIN=target/release/raidstore
-fi
+. benches/sim_bins.sh
 R="$RAIDSTORE_BIN --store $STORE"
 OUT="$STORE/closed_loop"
 mkdir -p "$OUT"
@@ -45,11 +41,8 @@ fi
 echo "runs: raid $RAID, direct $DIRECT, knn $KNN, forward $FORWARD" | tee "$OUT/runs.txt"
 
 evaluate() { # NAME RUN WORLD
-  [ -s "$OUT/$1.json" ] && return
-  $R eval --run "$2" --world-model "$3" --tasks 0-9 --episodes "$INITS" --init-states 40-49 \
-    --workers 2 --json > "$OUT/$1.json.part"
-  mv "$OUT/$1.json.part" "$OUT/$1.json"
-  echo "$1 done"
+  evaluate_into "$OUT" "$1" --run "$2" --world-model "$3" --tasks 0-9 --episodes "$INITS" \
+    --init-states 40-49 --workers 2
 }
 evaluate raid_knn "$RAID" knn
 evaluate direct_knn "$DIRECT" knn

@@ -14,19 +14,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STORE=$1; RUN=$2; UPDATES=${3:-50}; EVAL_INITS=${4:-30-49}
-if [ -z "${RAIDSTORE_BIN:-}" ]; then
-  make -s setup-sim
-  cargo build --release -q
-  RAIDSTORE_BIN=target/release/raidstore
-fi
+. benches/sim_bins.sh
 R="$RAIDSTORE_BIN --store $STORE"
 OUT="$STORE/grpo_task0"; mkdir -p "$OUT"
 N=$(python3 -c "a,b='$EVAL_INITS'.split('-'); print(int(b)-int(a)+1)")
 evaluate() { # NAME RUN
-  [ -s "$OUT/$1.json" ] && return
-  $R eval --run "$2" --tasks 0 --episodes "$N" --init-states "$EVAL_INITS" --workers 2 --json \
-    > "$OUT/$1.json.part"
-  mv "$OUT/$1.json.part" "$OUT/$1.json"
+  evaluate_into "$OUT" "$1" --run "$2" --tasks 0 --episodes "$N" --init-states "$EVAL_INITS" --workers 2
 }
 evaluate before "$RUN"
 

@@ -4,7 +4,7 @@
 
 use crate::env::{Timeouts, WorkerEnv};
 use crate::install::{WorkerKind, WorkerScripts};
-use crate::pool::run_parallel;
+use crate::pool::{run_parallel, threads_for};
 use crate::progress::EpisodeBar;
 use crate::record::{recording_cameras, write_task_file, RecordError};
 use crate::rollout::{expert_episode, Rollout, RolloutError, EXPERT_STEP_LIMIT};
@@ -131,11 +131,12 @@ pub fn collect(opts: &CollectOptions) -> Result<Collection, CollectError> {
         })
         .collect();
     let bar = EpisodeBar::new(jobs.len(), opts.progress, "solved");
+    let workers = threads_for(opts.workers, jobs.len());
     let attempts = run_parallel(
         &jobs,
-        opts.workers,
+        workers,
         |_| -> Result<WorkerEnv, CollectError> {
-            let spec = scripts.spec(WorkerKind::Libero, &opts.python, vec![], opts.workers);
+            let spec = scripts.spec(WorkerKind::Libero, &opts.python, vec![], workers);
             let mut env = WorkerEnv::new(spec, Timeouts::default());
             env.hello()?;
             Ok(env)

@@ -8,7 +8,7 @@ use crate::env::{EnvError, Frame, Observation, ResetRequest, Timeouts, WorkerEnv
 use crate::figures::{episode_gif, strip_png};
 use crate::install::{WorkerKind, WorkerScripts};
 use crate::policy::{DeployPolicy, PolicyError, PolicySource};
-use crate::pool::run_parallel;
+use crate::pool::{run_parallel, threads_for};
 use crate::progress::EpisodeBar;
 use crate::record::recording_cameras;
 use crate::rollout::{start, Rollout};
@@ -229,9 +229,10 @@ fn run_episodes(
     let first_init = opts.init_states[0];
     let bar = EpisodeBar::new(jobs.len(), opts.progress, "success");
     let versions = std::sync::OnceLock::new();
+    let workers = threads_for(opts.workers, jobs.len());
     let runs = run_parallel(
         &jobs,
-        opts.workers,
+        workers,
         |_| -> Result<Seat<'_>, EvalError> {
             // One intra-op thread per worker: the workers already fill the cores,
             // and a fixed thread count keeps the head's arithmetic reproducible.
@@ -240,7 +241,7 @@ fn run_episodes(
                 WorkerKind::Libero,
                 &opts.python,
                 opts.worker_env.clone(),
-                opts.workers,
+                workers,
             );
             let mut env = WorkerEnv::new(spec, opts.timeouts);
             let hello = env.hello()?;

@@ -77,15 +77,16 @@ impl WorkerScripts {
     ) -> WorkerSpec {
         let script = self.dir.path().join(kind.script().0);
         let mut env = env;
-        if kind == WorkerKind::Libero && std::env::var_os("MUJOCO_GL").is_none() {
-            env.push(("MUJOCO_GL".into(), "egl".into()));
-        }
-        if kind == WorkerKind::Libero && std::env::var_os(RENDER_THREADS_ENV).is_none() {
+        if kind == WorkerKind::Libero {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-            env.push((
-                RENDER_THREADS_ENV.into(),
-                render_threads(cores, workers).to_string(),
-            ));
+            let defaults = [
+                ("MUJOCO_GL", "egl".to_string()),
+                (
+                    RENDER_THREADS_ENV,
+                    render_threads(cores, workers).to_string(),
+                ),
+            ];
+            env.extend(unset_defaults(&defaults));
         }
         WorkerSpec {
             program: python.to_path_buf(),
@@ -99,6 +100,16 @@ impl WorkerScripts {
 /// Mesa llvmpipe's rasteriser thread count (MuJoCo's EGL rendering on a machine
 /// without a GPU).
 const RENDER_THREADS_ENV: &str = "LP_NUM_THREADS";
+
+/// The `(name, value)` pairs whose variable is not set in this process: a
+/// worker inherits what the user set and gets the default only otherwise.
+fn unset_defaults(defaults: &[(&str, String)]) -> Vec<(String, String)> {
+    defaults
+        .iter()
+        .filter(|(name, _)| std::env::var_os(name).is_none())
+        .map(|(name, value)| (name.to_string(), value.clone()))
+        .collect()
+}
 
 /// Rasteriser threads for each of `workers` workers on `cores` cores: the cores
 /// shared out, at least 1. Left alone, llvmpipe starts one per core in every

@@ -5,6 +5,13 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
 
+/// Threads that `run_parallel` starts for `jobs` jobs when asked for `workers`:
+/// at least one, never more than there are jobs. Callers that size anything per
+/// worker (render threads) use the same count.
+pub fn threads_for(workers: usize, jobs: usize) -> usize {
+    workers.clamp(1, jobs.max(1))
+}
+
 /// Runs `run(state, job)` for every job on `threads` threads, each with its own
 /// state from `init(thread)`. `on_done(index, result)` sees each result as it
 /// arrives (on the calling thread: progress bars). Returns the results in job order.
@@ -20,7 +27,7 @@ where
     R: Send,
     E: Send,
 {
-    let threads = threads.clamp(1, jobs.len().max(1));
+    let threads = threads_for(threads, jobs.len());
     let next = AtomicUsize::new(0);
     let (tx, rx) = mpsc::channel::<Result<(usize, R), E>>();
     let mut slots: Vec<Option<R>> = (0..jobs.len()).map(|_| None).collect();
@@ -93,6 +100,14 @@ mod tests {
         .unwrap();
         assert_eq!(out, jobs.iter().map(|j| j * 2).collect::<Vec<_>>());
         assert_eq!(seen, 50);
+    }
+
+    #[test]
+    fn threads_are_at_least_one_and_at_most_the_jobs() {
+        assert_eq!(threads_for(2, 10), 2);
+        assert_eq!(threads_for(4, 3), 3);
+        assert_eq!(threads_for(0, 3), 1);
+        assert_eq!(threads_for(2, 0), 1);
     }
 
     #[test]

@@ -141,12 +141,13 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
     };
     let scripts = WorkerScripts::unpack().map_err(GrpoError::Unpack)?;
     let mut seats = Vec::new();
-    for _ in 0..opts.workers.clamp(1, c.group) {
+    let workers = crate::pool::threads_for(opts.workers, c.group);
+    for _ in 0..workers {
         let spec = scripts.spec(
             WorkerKind::Libero,
             &opts.python,
             opts.worker_env.clone(),
-            opts.workers.clamp(1, c.group),
+            workers,
         );
         seats.push(Seat {
             env: WorkerEnv::new(spec, opts.timeouts),
