@@ -19,6 +19,7 @@ use std::sync::Arc;
 mod bank_cli;
 mod features_cli;
 mod out;
+mod service_cli;
 mod sim_cli;
 mod train_cli;
 
@@ -67,6 +68,9 @@ enum Command {
     Eval(Box<sim_cli::EvalArgs>),
     /// GRPO fine-tuning of a RAID run in the real LIBERO simulator (bank pinned; resumable).
     Grpo(Box<sim_cli::GrpoArgs>),
+    /// One incremental pass of a pipeline file: ingest new sources, featurise new steps,
+    /// fill statistics, rebuild banks whose inputs moved, move their nightly tags.
+    Rebuild(service_cli::RebuildArgs),
 }
 
 #[derive(Subcommand)]
@@ -285,6 +289,7 @@ fn run(cli: Cli) -> Result<()> {
                     Command::Sim(cmd) => sim_cli::sim(&store, cmd).await,
                     Command::Eval(a) => sim_cli::eval(&store, *a).await,
                     Command::Grpo(a) => sim_cli::grpo(&store, *a).await,
+                    Command::Rebuild(a) => service_cli::rebuild_cmd(&store, a).await,
                     Command::Synth(_) => unreachable!("handled above"),
                 }
             }

@@ -277,3 +277,31 @@ pub mod evals {
     /// Why it failed without an answer (worker crash, timeout), or null.
     pub const FAILURE: &str = "failure";
 }
+
+/// Columns of the `rebuilds` catalog table (one row per finished rebuild).
+pub mod rebuilds {
+    /// Rebuild id.
+    pub const REBUILD_ID: &str = "rebuild_id";
+    /// When it started.
+    pub const STARTED_AT: &str = "started_at";
+    /// Wall time in seconds.
+    pub const SECONDS: &str = "seconds";
+    /// Who ran it.
+    pub const OWNER: &str = "owner";
+    /// Source files matched.
+    pub const FILES_SEEN: &str = "files_seen";
+    /// Source files ingested.
+    pub const FILES_INGESTED: &str = "files_ingested";
+    /// Source files that failed.
+    pub const FILES_FAILED: &str = "files_failed";
+    /// Episodes added.
+    pub const EPISODES_ADDED: &str = "episodes_added";
+    /// Steps added.
+    pub const STEPS_ADDED: &str = "steps_added";
+    /// Feature vectors added.
+    pub const FEATURES_ADDED: &str = "features_added";
+    /// Banks that got a new snapshot.
+    pub const BANKS_PUBLISHED: &str = "banks_published";
+    /// The whole report, as JSON.
+    pub const REPORT: &str = "report";
+}

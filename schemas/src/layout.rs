@@ -48,6 +48,28 @@ pub const RUN_MANIFEST: &str = "manifest.json";
 /// Folder of sweep outputs (`sweeps/<sweep_id>/`).
 pub const SWEEPS_DIR: &str = "sweeps";
 
+/// Folder of rebuild reports (`rebuilds/<id>.json`).
+pub const REBUILDS_DIR: &str = "rebuilds";
+/// Table name of the rebuilds catalog in SQL (one row per rebuild).
+pub const REBUILDS: &str = "rebuilds";
+/// Folder of lease histories (`leases/<name>/<seq>.json`).
+pub const LEASES_DIR: &str = "leases";
+
+/// Path of one rebuild's report.
+pub fn rebuild_path(id: &str) -> String {
+    format!("{REBUILDS_DIR}/{id}.json")
+}
+
+/// Folder holding the history records of lease `name`.
+pub fn lease_dir(name: &str) -> String {
+    format!("{LEASES_DIR}/{name}")
+}
+
+/// Path of lease-history record `seq` (zero-padded so names sort by sequence).
+pub fn lease_record_path(name: &str, seq: u64) -> String {
+    format!("{}/{seq:012}.json", lease_dir(name))
+}
+
 /// Folder of one run.
 pub fn run_dir(run_id: &str) -> String {
     format!("{RUNS_DIR}/{run_id}")

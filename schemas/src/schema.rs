@@ -176,6 +176,25 @@ pub fn runs_schema() -> SchemaRef {
     ]))
 }
 
+/// The `rebuilds` catalog table: one row per finished rebuild, from its report.
+pub fn rebuilds_schema() -> SchemaRef {
+    use crate::columns::rebuilds as r;
+    Arc::new(Schema::new(vec![
+        Field::new(r::REBUILD_ID, DataType::Utf8, false),
+        Field::new(r::STARTED_AT, DataType::Utf8, false),
+        Field::new(r::SECONDS, DataType::Float64, false),
+        Field::new(r::OWNER, DataType::Utf8, false),
+        Field::new(r::FILES_SEEN, DataType::Int64, false),
+        Field::new(r::FILES_INGESTED, DataType::Int64, false),
+        Field::new(r::FILES_FAILED, DataType::Int64, false),
+        Field::new(r::EPISODES_ADDED, DataType::Int64, false),
+        Field::new(r::STEPS_ADDED, DataType::Int64, false),
+        Field::new(r::FEATURES_ADDED, DataType::Int64, false),
+        Field::new(r::BANKS_PUBLISHED, DataType::Int64, false),
+        Field::new(r::REPORT, DataType::Utf8, false),
+    ]))
+}
+
 /// The `evals` catalog table: one row per evaluated episode, from the eval manifests.
 pub fn evals_schema() -> SchemaRef {
     use crate::columns::evals as e;

@@ -7,9 +7,10 @@ use crate::location::Store;
 use raid_schemas::bank::TagRecord;
 use raid_schemas::eval::EVAL_KIND;
 use raid_schemas::layout::{
-    bank_dir, run_dir, tag_dir, BANKS_DIR, BANK_MANIFEST, RUNS_DIR, RUN_MANIFEST,
+    bank_dir, rebuild_path, run_dir, tag_dir, BANKS_DIR, BANK_MANIFEST, REBUILDS_DIR, RUNS_DIR,
+    RUN_MANIFEST,
 };
-use raid_schemas::{BankManifest, EvalManifest, RunManifest};
+use raid_schemas::{BankManifest, EvalManifest, RebuildRecord, RunManifest};
 
 /// One published snapshot and the tags that point at it now.
 #[derive(Debug, Clone)]
@@ -176,6 +177,24 @@ impl Store {
             }
         }
         out.sort_by(|a, b| a.created_at.cmp(&b.created_at).then(a.id.cmp(&b.id)));
+        Ok(out)
+    }
+
+    /// Every finished rebuild's report (`rebuilds/<id>.json`), oldest first.
+    pub async fn rebuild_records(&self) -> Result<Vec<RebuildRecord>, StoreError> {
+        let mut out = Vec::new();
+        for name in self.list_objects(REBUILDS_DIR).await? {
+            let Some(id) = name.strip_suffix(".json") else {
+                continue;
+            };
+            let path = rebuild_path(id);
+            if let Some(bytes) = self.get_object(&path).await? {
+                let r: RebuildRecord = serde_json::from_slice(&bytes)
+                    .map_err(|e| StoreError::Object(format!("{path}: {e}")))?;
+                out.push(r);
+            }
+        }
+        out.sort_by(|a, b| a.started_at.cmp(&b.started_at).then(a.id.cmp(&b.id)));
         Ok(out)
     }
 }

@@ -22,6 +22,8 @@ pub(crate) enum Catalog {
     Runs,
     /// One row per evaluated episode.
     Evals,
+    /// One row per finished rebuild.
+    Rebuilds,
 }
 
 /// A catalog table, listed from the manifests at each scan.
@@ -48,6 +50,7 @@ impl CatalogTable {
             Catalog::Banks => self.store.banks_table().await,
             Catalog::Runs => self.store.runs_table().await,
             Catalog::Evals => self.store.evals_table().await,
+            Catalog::Rebuilds => self.store.rebuilds_table().await,
         }
     }
 }

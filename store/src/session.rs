@@ -17,14 +17,14 @@ use deltalake::datafusion::execution::runtime_env::{RuntimeEnv, RuntimeEnvBuilde
 use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
 use raid_schemas::eval::EvalEpisode;
 use raid_schemas::layout::{
-    BANKS, EPISODES, EPISODE_STATS, EVALS, FEATURES, RUNS, STEPS, TRANSITIONS,
+    BANKS, EPISODES, EPISODE_STATS, EVALS, FEATURES, REBUILDS, RUNS, STEPS, TRANSITIONS,
 };
 use raid_schemas::schema::{
     banks_schema, episode_stats_schema, episodes_schema, evals_schema, features_read_schema,
-    runs_schema, steps_schema,
+    rebuilds_schema, runs_schema, steps_schema,
 };
 use raid_schemas::Alignment;
-use raid_schemas::{EvalManifest, RunManifest};
+use raid_schemas::{EvalManifest, RebuildRecord, RunManifest};
 use std::collections::BTreeMap;
 use std::fmt;
 use std::num::NonZeroUsize;
@@ -53,7 +53,7 @@ pub struct SessionOptions {
     /// Rows per record batch (`None`: DataFusion's default). Jobs that stream frames
     /// keep it small so a batch of frames stays a few megabytes.
     pub batch_size: Option<usize>,
-    /// Also register the catalog tables `banks` and `runs`, listed from the store's
+    /// Also register the catalog tables `banks`, `runs`, `evals` and `rebuilds`, listed from the store's
     /// manifests when a query scans them (for `raidstore sql`, not for jobs).
     pub catalog: bool,
 }
@@ -284,6 +284,8 @@ impl Store {
             ctx.register_table(RUNS, Arc::new(runs))?;
             let evals = CatalogTable::new(self.clone(), Catalog::Evals, evals_schema());
             ctx.register_table(EVALS, Arc::new(evals))?;
+            let rebuilds = CatalogTable::new(self.clone(), Catalog::Rebuilds, rebuilds_schema());
+            ctx.register_table(REBUILDS, Arc::new(rebuilds))?;
         }
         ctx.sql(&format!(
             "CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS} \
@@ -378,6 +380,37 @@ impl Store {
         ];
         let batch = RecordBatch::try_new(schema.clone(), columns)
             .map_err(|e| StoreError::Column(format!("runs table: {e}")))?;
+        Ok(MemTable::try_new(schema, vec![vec![batch]])?)
+    }
+
+    /// The `rebuilds` table: one row per finished rebuild, from the reports.
+    pub(crate) async fn rebuilds_table(&self) -> Result<MemTable, StoreError> {
+        let rows = self.rebuild_records().await?;
+        let schema = rebuilds_schema();
+        let s = |f: fn(&RebuildRecord) -> String| -> ArrayRef {
+            Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>()))
+        };
+        let i = |f: fn(&RebuildRecord) -> i64| -> ArrayRef {
+            Arc::new(Int64Array::from(rows.iter().map(f).collect::<Vec<_>>()))
+        };
+        let columns: Vec<ArrayRef> = vec![
+            s(|r| r.id.clone()),
+            s(|r| r.started_at.clone()),
+            Arc::new(Float64Array::from(
+                rows.iter().map(|r| r.seconds).collect::<Vec<_>>(),
+            )),
+            s(|r| r.owner.clone()),
+            i(|r| r.files_seen as i64),
+            i(|r| r.files_ingested.len() as i64),
+            i(|r| r.files_failed.len() as i64),
+            i(|r| r.episodes_added as i64),
+            i(|r| r.steps_added as i64),
+            i(|r| r.features_added as i64),
+            i(|r| r.banks.iter().filter(|b| b.published).count() as i64),
+            s(|r| serde_json::to_string(r).expect("a rebuild record serialises")),
+        ];
+        let batch = RecordBatch::try_new(schema.clone(), columns)
+            .map_err(|e| StoreError::Column(format!("rebuilds table: {e}")))?;
         Ok(MemTable::try_new(schema, vec![vec![batch]])?)
     }
 

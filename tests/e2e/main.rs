@@ -14,6 +14,7 @@ mod gr1_export;
 mod ingest_libero;
 mod ingest_mcap;
 mod previous_store;
+mod rebuild;
 mod s3_store;
 mod sim;
 mod sql_limits;

@@ -1,0 +1,84 @@
+//! What one `raidstore rebuild` changed (`rebuilds/<id>.json`), and the lease
+//! records that keep two rebuilds of one store from running at once
+//! (`leases/<name>/<seq>.json`).
+
+use serde::{Deserialize, Serialize};
+
+/// The report of one rebuild, written once, when it has finished.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RebuildRecord {
+    /// Rebuild id: `<UTC time>-rebuild-<8 hex>`.
+    pub id: String,
+    /// When it started (RFC 3339, UTC).
+    pub started_at: String,
+    /// Wall time in seconds.
+    pub seconds: f64,
+    /// Who ran it (the lease owner).
+    pub owner: String,
+    /// The pipeline file's sha256.
+    pub config_sha256: String,
+    /// Source files matched by the config's globs.
+    pub files_seen: usize,
+    /// Source files ingested by this rebuild (new bytes).
+    pub files_ingested: Vec<String>,
+    /// Source files that failed, with why; nothing of them was written.
+    pub files_failed: Vec<(String, String)>,
+    /// Episodes added.
+    pub episodes_added: usize,
+    /// Steps added.
+    pub steps_added: usize,
+    /// Feature vectors added, over every encoder.
+    pub features_added: u64,
+    /// Episodes whose normalisation statistics were computed.
+    pub stats_added: usize,
+    /// Each bank of the config: its id before and after, and the tags moved.
+    pub banks: Vec<BankChange>,
+    /// Delta table versions after the rebuild.
+    pub table_versions: Vec<(String, Option<u64>)>,
+}
+
+impl RebuildRecord {
+    /// Whether the rebuild wrote anything at all (rows, snapshots or tags).
+    pub fn changed_anything(&self) -> bool {
+        !self.files_ingested.is_empty()
+            || self.features_added > 0
+            || self.stats_added > 0
+            || self
+                .banks
+                .iter()
+                .any(|b| b.published || !b.tags_moved.is_empty())
+    }
+}
+
+/// One bank of a rebuild.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BankChange {
+    /// Bank name.
+    pub name: String,
+    /// The id its `nightly` tag named before (`None`: no such tag yet).
+    pub old_id: Option<String>,
+    /// The id built from today's inputs.
+    pub new_id: String,
+    /// Whether this rebuild published a new snapshot.
+    pub published: bool,
+    /// Whether the build was skipped because no input table had a new version
+    /// since the snapshot's lineage.
+    pub skipped_unchanged: bool,
+    /// Tags this rebuild moved to `new_id`.
+    pub tags_moved: Vec<String>,
+}
+
+/// One record of a lease's history: the newest record says who holds it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LeaseRecord {
+    /// Position in the history (1-based, gapless).
+    pub seq: u64,
+    /// Who holds (or released) the lease: `host:pid:nonce`.
+    pub owner: String,
+    /// When it was taken or renewed (RFC 3339, UTC).
+    pub at: String,
+    /// Until when it holds, unless renewed (RFC 3339, UTC).
+    pub expires_at: String,
+    /// Whether this record releases the lease.
+    pub released: bool,
+}

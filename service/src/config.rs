@@ -1,0 +1,363 @@
+//! The pipeline file of `raidstore rebuild` (TOML): where new demos land, which
+//! encoders featurise them, which banks are rebuilt from them, and which tags
+//! move. Relative paths are relative to the file's folder.
+//!
+//! ```toml
+//! [[source]]
+//! format = "libero"                 # or "mcap" (then `mapping` is required)
+//! paths = ["demos/*.hdf5"]          # files, folders or globs
+//! dataset = "libero_spatial"        # optional: else each file's own
+//!
+//! [[encoder]]
+//! encoder = "builtin"               # builtin, a spec file, or a registered name
+//!
+//! [[bank]]
+//! name = "spatial"
+//! dataset = "libero_spatial"
+//! demos_per_task = 50
+//!
+//! [tags]
+//! nightly = true                    # move `nightly`
+//! dated = true                      # and `nightly-YYYY-MM-DD` (UTC date)
+//! ```
+
+use crate::error::ServiceError;
+use raid_schemas::bank::Selection;
+use raid_schemas::ids::EncoderId;
+use raid_schemas::{Alignment, Protocol};
+use serde::Deserialize;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// A parsed pipeline file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Where demos come from.
+    #[serde(default, rename = "source")]
+    pub sources: Vec<SourceSpec>,
+    /// Encoders whose feature columns are kept up to date.
+    #[serde(default, rename = "encoder")]
+    pub encoders: Vec<EncoderSpec>,
+    /// Banks rebuilt from the tables.
+    #[serde(default, rename = "bank")]
+    pub banks: Vec<BankSpec>,
+    /// Tags moved to each bank's new snapshot.
+    #[serde(default)]
+    pub tags: TagSpec,
+    /// The rebuild lease.
+    #[serde(default)]
+    pub lease: LeaseSpec,
+}
+
+/// The format of a source's files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceFormat {
+    /// LIBERO / robomimic HDF5.
+    Libero,
+    /// ROS 2 MCAP logs (with a topic mapping).
+    Mcap,
+}
+
+/// One source of demos.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSpec {
+    /// File format.
+    pub format: SourceFormat,
+    /// Files, folders or glob patterns.
+    pub paths: Vec<String>,
+    /// Dataset name for every file (default: what each file says).
+    pub dataset: Option<String>,
+    /// Topic mapping of an MCAP source (TOML).
+    pub mapping: Option<PathBuf>,
+}
+
+/// One encoder to keep featurised.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderSpec {
+    /// `builtin`, an encoder spec file, or a registered name or id.
+    #[serde(default = "builtin")]
+    pub encoder: String,
+    /// Name to register a spec file under.
+    pub name: Option<String>,
+    /// Camera whose frames it encodes.
+    #[serde(default = "default_camera")]
+    pub camera: String,
+}
+
+/// One bank: a name plus the selection of `raidstore bank build`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BankSpec {
+    /// Bank name.
+    pub name: String,
+    /// Dataset to select from.
+    pub dataset: String,
+    /// Encoder of the keys.
+    #[serde(default = "builtin")]
+    pub encoder: String,
+    /// Camera of the features.
+    #[serde(default = "default_camera")]
+    pub camera: String,
+    /// Tasks, e.g. `0-9` (default: all).
+    pub tasks: Option<String>,
+    /// Episodes per task.
+    pub demos_per_task: Option<usize>,
+    /// Episodes in all, spread over the tasks.
+    pub demos: Option<usize>,
+    /// Fraction of each task's episodes held out for validation.
+    #[serde(default = "default_val_fraction")]
+    pub val_fraction: f64,
+    /// Seed of the selection order.
+    #[serde(default)]
+    pub seed: u64,
+    /// Which action a transition carries.
+    #[serde(default)]
+    pub alignment: Alignment,
+    /// `honest` or `paper`.
+    #[serde(default)]
+    pub protocol: Protocol,
+}
+
+/// Which tags a rebuild moves.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TagSpec {
+    /// Move the `nightly` tag.
+    #[serde(default = "yes")]
+    pub nightly: bool,
+    /// Move a dated tag, `nightly-YYYY-MM-DD` (the rebuild's UTC start date).
+    #[serde(default = "yes")]
+    pub dated: bool,
+}
+
+impl Default for TagSpec {
+    fn default() -> Self {
+        TagSpec {
+            nightly: true,
+            dated: true,
+        }
+    }
+}
+
+/// How long a rebuild holds its lease, and how long another waits for it.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeaseSpec {
+    /// Seconds a lease holds unless renewed (renewed after every stage).
+    #[serde(default = "default_ttl")]
+    pub ttl_seconds: u64,
+    /// Seconds a second rebuild waits for the lease before it exits (0: exit at once).
+    #[serde(default)]
+    pub wait_seconds: u64,
+}
+
+impl Default for LeaseSpec {
+    fn default() -> Self {
+        LeaseSpec {
+            ttl_seconds: default_ttl(),
+            wait_seconds: 0,
+        }
+    }
+}
+
+fn builtin() -> String {
+    "builtin".into()
+}
+fn default_camera() -> String {
+    raid_store::session::DEFAULT_CAMERA.into()
+}
+fn default_val_fraction() -> f64 {
+    0.2
+}
+fn yes() -> bool {
+    true
+}
+fn default_ttl() -> u64 {
+    3600
+}
+
+/// A pipeline file as loaded: the config (paths made absolute) and its sha256.
+#[derive(Debug, Clone)]
+pub struct LoadedConfig {
+    /// The config.
+    pub config: PipelineConfig,
+    /// sha256 of the file's bytes.
+    pub sha256: String,
+    /// The file.
+    pub path: PathBuf,
+}
+
+impl PipelineConfig {
+    /// Reads and checks `path`; every error names the file and the field.
+    pub fn load(path: &Path) -> Result<LoadedConfig, ServiceError> {
+        let file = path.display();
+        let bytes = std::fs::read(path)
+            .map_err(|e| ServiceError::Config(format!("{file}: cannot read: {e}")))?;
+        let text = std::str::from_utf8(&bytes)
+            .map_err(|e| ServiceError::Config(format!("{file}: not UTF-8: {e}")))?;
+        let mut config: PipelineConfig =
+            toml::from_str(text).map_err(|e| ServiceError::Config(format!("{file}: {e}")))?;
+        config
+            .check()
+            .map_err(|e| ServiceError::Config(format!("{file}: {e}")))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        config.resolve_paths(base);
+        Ok(LoadedConfig {
+            config,
+            sha256: hex::encode(Sha256::digest(&bytes)),
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// The checks serde cannot make, each naming the field.
+    fn check(&self) -> Result<(), String> {
+        for (i, s) in self.sources.iter().enumerate() {
+            if s.paths.is_empty() {
+                return Err(format!("source[{i}].paths: empty"));
+            }
+            if let Some(p) = s.paths.iter().find(|p| p.contains("://")) {
+                return Err(format!(
+                    "source[{i}].paths: `{p}`: sources are local files, folders or globs \
+                     (object-store prefixes are not read yet; sync them to a folder first)"
+                ));
+            }
+            match (s.format, &s.mapping) {
+                (SourceFormat::Mcap, None) => {
+                    return Err(format!(
+                        "source[{i}].mapping: an mcap source needs a mapping"
+                    ))
+                }
+                (SourceFormat::Libero, Some(_)) => {
+                    return Err(format!(
+                        "source[{i}].mapping: only an mcap source takes a mapping"
+                    ))
+                }
+                _ => {}
+            }
+        }
+        let mut names = std::collections::HashSet::new();
+        for (i, b) in self.banks.iter().enumerate() {
+            raid_schemas::bank::check_name("bank", &b.name)
+                .map_err(|e| format!("bank[{i}].name: {e}"))?;
+            if !names.insert(&b.name) {
+                return Err(format!("bank[{i}].name: `{}` appears twice", b.name));
+            }
+            if !(0.0..1.0).contains(&b.val_fraction) {
+                return Err(format!(
+                    "bank[{i}].val_fraction: {} is not in [0, 1)",
+                    b.val_fraction
+                ));
+            }
+            if b.demos.is_some() && b.demos_per_task.is_some() {
+                return Err(format!("bank[{i}]: give demos or demos_per_task, not both"));
+            }
+            if let Some(t) = &b.tasks {
+                raid_bank::selection::parse_tasks(t)
+                    .map_err(|e| format!("bank[{i}].tasks: {e}"))?;
+            }
+        }
+        if self.lease.ttl_seconds == 0 {
+            return Err("lease.ttl_seconds: must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// Makes the sources' paths and mappings, and spec-file encoders, absolute.
+    fn resolve_paths(&mut self, base: &Path) {
+        let abs = |p: &str| -> String {
+            if Path::new(p).is_absolute() {
+                p.to_string()
+            } else {
+                base.join(p).display().to_string()
+            }
+        };
+        for s in &mut self.sources {
+            s.paths = s.paths.iter().map(|p| abs(p)).collect();
+            s.mapping = s.mapping.as_ref().map(|m| base.join(m));
+        }
+        let is_file = |e: &str| e.ends_with(".json") || e.ends_with(".toml");
+        for e in &mut self.encoders {
+            if is_file(&e.encoder) {
+                e.encoder = abs(&e.encoder);
+            }
+        }
+        for b in &mut self.banks {
+            if is_file(&b.encoder) {
+                b.encoder = abs(&b.encoder);
+            }
+        }
+    }
+}
+
+impl BankSpec {
+    /// The selection `bank build` would make of this spec, with the encoder's id.
+    pub fn selection(&self, encoder_id: EncoderId) -> Selection {
+        Selection {
+            dataset: self.dataset.clone(),
+            encoder_id,
+            camera: self.camera.clone(),
+            tasks: self
+                .tasks
+                .as_deref()
+                .map(|t| raid_bank::selection::parse_tasks(t).expect("checked at load")),
+            demos_per_task: self.demos_per_task,
+            demos: self.demos,
+            val_fraction: self.val_fraction,
+            seed: self.seed,
+            alignment: self.alignment,
+            protocol: self.protocol,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str) -> Result<LoadedConfig, ServiceError> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("pipeline.toml");
+        std::fs::write(&path, text).unwrap();
+        PipelineConfig::load(&path)
+    }
+
+    #[test]
+    fn a_full_file_parses_with_defaults_and_absolute_paths() {
+        let c = load(
+            "[[source]]\nformat = \"libero\"\npaths = [\"demos/*.hdf5\"]\n\
+             [[encoder]]\n[[bank]]\nname = \"b\"\ndataset = \"d\"\ntasks = \"0-1\"\n",
+        )
+        .unwrap();
+        let cfg = c.config;
+        assert!(Path::new(&cfg.sources[0].paths[0]).is_absolute());
+        assert_eq!(cfg.encoders[0].encoder, "builtin");
+        assert_eq!(cfg.banks[0].val_fraction, 0.2);
+        assert_eq!(cfg.banks[0].protocol, Protocol::Honest);
+        assert!(cfg.tags.nightly && cfg.tags.dated);
+        assert_eq!(cfg.lease.ttl_seconds, 3600);
+        assert_eq!(c.sha256.len(), 64);
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let cases = [
+            ("[[bank]]\nname = \"b\"\ndataset = \"d\"\nprotocl = \"x\"\n", "protocl"),
+            ("[[source]]\nformat = \"mcap\"\npaths = [\"a\"]\n", "source[0].mapping"),
+            ("[[source]]\nformat = \"libero\"\npaths = []\n", "source[0].paths"),
+            ("[[source]]\nformat = \"libero\"\npaths = [\"s3://b/x\"]\n", "object-store"),
+            ("[[bank]]\nname = \"b\"\ndataset = \"d\"\nval_fraction = 1.5\n", "val_fraction"),
+            ("[[bank]]\nname = \"b\"\ndataset = \"d\"\ntasks = \"3-1\"\n", "bank[0].tasks"),
+            ("[[bank]]\nname = \"b\"\ndataset = \"d\"\n[[bank]]\nname = \"b\"\ndataset = \"e\"\n", "twice"),
+            ("[lease]\nttl_seconds = 0\n", "lease.ttl_seconds"),
+        ];
+        for (text, needle) in cases {
+            let err = load(text).unwrap_err().to_string();
+            assert!(err.contains("pipeline.toml"), "{err}");
+            assert!(err.contains(needle), "{needle}: {err}");
+        }
+    }
+}

@@ -1,0 +1,354 @@
+//! `raidstore rebuild`: the pipeline file's flow, run incrementally under the
+//! rebuild lease. Each stage is already idempotent on its own (ingest skips bytes
+//! it has by sha256, features encodes only steps without a feature, statistics
+//! fill only episodes without them, a bank's id is its content), so a rebuild
+//! with nothing new writes no Delta commit, no snapshot and moves no tag. A bank
+//! whose input tables have not moved since its `nightly` snapshot was built is not
+//! even rebuilt: its manifest records the table versions it read.
+
+use crate::config::{BankSpec, LoadedConfig, SourceFormat, SourceSpec};
+use crate::error::ServiceError;
+use crate::lease::{default_owner, Lease};
+use chrono::{DateTime, Duration, SecondsFormat, Utc};
+use raid_bank::{build_bank, move_tag};
+use raid_features::registry::{load_encoder, resolve_id};
+use raid_features::{featurise, Device, FeatureOptions};
+use raid_ingest::{
+    ingest_paths, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader, TopicMapping,
+};
+use raid_schemas::ids::EncoderId;
+use raid_schemas::layout::rebuild_path;
+use raid_schemas::{BankChange, RebuildRecord};
+use raid_store::Store;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Name of the lease every rebuild of a store takes.
+pub const REBUILD_LEASE: &str = "rebuild";
+
+/// How a rebuild runs.
+#[derive(Debug, Clone, Default)]
+pub struct RebuildOptions {
+    /// Lease owner (default: `host:pid:nonce`).
+    pub owner: Option<String>,
+    /// The clock (default: the system's). The dated tag and the lease use it.
+    pub now: Option<DateTime<Utc>>,
+    /// Draw progress bars.
+    pub progress: bool,
+}
+
+impl RebuildOptions {
+    fn now(&self) -> DateTime<Utc> {
+        self.now.unwrap_or_else(Utc::now)
+    }
+}
+
+/// Runs one rebuild of `store` from `config`; returns (and stores as
+/// `rebuilds/<id>.json`) what it changed.
+pub async fn rebuild(
+    store: &Store,
+    config: &LoadedConfig,
+    opts: &RebuildOptions,
+) -> Result<RebuildRecord, ServiceError> {
+    let started = Instant::now();
+    let start = opts.now();
+    let owner = opts.owner.clone().unwrap_or_else(default_owner);
+    let c = &config.config;
+    let ttl = Duration::seconds(c.lease.ttl_seconds as i64);
+    let wait = std::time::Duration::from_secs(c.lease.wait_seconds);
+    let mut lease =
+        Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, || opts.now()).await?;
+    let result = run_stages(store, config, opts, &mut lease, start).await;
+    let record = match result {
+        Ok(mut record) => {
+            record.id = rebuild_id(start);
+            record.owner = owner;
+            record.seconds = started.elapsed().as_secs_f64();
+            let bytes = serde_json::to_vec_pretty(&record).expect("a rebuild record serialises");
+            store
+                .put_if_absent(&rebuild_path(&record.id), bytes)
+                .await?;
+            record
+        }
+        Err(e) => {
+            // The stages commit whole units only; let the next rebuild in now.
+            let _ = lease.release(opts.now()).await;
+            return Err(e);
+        }
+    };
+    lease.release(opts.now()).await?;
+    Ok(record)
+}
+
+/// `<UTC time>-rebuild-<8 hex>`: sorts by time, unique across racing processes.
+fn rebuild_id(start: DateTime<Utc>) -> String {
+    format!(
+        "{}-rebuild-{:08x}",
+        start.format("%Y%m%dT%H%M%SZ"),
+        rand::random::<u32>()
+    )
+}
+
+/// The stages in order, renewing the lease after each.
+async fn run_stages(
+    store: &Store,
+    config: &LoadedConfig,
+    opts: &RebuildOptions,
+    lease: &mut Lease,
+    start: DateTime<Utc>,
+) -> Result<RebuildRecord, ServiceError> {
+    let c = &config.config;
+    let mut record = RebuildRecord {
+        id: String::new(),
+        started_at: start.to_rfc3339_opts(SecondsFormat::Millis, true),
+        seconds: 0.0,
+        owner: String::new(),
+        config_sha256: config.sha256.clone(),
+        files_seen: 0,
+        files_ingested: Vec::new(),
+        files_failed: Vec::new(),
+        episodes_added: 0,
+        steps_added: 0,
+        features_added: 0,
+        stats_added: 0,
+        banks: Vec::new(),
+        table_versions: Vec::new(),
+    };
+    for source in &c.sources {
+        ingest_source(store, source, opts.progress, &mut record).await?;
+    }
+    lease.renew(opts.now()).await?;
+    for e in &c.encoders {
+        let (encoder, spec) =
+            load_encoder(store, &e.encoder, e.name.as_deref(), &e.camera, Device::Cpu).await?;
+        let fopts = FeatureOptions {
+            progress: opts.progress,
+            ..Default::default()
+        };
+        record.features_added += featurise(store, encoder, spec.as_ref(), &fopts)
+            .await?
+            .encoded;
+        lease.renew(opts.now()).await?;
+    }
+    record.stats_added = raid_stats::fill_missing(store).await?;
+    lease.renew(opts.now()).await?;
+    let versions = table_versions(store).await?;
+    let previous = store.rebuild_records().await?.pop();
+    let checked = Checked {
+        versions: &versions,
+        previous: previous.as_ref(),
+        config_sha256: &config.sha256,
+    };
+    for b in &c.banks {
+        let change = rebuild_bank(store, b, &c.tags, &checked, start)
+            .await
+            .map_err(|source| ServiceError::Bank {
+                name: b.name.clone(),
+                source,
+            })?;
+        record.banks.push(change);
+        lease.renew(opts.now()).await?;
+    }
+    record.table_versions = table_versions(store).await?.into_iter().collect();
+    Ok(record)
+}
+
+/// Ingests one source's files (globs expanded); bad files are recorded, not fatal.
+async fn ingest_source(
+    store: &Store,
+    source: &SourceSpec,
+    progress: bool,
+    record: &mut RebuildRecord,
+) -> Result<(), ServiceError> {
+    let files = expand_globs(&source.paths)?;
+    record.files_seen += files.len();
+    if files.is_empty() {
+        return Ok(());
+    }
+    let reader: Arc<dyn SourceReader> = match source.format {
+        SourceFormat::Libero => Arc::new(LiberoReader),
+        SourceFormat::Mcap => {
+            let path = source.mapping.as_ref().expect("checked at load");
+            let mapping = TopicMapping::from_toml_file(path)
+                .map_err(|e| ServiceError::Config(e.to_string()))?;
+            Arc::new(McapReader::new(mapping).map_err(|e| ServiceError::Config(e.to_string()))?)
+        }
+    };
+    let iopts = IngestOptions {
+        dataset: source.dataset.clone(),
+        progress,
+    };
+    let report = ingest_paths(store, reader, &files, &iopts).await?;
+    for (path, outcome) in report.files {
+        match outcome {
+            FileOutcome::Ingested {
+                episodes, steps, ..
+            } => {
+                record.files_ingested.push(path.display().to_string());
+                record.episodes_added += episodes;
+                record.steps_added += steps;
+            }
+            FileOutcome::AlreadyIngested { .. } => {}
+            FileOutcome::Failed(e) => record
+                .files_failed
+                .push((path.display().to_string(), e.to_string())),
+        }
+    }
+    Ok(())
+}
+
+/// The files a source's paths name: globs expanded (sorted), folders and plain
+/// paths kept as they are, each once.
+fn expand_globs(paths: &[String]) -> Result<Vec<PathBuf>, ServiceError> {
+    let mut out: Vec<PathBuf> = Vec::new();
+    for p in paths {
+        if p.contains(['*', '?', '[']) {
+            let matches = glob::glob(p)
+                .map_err(|e| ServiceError::Config(format!("source path `{p}`: {e}")))?;
+            let mut found: Vec<PathBuf> = matches.filter_map(Result::ok).collect();
+            found.sort();
+            out.extend(found);
+        } else if std::path::Path::new(p).exists() {
+            out.push(PathBuf::from(p));
+        }
+        // A folder that does not exist yet holds no new demos.
+    }
+    let mut seen = std::collections::HashSet::new();
+    out.retain(|p| seen.insert(p.clone()));
+    Ok(out)
+}
+
+/// Delta version of every table.
+async fn table_versions(store: &Store) -> Result<BTreeMap<String, Option<u64>>, ServiceError> {
+    Ok(store
+        .table_info()
+        .await?
+        .into_iter()
+        .map(|t| (t.name, t.version))
+        .collect())
+}
+
+/// What a bank's inputs are checked against: the tables' versions now, and the
+/// newest earlier rebuild.
+struct Checked<'a> {
+    versions: &'a BTreeMap<String, Option<u64>>,
+    previous: Option<&'a RebuildRecord>,
+    config_sha256: &'a str,
+}
+
+impl Checked<'_> {
+    /// Whether snapshot `id` of `bank` was built, or confirmed, from exactly the
+    /// inputs there are now: its manifest read these table versions with this
+    /// selection, or the last rebuild, from this same pipeline file, ended at these
+    /// versions with `id` as the bank's snapshot (a build whose content already
+    /// existed keeps the first build's lineage).
+    async fn unchanged(
+        &self,
+        store: &Store,
+        bank: &str,
+        id: &str,
+        sel: &raid_schemas::bank::Selection,
+    ) -> Result<bool, raid_bank::BankError> {
+        let by_lineage = store
+            .bank_manifest(bank, id)
+            .await?
+            .is_some_and(|m| &m.selection == sel && &m.lineage.tables == self.versions);
+        let by_previous = self.previous.is_some_and(|r| {
+            r.config_sha256 == self.config_sha256
+                && r.table_versions.iter().cloned().collect::<BTreeMap<_, _>>() == *self.versions
+                && r.banks.iter().any(|b| b.name == bank && b.new_id == id)
+        });
+        Ok(by_lineage || by_previous)
+    }
+}
+
+/// Builds one bank unless its inputs provably did not move, then moves its tags.
+async fn rebuild_bank(
+    store: &Store,
+    spec: &BankSpec,
+    tags: &crate::config::TagSpec,
+    checked: &Checked<'_>,
+    start: DateTime<Utc>,
+) -> Result<BankChange, raid_bank::BankError> {
+    let encoder_id = resolve_id(store, &spec.encoder, &spec.camera)
+        .await
+        .map_err(|e| raid_bank::BankError::Features(e.to_string()))?;
+    let sel = spec.selection(EncoderId::from_stored(&encoder_id));
+    let nightly = store.tag_head(&spec.name, NIGHTLY).await?;
+    let old_id = nightly.map(|h| h.bank_id.to_string());
+    let unchanged = match &old_id {
+        Some(id) => checked.unchanged(store, &spec.name, id, &sel).await?,
+        None => false,
+    };
+    let (new_id, published) = if unchanged {
+        (old_id.clone().expect("unchanged implies a snapshot"), false)
+    } else {
+        let report = build_bank(store, &spec.name, sel).await?;
+        (report.manifest.id.to_string(), report.created)
+    };
+    let mut tags_moved = Vec::new();
+    let dated = format!("{NIGHTLY}-{}", start.format("%Y-%m-%d"));
+    for (on, tag) in [(tags.nightly, NIGHTLY), (tags.dated, dated.as_str())] {
+        if on && move_tag(store, &spec.name, tag, &new_id, "rebuild").await? {
+            tags_moved.push(tag.to_string());
+        }
+    }
+    Ok(BankChange {
+        name: spec.name.clone(),
+        old_id,
+        new_id,
+        published,
+        skipped_unchanged: unchanged,
+        tags_moved,
+    })
+}
+
+/// The tag a rebuild moves (and the stem of its dated tags).
+pub const NIGHTLY: &str = "nightly";
+
+/// A human summary of a rebuild: what was added and each bank's old → new id.
+pub fn summary(r: &RebuildRecord) -> String {
+    let mut out = format!(
+        "rebuild {} ({:.2} s): {} of {} source files ingested ({} failed), {} episodes, {} steps, \
+         {} features, statistics of {} episodes",
+        r.id,
+        r.seconds,
+        r.files_ingested.len(),
+        r.files_seen,
+        r.files_failed.len(),
+        r.episodes_added,
+        r.steps_added,
+        r.features_added,
+        r.stats_added
+    );
+    for (file, why) in &r.files_failed {
+        out.push_str(&format!("\n  failed: {file}: {why}"));
+    }
+    for b in &r.banks {
+        let short = |id: &str| raid_schemas::short_id(id).to_string();
+        let what = if b.skipped_unchanged {
+            "inputs unchanged, not rebuilt"
+        } else if b.published {
+            "new snapshot"
+        } else {
+            "same content, nothing published"
+        };
+        out.push_str(&format!(
+            "\n  bank {}: {} -> {} ({what}); tags moved: {}",
+            b.name,
+            b.old_id.as_deref().map_or("-".to_string(), short),
+            short(&b.new_id),
+            if b.tags_moved.is_empty() {
+                "none".to_string()
+            } else {
+                b.tags_moved.join(", ")
+            }
+        ));
+    }
+    if !r.changed_anything() {
+        out.push_str("\n  nothing changed");
+    }
+    out
+}

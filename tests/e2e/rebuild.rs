@@ -1,0 +1,237 @@
+//! End-to-end tests of `raidstore rebuild`: a nightly pass over a folder of
+//! demos ingests only new files, featurises only their steps, publishes a new bank
+//! only when its inputs changed, moves `nightly` and a dated tag, and a run pinned
+//! to a dated tag keeps its bank after later rebuilds. A second pass over the same
+//! files changes nothing.
+
+use crate::common::*;
+use serde_json::Value;
+use std::path::Path;
+
+const PIPELINE: &str = r#"
+[[source]]
+format = "libero"
+paths = ["incoming/*.hdf5"]
+
+[[encoder]]
+encoder = "builtin"
+
+[[bank]]
+name = "spatial"
+dataset = "synthetic_libero"
+val_fraction = 0.25
+"#;
+
+fn rebuild(store: &str, config: &Path, as_of: &str) -> Value {
+    let out = ok(
+        store,
+        &[
+            "rebuild",
+            "--config",
+            &config.display().to_string(),
+            "--as-of",
+            as_of,
+            "--json",
+        ],
+    );
+    serde_json::from_str(&out).unwrap()
+}
+
+fn bank_of(run: &Value) -> String {
+    run["bank"]["id"].as_str().unwrap().to_string()
+}
+
+fn train_pinned(store: &str, reference: &str) -> Value {
+    let out = ok(
+        store,
+        &["train", "--bank", reference, "--epochs", "1", "--json"],
+    );
+    serde_json::from_str(&out).unwrap()
+}
+
+#[test]
+fn nightly_rebuilds_are_incremental_idempotent_and_pinnable() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let staged = dir.path().join("staged");
+    small_synth(&staged, 3, 4, 11);
+    let incoming = dir.path().join("incoming");
+    std::fs::create_dir_all(&incoming).unwrap();
+    let file = |t: usize| format!("synthetic_task_{t}_demo.hdf5");
+    for t in [0, 1] {
+        std::fs::copy(staged.join(file(t)), incoming.join(file(t))).unwrap();
+    }
+    let config = dir.path().join("pipeline.toml");
+    std::fs::write(&config, PIPELINE).unwrap();
+
+    // Night 1: two tasks.
+    let r1 = rebuild(&store, &config, "2026-12-14T03:00:00Z");
+    assert_eq!(r1["files_seen"], 2);
+    assert_eq!(r1["files_ingested"].as_array().unwrap().len(), 2);
+    assert_eq!(r1["episodes_added"], 8);
+    let steps1 = r1["steps_added"].as_u64().unwrap();
+    assert_eq!(r1["features_added"].as_u64().unwrap(), steps1);
+    let b1 = &r1["banks"][0];
+    assert!(b1["old_id"].is_null());
+    assert_eq!(b1["published"], true);
+    assert_eq!(
+        b1["tags_moved"],
+        serde_json::json!(["nightly", "nightly-2026-12-14"])
+    );
+    let v1 = b1["new_id"].as_str().unwrap().to_string();
+    let pinned = train_pinned(&store, "spatial@nightly-2026-12-14");
+    assert_eq!(bank_of(&pinned), v1);
+
+    // Night 2: one new file. Only it is read, only its steps are encoded.
+    std::fs::copy(staged.join(file(2)), incoming.join(file(2))).unwrap();
+    let r2 = rebuild(&store, &config, "2026-12-15T03:00:00Z");
+    assert_eq!(r2["files_seen"], 3);
+    let ingested = r2["files_ingested"].as_array().unwrap();
+    assert_eq!(ingested.len(), 1);
+    assert!(ingested[0].as_str().unwrap().ends_with(&file(2)));
+    assert_eq!(r2["episodes_added"], 4);
+    let steps2 = r2["steps_added"].as_u64().unwrap();
+    assert_eq!(r2["features_added"].as_u64().unwrap(), steps2);
+    let b2 = &r2["banks"][0];
+    let v2 = b2["new_id"].as_str().unwrap().to_string();
+    assert_eq!(b2["old_id"], v1.as_str());
+    assert_ne!(v2, v1, "new inputs, new snapshot");
+    assert_eq!(
+        b2["tags_moved"],
+        serde_json::json!(["nightly", "nightly-2026-12-15"])
+    );
+    let resolved = ok(&store, &["bank", "resolve", "spatial@nightly"]);
+    assert_eq!(resolved.trim(), v2);
+    // The old snapshot still loads, and a run pinned to night 1 still gets it.
+    ok(&store, &["bank", "verify", &format!("spatial@{v1}")]);
+    assert_eq!(
+        bank_of(&train_pinned(&store, "spatial@nightly-2026-12-14")),
+        v1
+    );
+
+    // The same night again: nothing to do, nothing written.
+    let tables_before = tables(&store);
+    let banks_before = ok(&store, &["bank", "list"]);
+    let r3 = rebuild(&store, &config, "2026-12-15T04:00:00Z");
+    assert_eq!(r3["files_ingested"].as_array().unwrap().len(), 0);
+    assert_eq!(r3["features_added"], 0);
+    let b3 = &r3["banks"][0];
+    assert_eq!(b3["skipped_unchanged"], true, "{b3}");
+    assert_eq!(b3["new_id"], v2.as_str());
+    assert_eq!(b3["tags_moved"], serde_json::json!([]));
+    assert_eq!(tables(&store), tables_before, "no new Delta commits");
+    assert_eq!(ok(&store, &["bank", "list"]), banks_before);
+
+    // Every rebuild is a row of `rebuilds`.
+    let rows = sql_json(
+        &store,
+        "SELECT files_ingested, episodes_added, banks_published FROM rebuilds ORDER BY started_at",
+        &[],
+    );
+    let summary: Vec<(i64, i64, i64)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r["files_ingested"].as_i64().unwrap(),
+                r["episodes_added"].as_i64().unwrap(),
+                r["banks_published"].as_i64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(summary, [(2, 8, 1), (1, 4, 1), (0, 0, 0)]);
+}
+
+#[test]
+fn a_second_rebuild_while_one_holds_the_lease_exits_naming_the_holder() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let config = dir.path().join("pipeline.toml");
+    std::fs::write(&config, "[lease]\nttl_seconds = 600\n").unwrap();
+    // A holder that crashed two minutes ago, with eight minutes left on its lease.
+    let lease = Path::new(&store).join("leases/rebuild");
+    std::fs::create_dir_all(&lease).unwrap();
+    std::fs::write(
+        lease.join("000000000001.json"),
+        r#"{"seq":1,"owner":"nightly-host:4242:deadbeef","at":"2026-12-16T02:58:00.000Z",
+            "expires_at":"2026-12-16T03:08:00.000Z","released":false}"#,
+    )
+    .unwrap();
+    let c = config.display().to_string();
+    let args = |at: &'static str| ["rebuild", "--config", &c, "--as-of", at];
+    let out = run(&store, &args("2026-12-16T03:00:00Z"));
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("held by nightly-host:4242:deadbeef until 2026-12-16T03:08:00"),
+        "{err}"
+    );
+    assert!(
+        !Path::new(&store).join("rebuilds").exists(),
+        "nothing written"
+    );
+    // After its expiry, the lease is taken over and the rebuild runs.
+    let out = ok(&store, &args("2026-12-16T03:09:00Z"));
+    assert!(out.contains("nothing changed"), "{out}");
+}
+
+#[test]
+fn a_bad_pipeline_file_is_refused_naming_the_file_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let config = dir.path().join("pipeline.toml");
+    std::fs::write(
+        &config,
+        "[[bank]]\nname = \"b\"\ndataset = \"d\"\nval_fraction = 2.0\n",
+    )
+    .unwrap();
+    let out = run(
+        &store,
+        &["rebuild", "--config", &config.display().to_string()],
+    );
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("pipeline.toml") && err.contains("bank[0].val_fraction"),
+        "{err}"
+    );
+    assert!(!Path::new(&store).join("leases").exists(), "no lease taken");
+}
+
+#[test]
+fn two_rebuilds_at_once_on_s3_end_as_one() {
+    let moto = Moto::start();
+    moto.create_bucket("rebuilds");
+    let dir = tempfile::tempdir().unwrap();
+    small_synth(&dir.path().join("incoming"), 2, 3, 5);
+    let config = dir.path().join("pipeline.toml");
+    std::fs::write(&config, PIPELINE).unwrap();
+    let c = config.display().to_string();
+    let args = ["rebuild", "--config", c.as_str(), "--json"];
+    let (one, two) = ("s3://rebuilds/two-at-once", "s3://rebuilds/one-alone");
+    // Two processes racing for the same store: the lease lets exactly one run; the
+    // other exits naming it (a cron that fired twice).
+    let both: Vec<std::process::Output> = std::thread::scope(|s| {
+        let runs: Vec<_> = (0..2).map(|_| s.spawn(|| moto.run(one, &args))).collect();
+        runs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let ok_runs = both.iter().filter(|o| o.status.success()).count();
+    let refused: Vec<String> = both
+        .iter()
+        .filter(|o| !o.status.success())
+        .map(stderr)
+        .collect();
+    // Either they overlapped (one refused, naming the holder) or the second
+    // started after the first had finished (then it found nothing to do).
+    assert!(ok_runs >= 1, "{refused:?}");
+    for err in &refused {
+        assert!(err.contains("is held by"), "{err}");
+    }
+    moto.ok(two, &args);
+    let state = |store: &str| {
+        (
+            moto.ok(store, &["tables"]),
+            moto.ok(store, &["bank", "resolve", "spatial@nightly"]),
+        )
+    };
+    assert_eq!(state(one), state(two), "two at once end as one alone");
+}
