@@ -135,8 +135,12 @@ pub struct OnnxKind;
 
 /// Whether an `--encoder` argument is a spec file rather than a name or id.
 fn looks_like_spec(arg: &str) -> bool {
-    let p = Path::new(arg);
-    p.is_file() || arg.ends_with(".toml") || arg.ends_with(".json")
+    Path::new(arg).is_file() || has_spec_extension(arg)
+}
+
+/// Whether `arg` names an encoder spec file by its extension (`.toml`, `.json`).
+pub fn has_spec_extension(arg: &str) -> bool {
+    arg.ends_with(".toml") || arg.ends_with(".json")
 }
 
 impl EncoderKind for OnnxKind {

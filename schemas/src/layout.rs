@@ -65,9 +65,15 @@ pub fn lease_dir(name: &str) -> String {
     format!("{LEASES_DIR}/{name}")
 }
 
-/// Path of lease-history record `seq` (zero-padded so names sort by sequence).
+/// Path of lease-history record `seq`.
 pub fn lease_record_path(name: &str, seq: u64) -> String {
-    format!("{}/{seq:012}.json", lease_dir(name))
+    history_record_path(&lease_dir(name), seq)
+}
+
+/// Path of record `seq` of an append-only history in folder `dir` (tags, leases):
+/// zero-padded, so names sort by sequence and the greatest name is the newest.
+pub fn history_record_path(dir: &str, seq: u64) -> String {
+    format!("{dir}/{seq:012}.json")
 }
 
 /// Folder of one run.
@@ -87,5 +93,5 @@ pub fn tag_dir(name: &str, tag: &str) -> String {
 
 /// Path of tag-history record `seq` (zero-padded so names sort by sequence).
 pub fn tag_record_path(name: &str, tag: &str, seq: u64) -> String {
-    format!("{}/{seq:012}.json", tag_dir(name, tag))
+    history_record_path(&tag_dir(name, tag), seq)
 }

@@ -3,6 +3,7 @@
 //! (`leases/<name>/<seq>.json`).
 
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// The report of one rebuild, written once, when it has finished.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,8 +34,9 @@ pub struct RebuildRecord {
     pub stats_added: usize,
     /// Each bank of the config: its id before and after, and the tags moved.
     pub banks: Vec<BankChange>,
-    /// Delta table versions after the rebuild.
-    pub table_versions: Vec<(String, Option<u64>)>,
+    /// Delta version of each table that the banks were built or checked against
+    /// (`None`: the table did not exist), as a bank manifest's lineage records it.
+    pub table_versions: BTreeMap<String, Option<u64>>,
 }
 
 impl RebuildRecord {

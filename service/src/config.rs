@@ -279,7 +279,7 @@ impl PipelineConfig {
             s.paths = s.paths.iter().map(|p| abs(p)).collect();
             s.mapping = s.mapping.as_ref().map(|m| base.join(m));
         }
-        let is_file = |e: &str| e.ends_with(".json") || e.ends_with(".toml");
+        let is_file = raid_features::onnx::has_spec_extension;
         for e in &mut self.encoders {
             if is_file(&e.encoder) {
                 e.encoder = abs(&e.encoder);

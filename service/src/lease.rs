@@ -138,8 +138,8 @@ impl Lease {
         }
     }
 
-    /// Waits up to `wait` (polling every `poll`) for the lease; the last refusal
-    /// is the error. The clock is `now()`, so tests need not wait for real time.
+    /// Waits up to `wait` for the lease, trying again every 5 s at most; the last
+    /// refusal is the error. The clock is `now()`, so tests need not wait for real time.
     pub async fn acquire_waiting(
         store: &Store,
         name: &str,

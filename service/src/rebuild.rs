@@ -114,7 +114,7 @@ async fn run_stages(
         features_added: 0,
         stats_added: 0,
         banks: Vec::new(),
-        table_versions: Vec::new(),
+        table_versions: BTreeMap::new(),
     };
     for source in &c.sources {
         ingest_source(store, source, opts.progress, &mut record).await?;
@@ -135,7 +135,7 @@ async fn run_stages(
     record.stats_added = raid_stats::fill_missing(store).await?;
     lease.renew(opts.now()).await?;
     let versions = table_versions(store).await?;
-    let previous = store.rebuild_records().await?.pop();
+    let previous = store.newest_rebuild_record().await?;
     let checked = Checked {
         versions: &versions,
         previous: previous.as_ref(),
@@ -151,7 +151,7 @@ async fn run_stages(
         record.banks.push(change);
         lease.renew(opts.now()).await?;
     }
-    record.table_versions = table_versions(store).await?.into_iter().collect();
+    record.table_versions = versions;
     Ok(record)
 }
 
@@ -163,7 +163,6 @@ async fn ingest_source(
     record: &mut RebuildRecord,
 ) -> Result<(), ServiceError> {
     let files = expand_globs(&source.paths)?;
-    record.files_seen += files.len();
     if files.is_empty() {
         return Ok(());
     }
@@ -181,6 +180,7 @@ async fn ingest_source(
         progress,
     };
     let report = ingest_paths(store, reader, &files, &iopts).await?;
+    record.files_seen += report.files.len();
     for (path, outcome) in report.files {
         match outcome {
             FileOutcome::Ingested {
@@ -199,8 +199,8 @@ async fn ingest_source(
     Ok(())
 }
 
-/// The files a source's paths name: globs expanded (sorted), folders and plain
-/// paths kept as they are, each once.
+/// The paths a source names: globs expanded (sorted), folders and plain paths kept
+/// as they are (ingest searches folders and lists each file once).
 fn expand_globs(paths: &[String]) -> Result<Vec<PathBuf>, ServiceError> {
     let mut out: Vec<PathBuf> = Vec::new();
     for p in paths {
@@ -215,8 +215,6 @@ fn expand_globs(paths: &[String]) -> Result<Vec<PathBuf>, ServiceError> {
         }
         // A folder that does not exist yet holds no new demos.
     }
-    let mut seen = std::collections::HashSet::new();
-    out.retain(|p| seen.insert(p.clone()));
     Ok(out)
 }
 
@@ -257,7 +255,7 @@ impl Checked<'_> {
             .is_some_and(|m| &m.selection == sel && &m.lineage.tables == self.versions);
         let by_previous = self.previous.is_some_and(|r| {
             r.config_sha256 == self.config_sha256
-                && r.table_versions.iter().cloned().collect::<BTreeMap<_, _>>() == *self.versions
+                && r.table_versions == *self.versions
                 && r.banks.iter().any(|b| b.name == bank && b.new_id == id)
         });
         Ok(by_lineage || by_previous)

@@ -183,18 +183,40 @@ impl Store {
     /// Every finished rebuild's report (`rebuilds/<id>.json`), oldest first.
     pub async fn rebuild_records(&self) -> Result<Vec<RebuildRecord>, StoreError> {
         let mut out = Vec::new();
-        for name in self.list_objects(REBUILDS_DIR).await? {
-            let Some(id) = name.strip_suffix(".json") else {
-                continue;
-            };
-            let path = rebuild_path(id);
-            if let Some(bytes) = self.get_object(&path).await? {
-                let r: RebuildRecord = serde_json::from_slice(&bytes)
-                    .map_err(|e| StoreError::Object(format!("{path}: {e}")))?;
-                out.push(r);
-            }
+        for id in self.rebuild_ids().await? {
+            out.extend(self.rebuild_record(&id).await?);
         }
         out.sort_by(|a, b| a.started_at.cmp(&b.started_at).then(a.id.cmp(&b.id)));
         Ok(out)
+    }
+
+    /// The newest rebuild's report: ids start with the rebuild's start time, so it
+    /// is the greatest id, and no other report is read.
+    pub async fn newest_rebuild_record(&self) -> Result<Option<RebuildRecord>, StoreError> {
+        match self.rebuild_ids().await?.into_iter().max() {
+            Some(id) => self.rebuild_record(&id).await,
+            None => Ok(None),
+        }
+    }
+
+    /// Ids of the stored rebuild reports.
+    async fn rebuild_ids(&self) -> Result<Vec<String>, StoreError> {
+        Ok(self
+            .list_objects(REBUILDS_DIR)
+            .await?
+            .into_iter()
+            .filter_map(|n| n.strip_suffix(".json").map(str::to_string))
+            .collect())
+    }
+
+    /// Rebuild `id`'s report, if stored.
+    async fn rebuild_record(&self, id: &str) -> Result<Option<RebuildRecord>, StoreError> {
+        let path = rebuild_path(id);
+        match self.get_object(&path).await? {
+            None => Ok(None),
+            Some(bytes) => serde_json::from_slice(&bytes)
+                .map(Some)
+                .map_err(|e| StoreError::Object(format!("{path}: {e}"))),
+        }
     }
 }
