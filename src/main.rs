@@ -71,6 +71,9 @@ enum Command {
     /// One incremental pass of a pipeline file: ingest new sources, featurise new steps,
     /// fill statistics, rebuild banks whose inputs moved, move their nightly tags.
     Rebuild(service_cli::RebuildArgs),
+    /// A read-only Arrow Flight SQL endpoint over the store (every table and view of
+    /// `sql`), optionally rebuilding a pipeline file on a cron schedule.
+    Serve(service_cli::ServeArgs),
 }
 
 #[derive(Subcommand)]
@@ -222,7 +225,8 @@ fn main() {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("RAIDSTORE_LOG").unwrap_or_else(|_| {
-                "warn,buoyant_kernel=off,deltalake_core::datafile::writer=error".into()
+                "warn,raid_service=info,buoyant_kernel=off,deltalake_core::datafile::writer=error"
+                    .into()
             }),
         )
         .with_writer(std::io::stderr)
@@ -290,6 +294,7 @@ fn run(cli: Cli) -> Result<()> {
                     Command::Eval(a) => sim_cli::eval(&store, *a).await,
                     Command::Grpo(a) => sim_cli::grpo(&store, *a).await,
                     Command::Rebuild(a) => service_cli::rebuild_cmd(&store, a).await,
+                    Command::Serve(a) => service_cli::serve_cmd(&store, a).await,
                     Command::Synth(_) => unreachable!("handled above"),
                 }
             }

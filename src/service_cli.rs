@@ -1,9 +1,14 @@
-//! Flags and wiring of `raidstore rebuild`.
+//! Flags and wiring of `raidstore rebuild` and `raidstore serve`.
 
-use crate::out::outln;
+use crate::out::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use raid_service::{rebuild, summary, PipelineConfig, RebuildOptions};
+use raid_service::auth::BearerToken;
+use raid_service::{
+    rebuild, serve, summary, terminated, PipelineConfig, RebuildOptions, Schedule,
+    ScheduledRebuild, ServeOptions, SystemClock,
+};
+use raid_store::session::QueryLimits;
 use raid_store::Store;
 use std::path::PathBuf;
 
@@ -43,6 +48,7 @@ pub async fn rebuild_cmd(store: &Store, a: RebuildArgs) -> Result<()> {
         owner: a.owner,
         now,
         progress: !a.json,
+        cancel: None,
     };
     let record = rebuild(store, &config, &opts).await?;
     if a.json {
@@ -57,5 +63,79 @@ pub async fn rebuild_cmd(store: &Store, a: RebuildArgs) -> Result<()> {
             record.files_seen
         );
     }
+    Ok(())
+}
+
+/// `raidstore serve`.
+#[derive(Args)]
+pub struct ServeArgs {
+    /// Address to serve Flight SQL on (loopback by default; port 0 picks a free one).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    addr: std::net::SocketAddr,
+    /// A pipeline file to rebuild on the schedule (default schedule `0 3 * * *`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// When to rebuild: a cron expression (5 fields, or 6 with seconds first).
+    #[arg(long, requires = "config")]
+    schedule: Option<String>,
+    /// Time zone the schedule is read in (an IANA name).
+    #[arg(long, default_value = "UTC")]
+    timezone: String,
+    /// Require `authorization: Bearer <token>` on every call, the token being this
+    /// file's first line.
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Most memory one query may hold (its operators and its result).
+    #[arg(long, default_value = "4GiB")]
+    memory_limit: raid_store::session::ByteSize,
+    /// Longest one query may run.
+    #[arg(long, default_value = "300s", value_parser = raid_store::session::parse_duration)]
+    timeout: std::time::Duration,
+}
+
+/// Schedule used when `--config` is given without `--schedule`: nightly at 03:00.
+const DEFAULT_SCHEDULE: &str = "0 3 * * *";
+
+/// Runs `raidstore serve` until SIGTERM or Ctrl-C.
+pub async fn serve_cmd(store: &Store, a: ServeArgs) -> Result<()> {
+    let token = a
+        .token_file
+        .as_deref()
+        .map(BearerToken::from_file)
+        .transpose()?;
+    let rebuilds = match &a.config {
+        Some(path) => Some(ScheduledRebuild {
+            schedule: Schedule::parse(
+                a.schedule.as_deref().unwrap_or(DEFAULT_SCHEDULE),
+                &a.timezone,
+            )?,
+            config: PipelineConfig::load(path)?,
+            clock: std::sync::Arc::new(SystemClock),
+            events: None,
+        }),
+        None => None,
+    };
+    let listener = tokio::net::TcpListener::bind(a.addr)
+        .await
+        .with_context(|| format!("binding {}", a.addr))?;
+    let addr = listener.local_addr().context("reading the bound address")?;
+    outln!("serving Flight SQL on grpc://{addr}")?;
+    if let Some(r) = &rebuilds {
+        outln!("rebuilding {} on {}", r.config.path.display(), r.schedule)?;
+    }
+    if token.is_none() && !addr.ip().is_loopback() {
+        note!("warning: serving {addr} without --token-file: anyone who can reach it can read the store");
+    }
+    crate::out::flush().context("writing output")?;
+    let opts = ServeOptions {
+        token,
+        limits: QueryLimits {
+            memory: Some(a.memory_limit),
+            timeout: Some(a.timeout),
+        },
+        rebuilds,
+    };
+    serve(store.clone(), listener, opts, terminated()).await?;
+    outln!("stopped")?;
     Ok(())
 }

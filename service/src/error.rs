@@ -13,6 +13,13 @@ pub enum ServiceError {
     /// The lease is held by another rebuild, or was lost.
     #[error(transparent)]
     Lease(#[from] LeaseError),
+    /// The rebuild was asked to stop (a shutting-down `serve`); it stopped between
+    /// two stages, with every commit so far whole.
+    #[error("rebuild cancelled between stages (the service is shutting down)")]
+    Cancelled,
+    /// The endpoint could not be served.
+    #[error("serve: {0}")]
+    Serve(String),
     /// A store operation failed.
     #[error(transparent)]
     Store(#[from] raid_store::StoreError),

@@ -22,6 +22,7 @@ use raid_schemas::{BankChange, RebuildRecord};
 use raid_store::Store;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -37,12 +38,30 @@ pub struct RebuildOptions {
     pub now: Option<DateTime<Utc>>,
     /// Draw progress bars.
     pub progress: bool,
+    /// Set to stop at the next stage boundary ([`ServiceError::Cancelled`]): what the
+    /// stages committed so far is whole, and the lease is released.
+    pub cancel: Option<Arc<AtomicBool>>,
 }
 
 impl RebuildOptions {
     fn now(&self) -> DateTime<Utc> {
         self.now.unwrap_or_else(Utc::now)
     }
+
+    /// Whether the caller asked the rebuild to stop.
+    fn cancelled(&self) -> bool {
+        self.cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::SeqCst))
+    }
+}
+
+/// Between two stages: stops if the rebuild was cancelled, else renews the lease.
+async fn stage_done(lease: &mut Lease, opts: &RebuildOptions) -> Result<(), ServiceError> {
+    if opts.cancelled() {
+        return Err(ServiceError::Cancelled);
+    }
+    Ok(lease.renew(opts.now()).await?)
 }
 
 /// Runs one rebuild of `store` from `config`; returns (and stores as
@@ -117,9 +136,12 @@ async fn run_stages(
         table_versions: BTreeMap::new(),
     };
     for source in &c.sources {
+        if opts.cancelled() {
+            return Err(ServiceError::Cancelled);
+        }
         ingest_source(store, source, opts.progress, &mut record).await?;
     }
-    lease.renew(opts.now()).await?;
+    stage_done(lease, opts).await?;
     for e in &c.encoders {
         let (encoder, spec) =
             load_encoder(store, &e.encoder, e.name.as_deref(), &e.camera, Device::Cpu).await?;
@@ -130,10 +152,10 @@ async fn run_stages(
         record.features_added += featurise(store, encoder, spec.as_ref(), &fopts)
             .await?
             .encoded;
-        lease.renew(opts.now()).await?;
+        stage_done(lease, opts).await?;
     }
     record.stats_added = raid_stats::fill_missing(store).await?;
-    lease.renew(opts.now()).await?;
+    stage_done(lease, opts).await?;
     let versions = table_versions(store).await?;
     let previous = store.newest_rebuild_record().await?;
     let checked = Checked {
@@ -149,7 +171,7 @@ async fn run_stages(
                 source,
             })?;
         record.banks.push(change);
-        lease.renew(opts.now()).await?;
+        stage_done(lease, opts).await?;
     }
     record.table_versions = versions;
     Ok(record)

@@ -58,11 +58,30 @@ pub async fn query_read_only(
     ctx: &SessionContext,
     query: &str,
 ) -> Result<Vec<RecordBatch>, StoreError> {
-    let limits = QueryLimits::of(ctx);
-    let run = async {
+    within_limits(ctx, async {
         let df = plan_read_only(ctx, query).await?;
         collect_bounded(ctx, df).await
-    };
+    })
+    .await
+}
+
+/// Runs a plan from [`plan_read_only`] and collects its result, within the session's
+/// [`QueryLimits`] as [`query_read_only`] does. For callers that need the plan's
+/// schema before the rows (a Flight SQL endpoint announces it first).
+pub async fn collect_read_only(
+    ctx: &SessionContext,
+    df: DataFrame,
+) -> Result<Vec<RecordBatch>, StoreError> {
+    within_limits(ctx, collect_bounded(ctx, df)).await
+}
+
+/// Runs `run` under the session's timeout, and names a refused memory reservation
+/// as the memory limit it hit.
+async fn within_limits(
+    ctx: &SessionContext,
+    run: impl std::future::Future<Output = Result<Vec<RecordBatch>, StoreError>>,
+) -> Result<Vec<RecordBatch>, StoreError> {
+    let limits = QueryLimits::of(ctx);
     let result = match limits.timeout {
         Some(t) => tokio::time::timeout(t, run)
             .await
@@ -91,8 +110,9 @@ fn limit_reached(e: &DataFusionError) -> Option<bool> {
     matches!(e.find_root(), DataFusionError::ResourcesExhausted(_)).then_some(false)
 }
 
-/// The logical plan of `query`, refused if the statement would write.
-async fn plan_read_only(ctx: &SessionContext, query: &str) -> Result<DataFrame, StoreError> {
+/// The logical plan of `query`, refused ([`StoreError::ReadOnly`]) if the statement
+/// would write: DDL, DML and session statements are all off.
+pub async fn plan_read_only(ctx: &SessionContext, query: &str) -> Result<DataFrame, StoreError> {
     let opts = SQLOptions::new()
         .with_allow_ddl(false)
         .with_allow_dml(false)

@@ -16,6 +16,7 @@ mod ingest_mcap;
 mod previous_store;
 mod rebuild;
 mod s3_store;
+mod serve;
 mod sim;
 mod sql_limits;
 mod synthetic;

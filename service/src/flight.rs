@@ -1,0 +1,558 @@
+//! The Arrow Flight SQL endpoint of `raidstore serve`: read-only SQL over every
+//! table and view `raidstore sql` has, each query on the tables' latest committed
+//! versions ([`LiveSession`]).
+//!
+//! Handles are stateless: a prepared statement's handle is its SQL (plus its bound
+//! parameters, once bound), so any replica of the endpoint can serve any call and
+//! nothing is held per client.
+
+use crate::health::Health;
+use crate::live::LiveSession;
+use arrow_flight::encode::FlightDataEncoderBuilder;
+use arrow_flight::flight_service_server::FlightService;
+use arrow_flight::sql::metadata::{SqlInfoData, SqlInfoDataBuilder};
+use arrow_flight::sql::server::{FlightSqlService, PeekableFlightDataStream};
+use arrow_flight::sql::{
+    ActionClosePreparedStatementRequest, ActionCreatePreparedStatementRequest,
+    ActionCreatePreparedStatementResult, Any, CommandGetCatalogs, CommandGetDbSchemas,
+    CommandGetSqlInfo, CommandGetTableTypes, CommandGetTables, CommandPreparedStatementQuery,
+    CommandPreparedStatementUpdate, CommandStatementIngest, CommandStatementQuery,
+    CommandStatementUpdate, DoPutPreparedStatementResult, ProstMessageExt, SqlInfo,
+    TicketStatementQuery,
+};
+use arrow_flight::{
+    Action, ActionType, FlightDescriptor, FlightEndpoint, FlightInfo, IpcMessage, SchemaAsIpc,
+    Ticket,
+};
+use futures::{stream, TryStreamExt};
+use prost::Message;
+use raid_store::datafusion::common::ParamValues;
+use raid_store::datafusion::prelude::{DataFrame, SessionContext};
+use raid_store::datafusion::scalar::ScalarValue;
+use raid_store::deltalake::arrow::datatypes::{Schema, SchemaRef};
+use raid_store::deltalake::arrow::ipc::writer::IpcWriteOptions;
+use raid_store::deltalake::arrow::record_batch::{RecordBatch, RecordBatchOptions};
+use raid_store::output::{collect_read_only, plan_read_only};
+use raid_store::session::QueryLimits;
+use raid_store::{Store, StoreError};
+use std::pin::Pin;
+use std::sync::{Arc, OnceLock};
+use tonic::{Request, Response, Status};
+
+/// Catalog and schema every table is registered under (as in `raidstore sql`).
+const CATALOG: &str = "raidstore";
+const SCHEMA: &str = "public";
+
+/// The Flight action that reports the endpoint's health as JSON.
+pub const HEALTHZ: &str = "healthz";
+
+/// The Flight SQL service over one store.
+pub struct SqlEndpoint {
+    sessions: LiveSession,
+    health: Arc<Health>,
+}
+
+impl SqlEndpoint {
+    /// An endpoint over `store`, each query bounded by `limits`.
+    pub fn new(store: Store, limits: QueryLimits, health: Arc<Health>) -> SqlEndpoint {
+        SqlEndpoint {
+            sessions: LiveSession::new(store, limits),
+            health,
+        }
+    }
+
+    /// A session on the latest committed version of every table.
+    async fn session(&self) -> Result<SessionContext, Status> {
+        self.sessions.get().await.map_err(store_status)
+    }
+
+    /// The plan of a statement, with its parameters bound, on the latest data.
+    async fn plan(&self, s: &Statement) -> Result<(SessionContext, DataFrame), Status> {
+        let ctx = self.session().await?;
+        let mut df = plan_read_only(&ctx, &s.query).await.map_err(store_status)?;
+        if !s.params.is_empty() {
+            let params = cast_to_placeholders(&df, s.params()?)?;
+            df = df
+                .with_param_values(ParamValues::List(
+                    params.into_iter().map(Into::into).collect(),
+                ))
+                .map_err(|e| store_status(e.into()))?;
+        }
+        Ok((ctx, df))
+    }
+
+    /// The FlightInfo of a statement: its schema and one endpoint whose ticket is `ticket`.
+    async fn flight_info(
+        &self,
+        s: &Statement,
+        ticket: Vec<u8>,
+        descriptor: FlightDescriptor,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let (_, df) = self.plan(s).await?;
+        let info = FlightInfo::new()
+            .try_with_schema(df.schema().as_arrow())
+            .map_err(|e| Status::internal(e.to_string()))?
+            .with_endpoint(FlightEndpoint::new().with_ticket(Ticket::new(ticket)))
+            .with_descriptor(descriptor);
+        Ok(Response::new(info))
+    }
+
+    /// Runs a statement and streams its rows. Each batch carries exactly the plan's
+    /// schema, nullability included, which is what the FlightInfo announced.
+    async fn execute(&self, s: &Statement) -> Result<Response<DoGetStream>, Status> {
+        let (ctx, df) = self.plan(s).await?;
+        let schema: SchemaRef = df.schema().inner().clone();
+        let batches = collect_read_only(&ctx, df).await.map_err(store_status)?;
+        let batches = batches
+            .into_iter()
+            .map(|b| with_schema(&schema, b))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(encode(schema, batches))
+    }
+
+    /// Every table and view of the session, with its type and schema.
+    async fn tables(&self) -> Result<Vec<(String, String, SchemaRef)>, Status> {
+        let ctx = self.session().await?;
+        let names = ctx
+            .catalog(CATALOG)
+            .and_then(|c| c.schema(SCHEMA))
+            .ok_or_else(|| Status::internal("the session has no raidstore.public schema"))?;
+        let mut out = Vec::new();
+        let mut table_names = names.table_names();
+        table_names.sort();
+        for name in table_names {
+            let Some(t) = names
+                .table(&name)
+                .await
+                .map_err(|e| store_status(e.into()))?
+            else {
+                continue;
+            };
+            let kind = match t.table_type() {
+                raid_store::datafusion::datasource::TableType::View => "VIEW",
+                _ => "TABLE",
+            };
+            out.push((name, kind.to_string(), t.schema()));
+        }
+        Ok(out)
+    }
+}
+
+/// The stream type of every DoGet.
+type DoGetStream = <SqlEndpoint as FlightService>::DoGetStream;
+
+/// A statement as its handle carries it: the SQL and, once bound, its parameters
+/// (one row, as an Arrow IPC stream).
+#[derive(Clone, PartialEq, prost::Message)]
+struct Statement {
+    #[prost(string, tag = "1")]
+    query: String,
+    #[prost(bytes = "vec", tag = "2")]
+    params: Vec<u8>,
+}
+
+impl Statement {
+    fn new(query: String) -> Statement {
+        Statement {
+            query,
+            params: Vec::new(),
+        }
+    }
+
+    #[allow(clippy::result_large_err)]
+    fn decode_handle(handle: &[u8]) -> Result<Statement, Status> {
+        Statement::decode(handle)
+            .map_err(|e| Status::invalid_argument(format!("not a raidstore statement handle: {e}")))
+    }
+
+    /// The bound parameters as `$1`, `$2`, … values: the first row of the batch.
+    #[allow(clippy::result_large_err)]
+    fn params(&self) -> Result<Vec<ScalarValue>, Status> {
+        let reader = raid_store::deltalake::arrow::ipc::reader::StreamReader::try_new(
+            std::io::Cursor::new(&self.params),
+            None,
+        )
+        .map_err(|e| Status::invalid_argument(format!("parameters: {e}")))?;
+        let batch = reader
+            .into_iter()
+            .next()
+            .transpose()
+            .map_err(|e| Status::invalid_argument(format!("parameters: {e}")))?;
+        let Some(batch) = batch.filter(|b| b.num_rows() > 0) else {
+            return Ok(Vec::new());
+        };
+        if batch.num_rows() > 1 {
+            return Err(Status::invalid_argument(
+                "parameters: one row per execution (bind each row and execute it)",
+            ));
+        }
+        batch
+            .columns()
+            .iter()
+            .map(|c| {
+                ScalarValue::try_from_array(c, 0)
+                    .map_err(|e| Status::invalid_argument(format!("parameters: {e}")))
+            })
+            .collect()
+    }
+}
+
+/// `params` cast to the types the plan infers for `$1`, `$2`, …: a client binds a
+/// Python int as Int64 where the column compared with it is Int32.
+#[allow(clippy::result_large_err)]
+fn cast_to_placeholders(
+    df: &DataFrame,
+    params: Vec<ScalarValue>,
+) -> Result<Vec<ScalarValue>, Status> {
+    let types = df
+        .logical_plan()
+        .get_parameter_types()
+        .map_err(|e| store_status(e.into()))?;
+    params
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| match types.get(&format!("${}", i + 1)) {
+            Some(Some(t)) if !v.is_null() && &v.data_type() != t => v
+                .cast_to(t)
+                .map_err(|e| Status::invalid_argument(format!("parameter ${}: {e}", i + 1))),
+            _ => Ok(v),
+        })
+        .collect()
+}
+
+/// `batch` relabelled with `schema` (the same columns; the plan's field names and
+/// nullability), refused if its columns do not fit.
+#[allow(clippy::result_large_err)]
+fn with_schema(schema: &SchemaRef, batch: RecordBatch) -> Result<RecordBatch, Status> {
+    let opts = RecordBatchOptions::new().with_row_count(Some(batch.num_rows()));
+    RecordBatch::try_new_with_options(schema.clone(), batch.columns().to_vec(), &opts)
+        .map_err(|e| Status::internal(format!("result does not match its plan's schema: {e}")))
+}
+
+/// `batches` as a Flight data stream that starts with `schema`.
+fn encode(schema: SchemaRef, batches: Vec<RecordBatch>) -> Response<DoGetStream> {
+    let stream = FlightDataEncoderBuilder::new()
+        .with_schema(schema)
+        .build(stream::iter(batches.into_iter().map(Ok)))
+        .map_err(Status::from);
+    Response::new(Box::pin(stream))
+}
+
+/// The gRPC status of a store error: a refused write is PERMISSION_DENIED, a bad
+/// query INVALID_ARGUMENT, the limits RESOURCE_EXHAUSTED and DEADLINE_EXCEEDED.
+fn store_status(e: StoreError) -> Status {
+    match e {
+        StoreError::ReadOnly(m) => Status::permission_denied(format!(
+            "the raidstore endpoint is read-only, statement refused ({m})"
+        )),
+        e @ StoreError::Sql(_) => Status::invalid_argument(e.to_string()),
+        e @ StoreError::MemoryLimit { .. } => Status::resource_exhausted(e.to_string()),
+        e @ StoreError::Timeout(_) => Status::deadline_exceeded(e.to_string()),
+        e => Status::internal(e.to_string()),
+    }
+}
+
+/// Refuses every call that would write, whatever its form.
+fn read_only(what: &str) -> Status {
+    Status::permission_denied(format!(
+        "the raidstore endpoint is read-only: {what} refused; use the raidstore subcommands to change the store"
+    ))
+}
+
+/// What GetSqlInfo reports: the server's name and version, and that it is read-only.
+fn sql_info() -> &'static SqlInfoData {
+    static INFO: OnceLock<SqlInfoData> = OnceLock::new();
+    INFO.get_or_init(|| {
+        let mut b = SqlInfoDataBuilder::new();
+        b.append(SqlInfo::FlightSqlServerName, "raidstore");
+        b.append(SqlInfo::FlightSqlServerVersion, env!("CARGO_PKG_VERSION"));
+        b.append(SqlInfo::FlightSqlServerArrowVersion, "1.3");
+        b.append(SqlInfo::FlightSqlServerReadOnly, true);
+        b.build().expect("static SQL info builds")
+    })
+}
+
+/// The IPC bytes of `schema`.
+#[allow(clippy::result_large_err)]
+fn schema_bytes(schema: &Schema) -> Result<prost::bytes::Bytes, Status> {
+    let IpcMessage(bytes) = SchemaAsIpc::new(schema, &IpcWriteOptions::default())
+        .try_into()
+        .map_err(|e: raid_store::deltalake::arrow::error::ArrowError| {
+            Status::internal(e.to_string())
+        })?;
+    Ok(bytes)
+}
+
+/// One record batch as a DoGet stream.
+#[allow(clippy::result_large_err)]
+fn one_batch(
+    batch: Result<RecordBatch, impl std::fmt::Display>,
+) -> Result<Response<DoGetStream>, Status> {
+    let batch = batch.map_err(|e| Status::internal(e.to_string()))?;
+    Ok(encode(batch.schema(), vec![batch]))
+}
+
+/// The FlightInfo of a metadata command: its schema, and a ticket that is the command.
+#[allow(clippy::result_large_err)]
+fn metadata_info(
+    schema: &Schema,
+    command: Any,
+    descriptor: FlightDescriptor,
+) -> Result<Response<FlightInfo>, Status> {
+    let info = FlightInfo::new()
+        .try_with_schema(schema)
+        .map_err(|e| Status::internal(e.to_string()))?
+        .with_endpoint(FlightEndpoint::new().with_ticket(Ticket::new(command.encode_to_vec())))
+        .with_descriptor(descriptor);
+    Ok(Response::new(info))
+}
+
+#[tonic::async_trait]
+impl FlightSqlService for SqlEndpoint {
+    type FlightService = SqlEndpoint;
+
+    async fn get_flight_info_statement(
+        &self,
+        query: CommandStatementQuery,
+        request: Request<FlightDescriptor>,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let s = Statement::new(query.query);
+        let ticket = TicketStatementQuery {
+            statement_handle: s.encode_to_vec().into(),
+        };
+        self.flight_info(&s, ticket.as_any().encode_to_vec(), request.into_inner())
+            .await
+    }
+
+    async fn do_get_statement(
+        &self,
+        ticket: TicketStatementQuery,
+        _request: Request<Ticket>,
+    ) -> Result<Response<DoGetStream>, Status> {
+        self.execute(&Statement::decode_handle(&ticket.statement_handle)?)
+            .await
+    }
+
+    async fn do_action_create_prepared_statement(
+        &self,
+        query: ActionCreatePreparedStatementRequest,
+        _request: Request<Action>,
+    ) -> Result<ActionCreatePreparedStatementResult, Status> {
+        if query.transaction_id.is_some() {
+            return Err(read_only("a transaction"));
+        }
+        let s = Statement::new(query.query);
+        let (_, df) = self.plan(&s).await?;
+        Ok(ActionCreatePreparedStatementResult {
+            prepared_statement_handle: s.encode_to_vec().into(),
+            dataset_schema: schema_bytes(df.schema().as_arrow())?,
+            parameter_schema: Default::default(),
+        })
+    }
+
+    async fn do_action_close_prepared_statement(
+        &self,
+        _query: ActionClosePreparedStatementRequest,
+        _request: Request<Action>,
+    ) -> Result<(), Status> {
+        Ok(()) // stateless handles: nothing to free
+    }
+
+    async fn do_put_prepared_statement_query(
+        &self,
+        query: CommandPreparedStatementQuery,
+        request: Request<PeekableFlightDataStream>,
+    ) -> Result<DoPutPreparedStatementResult, Status> {
+        let mut s = Statement::decode_handle(&query.prepared_statement_handle)?;
+        let data = request.into_inner().map_err(|e| e.into());
+        let batches: Vec<RecordBatch> =
+            arrow_flight::decode::FlightRecordBatchStream::new_from_flight_data(data)
+                .try_collect()
+                .await?;
+        let mut buf = Vec::new();
+        if let Some(first) = batches.first() {
+            let mut w = raid_store::deltalake::arrow::ipc::writer::StreamWriter::try_new(
+                &mut buf,
+                &first.schema(),
+            )
+            .map_err(|e| Status::internal(e.to_string()))?;
+            for b in &batches {
+                w.write(b).map_err(|e| Status::internal(e.to_string()))?;
+            }
+            w.finish().map_err(|e| Status::internal(e.to_string()))?;
+        }
+        s.params = buf;
+        s.params()?; // refuse unusable parameters now, not at execution
+        Ok(DoPutPreparedStatementResult {
+            prepared_statement_handle: Some(s.encode_to_vec().into()),
+        })
+    }
+
+    async fn get_flight_info_prepared_statement(
+        &self,
+        cmd: CommandPreparedStatementQuery,
+        request: Request<FlightDescriptor>,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let s = Statement::decode_handle(&cmd.prepared_statement_handle)?;
+        self.flight_info(&s, cmd.as_any().encode_to_vec(), request.into_inner())
+            .await
+    }
+
+    async fn do_get_prepared_statement(
+        &self,
+        cmd: CommandPreparedStatementQuery,
+        _request: Request<Ticket>,
+    ) -> Result<Response<DoGetStream>, Status> {
+        self.execute(&Statement::decode_handle(&cmd.prepared_statement_handle)?)
+            .await
+    }
+
+    async fn do_put_statement_update(
+        &self,
+        _ticket: CommandStatementUpdate,
+        _request: Request<PeekableFlightDataStream>,
+    ) -> Result<i64, Status> {
+        Err(read_only("an update statement"))
+    }
+
+    async fn do_put_prepared_statement_update(
+        &self,
+        _query: CommandPreparedStatementUpdate,
+        _request: Request<PeekableFlightDataStream>,
+    ) -> Result<i64, Status> {
+        Err(read_only("an update statement"))
+    }
+
+    async fn do_put_statement_ingest(
+        &self,
+        _ticket: CommandStatementIngest,
+        _request: Request<PeekableFlightDataStream>,
+    ) -> Result<i64, Status> {
+        Err(read_only("bulk ingestion"))
+    }
+
+    async fn get_flight_info_sql_info(
+        &self,
+        query: CommandGetSqlInfo,
+        request: Request<FlightDescriptor>,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let schema = query.clone().into_builder(sql_info()).schema();
+        metadata_info(&schema, query.as_any(), request.into_inner())
+    }
+
+    async fn do_get_sql_info(
+        &self,
+        query: CommandGetSqlInfo,
+        _request: Request<Ticket>,
+    ) -> Result<Response<DoGetStream>, Status> {
+        one_batch(query.into_builder(sql_info()).build())
+    }
+
+    async fn get_flight_info_catalogs(
+        &self,
+        query: CommandGetCatalogs,
+        request: Request<FlightDescriptor>,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let schema = query.into_builder().schema();
+        metadata_info(&schema, query.as_any(), request.into_inner())
+    }
+
+    async fn do_get_catalogs(
+        &self,
+        query: CommandGetCatalogs,
+        _request: Request<Ticket>,
+    ) -> Result<Response<DoGetStream>, Status> {
+        let mut b = query.into_builder();
+        b.append(CATALOG);
+        one_batch(b.build())
+    }
+
+    async fn get_flight_info_schemas(
+        &self,
+        query: CommandGetDbSchemas,
+        request: Request<FlightDescriptor>,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let schema = query.clone().into_builder().schema();
+        metadata_info(&schema, query.as_any(), request.into_inner())
+    }
+
+    async fn do_get_schemas(
+        &self,
+        query: CommandGetDbSchemas,
+        _request: Request<Ticket>,
+    ) -> Result<Response<DoGetStream>, Status> {
+        let mut b = query.into_builder();
+        b.append(CATALOG, SCHEMA);
+        one_batch(b.build())
+    }
+
+    async fn get_flight_info_table_types(
+        &self,
+        query: CommandGetTableTypes,
+        request: Request<FlightDescriptor>,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let schema = query.into_builder().schema();
+        metadata_info(&schema, query.as_any(), request.into_inner())
+    }
+
+    async fn do_get_table_types(
+        &self,
+        query: CommandGetTableTypes,
+        _request: Request<Ticket>,
+    ) -> Result<Response<DoGetStream>, Status> {
+        let mut b = query.into_builder();
+        b.append("TABLE");
+        b.append("VIEW");
+        one_batch(b.build())
+    }
+
+    async fn get_flight_info_tables(
+        &self,
+        query: CommandGetTables,
+        request: Request<FlightDescriptor>,
+    ) -> Result<Response<FlightInfo>, Status> {
+        let schema = query.clone().into_builder().schema();
+        metadata_info(&schema, query.as_any(), request.into_inner())
+    }
+
+    async fn do_get_tables(
+        &self,
+        query: CommandGetTables,
+        _request: Request<Ticket>,
+    ) -> Result<Response<DoGetStream>, Status> {
+        let mut b = query.into_builder();
+        for (name, kind, schema) in self.tables().await? {
+            b.append(CATALOG, SCHEMA, name, kind, &schema)
+                .map_err(|e| Status::internal(e.to_string()))?;
+        }
+        one_batch(b.build())
+    }
+
+    async fn do_action_fallback(
+        &self,
+        request: Request<Action>,
+    ) -> Result<Response<<Self as FlightService>::DoActionStream>, Status> {
+        let action = request.into_inner();
+        if action.r#type != HEALTHZ {
+            return Err(Status::invalid_argument(format!(
+                "unknown action `{}` (this endpoint has `{HEALTHZ}` besides Flight SQL's)",
+                action.r#type
+            )));
+        }
+        let body = serde_json::to_vec(&self.health.report()).expect("health serialises");
+        let result = arrow_flight::Result { body: body.into() };
+        let out: Pin<Box<dyn futures::Stream<Item = Result<arrow_flight::Result, Status>> + Send>> =
+            Box::pin(stream::once(async move { Ok(result) }));
+        Ok(Response::new(out))
+    }
+
+    async fn list_custom_actions(&self) -> Option<Vec<Result<ActionType, Status>>> {
+        Some(vec![Ok(ActionType {
+            r#type: HEALTHZ.to_string(),
+            description: "JSON: serving, the schedule, and how the last scheduled rebuild ended"
+                .to_string(),
+        })])
+    }
+
+    async fn register_sql_info(&self, _id: i32, _result: &SqlInfo) {}
+}

@@ -1,0 +1,141 @@
+//! The endpoint's session: kept between queries, and made anew only when a table
+//! has a new committed version, so every query reads the latest data without paying
+//! for loading four Delta tables each time.
+
+use raid_schemas::layout::TABLES;
+use raid_store::datafusion::prelude::SessionContext;
+use raid_store::deltalake::DeltaTable;
+use raid_store::session::{QueryLimits, DEFAULT_CAMERA};
+use raid_store::{SessionOptions, Store, StoreError};
+use std::collections::BTreeMap;
+use tokio::sync::Mutex;
+
+/// Delta version of each table (`None`: not written yet).
+type Versions = BTreeMap<String, Option<u64>>;
+
+/// A session on the latest committed versions, refreshed when they move.
+pub struct LiveSession {
+    store: Store,
+    limits: QueryLimits,
+    /// One handle per table, brought up to date by reading only newer commits.
+    probes: Mutex<BTreeMap<&'static str, Option<DeltaTable>>>,
+    /// The session and the versions it reads.
+    current: Mutex<Option<(Versions, SessionContext)>>,
+}
+
+impl LiveSession {
+    /// Sessions over `store`, each query bounded by `limits`.
+    pub fn new(store: Store, limits: QueryLimits) -> LiveSession {
+        LiveSession {
+            store,
+            limits,
+            probes: Mutex::new(BTreeMap::new()),
+            current: Mutex::new(None),
+        }
+    }
+
+    /// A session that reads the latest committed version of every table, with the
+    /// catalog tables and the `transitions` view as `raidstore sql` has them.
+    pub async fn get(&self) -> Result<SessionContext, StoreError> {
+        let latest = self.latest_versions().await?;
+        let mut current = self.current.lock().await;
+        if let Some((read, ctx)) = current.as_ref() {
+            if *read == latest {
+                return Ok(ctx.clone());
+            }
+        }
+        let encoder = raid_features::registry::session_encoder(&self.store, None, DEFAULT_CAMERA)
+            .await
+            .map_err(|e| StoreError::Object(format!("encoder registry: {e}")))?;
+        let opts = SessionOptions {
+            encoder,
+            camera: Some(DEFAULT_CAMERA.to_string()),
+            catalog: true,
+            ..Default::default()
+        };
+        let (ctx, read) = self.store.session_with_limits(opts, self.limits).await?;
+        tracing::debug!(?read, "new endpoint session");
+        // The versions the session read: a commit that landed after the probe is
+        // already in it, and the next probe finds it equal.
+        *current = Some((read, ctx.clone()));
+        Ok(ctx)
+    }
+
+    /// The latest committed version of every table the session registers.
+    async fn latest_versions(&self) -> Result<Versions, StoreError> {
+        let mut probes = self.probes.lock().await;
+        let mut out = Versions::new();
+        for &name in TABLES {
+            let slot = probes.entry(name).or_insert(None);
+            match slot {
+                Some(t) => t
+                    .update_incremental(None)
+                    .await
+                    .map_err(|e| StoreError::delta(name, e))?,
+                None => *slot = self.store.load_table(name).await?,
+            }
+            out.insert(name.to_string(), slot.as_ref().and_then(|t| t.version()));
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use raid_ingest::synth::{write_dataset, SynthOptions};
+    use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
+    use raid_store::output::query_read_only;
+    use std::sync::Arc;
+
+    async fn steps(ctx: &SessionContext) -> usize {
+        let b = query_read_only(ctx, "SELECT * FROM steps").await.unwrap();
+        b.iter().map(|b| b.num_rows()).sum()
+    }
+
+    #[tokio::test]
+    async fn the_session_is_kept_until_a_table_moves() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = write_dataset(&SynthOptions {
+            out: dir.path().join("demos"),
+            tasks: 2,
+            demos: 1,
+            min_steps: 4,
+            max_steps: 4,
+            image_size: 8,
+            seed: 1,
+        })
+        .unwrap();
+        let store = Store::open(&dir.path().join("store").display().to_string()).unwrap();
+        let ingest = |f: &std::path::Path| {
+            let (store, f) = (store.clone(), f.to_path_buf());
+            async move {
+                ingest_paths(
+                    &store,
+                    Arc::new(LiberoReader),
+                    &[f],
+                    &IngestOptions::default(),
+                )
+                .await
+                .unwrap()
+            }
+        };
+        let live = LiveSession::new(store.clone(), QueryLimits::default());
+        let empty = live.get().await.unwrap();
+        assert_eq!(steps(&empty).await, 0, "no table yet: empty, not an error");
+        ingest(&files[0]).await;
+        let first = live.get().await.unwrap();
+        assert_ne!(first.session_id(), empty.session_id(), "tables appeared");
+        assert_eq!(steps(&first).await, 4);
+        let again = live.get().await.unwrap();
+        assert_eq!(
+            again.session_id(),
+            first.session_id(),
+            "nothing moved: kept"
+        );
+        ingest(&files[1]).await;
+        let moved = live.get().await.unwrap();
+        assert_ne!(moved.session_id(), first.session_id());
+        assert_eq!(steps(&moved).await, 8, "the new commit is visible");
+    }
+}

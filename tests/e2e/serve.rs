@@ -1,0 +1,297 @@
+//! End-to-end tests of `raidstore serve`, queried by clients no one here wrote:
+//! Python's `adbc_driver_flightsql` (the DBAPI analysts use) and `pyarrow.flight`
+//! for the `healthz` action. The endpoint is read-only, refuses strangers, sees
+//! each rebuild's rows without a restart, rebuilds on its schedule, and stops
+//! cleanly on SIGTERM.
+
+use crate::common::*;
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const PIPELINE: &str = r#"
+[[source]]
+format = "libero"
+paths = ["incoming/*.hdf5"]
+
+[[encoder]]
+encoder = "builtin"
+
+[[bank]]
+name = "spatial"
+dataset = "synthetic_libero"
+val_fraction = 0.25
+"#;
+
+/// The Python client: runs each query of argv[3] (a JSON list) through ADBC's
+/// DBAPI and prints, per query, the result as a list of row dicts or the error.
+const ADBC_CLIENT: &str = r#"
+import json, sys
+import adbc_driver_flightsql.dbapi as flight_sql
+from adbc_driver_flightsql import DatabaseOptions
+uri, token, queries = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+kw = {} if token == "-" else {DatabaseOptions.AUTHORIZATION_HEADER.value: "Bearer " + token}
+out = []
+try:
+    conn = flight_sql.connect(uri, db_kwargs=kw)
+    with conn.cursor() as cur:
+        for q in queries:
+            sql, params = (q, None) if isinstance(q, str) else (q[0], q[1])
+            try:
+                cur.execute(sql, params)
+                table = cur.fetch_arrow_table()
+                out.append({"rows": table.to_pylist(), "type": type(table).__name__})
+            except Exception as e:
+                out.append({"error": f"{type(e).__name__}: {e}"})
+    conn.close()
+except Exception as e:
+    out = [{"error": f"{type(e).__name__}: {e}"}] * len(queries)
+print(json.dumps(out, default=str))
+"#;
+
+/// `healthz` through pyarrow's Flight client.
+const HEALTHZ_CLIENT: &str = r#"
+import sys
+import pyarrow.flight as fl
+uri, token = sys.argv[1], sys.argv[2]
+client = fl.FlightClient(uri)
+opts = fl.FlightCallOptions(headers=[(b"authorization", b"Bearer " + token.encode())])
+for r in client.do_action(fl.Action("healthz", b""), opts):
+    print(r.body.to_pybytes().decode())
+"#;
+
+/// A running `raidstore serve`; killed if a test fails before stopping it.
+struct Server {
+    child: Child,
+    uri: String,
+}
+
+impl Server {
+    fn start(store: &str, extra: &[&str]) -> Server {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_raidstore"))
+            .args(["--store", store, "serve", "--addr", "127.0.0.1:0"])
+            .args(extra)
+            .env_remove("RAIDSTORE_STORE")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("raidstore serve starts");
+        let mut line = String::new();
+        BufReader::new(child.stdout.as_mut().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("serving Flight SQL on grpc://")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        Server {
+            child,
+            uri: format!("grpc://{addr}"),
+        }
+    }
+
+    /// Runs `queries` through ADBC with `token` ("-": none).
+    fn query(&self, token: &str, queries: Value) -> Vec<Value> {
+        let out = py(ADBC_CLIENT, &[&self.uri, token, &queries.to_string()]);
+        serde_json::from_str::<Value>(&out)
+            .unwrap()
+            .as_array()
+            .unwrap()
+            .clone()
+    }
+
+    fn healthz(&self, token: &str) -> Value {
+        serde_json::from_str(&py(HEALTHZ_CLIENT, &[&self.uri, token])).unwrap()
+    }
+
+    /// SIGTERM, then the exit status and everything it wrote to stderr.
+    fn terminate(mut self) -> (std::process::ExitStatus, String) {
+        let pid = self.child.id().to_string();
+        let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        assert!(killed.success());
+        let out = std::mem::replace(&mut self.child, Command::new("true").spawn().unwrap())
+            .wait_with_output()
+            .unwrap();
+        (out.status, String::from_utf8_lossy(&out.stderr).to_string())
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A store rebuilt once from two synthetic tasks, a third staged for later, and
+/// the pipeline file.
+fn rebuilt_store(dir: &Path) -> (String, std::path::PathBuf, std::path::PathBuf) {
+    let store = dir.join("store").display().to_string();
+    let staged = dir.join("staged");
+    small_synth(&staged, 3, 3, 5);
+    let incoming = dir.join("incoming");
+    std::fs::create_dir_all(&incoming).unwrap();
+    for t in [0, 1] {
+        let f = format!("synthetic_task_{t}_demo.hdf5");
+        std::fs::copy(staged.join(&f), incoming.join(&f)).unwrap();
+    }
+    let config = dir.join("pipeline.toml");
+    std::fs::write(&config, PIPELINE).unwrap();
+    ok(
+        &store,
+        &["rebuild", "--config", &config.display().to_string()],
+    );
+    (store, staged, config)
+}
+
+fn count(result: &Value) -> i64 {
+    result["rows"][0]["n"]
+        .as_i64()
+        .unwrap_or_else(|| panic!("no count in {result}"))
+}
+
+fn sql_count(store: &str, query: &str) -> i64 {
+    sql_json(store, query, &[])[0]["n"].as_i64().unwrap()
+}
+
+#[test]
+fn adbc_reads_fresh_rows_and_is_refused_writes_and_without_the_token() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, staged, config) = rebuilt_store(dir.path());
+    let token = dir.path().join("token");
+    std::fs::write(&token, "t0ken-for-tests\n").unwrap();
+    let server = Server::start(&store, &["--token-file", &token.display().to_string()]);
+    let tok = "t0ken-for-tests";
+
+    let count_q = "SELECT count(*) AS n FROM transitions";
+    let join_q = "SELECT b.name, count(*) AS n FROM episodes e JOIN banks b \
+                  ON e.dataset = b.dataset GROUP BY b.name";
+    let param_q = "SELECT count(*) AS n FROM episodes WHERE task_index = $1";
+    let r = server.query(
+        tok,
+        serde_json::json!([
+            count_q,
+            join_q,
+            [param_q, [1]],
+            "INSERT INTO episodes SELECT * FROM episodes",
+            "CREATE TABLE t AS SELECT 1",
+            "SET datafusion.execution.batch_size = 1",
+        ]),
+    );
+    assert_eq!(r[0]["type"], "Table", "pyarrow tables: {r:?}");
+    assert_eq!(count(&r[0]), sql_count(&store, count_q));
+    assert_eq!(r[1]["rows"][0]["name"], "spatial", "{}", r[1]);
+    assert_eq!(
+        count(&r[1]),
+        sql_count(&store, "SELECT count(*) AS n FROM episodes")
+    );
+    assert_eq!(count(&r[2]), 3, "three demos of task 1: {}", r[2]);
+    for refused in &r[3..6] {
+        let e = refused["error"]
+            .as_str()
+            .unwrap_or_else(|| panic!("ran: {refused}"));
+        assert!(e.contains("read-only"), "{e}");
+    }
+    let before = tables(&store);
+
+    // Strangers are refused, whatever they send.
+    for bad in ["-", "wrong-token"] {
+        let r = server.query(bad, serde_json::json!([count_q]));
+        let e = r[0]["error"]
+            .as_str()
+            .unwrap_or_else(|| panic!("ran: {r:?}"));
+        assert!(e.to_lowercase().contains("unauthenticated"), "{e}");
+    }
+
+    // A rebuild adds a file; the running endpoint sees its rows at once.
+    let old = count(&server.query(tok, serde_json::json!([count_q]))[0]);
+    assert_eq!(tables(&store), before, "no query wrote anything");
+    let f = "synthetic_task_2_demo.hdf5";
+    std::fs::copy(staged.join(f), dir.path().join("incoming").join(f)).unwrap();
+    ok(
+        &store,
+        &["rebuild", "--config", &config.display().to_string()],
+    );
+    let new = count(&server.query(tok, serde_json::json!([count_q]))[0]);
+    assert!(
+        new > old,
+        "{new} transitions after the rebuild, {old} before"
+    );
+    assert_eq!(new, sql_count(&store, count_q));
+
+    let health = server.healthz(tok);
+    assert_eq!(health["status"], "serving");
+    let (status, stderr) = server.terminate();
+    assert!(
+        status.success(),
+        "serve did not stop cleanly on SIGTERM:\n{stderr}"
+    );
+}
+
+#[test]
+fn serve_rebuilds_on_its_schedule_and_reports_it_in_healthz() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, staged, config) = rebuilt_store(dir.path());
+    let f = "synthetic_task_2_demo.hdf5";
+    std::fs::copy(staged.join(f), dir.path().join("incoming").join(f)).unwrap();
+    let token = dir.path().join("token");
+    std::fs::write(&token, "tok").unwrap();
+    // Every 2 seconds (a 6-field expression starts with seconds).
+    let server = Server::start(
+        &store,
+        &[
+            "--config",
+            &config.display().to_string(),
+            "--schedule",
+            "*/2 * * * * *",
+            "--timezone",
+            "Europe/Berlin",
+            "--token-file",
+            &token.display().to_string(),
+        ],
+    );
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let health = loop {
+        let h = server.healthz("tok");
+        if h["last_rebuild"]["ok"] == true {
+            break h;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no scheduled rebuild finished: {h}"
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    assert!(
+        health["schedule"]
+            .as_str()
+            .unwrap()
+            .contains("Europe/Berlin"),
+        "{health}"
+    );
+    let rows = sql_json(
+        &store,
+        "SELECT files_ingested AS n FROM rebuilds ORDER BY started_at",
+        &[],
+    );
+    assert!(
+        rows.len() >= 2,
+        "the first rebuild and a scheduled one: {rows:?}"
+    );
+    let ingested: i64 = rows.iter().map(|r| r["n"].as_i64().unwrap()).sum();
+    assert_eq!(ingested, 3, "each file ingested once: {rows:?}");
+    let (status, stderr) = server.terminate();
+    assert!(status.success(), "{stderr}");
+    assert!(
+        stderr.contains("scheduled rebuild"),
+        "runs are logged:\n{stderr}"
+    );
+    // SIGTERM left no rebuild half done: the lease is free for the next one.
+    ok(
+        &store,
+        &["rebuild", "--config", &config.display().to_string()],
+    );
+}
