@@ -18,6 +18,10 @@ import re
 import sys
 import time
 
+# torch.optim.Adam imports torch._dynamo, which imports triton; libtriton's LLVM
+# segfaults when loaded beside the LLVM that Mesa's EGL (MuJoCo's renderer) already
+# loaded into this process. Triton only compiles GPU kernels: mark it absent.
+sys.modules["triton"] = None
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from eval_peer import Policy  # noqa: E402  (sets up sys.path and MUJOCO_GL)
 

@@ -20,5 +20,5 @@ pub use deltalake::arrow;
 pub use error::SchemaError;
 pub use eval::EvalManifest;
 pub use ids::{short_id, BankId, EncoderId, EpisodeId, RunId};
-pub use rebuild::{BankChange, LeaseRecord, RebuildRecord};
+pub use rebuild::{BankChange, KnownFile, LeaseRecord, RebuildRecord};
 pub use run::RunManifest;

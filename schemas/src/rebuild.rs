@@ -37,6 +37,21 @@ pub struct RebuildRecord {
     /// Delta version of each table that the banks were built or checked against
     /// (`None`: the table did not exist), as a bank manifest's lineage records it.
     pub table_versions: BTreeMap<String, Option<u64>>,
+    /// Every source file whose bytes are in the store after this rebuild, as it was
+    /// on disk: the next rebuild does not read a file that is still exactly so.
+    #[serde(default)]
+    pub files_known: Vec<KnownFile>,
+}
+
+/// A source file as a rebuild found it: its path, size and modification time.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct KnownFile {
+    /// Absolute path.
+    pub path: String,
+    /// Size in bytes.
+    pub bytes: u64,
+    /// Modification time, nanoseconds since the Unix epoch.
+    pub mtime_ns: i128,
 }
 
 impl RebuildRecord {

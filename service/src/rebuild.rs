@@ -18,9 +18,9 @@ use raid_ingest::{
 };
 use raid_schemas::ids::EncoderId;
 use raid_schemas::layout::rebuild_path;
-use raid_schemas::{BankChange, RebuildRecord};
+use raid_schemas::{BankChange, KnownFile, RebuildRecord};
 use raid_store::Store;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -134,12 +134,18 @@ async fn run_stages(
         stats_added: 0,
         banks: Vec::new(),
         table_versions: BTreeMap::new(),
+        files_known: Vec::new(),
     };
+    let previous = store.newest_rebuild_record().await?;
+    let known: HashSet<KnownFile> = previous
+        .as_ref()
+        .map(|p| p.files_known.iter().cloned().collect())
+        .unwrap_or_default();
     for source in &c.sources {
         if opts.cancelled() {
             return Err(ServiceError::Cancelled);
         }
-        ingest_source(store, source, opts.progress, &mut record).await?;
+        ingest_source(store, source, opts.progress, &known, &mut record).await?;
     }
     stage_done(lease, opts).await?;
     for e in &c.encoders {
@@ -157,7 +163,6 @@ async fn run_stages(
     record.stats_added = raid_stats::fill_missing(store).await?;
     stage_done(lease, opts).await?;
     let versions = table_versions(store).await?;
-    let previous = store.newest_rebuild_record().await?;
     let checked = Checked {
         versions: &versions,
         previous: previous.as_ref(),
@@ -177,15 +182,19 @@ async fn run_stages(
     Ok(record)
 }
 
-/// Ingests one source's files (globs expanded); bad files are recorded, not fatal.
+/// Ingests one source's files (globs and folders expanded); bad files are
+/// recorded, not fatal. A file the last rebuild left in the store and that is still
+/// exactly as it was then (path, size, modification time) is not read at all, so
+/// a rebuild's cost follows the new files, not the store.
 async fn ingest_source(
     store: &Store,
     source: &SourceSpec,
     progress: bool,
+    known: &HashSet<KnownFile>,
     record: &mut RebuildRecord,
 ) -> Result<(), ServiceError> {
-    let files = expand_globs(&source.paths)?;
-    if files.is_empty() {
+    let named = expand_globs(&source.paths)?;
+    if named.is_empty() {
         return Ok(());
     }
     let reader: Arc<dyn SourceReader> = match source.format {
@@ -197,13 +206,31 @@ async fn ingest_source(
             Arc::new(McapReader::new(mapping).map_err(|e| ServiceError::Config(e.to_string()))?)
         }
     };
+    let mut to_read = Vec::new();
+    let mut found = BTreeMap::new();
+    for file in raid_ingest::job::expand(&named, reader.extensions())? {
+        match known_file(&file) {
+            Some(k) if known.contains(&k) => {
+                record.files_seen += 1;
+                record.files_known.push(k);
+            }
+            k => {
+                found.insert(file.clone(), k);
+                to_read.push(file);
+            }
+        }
+    }
+    if to_read.is_empty() {
+        return Ok(());
+    }
     let iopts = IngestOptions {
         dataset: source.dataset.clone(),
         progress,
     };
-    let report = ingest_paths(store, reader, &files, &iopts).await?;
+    let report = ingest_paths(store, reader, &to_read, &iopts).await?;
     record.files_seen += report.files.len();
     for (path, outcome) in report.files {
+        let k = found.get(&path).cloned().flatten();
         match outcome {
             FileOutcome::Ingested {
                 episodes, steps, ..
@@ -211,14 +238,32 @@ async fn ingest_source(
                 record.files_ingested.push(path.display().to_string());
                 record.episodes_added += episodes;
                 record.steps_added += steps;
+                record.files_known.extend(k);
             }
-            FileOutcome::AlreadyIngested { .. } => {}
+            FileOutcome::AlreadyIngested { .. } => record.files_known.extend(k),
             FileOutcome::Failed(e) => record
                 .files_failed
                 .push((path.display().to_string(), e.to_string())),
         }
     }
     Ok(())
+}
+
+/// `path` as it is on disk now (`None`: it cannot be stat'ed; it is read, and
+/// ingest reports why it fails).
+fn known_file(path: &std::path::Path) -> Option<KnownFile> {
+    let meta = std::fs::metadata(path).ok()?;
+    let mtime = meta.modified().ok()?;
+    let mtime_ns = match mtime.duration_since(std::time::UNIX_EPOCH) {
+        Ok(d) => d.as_nanos() as i128,
+        Err(e) => -(e.duration().as_nanos() as i128),
+    };
+    let abs = std::path::absolute(path).ok()?;
+    Some(KnownFile {
+        path: abs.display().to_string(),
+        bytes: meta.len(),
+        mtime_ns,
+    })
 }
 
 /// The paths a source names: globs expanded (sorted), folders and plain paths kept

@@ -37,6 +37,26 @@ fn rebuild(store: &str, config: &Path, as_of: &str) -> Value {
     serde_json::from_str(&out).unwrap()
 }
 
+/// Overwrites `path` with zeros of the same length and gives it back its times.
+fn garble_keeping_times(path: &Path) {
+    let stamp = path.with_extension("stamp");
+    let touch = |args: &[&Path]| {
+        let ok = std::process::Command::new("touch")
+            .arg("-r")
+            .args(args)
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok);
+    };
+    std::fs::write(&stamp, b"").unwrap();
+    touch(&[path, &stamp]);
+    let len = std::fs::metadata(path).unwrap().len() as usize;
+    std::fs::write(path, vec![0u8; len]).unwrap();
+    touch(&[&stamp, path]);
+    std::fs::remove_file(&stamp).unwrap();
+}
+
 fn bank_of(run: &Value) -> String {
     run["bank"]["id"].as_str().unwrap().to_string()
 }
@@ -82,9 +102,17 @@ fn nightly_rebuilds_are_incremental_idempotent_and_pinnable() {
     let pinned = train_pinned(&store, "spatial@nightly-2026-12-14");
     assert_eq!(bank_of(&pinned), v1);
 
-    // Night 2: one new file. Only it is read, only its steps are encoded.
+    // Night 2: one new file. Only it is read, only its steps are encoded. The
+    // files of night 1, still the same size and modification time, are not even
+    // opened: garbled in place with their times kept, they would fail if read.
+    garble_keeping_times(&incoming.join(file(0)));
     std::fs::copy(staged.join(file(2)), incoming.join(file(2))).unwrap();
     let r2 = rebuild(&store, &config, "2026-12-15T03:00:00Z");
+    assert_eq!(
+        r2["files_failed"],
+        serde_json::json!([]),
+        "an old file was read"
+    );
     assert_eq!(r2["files_seen"], 3);
     let ingested = r2["files_ingested"].as_array().unwrap();
     assert_eq!(ingested.len(), 1);
