@@ -103,6 +103,8 @@ bench: setup
 	bash benches/train_vs_pytorch.sh
 	bash benches/expert_rate.sh
 	bash benches/closed_loop.sh
+	bash benches/rebuild_incremental.sh
+	bash benches/flight_vs_duckdb.sh
 
 clean-demo:
 	rm -rf $(STORE) ./demo-data
