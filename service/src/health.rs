@@ -51,7 +51,7 @@ impl Health {
             ..Default::default()
         }))
     }
-    /// Notes that the rebuild for occurrence `at` started.
+    /// Notes that a scheduled rebuild started.
     pub fn started(&self) {
         self.lock().rebuild_running = true;
     }

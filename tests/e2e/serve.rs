@@ -62,20 +62,23 @@ for r in client.do_action(fl.Action("healthz", b""), opts):
     print(r.body.to_pybytes().decode())
 "#;
 
-/// A running `raidstore serve`; killed if a test fails before stopping it.
+/// A running `raidstore serve`; killed if a test fails before stopping it. Its
+/// stderr goes to a file, so that a long run's log can never fill a pipe and stall it.
 struct Server {
     child: Child,
     uri: String,
+    log: std::path::PathBuf,
 }
 
 impl Server {
     fn start(store: &str, extra: &[&str]) -> Server {
+        let log = Path::new(store).with_extension("serve.log");
         let mut child = Command::new(env!("CARGO_BIN_EXE_raidstore"))
             .args(["--store", store, "serve", "--addr", "127.0.0.1:0"])
             .args(extra)
             .env_remove("RAIDSTORE_STORE")
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
+            .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
             .expect("raidstore serve starts");
         let mut line = String::new();
@@ -90,6 +93,7 @@ impl Server {
         Server {
             child,
             uri: format!("grpc://{addr}"),
+            log,
         }
     }
 
@@ -112,10 +116,11 @@ impl Server {
         let pid = self.child.id().to_string();
         let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
         assert!(killed.success());
-        let out = std::mem::replace(&mut self.child, Command::new("true").spawn().unwrap())
-            .wait_with_output()
-            .unwrap();
-        (out.status, String::from_utf8_lossy(&out.stderr).to_string())
+        let status = self.child.wait().unwrap();
+        (
+            status,
+            std::fs::read_to_string(&self.log).unwrap_or_default(),
+        )
     }
 }
 
