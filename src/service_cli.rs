@@ -85,7 +85,8 @@ pub struct ServeArgs {
     /// file's first line.
     #[arg(long)]
     token_file: Option<PathBuf>,
-    /// Most memory one query may hold (its operators and its result).
+    /// Most memory the endpoint's queries may hold together (their operators and
+    /// results); a query that would pass it fails with RESOURCE_EXHAUSTED.
     #[arg(long, default_value = "4GiB")]
     memory_limit: raid_store::session::ByteSize,
     /// Longest one query may run.

@@ -20,6 +20,9 @@ pub struct RebuildRecord {
     pub config_sha256: String,
     /// Source files matched by the config's globs.
     pub files_seen: usize,
+    /// Of those, the files not even opened: unchanged since the last rebuild.
+    #[serde(default)]
+    pub files_unchanged: usize,
     /// Source files ingested by this rebuild (new bytes).
     pub files_ingested: Vec<String>,
     /// Source files that failed, with why; nothing of them was written.
@@ -43,7 +46,10 @@ pub struct RebuildRecord {
     pub files_known: Vec<KnownFile>,
 }
 
-/// A source file as a rebuild found it: its path, size and modification time.
+/// A source file as a rebuild found it. Any write to the file changes its status
+/// change time, which no tool can set back (unlike the modification time that
+/// `touch -r`, `cp -p` or `rsync -t` restore), so a file rewritten in place is
+/// never taken for the one the store has.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct KnownFile {
     /// Absolute path.
@@ -52,6 +58,14 @@ pub struct KnownFile {
     pub bytes: u64,
     /// Modification time, nanoseconds since the Unix epoch.
     pub mtime_ns: i128,
+    /// Status change time, nanoseconds since the Unix epoch (0 where the platform
+    /// has none).
+    #[serde(default)]
+    pub ctime_ns: i128,
+    /// Inode number (0 where the platform has none): a file replaced by another
+    /// (a rename over it) is another file.
+    #[serde(default)]
+    pub inode: u64,
 }
 
 impl RebuildRecord {

@@ -79,26 +79,30 @@ pub async fn rebuild(
     let wait = std::time::Duration::from_secs(c.lease.wait_seconds);
     let mut lease =
         Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, || opts.now()).await?;
-    let result = run_stages(store, config, opts, &mut lease, start).await;
-    let record = match result {
+    let result = match run_stages(store, config, opts, &mut lease, start).await {
         Ok(mut record) => {
             record.id = rebuild_id(start);
             record.owner = owner;
             record.seconds = started.elapsed().as_secs_f64();
             let bytes = serde_json::to_vec_pretty(&record).expect("a rebuild record serialises");
-            store
-                .put_if_absent(&rebuild_path(&record.id), bytes)
-                .await?;
-            record
+            match store.put_if_absent(&rebuild_path(&record.id), bytes).await {
+                Ok(_) => Ok(record),
+                Err(e) => Err(e.into()),
+            }
+        }
+        Err(e) => Err(e),
+    };
+    match result {
+        Ok(record) => {
+            lease.release(opts.now()).await?;
+            Ok(record)
         }
         Err(e) => {
             // The stages commit whole units only; let the next rebuild in now.
             let _ = lease.release(opts.now()).await;
-            return Err(e);
+            Err(e)
         }
-    };
-    lease.release(opts.now()).await?;
-    Ok(record)
+    }
 }
 
 /// `<UTC time>-rebuild-<8 hex>`: sorts by time, unique across racing processes.
@@ -126,6 +130,7 @@ async fn run_stages(
         owner: String::new(),
         config_sha256: config.sha256.clone(),
         files_seen: 0,
+        files_unchanged: 0,
         files_ingested: Vec::new(),
         files_failed: Vec::new(),
         episodes_added: 0,
@@ -212,6 +217,7 @@ async fn ingest_source(
         match known_file(&file) {
             Some(k) if known.contains(&k) => {
                 record.files_seen += 1;
+                record.files_unchanged += 1;
                 record.files_known.push(k);
             }
             k => {
@@ -259,11 +265,30 @@ fn known_file(path: &std::path::Path) -> Option<KnownFile> {
         Err(e) => -(e.duration().as_nanos() as i128),
     };
     let abs = std::path::absolute(path).ok()?;
+    let (ctime_ns, inode) = status_change(&meta);
     Some(KnownFile {
         path: abs.display().to_string(),
         bytes: meta.len(),
         mtime_ns,
+        ctime_ns,
+        inode,
     })
+}
+
+/// The status change time (ns) and inode of a file.
+#[cfg(unix)]
+fn status_change(meta: &std::fs::Metadata) -> (i128, u64) {
+    use std::os::unix::fs::MetadataExt;
+    (
+        i128::from(meta.ctime()) * 1_000_000_000 + i128::from(meta.ctime_nsec()),
+        meta.ino(),
+    )
+}
+
+/// Platforms without them: size and modification time only.
+#[cfg(not(unix))]
+fn status_change(_: &std::fs::Metadata) -> (i128, u64) {
+    (0, 0)
 }
 
 /// The paths a source names: globs expanded (sorted), folders and plain paths kept
@@ -376,13 +401,14 @@ pub const NIGHTLY: &str = "nightly";
 /// A human summary of a rebuild: what was added and each bank's old → new id.
 pub fn summary(r: &RebuildRecord) -> String {
     let mut out = format!(
-        "rebuild {} ({:.2} s): {} of {} source files ingested ({} failed), {} episodes, {} steps, \
-         {} features, statistics of {} episodes",
+        "rebuild {} ({:.2} s): {} of {} source files ingested ({} failed, {} unchanged and not \
+         read), {} episodes, {} steps, {} features, statistics of {} episodes",
         r.id,
         r.seconds,
         r.files_ingested.len(),
         r.files_seen,
         r.files_failed.len(),
+        r.files_unchanged,
         r.episodes_added,
         r.steps_added,
         r.features_added,
@@ -416,4 +442,39 @@ pub fn summary(r: &RebuildRecord) -> String {
         out.push_str("\n  nothing changed");
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn touch_r(from: &std::path::Path, to: &std::path::Path) {
+        let ok = std::process::Command::new("touch")
+            .arg("-r")
+            .args([from, to])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok);
+    }
+
+    #[test]
+    fn a_file_rewritten_in_place_is_not_the_known_file_even_with_its_mtime_restored() {
+        let dir = tempfile::tempdir().unwrap();
+        let (f, stamp) = (dir.path().join("a.hdf5"), dir.path().join("stamp"));
+        std::fs::write(&f, b"first").unwrap();
+        std::fs::write(&stamp, b"").unwrap();
+        let before = known_file(&f).unwrap();
+        assert_eq!(known_file(&f).unwrap(), before, "stat is stable");
+        touch_r(&f, &stamp);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::fs::write(&f, b"other").unwrap(); // same size
+        touch_r(&stamp, &f); // the old mtime back
+        let after = known_file(&f).unwrap();
+        assert_eq!(
+            (after.bytes, after.mtime_ns),
+            (before.bytes, before.mtime_ns)
+        );
+        assert_ne!(after, before, "the status change time gives it away");
+    }
 }

@@ -32,7 +32,13 @@ impl Schedule {
                 "--timezone `{tz}`: {e} (an IANA name such as Europe/Berlin)"
             ))
         })?;
-        Ok(Schedule { cron, tz })
+        let schedule = Schedule { cron, tz };
+        if schedule.next_after(Utc::now()).is_none() {
+            return Err(ServiceError::Config(format!(
+                "--schedule `{expr}` never fires again"
+            )));
+        }
+        Ok(schedule)
     }
 
     /// The first occurrence strictly after `t`.
@@ -214,7 +220,12 @@ where
                     log(ScheduleEvent::Started { at: next });
                     let (log, busy, fut) = (log.clone(), busy.clone(), job(next));
                     let handle = tokio::spawn(async move {
-                        let error = fut.await.err();
+                        // The job in a task of its own, so that a panic in it is
+                        // an error of this run, not a schedule stuck as busy.
+                        let error = match tokio::spawn(fut).await {
+                            Ok(result) => result.err(),
+                            Err(e) => Some(format!("the job panicked: {e}")),
+                        };
                         busy.store(false, Ordering::SeqCst);
                         log(ScheduleEvent::Finished { at: next, error });
                     });
@@ -230,7 +241,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use chrono::TimeZone;
+    use chrono::{TimeZone, Timelike};
     use tokio::sync::Semaphore;
 
     fn utc(y: i32, mo: u32, d: u32, h: u32, mi: u32) -> DateTime<Utc> {
@@ -378,6 +389,44 @@ mod tests {
         clock.set(utc(2026, 12, 16, 0, 40));
         let at = utc(2026, 12, 16, 0, 40);
         assert_eq!(rx.recv().await, Some(ScheduleEvent::Started { at }));
+        stop_tx.send_replace(true);
+        sched.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn a_panicking_job_is_a_failed_run_and_the_next_one_starts() {
+        let clock = ManualClock::new(utc(2026, 12, 16, 0, 0));
+        let schedule = Schedule::parse("*/10 * * * *", "UTC").unwrap();
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        let (stop_tx, stop) = watch::channel(false);
+        let job = |at: DateTime<Utc>| async move {
+            assert!(at.minute() != 10, "a bug in the job");
+            Ok(())
+        };
+        let sched = tokio::spawn(run_schedule(
+            schedule,
+            Arc::new(clock.clone()),
+            job,
+            Some(tx),
+            stop,
+        ));
+        let first = utc(2026, 12, 16, 0, 10);
+        clock.set(first);
+        assert_eq!(rx.recv().await, Some(ScheduleEvent::Started { at: first }));
+        let Some(ScheduleEvent::Finished { error: Some(e), .. }) = rx.recv().await else {
+            panic!("the panic should end the run as failed")
+        };
+        assert!(e.contains("panicked"), "{e}");
+        let second = utc(2026, 12, 16, 0, 20);
+        clock.set(second);
+        assert_eq!(rx.recv().await, Some(ScheduleEvent::Started { at: second }));
+        assert_eq!(
+            rx.recv().await,
+            Some(ScheduleEvent::Finished {
+                at: second,
+                error: None
+            })
+        );
         stop_tx.send_replace(true);
         sched.await.unwrap();
     }
