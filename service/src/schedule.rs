@@ -244,6 +244,38 @@ mod tests {
     use chrono::{TimeZone, Timelike};
     use tokio::sync::Semaphore;
 
+    /// A schedule on a manual clock standing at `t`, running `job`: the clock, the
+    /// events, the stop switch and the scheduler's task.
+    #[allow(clippy::type_complexity)]
+    fn start<J, F>(
+        t: DateTime<Utc>,
+        expr: &str,
+        tz: &str,
+        job: J,
+    ) -> (
+        ManualClock,
+        mpsc::UnboundedReceiver<ScheduleEvent>,
+        watch::Sender<bool>,
+        JoinHandle<Option<JoinHandle<()>>>,
+    )
+    where
+        J: Fn(DateTime<Utc>) -> F + Send + Sync + 'static,
+        F: Future<Output = Result<(), String>> + Send + 'static,
+    {
+        let clock = ManualClock::new(t);
+        let (tx, rx) = mpsc::unbounded_channel();
+        let (stop_tx, stop) = watch::channel(false);
+        let schedule = Schedule::parse(expr, tz).unwrap();
+        let sched = tokio::spawn(run_schedule(
+            schedule,
+            Arc::new(clock.clone()),
+            job,
+            Some(tx),
+            stop,
+        ));
+        (clock, rx, stop_tx, sched)
+    }
+
     fn utc(y: i32, mo: u32, d: u32, h: u32, mi: u32) -> DateTime<Utc> {
         Utc.with_ymd_and_hms(y, mo, d, h, mi, 0).unwrap()
     }
@@ -283,11 +315,7 @@ mod tests {
     /// held, is skipped and logged; nothing waits on the real clock.
     #[tokio::test]
     async fn an_occurrence_during_a_running_job_is_skipped() {
-        let clock = ManualClock::new(utc(2026, 12, 16, 0, 0));
-        let schedule = Schedule::parse("0 3 * * *", "Europe/Berlin").unwrap();
         let gate = Arc::new(Semaphore::new(0));
-        let (tx, mut rx) = mpsc::unbounded_channel();
-        let (stop_tx, stop) = watch::channel(false);
         let g = gate.clone();
         let job = move |_at| {
             let g = g.clone();
@@ -296,13 +324,8 @@ mod tests {
                 Ok(())
             }
         };
-        let sched = tokio::spawn(run_schedule(
-            schedule,
-            Arc::new(clock.clone()),
-            job,
-            Some(tx),
-            stop,
-        ));
+        let (clock, mut rx, stop_tx, sched) =
+            start(utc(2026, 12, 16, 0, 0), "0 3 * * *", "Europe/Berlin", job);
         let day1 = utc(2026, 12, 16, 2, 0);
         let day2 = utc(2026, 12, 17, 2, 0);
         let day3 = utc(2026, 12, 18, 2, 0);
@@ -340,18 +363,9 @@ mod tests {
 
     #[tokio::test]
     async fn a_failed_job_is_logged_and_the_schedule_goes_on() {
-        let clock = ManualClock::new(utc(2026, 12, 16, 0, 0));
-        let schedule = Schedule::parse("*/10 * * * *", "UTC").unwrap();
-        let (tx, mut rx) = mpsc::unbounded_channel();
-        let (stop_tx, stop) = watch::channel(false);
         let job = |at: DateTime<Utc>| async move { Err(format!("boom at {at}")) };
-        let sched = tokio::spawn(run_schedule(
-            schedule,
-            Arc::new(clock.clone()),
-            job,
-            Some(tx),
-            stop,
-        ));
+        let (clock, mut rx, stop_tx, sched) =
+            start(utc(2026, 12, 16, 0, 0), "*/10 * * * *", "UTC", job);
         for m in [10, 20] {
             let at = utc(2026, 12, 16, 0, m);
             clock.set(at);
@@ -367,18 +381,9 @@ mod tests {
 
     #[tokio::test]
     async fn a_clock_that_jumps_over_occurrences_fires_once_for_the_last() {
-        let clock = ManualClock::new(utc(2026, 12, 16, 0, 0));
-        let schedule = Schedule::parse("*/10 * * * *", "UTC").unwrap();
-        let (tx, mut rx) = mpsc::unbounded_channel();
-        let (stop_tx, stop) = watch::channel(false);
         let job = |_at: DateTime<Utc>| async { Ok(()) };
-        let sched = tokio::spawn(run_schedule(
-            schedule,
-            Arc::new(clock.clone()),
-            job,
-            Some(tx),
-            stop,
-        ));
+        let (clock, mut rx, stop_tx, sched) =
+            start(utc(2026, 12, 16, 0, 0), "*/10 * * * *", "UTC", job);
         clock.set(utc(2026, 12, 16, 0, 35)); // past 00:10, 00:20 and 00:30
         let at = utc(2026, 12, 16, 0, 30);
         assert_eq!(rx.recv().await, Some(ScheduleEvent::Started { at }));
@@ -395,21 +400,12 @@ mod tests {
 
     #[tokio::test]
     async fn a_panicking_job_is_a_failed_run_and_the_next_one_starts() {
-        let clock = ManualClock::new(utc(2026, 12, 16, 0, 0));
-        let schedule = Schedule::parse("*/10 * * * *", "UTC").unwrap();
-        let (tx, mut rx) = mpsc::unbounded_channel();
-        let (stop_tx, stop) = watch::channel(false);
         let job = |at: DateTime<Utc>| async move {
             assert!(at.minute() != 10, "a bug in the job");
             Ok(())
         };
-        let sched = tokio::spawn(run_schedule(
-            schedule,
-            Arc::new(clock.clone()),
-            job,
-            Some(tx),
-            stop,
-        ));
+        let (clock, mut rx, stop_tx, sched) =
+            start(utc(2026, 12, 16, 0, 0), "*/10 * * * *", "UTC", job);
         let first = utc(2026, 12, 16, 0, 10);
         clock.set(first);
         assert_eq!(rx.recv().await, Some(ScheduleEvent::Started { at: first }));

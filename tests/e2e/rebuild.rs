@@ -8,20 +8,6 @@ use crate::common::*;
 use serde_json::Value;
 use std::path::Path;
 
-const PIPELINE: &str = r#"
-[[source]]
-format = "libero"
-paths = ["incoming/*.hdf5"]
-
-[[encoder]]
-encoder = "builtin"
-
-[[bank]]
-name = "spatial"
-dataset = "synthetic_libero"
-val_fraction = 0.25
-"#;
-
 fn rebuild(store: &str, config: &Path, as_of: &str) -> Value {
     let out = ok(
         store,

@@ -11,20 +11,6 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const PIPELINE: &str = r#"
-[[source]]
-format = "libero"
-paths = ["incoming/*.hdf5"]
-
-[[encoder]]
-encoder = "builtin"
-
-[[bank]]
-name = "spatial"
-dataset = "synthetic_libero"
-val_fraction = 0.25
-"#;
-
 /// The Python client: runs each query of argv[3] (a JSON list) through ADBC's
 /// DBAPI and prints, per query, the result as a list of row dicts or the error.
 const ADBC_CLIENT: &str = r#"

@@ -237,3 +237,19 @@ impl Drop for Moto {
         let _ = self.child.wait();
     }
 }
+
+/// The pipeline file of the rebuild and serve tests: the synthetic LIBERO files
+/// under `incoming/`, the built-in encoder, one bank.
+pub const PIPELINE: &str = r#"
+[[source]]
+format = "libero"
+paths = ["incoming/*.hdf5"]
+
+[[encoder]]
+encoder = "builtin"
+
+[[bank]]
+name = "spatial"
+dataset = "synthetic_libero"
+val_fraction = 0.25
+"#;
