@@ -85,10 +85,11 @@ pub async fn rebuild(
             record.owner = owner;
             record.seconds = started.elapsed().as_secs_f64();
             let bytes = serde_json::to_vec_pretty(&record).expect("a rebuild record serialises");
-            match store.put_if_absent(&rebuild_path(&record.id), bytes).await {
-                Ok(_) => Ok(record),
-                Err(e) => Err(e.into()),
-            }
+            store
+                .put_if_absent(&rebuild_path(&record.id), bytes)
+                .await
+                .map(|_| record)
+                .map_err(ServiceError::from)
         }
         Err(e) => Err(e),
     };

@@ -68,7 +68,7 @@ pub async fn serve(
             cancel.clone(),
         );
         let (tx, rx) = mpsc::unbounded_channel();
-        tokio::spawn(count_skips(rx, health.clone(), r.events));
+        tokio::spawn(follow_events(rx, health.clone(), r.events));
         tokio::spawn(run_schedule(r.schedule, r.clock, job, Some(tx), stop_rx))
     });
     let stopping = async move {
@@ -145,7 +145,7 @@ fn rebuild_job(
 
 /// Counts skipped occurrences into `health` (the scheduler logs them itself) and
 /// passes every event on to `forward`.
-async fn count_skips(
+async fn follow_events(
     mut rx: mpsc::UnboundedReceiver<ScheduleEvent>,
     health: Arc<Health>,
     forward: Option<mpsc::UnboundedSender<ScheduleEvent>>,
