@@ -24,14 +24,21 @@ evaluate() { # NAME RUN
 evaluate before "$RUN"
 
 GRPO=(--task 0 --group 4 --updates "$UPDATES" --horizon 150 --init-states 0-29 --workers 2 --seed 0)
-# The newest GRPO run of RUN in the store (its folder appears at the first checkpoint).
+# The newest GRPO run of RUN in the store with this script's config (its folder
+# appears at the first checkpoint); other GRPO runs of RUN, such as
+# grpo_vs_python.sh's short ones, are not resumed.
 latest() {
-  python3 - "$STORE" "$RUN" <<'PY'
+  python3 - "$STORE" "$RUN" "$UPDATES" <<'PY'
 import json, sys, pathlib
+store, run, updates = sys.argv[1], sys.argv[2], int(sys.argv[3])
+want = {"task": 0, "group": 4, "horizon": 150, "seed": 0, "updates": updates,
+        "init_states": list(range(30))}
 runs = []
-for m in pathlib.Path(sys.argv[1], "runs").glob("*-grpo-*/manifest.json"):
+for m in pathlib.Path(store, "runs").glob("*-grpo-*/manifest.json"):
     d = json.loads(m.read_text())
-    if (d.get("grpo") or {}).get("initial_run") == sys.argv[2]:
+    config = d.get("config") or {}
+    if (d.get("grpo") or {}).get("initial_run") == run and all(
+            config.get(k) == v for k, v in want.items()):
         runs.append((d["created_at"], d["id"]))
 print(max(runs)[1] if runs else "")
 PY
