@@ -312,6 +312,7 @@ pub(crate) async fn ingest(
     let opts = IngestOptions {
         dataset,
         progress: true,
+        ..Default::default()
     };
     let report = ingest_paths(store, reader, &paths, &opts).await?;
     for (path, outcome) in &report.files {

@@ -29,6 +29,9 @@ pub struct IngestOptions {
     pub dataset: Option<String>,
     /// Draw a progress bar (only shown on a terminal).
     pub progress: bool,
+    /// The URI to record for a file read from a local copy (an object fetched from
+    /// a bucket): its `source_uri`. Other files record their canonical path.
+    pub uris: HashMap<PathBuf, String>,
 }
 
 /// What happened to one source file.
@@ -150,9 +153,20 @@ pub async fn ingest_paths(
     let known_at_start = known.clone();
     let dataset = opts.dataset.clone();
     let reader_files = files.clone();
+    let uris = opts.uris.clone();
     let producer = std::thread::spawn(move || {
         for path in reader_files {
-            let p = prepare(reader.as_ref(), &path, dataset.as_deref(), &known_at_start);
+            let uri = uris
+                .get(&path)
+                .cloned()
+                .unwrap_or_else(|| canonical_uri(&path));
+            let p = prepare(
+                reader.as_ref(),
+                &path,
+                &uri,
+                dataset.as_deref(),
+                &known_at_start,
+            );
             if tx.blocking_send(p).is_err() {
                 break;
             }
@@ -196,9 +210,18 @@ pub async fn ingest_paths(
     Ok(report)
 }
 
+/// The URI a local file is recorded under: its canonical path.
+fn canonical_uri(path: &Path) -> String {
+    std::fs::canonicalize(path)
+        .unwrap_or_else(|_| path.to_path_buf())
+        .display()
+        .to_string()
+}
+
 fn prepare(
     reader: &dyn SourceReader,
     path: &Path,
+    uri: &str,
     dataset: Option<&str>,
     known: &HashSet<String>,
 ) -> Prepared {
@@ -222,7 +245,7 @@ fn prepare(
     } else {
         reader
             .read(path, dataset)
-            .and_then(|eps| to_batches(reader.format(), path, &sha256, eps).map(Some))
+            .and_then(|eps| to_batches(reader.format(), path, uri, &sha256, eps).map(Some))
     };
     Prepared {
         path: path.to_path_buf(),
@@ -235,15 +258,12 @@ fn prepare(
 fn to_batches(
     format: &'static str,
     path: &Path,
+    uri: &str,
     sha256: &str,
     eps: Vec<EpisodeData>,
 ) -> Result<Batches, IngestError> {
-    let uri = std::fs::canonicalize(path)
-        .unwrap_or_else(|_| path.to_path_buf())
-        .display()
-        .to_string();
     let src = SourceInfo {
-        uri: uri.clone(),
+        uri: uri.to_string(),
         sha256: sha256.to_string(),
         format,
     };
@@ -267,7 +287,7 @@ fn to_batches(
         steps,
         episode_ids,
         n_steps,
-        uri,
+        uri: uri.to_string(),
     })
 }
 
@@ -461,7 +481,14 @@ mod tests {
     }
 
     fn source(sha: &str) -> Batches {
-        to_batches("test", Path::new("mem"), sha, vec![episode("demo_0")]).unwrap()
+        to_batches(
+            "test",
+            Path::new("mem"),
+            "mem",
+            sha,
+            vec![episode("demo_0")],
+        )
+        .unwrap()
     }
 
     #[tokio::test]

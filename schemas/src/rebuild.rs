@@ -46,7 +46,7 @@ pub struct RebuildRecord {
     pub files_known: Vec<KnownFile>,
 }
 
-/// A source file as a rebuild found it. Any write to the file changes its status
+/// A source file as a rebuild found it (a local file, or an object in a bucket). Any write to the file changes its status
 /// change time, which no tool can set back (unlike the modification time that
 /// `touch -r`, `cp -p` or `rsync -t` restore), so a file rewritten in place is
 /// never taken for the one the store has.
@@ -66,6 +66,10 @@ pub struct KnownFile {
     /// (a rename over it) is another file.
     #[serde(default)]
     pub inode: u64,
+    /// The entity tag of an object in an object store (`path` is then its URL and
+    /// `mtime_ns` its last-modified time): an object written anew has a new one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub etag: Option<String>,
 }
 
 impl RebuildRecord {

@@ -5,7 +5,8 @@
 //! ```toml
 //! [[source]]
 //! format = "libero"                 # or "mcap" (then `mapping` is required)
-//! paths = ["demos/*.hdf5"]          # files, folders or globs
+//! paths = ["demos/*.hdf5"]          # files, folders or globs, or s3:// prefixes
+//!                                   # and key globs ("s3://bucket/demos/**/*.hdf5")
 //! dataset = "libero_spatial"        # optional: else each file's own
 //!
 //! [[encoder]]
@@ -219,11 +220,8 @@ impl PipelineConfig {
             if s.paths.is_empty() {
                 return Err(format!("source[{i}].paths: empty"));
             }
-            if let Some(p) = s.paths.iter().find(|p| p.contains("://")) {
-                return Err(format!(
-                    "source[{i}].paths: `{p}`: sources are local files, folders or globs \
-                     (object-store prefixes are not read yet; sync them to a folder first)"
-                ));
+            for p in s.paths.iter().filter(|p| crate::sources::is_url(p)) {
+                check_object_url(p).map_err(|e| format!("source[{i}].paths: `{p}`: {e}"))?;
             }
             match (s.format, &s.mapping) {
                 (SourceFormat::Mcap, None) => {
@@ -276,7 +274,17 @@ impl PipelineConfig {
             }
         };
         for s in &mut self.sources {
-            s.paths = s.paths.iter().map(|p| abs(p)).collect();
+            s.paths = s
+                .paths
+                .iter()
+                .map(|p| {
+                    if crate::sources::is_url(p) {
+                        p.clone()
+                    } else {
+                        abs(p)
+                    }
+                })
+                .collect();
             s.mapping = s.mapping.as_ref().map(|m| base.join(m));
         }
         let is_file = raid_features::onnx::has_spec_extension;
@@ -291,6 +299,21 @@ impl PipelineConfig {
             }
         }
     }
+}
+
+/// A source URL must name a bucket of an object store this build reads.
+fn check_object_url(p: &str) -> Result<(), String> {
+    let url = url::Url::parse(p).map_err(|e| e.to_string())?;
+    if !matches!(url.scheme(), "s3" | "s3a") {
+        return Err(format!(
+            "unsupported scheme `{}` (sources are local paths or s3:// URLs)",
+            url.scheme()
+        ));
+    }
+    if url.host_str().is_none_or(str::is_empty) {
+        return Err("no bucket".into());
+    }
+    Ok(())
 }
 
 impl BankSpec {
@@ -329,11 +352,16 @@ mod tests {
     fn a_full_file_parses_with_defaults_and_absolute_paths() {
         let c = load(
             "[[source]]\nformat = \"libero\"\npaths = [\"demos/*.hdf5\"]\n\
+             [[source]]\nformat = \"libero\"\npaths = [\"s3://bucket/demos/*.hdf5\"]\n\
              [[encoder]]\n[[bank]]\nname = \"b\"\ndataset = \"d\"\ntasks = \"0-1\"\n",
         )
         .unwrap();
         let cfg = c.config;
         assert!(Path::new(&cfg.sources[0].paths[0]).is_absolute());
+        assert_eq!(
+            cfg.sources[1].paths[0], "s3://bucket/demos/*.hdf5",
+            "URLs stay as given"
+        );
         assert_eq!(cfg.encoders[0].encoder, "builtin");
         assert_eq!(cfg.banks[0].val_fraction, 0.2);
         assert_eq!(cfg.banks[0].protocol, Protocol::Honest);
@@ -348,7 +376,8 @@ mod tests {
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\nprotocl = \"x\"\n", "protocl"),
             ("[[source]]\nformat = \"mcap\"\npaths = [\"a\"]\n", "source[0].mapping"),
             ("[[source]]\nformat = \"libero\"\npaths = []\n", "source[0].paths"),
-            ("[[source]]\nformat = \"libero\"\npaths = [\"s3://b/x\"]\n", "object-store"),
+            ("[[source]]\nformat = \"libero\"\npaths = [\"gs://b/x\"]\n", "unsupported scheme `gs`"),
+            ("[[source]]\nformat = \"libero\"\npaths = [\"s3:///x\"]\n", "no bucket"),
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\nval_fraction = 1.5\n", "val_fraction"),
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\ntasks = \"3-1\"\n", "bank[0].tasks"),
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\n[[bank]]\nname = \"b\"\ndataset = \"e\"\n", "twice"),

@@ -14,6 +14,7 @@ pub mod live;
 pub mod rebuild;
 pub mod schedule;
 pub mod serve;
+mod sources;
 
 pub use config::PipelineConfig;
 pub use error::ServiceError;

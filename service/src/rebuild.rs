@@ -6,22 +6,19 @@
 //! whose input tables have not moved since its `nightly` snapshot was built is not
 //! even rebuilt: its manifest records the table versions it read.
 
-use crate::config::{BankSpec, LoadedConfig, SourceFormat, SourceSpec};
+use crate::config::{BankSpec, LoadedConfig};
 use crate::error::ServiceError;
 use crate::lease::{default_owner, Lease};
+use crate::sources::ingest_source;
 use chrono::{DateTime, Duration, SecondsFormat, Utc};
 use raid_bank::{build_bank, move_tag};
 use raid_features::registry::{load_encoder, resolve_id};
 use raid_features::{featurise, Device, FeatureOptions};
-use raid_ingest::{
-    ingest_paths, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader, TopicMapping,
-};
 use raid_schemas::ids::EncoderId;
 use raid_schemas::layout::rebuild_path;
 use raid_schemas::{BankChange, KnownFile, RebuildRecord};
 use raid_store::Store;
 use std::collections::{BTreeMap, HashSet};
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -188,129 +185,6 @@ async fn run_stages(
     Ok(record)
 }
 
-/// Ingests one source's files (globs and folders expanded); bad files are
-/// recorded, not fatal. A file the last rebuild left in the store and that is still
-/// exactly as it was then (path, size, modification time) is not read at all, so
-/// a rebuild's cost follows the new files, not the store.
-async fn ingest_source(
-    store: &Store,
-    source: &SourceSpec,
-    progress: bool,
-    known: &HashSet<KnownFile>,
-    record: &mut RebuildRecord,
-) -> Result<(), ServiceError> {
-    let named = expand_globs(&source.paths)?;
-    if named.is_empty() {
-        return Ok(());
-    }
-    let reader: Arc<dyn SourceReader> = match source.format {
-        SourceFormat::Libero => Arc::new(LiberoReader),
-        SourceFormat::Mcap => {
-            let path = source.mapping.as_ref().expect("checked at load");
-            let mapping = TopicMapping::from_toml_file(path)
-                .map_err(|e| ServiceError::Config(e.to_string()))?;
-            Arc::new(McapReader::new(mapping).map_err(|e| ServiceError::Config(e.to_string()))?)
-        }
-    };
-    let mut to_read = Vec::new();
-    let mut found = BTreeMap::new();
-    for file in raid_ingest::job::expand(&named, reader.extensions())? {
-        match known_file(&file) {
-            Some(k) if known.contains(&k) => {
-                record.files_seen += 1;
-                record.files_unchanged += 1;
-                record.files_known.push(k);
-            }
-            k => {
-                found.insert(file.clone(), k);
-                to_read.push(file);
-            }
-        }
-    }
-    if to_read.is_empty() {
-        return Ok(());
-    }
-    let iopts = IngestOptions {
-        dataset: source.dataset.clone(),
-        progress,
-    };
-    let report = ingest_paths(store, reader, &to_read, &iopts).await?;
-    record.files_seen += report.files.len();
-    for (path, outcome) in report.files {
-        let k = found.get(&path).cloned().flatten();
-        match outcome {
-            FileOutcome::Ingested {
-                episodes, steps, ..
-            } => {
-                record.files_ingested.push(path.display().to_string());
-                record.episodes_added += episodes;
-                record.steps_added += steps;
-                record.files_known.extend(k);
-            }
-            FileOutcome::AlreadyIngested { .. } => record.files_known.extend(k),
-            FileOutcome::Failed(e) => record
-                .files_failed
-                .push((path.display().to_string(), e.to_string())),
-        }
-    }
-    Ok(())
-}
-
-/// `path` as it is on disk now (`None`: it cannot be stat'ed; it is read, and
-/// ingest reports why it fails).
-fn known_file(path: &std::path::Path) -> Option<KnownFile> {
-    let meta = std::fs::metadata(path).ok()?;
-    let mtime = meta.modified().ok()?;
-    let mtime_ns = match mtime.duration_since(std::time::UNIX_EPOCH) {
-        Ok(d) => d.as_nanos() as i128,
-        Err(e) => -(e.duration().as_nanos() as i128),
-    };
-    let abs = std::path::absolute(path).ok()?;
-    let (ctime_ns, inode) = status_change(&meta);
-    Some(KnownFile {
-        path: abs.display().to_string(),
-        bytes: meta.len(),
-        mtime_ns,
-        ctime_ns,
-        inode,
-    })
-}
-
-/// The status change time (ns) and inode of a file.
-#[cfg(unix)]
-fn status_change(meta: &std::fs::Metadata) -> (i128, u64) {
-    use std::os::unix::fs::MetadataExt;
-    (
-        i128::from(meta.ctime()) * 1_000_000_000 + i128::from(meta.ctime_nsec()),
-        meta.ino(),
-    )
-}
-
-/// Platforms without them: size and modification time only.
-#[cfg(not(unix))]
-fn status_change(_: &std::fs::Metadata) -> (i128, u64) {
-    (0, 0)
-}
-
-/// The paths a source names: globs expanded (sorted), folders and plain paths kept
-/// as they are (ingest searches folders and lists each file once).
-fn expand_globs(paths: &[String]) -> Result<Vec<PathBuf>, ServiceError> {
-    let mut out: Vec<PathBuf> = Vec::new();
-    for p in paths {
-        if p.contains(['*', '?', '[']) {
-            let matches = glob::glob(p)
-                .map_err(|e| ServiceError::Config(format!("source path `{p}`: {e}")))?;
-            let mut found: Vec<PathBuf> = matches.filter_map(Result::ok).collect();
-            found.sort();
-            out.extend(found);
-        } else if std::path::Path::new(p).exists() {
-            out.push(PathBuf::from(p));
-        }
-        // A folder that does not exist yet holds no new demos.
-    }
-    Ok(out)
-}
-
 /// Delta version of every table.
 async fn table_versions(store: &Store) -> Result<BTreeMap<String, Option<u64>>, ServiceError> {
     Ok(store
@@ -443,39 +317,4 @@ pub fn summary(r: &RebuildRecord) -> String {
         out.push_str("\n  nothing changed");
     }
     out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn touch_r(from: &std::path::Path, to: &std::path::Path) {
-        let ok = std::process::Command::new("touch")
-            .arg("-r")
-            .args([from, to])
-            .status()
-            .unwrap()
-            .success();
-        assert!(ok);
-    }
-
-    #[test]
-    fn a_file_rewritten_in_place_is_not_the_known_file_even_with_its_mtime_restored() {
-        let dir = tempfile::tempdir().unwrap();
-        let (f, stamp) = (dir.path().join("a.hdf5"), dir.path().join("stamp"));
-        std::fs::write(&f, b"first").unwrap();
-        std::fs::write(&stamp, b"").unwrap();
-        let before = known_file(&f).unwrap();
-        assert_eq!(known_file(&f).unwrap(), before, "stat is stable");
-        touch_r(&f, &stamp);
-        std::thread::sleep(std::time::Duration::from_millis(20));
-        std::fs::write(&f, b"other").unwrap(); // same size
-        touch_r(&stamp, &f); // the old mtime back
-        let after = known_file(&f).unwrap();
-        assert_eq!(
-            (after.bytes, after.mtime_ns),
-            (before.bytes, before.mtime_ns)
-        );
-        assert_ne!(after, before, "the status change time gives it away");
-    }
 }

@@ -11,6 +11,7 @@ pub mod location;
 pub mod objects;
 pub mod output;
 pub mod physical;
+pub mod remote;
 pub mod session;
 pub mod tables;
 

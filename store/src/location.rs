@@ -20,6 +20,11 @@ pub struct Store {
 
 static REGISTER_S3: Once = Once::new();
 
+/// Makes `s3://` URLs openable by the table and object layers (once a process).
+pub(crate) fn register_s3() {
+    REGISTER_S3.call_once(|| deltalake::aws::register_handlers(None));
+}
+
 impl Store {
     /// Opens the store at `location`: a filesystem path (created if missing) or
     /// `s3://bucket/prefix`. S3 endpoint and credentials come from the usual AWS
@@ -32,7 +37,7 @@ impl Store {
         let root = if location.contains("://") {
             let mut url = Url::parse(location).map_err(|e| bad(e.to_string()))?;
             match url.scheme() {
-                "s3" | "s3a" => REGISTER_S3.call_once(|| deltalake::aws::register_handlers(None)),
+                "s3" | "s3a" => register_s3(),
                 "file" | "memory" => {}
                 other => {
                     return Err(bad(format!(

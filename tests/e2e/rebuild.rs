@@ -224,3 +224,104 @@ fn two_rebuilds_at_once_on_s3_end_as_one() {
     };
     assert_eq!(state(one), state(two), "two at once end as one alone");
 }
+
+#[test]
+fn sources_in_a_bucket_are_fetched_only_when_new() {
+    let moto = Moto::start();
+    moto.create_bucket("demos");
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let staged = dir.path().join("staged");
+    small_synth(&staged, 3, 2, 7);
+    let file = |t: usize| format!("synthetic_task_{t}_demo.hdf5");
+    let upload = |t: usize| {
+        moto.upload(
+            "demos",
+            &format!("incoming/{}", file(t)),
+            &staged.join(file(t)),
+        )
+    };
+    upload(0);
+    upload(1);
+    let notes = dir.path().join("README.txt");
+    std::fs::write(&notes, "not a demo").unwrap();
+    moto.upload("demos", "incoming/README.txt", &notes);
+    let config = dir.path().join("pipeline.toml");
+    let pipeline = PIPELINE.replace("incoming/*.hdf5", "s3://demos/incoming");
+    std::fs::write(&config, pipeline).unwrap();
+    let c = config.display().to_string();
+    // The report of a rebuild; one with a failed file exits non-zero after it.
+    let rebuild = |as_of: &str, failed: usize| -> Value {
+        let out = moto.run(
+            &store,
+            &["rebuild", "--config", &c, "--as-of", as_of, "--json"],
+        );
+        assert_eq!(out.status.success(), failed == 0, "{}", stderr(&out));
+        if failed > 0 {
+            assert!(
+                stderr(&out).contains(&format!("{failed} of ")),
+                "{}",
+                stderr(&out)
+            );
+        }
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+
+    // Night 1: the two demo objects under the prefix; the text file is no demo.
+    let r1 = rebuild("2026-12-14T03:00:00Z", 0);
+    assert_eq!(r1["files_seen"], 2, "{r1}");
+    assert_eq!(
+        r1["files_ingested"],
+        serde_json::json!([
+            "s3://demos/incoming/synthetic_task_0_demo.hdf5",
+            "s3://demos/incoming/synthetic_task_1_demo.hdf5"
+        ])
+    );
+    assert_eq!(r1["episodes_added"], 4);
+    assert_eq!(r1["banks"][0]["published"], true);
+    let uris = sql_json(
+        &store,
+        "SELECT DISTINCT source_uri FROM episodes ORDER BY 1",
+        &[],
+    );
+    assert_eq!(
+        uris[0]["source_uri"], "s3://demos/incoming/synthetic_task_0_demo.hdf5",
+        "lineage names the object, not its local copy"
+    );
+
+    // Night 2: one new demo and one broken object. The known objects are not
+    // fetched; the broken one is reported by its URL and leaves nothing behind.
+    upload(2);
+    let broken = dir.path().join("broken.hdf5");
+    std::fs::write(&broken, b"not an HDF5 file").unwrap();
+    moto.upload("demos", "incoming/broken.hdf5", &broken);
+    let r2 = rebuild("2026-12-15T03:00:00Z", 1);
+    assert_eq!(r2["files_unchanged"], 2, "{r2}");
+    assert_eq!(
+        r2["files_ingested"],
+        serde_json::json!(["s3://demos/incoming/synthetic_task_2_demo.hdf5"])
+    );
+    let failed = &r2["files_failed"][0];
+    assert_eq!(failed[0], "s3://demos/incoming/broken.hdf5", "{r2}");
+    assert!(
+        failed[1]
+            .as_str()
+            .unwrap()
+            .contains("s3://demos/incoming/broken.hdf5"),
+        "the error names the object: {failed}"
+    );
+    assert_eq!(r2["episodes_added"], 2);
+    let v2 = r2["banks"][0]["new_id"].as_str().unwrap().to_string();
+
+    // An object written anew with the same bytes is fetched again (it may have
+    // changed) and adds nothing; the broken one is tried again and still fails.
+    upload(0);
+    let before = tables(&store);
+    let r3 = rebuild("2026-12-15T04:00:00Z", 1);
+    assert_eq!(r3["files_unchanged"], 2, "{r3}");
+    assert_eq!(r3["files_ingested"], serde_json::json!([]));
+    assert_eq!(r3["files_failed"].as_array().unwrap().len(), 1);
+    assert_eq!(r3["banks"][0]["new_id"], v2.as_str());
+    assert_eq!(r3["banks"][0]["tags_moved"], serde_json::json!([]));
+    assert_eq!(tables(&store), before, "no new Delta commits");
+}

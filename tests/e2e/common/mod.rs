@@ -212,6 +212,16 @@ impl Moto {
         py(script, &[&self.endpoint, name]);
     }
 
+    /// Writes the bytes of local file `from` as object `key` of `bucket`.
+    pub fn upload(&self, bucket: &str, key: &str, from: &Path) {
+        let script = "import sys, boto3\n\
+            boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
+            aws_secret_access_key='testing', region_name='us-east-1')\
+            .upload_file(sys.argv[4], sys.argv[2], sys.argv[3])";
+        let from = from.display().to_string();
+        py(script, &[&self.endpoint, bucket, key, &from]);
+    }
+
     /// Runs raidstore against `store` with its environment.
     pub fn run(&self, store: &str, args: &[&str]) -> std::process::Output {
         let env = self.env();
