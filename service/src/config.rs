@@ -148,7 +148,7 @@ impl Default for TagSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LeaseSpec {
-    /// Seconds a lease holds unless renewed (renewed after every stage).
+    /// Seconds a lease holds unless renewed (renewed every third of it while a rebuild runs).
     #[serde(default = "default_ttl")]
     pub ttl_seconds: u64,
     /// Seconds a second rebuild waits for the lease before it exits (0: exit at once).

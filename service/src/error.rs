@@ -13,9 +13,9 @@ pub enum ServiceError {
     /// The lease is held by another rebuild, or was lost.
     #[error(transparent)]
     Lease(#[from] LeaseError),
-    /// The rebuild was asked to stop (a shutting-down `serve`); it stopped between
-    /// two stages, with every commit so far whole.
-    #[error("rebuild cancelled between stages (the service is shutting down)")]
+    /// The rebuild was asked to stop (a shutting-down `serve`); it was abandoned
+    /// with every commit so far whole, and its lease released.
+    #[error("rebuild cancelled (the service is shutting down); every commit it made is whole")]
     Cancelled,
     /// The endpoint could not be served.
     #[error("serve: {0}")]

@@ -35,8 +35,10 @@ pub struct RebuildOptions {
     pub now: Option<DateTime<Utc>>,
     /// Draw progress bars.
     pub progress: bool,
-    /// Set to stop at the next stage boundary ([`ServiceError::Cancelled`]): what the
-    /// stages committed so far is whole, and the lease is released.
+    /// Set to stop the rebuild ([`ServiceError::Cancelled`]) within 100 ms, while it
+    /// waits for the lease or in the middle of a stage: the stages are abandoned as
+    /// a crash would abandon them, which leaves every commit whole (each stage is
+    /// crash-safe), and the lease is released.
     pub cancel: Option<Arc<AtomicBool>>,
 }
 
@@ -53,12 +55,28 @@ impl RebuildOptions {
     }
 }
 
-/// Between two stages: stops if the rebuild was cancelled, else renews the lease.
-async fn stage_done(lease: &mut Lease, opts: &RebuildOptions) -> Result<(), ServiceError> {
-    if opts.cancelled() {
-        return Err(ServiceError::Cancelled);
+/// Resolves once the caller asks the rebuild to stop (never, without a switch).
+async fn until_cancelled(opts: &RebuildOptions) {
+    while !opts.cancelled() {
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
     }
-    Ok(lease.renew(opts.now()).await?)
+}
+
+/// Renews the lease every third of its ttl for as long as it is polled, so a stage
+/// longer than the ttl never lets a second rebuild take over; returns only when a
+/// renewal fails (the lease was lost or the store is unreachable).
+async fn keep_alive(
+    lease: &mut Lease,
+    ttl: std::time::Duration,
+    opts: &RebuildOptions,
+) -> ServiceError {
+    let every = (ttl / 3).max(std::time::Duration::from_secs(1));
+    loop {
+        tokio::time::sleep(every).await;
+        if let Err(e) = lease.renew(opts.now()).await {
+            return e.into();
+        }
+    }
 }
 
 /// Runs one rebuild of `store` from `config`; returns (and stores as
@@ -74,9 +92,17 @@ pub async fn rebuild(
     let c = &config.config;
     let ttl = Duration::seconds(c.lease.ttl_seconds as i64);
     let wait = std::time::Duration::from_secs(c.lease.wait_seconds);
-    let mut lease =
-        Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, || opts.now()).await?;
-    let result = match run_stages(store, config, opts, &mut lease, start).await {
+    let mut lease = tokio::select! {
+        lease = Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, || opts.now()) => lease?,
+        () = until_cancelled(opts) => return Err(ServiceError::Cancelled),
+    };
+    let ttl_std = std::time::Duration::from_secs(c.lease.ttl_seconds);
+    let stages = tokio::select! {
+        r = run_stages(store, config, opts, start) => r,
+        e = keep_alive(&mut lease, ttl_std, opts) => Err(e),
+        () = until_cancelled(opts) => Err(ServiceError::Cancelled),
+    };
+    let result = match stages {
         Ok(mut record) => {
             record.id = rebuild_id(start);
             record.owner = owner;
@@ -112,12 +138,11 @@ fn rebuild_id(start: DateTime<Utc>) -> String {
     )
 }
 
-/// The stages in order, renewing the lease after each.
+/// The stages in order (the caller keeps the lease alive meanwhile).
 async fn run_stages(
     store: &Store,
     config: &LoadedConfig,
     opts: &RebuildOptions,
-    lease: &mut Lease,
     start: DateTime<Utc>,
 ) -> Result<RebuildRecord, ServiceError> {
     let c = &config.config;
@@ -145,12 +170,8 @@ async fn run_stages(
         .map(|p| p.files_known.iter().cloned().collect())
         .unwrap_or_default();
     for source in &c.sources {
-        if opts.cancelled() {
-            return Err(ServiceError::Cancelled);
-        }
         ingest_source(store, source, opts.progress, &known, &mut record).await?;
     }
-    stage_done(lease, opts).await?;
     for e in &c.encoders {
         let (encoder, spec) =
             load_encoder(store, &e.encoder, e.name.as_deref(), &e.camera, Device::Cpu).await?;
@@ -161,10 +182,8 @@ async fn run_stages(
         record.features_added += featurise(store, encoder, spec.as_ref(), &fopts)
             .await?
             .encoded;
-        stage_done(lease, opts).await?;
     }
     record.stats_added = raid_stats::fill_missing(store).await?;
-    stage_done(lease, opts).await?;
     let versions = table_versions(store).await?;
     let checked = Checked {
         versions: &versions,
@@ -179,7 +198,6 @@ async fn run_stages(
                 source,
             })?;
         record.banks.push(change);
-        stage_done(lease, opts).await?;
     }
     record.table_versions = versions;
     Ok(record)
@@ -317,4 +335,31 @@ pub fn summary(r: &RebuildRecord) -> String {
         out.push_str("\n  nothing changed");
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_stage_longer_than_the_ttl_keeps_the_lease() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        let ttl = Duration::seconds(1);
+        let mut lease = Lease::acquire(&store, REBUILD_LEASE, "long", ttl, Utc::now())
+            .await
+            .unwrap();
+        let opts = RebuildOptions::default();
+        let stage = tokio::time::sleep(std::time::Duration::from_millis(2500));
+        tokio::select! {
+            () = stage => {}
+            e = keep_alive(&mut lease, std::time::Duration::from_secs(1), &opts) => panic!("{e}"),
+        }
+        let second = Lease::acquire(&store, REBUILD_LEASE, "other", ttl, Utc::now()).await;
+        assert!(
+            matches!(second, Err(crate::LeaseError::Held { ref owner, .. }) if owner == "long"),
+            "2.5 s into a 1 s lease, it is still held: {second:?}"
+        );
+        lease.release(Utc::now()).await.unwrap();
+    }
 }

@@ -46,7 +46,7 @@ pub struct ServeOptions {
 }
 
 /// Serves `store` on `listener` until `shutdown` resolves. Then the scheduler stops,
-/// a running rebuild is asked to stop at its next stage boundary (its commits so
+/// a running rebuild is abandoned within 100 ms (its commits so
 /// far are whole; its lease is released) and awaited, and only then does the
 /// endpoint stop, after the calls in flight have been answered.
 pub async fn serve(
@@ -74,12 +74,12 @@ pub async fn serve(
     let stopping = async move {
         shutdown.await;
         tracing::info!("shutting down: stopping the scheduler");
-        // A rebuild that is running stops at its next stage boundary.
+        // A rebuild that is running is abandoned, every commit of it whole.
         cancel.store(true, std::sync::atomic::Ordering::SeqCst);
         stop_tx.send_replace(true);
         if let Some(s) = scheduler {
             if let Ok(Some(running)) = s.await {
-                tracing::info!("waiting for the running rebuild to stop at a stage boundary");
+                tracing::info!("waiting for the running rebuild to stop");
                 let _ = running.await;
             }
         }
@@ -211,8 +211,8 @@ mod tests {
     /// Real rebuilds on an injected clock: two occurrences run two rebuilds; one
     /// that comes while a rebuild waits on the lease (held here, so the rebuild is
     /// still running when the clock moves on) is skipped; a shutdown during a
-    /// rebuild stops it at a stage boundary with nothing half written and the
-    /// lease released.
+    /// rebuild (here, while it waits on the lease) abandons it with nothing
+    /// written and the lease released.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn scheduled_rebuilds_run_skip_and_stop_cleanly() {
         let dir = tempfile::tempdir().unwrap();
