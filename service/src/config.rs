@@ -19,7 +19,8 @@
 //!
 //! [tags]
 //! nightly = true                    # move `nightly`
-//! dated = true                      # and `nightly-YYYY-MM-DD` (UTC date)
+//! dated = true                      # and `nightly-YYYY-MM-DD`
+//! timezone = "UTC"                  # whose calendar date the dated tag takes
 //! ```
 
 use crate::error::ServiceError;
@@ -130,9 +131,22 @@ pub struct TagSpec {
     /// Move the `nightly` tag.
     #[serde(default = "yes")]
     pub nightly: bool,
-    /// Move a dated tag, `nightly-YYYY-MM-DD` (the rebuild's UTC start date).
+    /// Move a dated tag, `nightly-YYYY-MM-DD` (the rebuild's start date in `timezone`).
     #[serde(default = "yes")]
     pub dated: bool,
+    /// The IANA time zone of the dated tag's date (default UTC): a rebuild at
+    /// 00:30 in Berlin is that day's, not the previous day's as in UTC.
+    #[serde(default = "utc")]
+    pub timezone: String,
+}
+
+impl TagSpec {
+    /// The dated tag of a rebuild that started at `start`.
+    pub fn dated_tag(&self, start: chrono::DateTime<chrono::Utc>) -> String {
+        let tz: chrono_tz::Tz = self.timezone.parse().expect("checked at load");
+        let date = start.with_timezone(&tz).format("%Y-%m-%d");
+        format!("{}-{date}", crate::rebuild::NIGHTLY)
+    }
 }
 
 impl Default for TagSpec {
@@ -140,6 +154,7 @@ impl Default for TagSpec {
         TagSpec {
             nightly: true,
             dated: true,
+            timezone: utc(),
         }
     }
 }
@@ -176,6 +191,9 @@ fn default_val_fraction() -> f64 {
 }
 fn yes() -> bool {
     true
+}
+fn utc() -> String {
+    "UTC".into()
 }
 fn default_ttl() -> u64 {
     3600
@@ -257,6 +275,12 @@ impl PipelineConfig {
                 raid_bank::selection::parse_tasks(t)
                     .map_err(|e| format!("bank[{i}].tasks: {e}"))?;
             }
+        }
+        if let Err(e) = self.tags.timezone.parse::<chrono_tz::Tz>() {
+            return Err(format!(
+                "tags.timezone: `{}`: {e} (an IANA name such as Europe/Berlin)",
+                self.tags.timezone
+            ));
         }
         if self.lease.ttl_seconds == 0 {
             return Err("lease.ttl_seconds: must be at least 1".into());
@@ -382,11 +406,27 @@ mod tests {
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\ntasks = \"3-1\"\n", "bank[0].tasks"),
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\n[[bank]]\nname = \"b\"\ndataset = \"e\"\n", "twice"),
             ("[lease]\nttl_seconds = 0\n", "lease.ttl_seconds"),
+            ("[tags]\ntimezone = \"Mars/Olympus\"\n", "tags.timezone"),
         ];
         for (text, needle) in cases {
             let err = load(text).unwrap_err().to_string();
             assert!(err.contains("pipeline.toml"), "{err}");
             assert!(err.contains(needle), "{needle}: {err}");
         }
+    }
+
+    #[test]
+    fn the_dated_tag_takes_the_date_of_its_time_zone() {
+        let start = chrono::DateTime::parse_from_rfc3339("2026-12-16T23:30:00Z")
+            .unwrap()
+            .with_timezone(&chrono::Utc);
+        let mut tags = TagSpec::default();
+        assert_eq!(tags.dated_tag(start), "nightly-2026-12-16");
+        tags.timezone = "Europe/Berlin".into();
+        assert_eq!(
+            tags.dated_tag(start),
+            "nightly-2026-12-17",
+            "00:30 in Berlin"
+        );
     }
 }

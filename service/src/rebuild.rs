@@ -272,7 +272,7 @@ async fn rebuild_bank(
         (report.manifest.id.to_string(), report.created)
     };
     let mut tags_moved = Vec::new();
-    let dated = format!("{NIGHTLY}-{}", start.format("%Y-%m-%d"));
+    let dated = tags.dated_tag(start);
     for (on, tag) in [(tags.nightly, NIGHTLY), (tags.dated, dated.as_str())] {
         if on && move_tag(store, &spec.name, tag, &new_id, "rebuild").await? {
             tags_moved.push(tag.to_string());
