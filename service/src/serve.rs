@@ -96,9 +96,13 @@ pub async fn serve(
         }
         Ok(req)
     });
+    // A listener of our own gets none of the builder's socket options: without
+    // TCP_NODELAY, Nagle's algorithm and the client's delayed ACK held each small
+    // Flight response back ~40 ms (an ADBC `SELECT 1` took 50 ms).
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     tonic::transport::Server::builder()
         .add_service(service)
-        .serve_with_incoming_shutdown(TcpIncoming::from(listener), stopping)
+        .serve_with_incoming_shutdown(incoming, stopping)
         .await
         .map_err(|e| ServiceError::Serve(e.to_string()))
 }
