@@ -44,6 +44,10 @@ pub struct RebuildRecord {
     /// on disk: the next rebuild does not read a file that is still exactly so.
     #[serde(default)]
     pub files_known: Vec<KnownFile>,
+    /// Wall seconds of each stage, in the order they ran (`sources`, `features`,
+    /// `stats`, `bank <name>`), so a slow night shows where its time went.
+    #[serde(default)]
+    pub stage_seconds: Vec<(String, f64)>,
 }
 
 /// A source file as a rebuild found it (a local file, or an object in a bucket). Any write to the file changes its status

@@ -163,7 +163,9 @@ async fn run_stages(
         banks: Vec::new(),
         table_versions: BTreeMap::new(),
         files_known: Vec::new(),
+        stage_seconds: Vec::new(),
     };
+    let mut clock = StageClock::default();
     let previous = store.newest_rebuild_record().await?;
     let known: HashSet<KnownFile> = previous
         .as_ref()
@@ -172,6 +174,7 @@ async fn run_stages(
     for source in &c.sources {
         ingest_source(store, source, opts.progress, &known, &mut record).await?;
     }
+    clock.lap(&mut record, "sources");
     for e in &c.encoders {
         let (encoder, spec) =
             load_encoder(store, &e.encoder, e.name.as_deref(), &e.camera, Device::Cpu).await?;
@@ -183,7 +186,9 @@ async fn run_stages(
             .await?
             .encoded;
     }
+    clock.lap(&mut record, "features");
     record.stats_added = raid_stats::fill_missing(store).await?;
+    clock.lap(&mut record, "stats");
     let versions = table_versions(store).await?;
     let checked = Checked {
         versions: &versions,
@@ -198,9 +203,29 @@ async fn run_stages(
                 source,
             })?;
         record.banks.push(change);
+        clock.lap(&mut record, &format!("bank {}", b.name));
     }
     record.table_versions = versions;
     Ok(record)
+}
+
+/// Times the stages of one rebuild, each from the end of the one before.
+struct StageClock(Instant);
+
+impl Default for StageClock {
+    fn default() -> Self {
+        Self(Instant::now())
+    }
+}
+
+impl StageClock {
+    /// Records the time since the last lap as stage `name`'s.
+    fn lap(&mut self, record: &mut RebuildRecord, name: &str) {
+        let now = Instant::now();
+        let seconds = now.duration_since(self.0).as_secs_f64();
+        record.stage_seconds.push((name.to_string(), seconds));
+        self.0 = now;
+    }
 }
 
 /// Delta version of every table.
@@ -330,6 +355,14 @@ pub fn summary(r: &RebuildRecord) -> String {
                 b.tags_moved.join(", ")
             }
         ));
+    }
+    if !r.stage_seconds.is_empty() {
+        let stages: Vec<String> = r
+            .stage_seconds
+            .iter()
+            .map(|(stage, s)| format!("{stage} {s:.2} s"))
+            .collect();
+        out.push_str(&format!("\n  stages: {}", stages.join(", ")));
     }
     if !r.changed_anything() {
         out.push_str("\n  nothing changed");
