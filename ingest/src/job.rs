@@ -480,6 +480,18 @@ mod tests {
             .value(0)
     }
 
+    /// Whether the plan of `SELECT * FROM steps` filters by the episodes table.
+    async fn steps_filtered(store: &Store) -> bool {
+        let ctx = store.session(SessionOptions::default()).await.unwrap();
+        let b = query_read_only(&ctx, "EXPLAIN SELECT * FROM steps")
+            .await
+            .unwrap();
+        let text = deltalake::arrow::util::pretty::pretty_format_batches(&b)
+            .unwrap()
+            .to_string();
+        text.contains("Semi")
+    }
+
     fn source(sha: &str) -> Batches {
         to_batches(
             "test",
@@ -505,6 +517,10 @@ mod tests {
         assert_eq!(count(&store, RAW_STEPS).await, 3);
         assert_eq!(count(&store, STEPS).await, 0, "orphan steps are invisible");
         assert_eq!(count(&store, "transitions").await, 0);
+        assert!(
+            steps_filtered(&store).await,
+            "hidden by the episodes filter"
+        );
         let outcome = commit(&store, "abc", source("abc")).await.unwrap();
         assert!(matches!(
             outcome,
@@ -521,6 +537,10 @@ mod tests {
         );
         assert_eq!(count(&store, STEPS).await, 3);
         assert_eq!(count(&store, EPISODES).await, 1);
+        assert!(
+            !steps_filtered(&store).await,
+            "every step is committed: no filter to pay for"
+        );
     }
 
     #[tokio::test]

@@ -287,11 +287,8 @@ impl Store {
             let rebuilds = CatalogTable::new(self.clone(), Catalog::Rebuilds, rebuilds_schema());
             ctx.register_table(REBUILDS, Arc::new(rebuilds))?;
         }
-        ctx.sql(&format!(
-            "CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS} \
-             WHERE episode_id IN (SELECT episode_id FROM {EPISODES})"
-        ))
-        .await?;
+        ctx.sql(&steps_view_sql(has_uncommitted_steps(&ctx).await?))
+            .await?;
         let features = opts.encoder.as_deref().map(|id| FeatureChoice {
             encoder_id: id,
             camera: opts.camera.as_deref().unwrap_or(DEFAULT_CAMERA),
@@ -482,6 +479,37 @@ impl Store {
         ctx.register_table(as_name, provider)?;
         Ok(version)
     }
+}
+
+/// Whether the session's `raw_steps` holds rows of episodes that have no committed
+/// `episodes` row (an ingest that died between its two commits). Every committed
+/// episode has all its `n_steps` steps, each once, so there are none exactly when
+/// the step count equals the episodes' total.
+async fn has_uncommitted_steps(ctx: &SessionContext) -> Result<bool, StoreError> {
+    let q = format!(
+        "SELECT (SELECT count(*) FROM {RAW_STEPS}) AS steps, \
+                (SELECT coalesce(sum({n}), 0) FROM {EPISODES}) AS committed",
+        n = raid_schemas::columns::episodes::N_STEPS
+    );
+    let batches = ctx.sql(&q).await?.collect().await?;
+    let batch = batches
+        .first()
+        .ok_or_else(|| StoreError::Column("step counts: no row".into()))?;
+    let steps = crate::columns::i64s(batch, "steps")?.value(0);
+    let committed = crate::columns::i64s(batch, "committed")?.value(0);
+    Ok(steps != committed)
+}
+
+/// SQL of the `steps` view: the raw steps, filtered to committed episodes only when
+/// the session holds any that are not ([`has_uncommitted_steps`]), so a query of
+/// a store without them pays no semi-join.
+fn steps_view_sql(filter_uncommitted: bool) -> String {
+    let filter = if filter_uncommitted {
+        format!(" WHERE episode_id IN (SELECT episode_id FROM {EPISODES})")
+    } else {
+        String::new()
+    };
+    format!("CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS}{filter}")
 }
 
 /// Which features the `transitions` view pairs with each transition.
