@@ -1,10 +1,11 @@
 //! The endpoint's session: kept between queries, and made anew only when a table
 //! has a new committed version, so every query reads the latest data without paying
-//! for loading four Delta tables each time.
+//! for loading four Delta tables each time. Whether a table moved is one existence
+//! check of its next commit file per table, made side by side.
 
+use futures::future::try_join_all;
 use raid_schemas::layout::TABLES;
 use raid_store::datafusion::prelude::SessionContext;
-use raid_store::deltalake::DeltaTable;
 use raid_store::session::{QueryLimits, DEFAULT_CAMERA};
 use raid_store::{SessionOptions, Store, StoreError};
 use std::collections::BTreeMap;
@@ -17,8 +18,6 @@ type Versions = BTreeMap<String, Option<u64>>;
 pub struct LiveSession {
     store: Store,
     limits: QueryLimits,
-    /// One handle per table, brought up to date by reading only newer commits.
-    probes: Mutex<BTreeMap<&'static str, Option<DeltaTable>>>,
     /// The session and the versions it reads.
     current: Mutex<Option<(Versions, SessionContext)>>,
 }
@@ -29,7 +28,6 @@ impl LiveSession {
         LiveSession {
             store,
             limits,
-            probes: Mutex::new(BTreeMap::new()),
             current: Mutex::new(None),
         }
     }
@@ -37,12 +35,17 @@ impl LiveSession {
     /// A session that reads the latest committed version of every table, with the
     /// catalog tables and the `transitions` view as `raidstore sql` has them.
     pub async fn get(&self) -> Result<SessionContext, StoreError> {
-        let latest = self.latest_versions().await?;
-        let mut current = self.current.lock().await;
-        if let Some((read, ctx)) = current.as_ref() {
-            if *read == latest {
+        let kept = self.current.lock().await.clone();
+        if let Some((read, ctx)) = &kept {
+            if !self.moved(read).await? {
                 return Ok(ctx.clone());
             }
+        }
+        let mut current = self.current.lock().await;
+        let replaced = current.as_ref().map(|(read, _)| read) != kept.as_ref().map(|(r, _)| r);
+        if let (true, Some((_, ctx))) = (replaced, current.as_ref()) {
+            // Another query made a new session while this one probed: it is newer.
+            return Ok(ctx.clone());
         }
         let encoder = raid_features::registry::session_encoder(&self.store, None, DEFAULT_CAMERA)
             .await
@@ -55,28 +58,19 @@ impl LiveSession {
         };
         let (ctx, read) = self.store.session_with_limits(opts, self.limits).await?;
         tracing::debug!(?read, "new endpoint session");
-        // The versions the session read: a commit that landed after the probe is
-        // already in it, and the next probe finds it equal.
+        // The versions the session read: a commit that landed after them is found
+        // by the next probe.
         *current = Some((read, ctx.clone()));
         Ok(ctx)
     }
 
-    /// The latest committed version of every table the session registers.
-    async fn latest_versions(&self) -> Result<Versions, StoreError> {
-        let mut probes = self.probes.lock().await;
-        let mut out = Versions::new();
-        for &name in TABLES {
-            let slot = probes.entry(name).or_insert(None);
-            match slot {
-                Some(t) => t
-                    .update_incremental(None)
-                    .await
-                    .map_err(|e| StoreError::delta(name, e))?,
-                None => *slot = self.store.load_table(name).await?,
-            }
-            out.insert(name.to_string(), slot.as_ref().and_then(|t| t.version()));
-        }
-        Ok(out)
+    /// Whether any table has a commit newer than the version in `read`.
+    async fn moved(&self, read: &Versions) -> Result<bool, StoreError> {
+        let probes = TABLES.iter().map(|&name| {
+            let version = read.get(name).copied().flatten();
+            self.store.has_newer_version(name, version)
+        });
+        Ok(try_join_all(probes).await?.into_iter().any(|newer| newer))
     }
 }
 

@@ -72,6 +72,15 @@ impl Store {
         }
     }
 
+    /// Whether there is an object at `rel` (one metadata request, no read).
+    pub async fn object_exists(&self, rel: &str) -> Result<bool, StoreError> {
+        match self.objects()?.head(&Self::object_path(rel)).await {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::NotFound { .. }) => Ok(false),
+            Err(e) => Err(obj_err(e)),
+        }
+    }
+
     /// Names (relative to `dir`) of the objects directly under folder `dir`, sorted.
     pub async fn list_objects(&self, dir: &str) -> Result<Vec<String>, StoreError> {
         let listed = self.list_level(dir).await?;

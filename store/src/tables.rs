@@ -137,6 +137,22 @@ impl Store {
         Ok(Some(table))
     }
 
+    /// Whether table `name` has a commit after `version` (`None`: any commit at
+    /// all). Delta versions are consecutive and every commit writes its own log
+    /// file, so one existence check of the next one answers without reading the log.
+    pub async fn has_newer_version(
+        &self,
+        name: &str,
+        version: Option<u64>,
+    ) -> Result<bool, StoreError> {
+        let next = version.map_or(0, |v| v + 1);
+        self.object_exists(&format!(
+            "{}/_delta_log/{next:020}.json",
+            raid_schemas::layout::table_path(name)
+        ))
+        .await
+    }
+
     /// Table `name` at its latest version: the handle kept from this store's last
     /// write brought up to date (reading only newer commits), else loaded afresh.
     async fn latest_table(&self, name: &str) -> Result<Option<DeltaTable>, StoreError> {
