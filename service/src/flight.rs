@@ -49,7 +49,43 @@ pub const HEALTHZ: &str = "healthz";
 /// The Flight SQL service over one store.
 pub struct SqlEndpoint {
     sessions: LiveSession,
+    plans: std::sync::Mutex<PlanCache>,
     health: Arc<Health>,
+}
+
+/// Most plans kept for one session (the cache is emptied when it is full).
+const MAX_PLANS: usize = 256;
+
+/// Statements already planned on the current session, by their encoded handle, so
+/// that the GetFlightInfo and the DoGet of one query plan it once, and a dashboard's
+/// repeated query is planned once per data version.
+#[derive(Default)]
+struct PlanCache {
+    /// The session the plans were made on (a new session empties the cache).
+    session: String,
+    plans: std::collections::HashMap<Vec<u8>, DataFrame>,
+}
+
+impl PlanCache {
+    /// The plan of `key` on session `ctx`, if kept.
+    fn get(&mut self, ctx: &SessionContext, key: &[u8]) -> Option<DataFrame> {
+        if self.session != ctx.session_id() {
+            self.session = ctx.session_id();
+            self.plans.clear();
+        }
+        self.plans.get(key).cloned()
+    }
+
+    /// Keeps `df` as the plan of `key` on session `ctx`.
+    fn put(&mut self, ctx: &SessionContext, key: Vec<u8>, df: &DataFrame) {
+        if self.session != ctx.session_id() {
+            return; // planned on a session that was replaced meanwhile
+        }
+        if self.plans.len() >= MAX_PLANS {
+            self.plans.clear();
+        }
+        self.plans.insert(key, df.clone());
+    }
 }
 
 impl SqlEndpoint {
@@ -57,6 +93,7 @@ impl SqlEndpoint {
     pub fn new(store: Store, limits: QueryLimits, health: Arc<Health>) -> SqlEndpoint {
         SqlEndpoint {
             sessions: LiveSession::new(store, limits),
+            plans: Default::default(),
             health,
         }
     }
@@ -66,10 +103,29 @@ impl SqlEndpoint {
         self.sessions.get().await.map_err(store_status)
     }
 
-    /// The plan of a statement, with its parameters bound, on the latest data.
+    /// The plan of a statement, with its parameters bound, on the latest data:
+    /// kept from an earlier call on the same session, or made now.
     async fn plan(&self, s: &Statement) -> Result<(SessionContext, DataFrame), Status> {
         let ctx = self.session().await?;
-        let mut df = plan_read_only(&ctx, &s.query).await.map_err(store_status)?;
+        let key = s.encode_to_vec();
+        let kept = self.plans.lock().expect("plan cache lock").get(&ctx, &key);
+        let df = match kept {
+            Some(df) => df,
+            None => {
+                let df = self.plan_on(&ctx, s).await?;
+                self.plans
+                    .lock()
+                    .expect("plan cache lock")
+                    .put(&ctx, key, &df);
+                df
+            }
+        };
+        Ok((ctx, df))
+    }
+
+    /// Plans a statement on `ctx`, binding its parameters.
+    async fn plan_on(&self, ctx: &SessionContext, s: &Statement) -> Result<DataFrame, Status> {
+        let mut df = plan_read_only(ctx, &s.query).await.map_err(store_status)?;
         if !s.params.is_empty() {
             let params = cast_to_placeholders(&df, s.params()?)?;
             df = df
@@ -78,7 +134,7 @@ impl SqlEndpoint {
                 ))
                 .map_err(|e| store_status(e.into()))?;
         }
-        Ok((ctx, df))
+        Ok(df)
     }
 
     /// The FlightInfo of a statement: its schema and one endpoint whose ticket is `ticket`.
@@ -555,4 +611,30 @@ impl FlightSqlService for SqlEndpoint {
     }
 
     async fn register_sql_info(&self, _id: i32, _result: &SqlInfo) {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn plans_are_kept_per_session_only() {
+        let (first, second) = (SessionContext::new(), SessionContext::new());
+        let df = first.sql("SELECT 1 AS one").await.unwrap();
+        let mut cache = PlanCache::default();
+        assert!(cache.get(&first, b"q").is_none());
+        cache.put(&first, b"q".to_vec(), &df);
+        let kept = cache.get(&first, b"q").expect("kept on its session");
+        assert_eq!(kept.schema().field(0).name(), "one");
+        assert!(cache.get(&first, b"other").is_none());
+        assert!(
+            cache.get(&second, b"q").is_none(),
+            "a new session plans anew"
+        );
+        cache.put(&first, b"q".to_vec(), &df);
+        assert!(
+            cache.get(&second, b"q").is_none(),
+            "a plan made on a replaced session is not kept"
+        );
+    }
 }
