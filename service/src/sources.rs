@@ -222,7 +222,7 @@ async fn matching_objects(
     let bad = |why: String| ServiceError::Config(format!("source path `{pattern}`: {why}"));
     let url = Url::parse(pattern).map_err(|e| bad(e.to_string()))?;
     let key = url.path().trim_start_matches('/').to_string();
-    let Some(glob_at) = key.find(['*', '?', '[']) else {
+    let Some(glob_at) = glob_start(&key) else {
         let listed = list_remote(&url).await?;
         if listed.is_empty() && !key.is_empty() && !key.ends_with('/') {
             // Not a prefix: perhaps one object. List its folder and keep it alone.
@@ -252,12 +252,14 @@ async fn matching_objects(
         .collect())
 }
 
-/// Whether `key` ends in one of `extensions` (case-insensitive).
+/// Whether `key` ends in one of `extensions`, as ingest's folder search decides.
 fn has_extension(key: &str, extensions: &[&str]) -> bool {
-    Path::new(key)
-        .extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| extensions.contains(&e.to_ascii_lowercase().as_str()))
+    raid_ingest::job::has_extension(Path::new(key), extensions)
+}
+
+/// Where a source path's glob pattern starts (`None`: a folder, file or prefix).
+fn glob_start(path: &str) -> Option<usize> {
+    path.find(['*', '?', '['])
 }
 
 /// An object as the next rebuild will know it: an object rewritten since has a
@@ -318,7 +320,7 @@ fn status_change(_: &std::fs::Metadata) -> (i128, u64) {
 fn expand_globs(paths: &[&String]) -> Result<Vec<PathBuf>, ServiceError> {
     let mut out: Vec<PathBuf> = Vec::new();
     for p in paths {
-        if p.contains(['*', '?', '[']) {
+        if glob_start(p).is_some() {
             let matches = glob::glob(p)
                 .map_err(|e| ServiceError::Config(format!("source path `{p}`: {e}")))?;
             let mut found: Vec<PathBuf> = matches.filter_map(Result::ok).collect();
