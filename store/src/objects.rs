@@ -17,7 +17,8 @@ impl Store {
             .map_err(|e| StoreError::delta("objects", e))
     }
 
-    fn object_path(rel: &str) -> ObjectPath {
+    /// `rel` (slash-separated, empty parts ignored) as an object path.
+    pub(crate) fn object_path(rel: &str) -> ObjectPath {
         rel.split('/')
             .filter(|p| !p.is_empty())
             .fold(ObjectPath::default(), |p, part| p.join(part))

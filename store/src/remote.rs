@@ -4,7 +4,7 @@
 //! credentials come from the same AWS environment variables as an `s3://` store.
 
 use crate::error::StoreError;
-use crate::location::register_s3;
+use crate::location::{register_s3, Store};
 use chrono::{DateTime, Utc};
 use deltalake::logstore::store_for;
 use deltalake::ObjectStore;
@@ -51,12 +51,7 @@ fn bucket_of(url: &Url) -> Result<(Arc<dyn ObjectStore>, ObjectPath), StoreError
         Url::parse(&format!("{}://{bucket}/", url.scheme())).map_err(|e| bad(&e.to_string()))?;
     let store = store_for(&root, HashMap::<String, String>::new())
         .map_err(|e| StoreError::delta("remote objects", e))?;
-    let key = url
-        .path()
-        .split('/')
-        .filter(|p| !p.is_empty())
-        .fold(ObjectPath::default(), |p, part| p.join(part));
-    Ok((store, key))
+    Ok((store, Store::object_path(url.path())))
 }
 
 /// Every object under the prefix `url` (whole path segments: `s3://b/demos` lists
