@@ -96,7 +96,7 @@ pub async fn rebuild(
         lease = Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, || opts.now()) => lease?,
         () = until_cancelled(opts) => return Err(ServiceError::Cancelled),
     };
-    let ttl_std = std::time::Duration::from_secs(c.lease.ttl_seconds);
+    let ttl_std = ttl.to_std().expect("a lease ttl is positive");
     let stages = tokio::select! {
         r = run_stages(store, config, opts, start) => r,
         e = keep_alive(&mut lease, ttl_std, opts) => Err(e),
