@@ -2,7 +2,7 @@
 
 Same model (trunk, cross-attention prior, gate, prior dropout/jitter, log_std), same
 optimiser (AdamW, cosine, clip 1.0), same batch size, same data (the bank's
-payload.arrow, read with pyarrow), but retrieval as the reference does it: a dense
+payload as `raidstore bank export` writes it, read with pyarrow), but retrieval as the reference does it: a dense
 cosine top-k of every batch against the bank's keys, inside the loop (the query's own
 episode masked, as raidstore's honest protocol does, so both solve the same problem).
 

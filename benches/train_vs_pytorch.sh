@@ -21,7 +21,8 @@ $BIN --store "$STORE" bank build bench --dataset synthetic_libero --demos-per-ta
 ID=$($BIN --store "$STORE" bank resolve bench)
 echo "$(nproc) cores; bank bench@${ID:0:12}; $EPOCHS epochs, batch $BATCH"
 OURS=$($BIN --store "$STORE" train --bank "bench@$ID" --model raid --epochs "$EPOCHS" --batch $BATCH --seed $SEED --json)
-PEER=$($PY benches/train_torch_ref.py "$STORE/banks/bench/$ID/payload.arrow" "$EPOCHS" $BATCH $SEED)
+$BIN --store "$STORE" bank export "bench@$ID" --out "$STORE/bench-payload.arrow" >/dev/null
+PEER=$($PY benches/train_torch_ref.py "$STORE/bench-payload.arrow" "$EPOCHS" $BATCH $SEED)
 echo "$PEER"
 python3 - "$OURS" "$PEER" <<'PY'
 import json, sys

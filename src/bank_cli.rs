@@ -67,6 +67,15 @@ pub enum BankCommand {
     },
     /// Show the neighbours the bank serves for one of its transitions.
     Query(QueryArgs),
+    /// Write a snapshot's whole payload (split, keys and normalised actions
+    /// included) as one Arrow IPC file, for tools outside raidstore (pyarrow).
+    Export {
+        /// The snapshot.
+        reference: String,
+        /// The file to write.
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
 }
 
 /// What a bank selects from, shared by `bank build` and `sweep`.
@@ -172,6 +181,7 @@ pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
             orphan_age,
         } => gc(store, dry_run, orphan_age).await,
         BankCommand::Query(q) => query(store, &q).await,
+        BankCommand::Export { reference, out } => export(store, &reference, &out).await,
     }
 }
 
@@ -296,11 +306,33 @@ async fn verify(store: &Store, reference: &str) -> Result<()> {
     let r = raid_bank::resolve(store, reference).await?;
     let bank = load(store, &r.name, &r.id).await?;
     outln!(
-        "{}@{}: ok (manifest hashes to its id; payload {} bytes, sha256 matches; {} rows)",
+        "{}@{}: ok (manifest hashes to its id; payload {} bytes in {} segment(s), sha256 matches; {} rows)",
         r.name,
         short_id(&r.id),
         bank.manifest.payload.bytes,
+        bank.manifest.payload.segments.len().max(1),
         bank.payload.len()
+    )?;
+    Ok(())
+}
+
+/// `bank export`: the verified payload as one Arrow IPC file, written whole or not at all.
+async fn export(store: &Store, reference: &str, out: &std::path::Path) -> Result<()> {
+    let r = raid_bank::resolve(store, reference).await?;
+    let bank = load(store, &r.name, &r.id).await?;
+    let bytes = bank.payload.to_ipc()?;
+    let dir = out.parent().filter(|d| !d.as_os_str().is_empty());
+    let tmp = tempfile::NamedTempFile::new_in(dir.unwrap_or(std::path::Path::new(".")))?;
+    std::fs::write(tmp.path(), &bytes)?;
+    tmp.persist(out)
+        .with_context(|| format!("writing {}", out.display()))?;
+    outln!(
+        "{}@{}: {} rows, {:.1} MB -> {}",
+        r.name,
+        short_id(&r.id),
+        bank.payload.len(),
+        bytes.len() as f64 / 1e6,
+        out.display()
     )?;
     Ok(())
 }
@@ -315,10 +347,14 @@ async fn gc(store: &Store, dry_run: bool, orphan_age: i64) -> Result<()> {
     for o in &rep.orphans {
         outln!("{verb} unpublished leftover {o}")?;
     }
+    for o in &rep.segments {
+        outln!("{verb} unlisted segment {o}")?;
+    }
     outln!(
-        "{verb} {} snapshot(s) and {} leftover(s), {:.1} MB; kept {} snapshot(s)",
+        "{verb} {} snapshot(s), {} leftover(s) and {} segment(s), {:.1} MB; kept {} snapshot(s)",
         rep.removed.len(),
         rep.orphans.len(),
+        rep.segments.len(),
         rep.bytes as f64 / 1e6,
         rep.kept
     )?;

@@ -1,8 +1,11 @@
 //! Comparing snapshots and collecting garbage.
 
 use crate::error::BankError;
-use raid_schemas::layout::{bank_dir, BANKS_DIR, BANK_MANIFEST, RUNS_DIR};
+use raid_schemas::layout::{
+    bank_dir, segments_dir, BANKS_DIR, BANK_MANIFEST, BANK_SEGMENTS, RUNS_DIR,
+};
 use raid_schemas::BankManifest;
+use raid_store::objects::ObjectInfo;
 use raid_store::Store;
 use std::collections::{BTreeSet, HashSet};
 use std::fmt;
@@ -131,6 +134,8 @@ pub struct GcReport {
     pub removed: Vec<(String, String)>,
     /// Unpublished leftovers (payload without manifest) removed: folder paths.
     pub orphans: Vec<String>,
+    /// Payload segments no remaining snapshot lists, removed: file paths.
+    pub segments: Vec<String>,
     /// Snapshots kept.
     pub kept: usize,
     /// Bytes freed.
@@ -161,11 +166,13 @@ async fn run_references(store: &Store) -> Result<HashSet<String>, BankError> {
     Ok(out)
 }
 
-/// Removes snapshots that no tag's history and no run manifest references, and
+/// Removes snapshots that no tag's history and no run manifest references,
 /// unpublished leftovers older than `orphan_age` (a build in progress has a
-/// payload without a manifest for a moment; younger leftovers are left alone).
-/// The manifest goes first, so a crash mid-way leaves an unpublished leftover,
-/// never a manifest without its payload.
+/// payload without a manifest for a moment; younger leftovers are left alone), and
+/// then the payload segments no remaining snapshot lists, older than `orphan_age`
+/// too (a build writes its segment before its manifest). The manifest goes first,
+/// so a crash mid-way leaves an unpublished leftover, never a manifest without its
+/// payload.
 pub async fn gc(
     store: &Store,
     dry_run: bool,
@@ -185,8 +192,9 @@ pub async fn gc(
                     .map(|r| r.bank_id.as_str().to_string()),
             );
         }
+        let mut listed = HashSet::new();
         for dir in store.list_dirs(&format!("{BANKS_DIR}/{name}")).await? {
-            if dir == "tags" {
+            if dir == "tags" || dir == BANK_SEGMENTS {
                 continue;
             }
             let path = bank_dir(&name, &dir);
@@ -199,6 +207,7 @@ pub async fn gc(
                 let keep = tagged.contains(&dir) || runs.contains(&dir);
                 if keep {
                     report.kept += 1;
+                    listed.extend(listed_segments(store, &name, &dir).await?);
                 } else {
                     report.removed.push((name.clone(), dir.clone()));
                 }
@@ -222,6 +231,42 @@ pub async fn gc(
                 }
             }
         }
+        let unlisted = unlisted_segments(store, &name, &listed, now - orphan_age).await?;
+        for f in unlisted {
+            report.bytes += f.size;
+            if !dry_run {
+                store.delete_object(&f.path).await?;
+            }
+            report.segments.push(f.path);
+        }
     }
     Ok(report)
+}
+
+/// The segment hashes snapshot `id` of bank `name` lists.
+async fn listed_segments(store: &Store, name: &str, id: &str) -> Result<Vec<String>, BankError> {
+    Ok(store
+        .bank_manifest(name, id)
+        .await?
+        .map(|m| m.payload.segments.into_iter().map(|s| s.sha256).collect())
+        .unwrap_or_default())
+}
+
+/// The segment files of bank `name` whose hash is not in `listed`, last written
+/// before `before`.
+async fn unlisted_segments(
+    store: &Store,
+    name: &str,
+    listed: &HashSet<String>,
+    before: chrono::DateTime<chrono::Utc>,
+) -> Result<Vec<ObjectInfo>, BankError> {
+    let files = store.list_tree(&segments_dir(name)).await?;
+    Ok(files
+        .into_iter()
+        .filter(|f| {
+            let file = f.path.rsplit('/').next().unwrap_or_default();
+            let sha = file.strip_suffix(".arrow").unwrap_or(file);
+            !listed.contains(sha) && f.modified < before
+        })
+        .collect())
 }

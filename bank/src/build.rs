@@ -5,17 +5,16 @@
 //! records, so the lineage says exactly what the build saw.
 
 use crate::error::BankError;
-use crate::payload::Payload;
 use crate::publish::{move_tag, publish, LATEST};
-use crate::retrieval::normalise;
+use crate::segment::{plan, segments_digest, Row, Segment, SEGMENTS_FORMAT};
 use crate::selection::{select, Candidate, Request};
 use deltalake::datafusion::prelude::SessionContext;
 use raid_schemas::bank::{
-    ActionStats, Counts, DimNorm, Lineage, PayloadInfo, Selection, Splits, MANIFEST_FORMAT,
+    ActionStats, Counts, DimNorm, Lineage, PayloadInfo, SegmentInfo, Selection, Splits,
+    MANIFEST_FORMAT,
 };
 use raid_schemas::columns::{episodes as e, transitions as t};
-use raid_schemas::ids::sha256_hex;
-use raid_schemas::layout::{encoder_path, BANK_PAYLOAD, EPISODES};
+use raid_schemas::layout::{encoder_path, segment_path, BANK_SEGMENTS, EPISODES};
 use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::{short_id, BankId, BankManifest, EpisodeId, Protocol};
 use raid_stats::{merged_stats, STD_FLOOR};
@@ -23,7 +22,7 @@ use raid_store::columns::{f32_matrix, i64s, strings};
 use raid_store::output::query_read_only;
 use raid_store::session::{sql_in_list, sql_literal};
 use raid_store::{SessionOptions, Store};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::time::Instant;
 
 const A: usize = ACTION_DIM as usize;
@@ -37,6 +36,9 @@ pub struct BuildReport {
     pub created: bool,
     /// Whether `latest` moved to it.
     pub tag_moved: bool,
+    /// Bytes of payload this build wrote (a new segment; 0 when every episode was
+    /// in a segment already).
+    pub written: u64,
     /// Wall time in seconds.
     pub seconds: f64,
 }
@@ -47,7 +49,7 @@ impl BuildReport {
         let m = &self.manifest;
         format!(
             "bank {}@{} ({}): {} train / {} val episodes, {} / {} transitions, {} served; {}; \
-             payload {:.1} MB; latest {} ({:.2} s)\nprotocol: {}",
+             payload {:.1} MB in {} segment(s), {:.1} MB written; latest {} ({:.2} s)\nprotocol: {}",
             m.name,
             short_id(m.id.as_str()),
             if self.created {
@@ -62,6 +64,8 @@ impl BuildReport {
             m.counts.served,
             m.encoder_id,
             m.payload.bytes as f64 / 1e6,
+            m.payload.segments.len().max(1),
+            self.written as f64 / 1e6,
             if self.tag_moved {
                 "moved to it"
             } else {
@@ -103,23 +107,27 @@ pub async fn build_bank(
     let candidates = load_candidates(&ctx, &sel.dataset).await?;
     let splits = split(&candidates, &sel)?;
     let action_stats = action_stats(&ctx, &splits, sel.protocol).await?;
-    let transitions = read_transitions(&ctx, &sel, &splits, dim).await?;
-    let (payload, counts) =
-        assemble_payload(transitions, &splits, &action_stats.dims, sel.protocol, dim)?;
-    let bytes = payload.to_ipc()?;
+    let (segments, fresh) = segments(store, &ctx, name, &sel, &splits, dim).await?;
+    let counts = counts(&splits, &segments, sel.protocol)?;
     let contents = Contents {
+        payload: payload_info(
+            segments,
+            counts.train_transitions + counts.val_transitions,
+            dim,
+        ),
         splits,
         counts,
         action_stats,
-        payload: payload_info(&payload, &bytes),
     };
     let manifest = manifest(name, sel, contents, versions);
-    let (manifest, created) = publish(store, manifest, bytes).await?;
+    let new_bytes = fresh.as_ref().map_or(0, |(_, b)| b.len() as u64);
+    let (manifest, created) = publish(store, manifest, fresh).await?;
     let tag_moved = move_tag(store, name, LATEST, manifest.id.as_str(), "bank build").await?;
     Ok(BuildReport {
         manifest,
         created,
         tag_moved,
+        written: if created { new_bytes } else { 0 },
         seconds: started.elapsed().as_secs_f64(),
     })
 }
@@ -266,28 +274,77 @@ async fn action_stats(
     })
 }
 
-/// One transition of the selection with its features, as read.
-struct Transition {
-    step: i64,
-    next: i64,
-    task: i64,
-    action: Vec<f32>,
-    feat_t: Vec<f32>,
-    feat_next: Vec<f32>,
-}
+/// A new segment to publish: its path and bytes.
+type NewSegment = (String, Vec<u8>);
 
-/// The transitions of every selected episode with the encoder's features, per
-/// episode (in no particular order). Refuses a transition missing a feature.
-async fn read_transitions(
+/// The snapshot's segments: those of its parent it keeps (see [`plan`]), then a
+/// new one of the selected episodes they do not hold, returned to be published.
+async fn segments(
+    store: &Store,
     ctx: &SessionContext,
+    name: &str,
     sel: &Selection,
     splits: &Splits,
     dim: usize,
-) -> Result<HashMap<String, Vec<Transition>>, BankError> {
-    let all: Vec<&EpisodeId> = splits.train.iter().chain(&splits.val).collect();
+) -> Result<(Vec<SegmentInfo>, Option<NewSegment>), BankError> {
+    let parent = parent_segments(store, name, sel, dim).await?;
+    let wanted: Vec<EpisodeId> = splits.train.iter().chain(&splits.val).cloned().collect();
+    let plan = plan(&parent, &wanted);
+    let mut segments = plan.kept;
+    if plan.missing.is_empty() {
+        return Ok((segments, None));
+    }
+    let segment = read_transitions(ctx, sel, &plan.missing, dim).await?;
+    let bytes = segment.to_ipc()?;
+    let info = segment.info(&bytes);
+    let path = segment_path(name, &info.sha256);
+    segments.push(info);
+    Ok((segments, Some((path, bytes))))
+}
+
+/// The segments of bank `name`'s `latest` snapshot that a build of `sel` can
+/// share: those of a segmented snapshot with the same encoder, camera, alignment
+/// and feature width whose files are still there (a missing one is rewritten).
+async fn parent_segments(
+    store: &Store,
+    name: &str,
+    sel: &Selection,
+    dim: usize,
+) -> Result<Vec<SegmentInfo>, BankError> {
+    let Some(head) = store.tag_head(name, LATEST).await? else {
+        return Ok(Vec::new());
+    };
+    let Some(parent) = store.bank_manifest(name, head.bank_id.as_str()).await? else {
+        return Ok(Vec::new());
+    };
+    let p = &parent.selection;
+    if p.encoder_id != sel.encoder_id
+        || p.camera != sel.camera
+        || p.alignment != sel.alignment
+        || parent.payload.feat_dim != dim
+    {
+        return Ok(Vec::new());
+    }
+    let mut present = Vec::new();
+    for s in parent.payload.segments {
+        if store.object_exists(&segment_path(name, &s.sha256)).await? {
+            present.push(s);
+        }
+    }
+    Ok(present)
+}
+
+/// The transitions of `episodes` with the encoder's features, as one segment
+/// sorted by episode and step. Refuses a transition missing a feature.
+async fn read_transitions(
+    ctx: &SessionContext,
+    sel: &Selection,
+    episodes: &[EpisodeId],
+    dim: usize,
+) -> Result<Segment, BankError> {
     let q = format!(
         "SELECT {ep}, {st}, {nx}, {task}, {act}, {ft}, {fnx} FROM transitions WHERE {}",
-        sql_in_list(t::EPISODE_ID, &all),
+        sql_in_list(t::EPISODE_ID, episodes),
         ep = t::EPISODE_ID,
         st = t::STEP,
         nx = t::NEXT_STEP,
@@ -296,7 +353,7 @@ async fn read_transitions(
         ft = t::FEAT_T,
         fnx = t::FEAT_NEXT,
     );
-    let mut by_episode: HashMap<String, Vec<Transition>> = HashMap::new();
+    let mut segment = Segment::new(dim);
     for b in query_read_only(ctx, &q).await? {
         let ep = strings(&b, t::EPISODE_ID)?;
         let (st, nx, task) = (
@@ -315,97 +372,62 @@ async fn read_transitions(
                     sel.encoder_id, sel.camera, ep.value(i), sel.encoder_id, sel.camera
                 )));
             }
-            by_episode
-                .entry(ep.value(i).to_string())
-                .or_default()
-                .push(Transition {
-                    step: st.value(i),
-                    next: nx.value(i),
-                    task: task.value(i),
-                    action: act[i * A..(i + 1) * A].to_vec(),
-                    feat_t: ft[i * dim..(i + 1) * dim].to_vec(),
-                    feat_next: fnx[i * dim..(i + 1) * dim].to_vec(),
-                });
+            segment.push(Row {
+                episode_id: ep.value(i),
+                step: st.value(i),
+                next_step: nx.value(i),
+                task: task.value(i),
+                action: &act[i * A..(i + 1) * A],
+                feat_t: &ft[i * dim..(i + 1) * dim],
+                feat_next: &fnx[i * dim..(i + 1) * dim],
+            });
         }
     }
-    Ok(by_episode)
+    Ok(segment.sorted())
 }
 
-/// The payload, train rows first (episodes in split order, steps ascending), with
-/// its counts. Validation rows are served only under the paper protocol.
-fn assemble_payload(
-    mut by_episode: HashMap<String, Vec<Transition>>,
+/// The snapshot's counts from its segments' episode rows (an episode in no
+/// segment has none). Validation rows are served only under the paper protocol.
+fn counts(
     splits: &Splits,
-    dims: &[DimNorm],
+    segments: &[SegmentInfo],
     protocol: Protocol,
-    dim: usize,
-) -> Result<(Payload, Counts), BankError> {
-    let mut p = Payload {
-        feat_dim: dim,
-        ..Default::default()
+) -> Result<Counts, BankError> {
+    let rows = |id: &EpisodeId| {
+        segments
+            .iter()
+            .find_map(|s| s.episodes.get(id).copied())
+            .unwrap_or(0)
     };
-    let mut counts = Counts {
-        train_episodes: splits.train.len(),
-        val_episodes: splits.val.len(),
-        ..Default::default()
-    };
-    for (ids, train) in [(&splits.train, true), (&splits.val, false)] {
-        let served = train || protocol == Protocol::Paper;
-        for id in ids {
-            let mut rows = by_episode.remove(id.as_str()).unwrap_or_default();
-            rows.sort_by_key(|r| r.step);
-            for r in rows {
-                push_row(&mut p, id.as_str(), r, train, served, dims);
-                if train {
-                    counts.train_transitions += 1;
-                } else {
-                    counts.val_transitions += 1;
-                }
-                if served {
-                    counts.served += 1;
-                }
-            }
-        }
-    }
-    if counts.served == 0 {
+    let train: usize = splits.train.iter().map(rows).sum();
+    let val: usize = splits.val.iter().map(rows).sum();
+    let served = train + if protocol == Protocol::Paper { val } else { 0 };
+    if served == 0 {
         return Err(BankError::Selection(
             "the selection has no training transitions to serve".into(),
         ));
     }
-    Ok((p, counts))
+    Ok(Counts {
+        train_episodes: splits.train.len(),
+        val_episodes: splits.val.len(),
+        train_transitions: train,
+        val_transitions: val,
+        served,
+    })
 }
 
-/// Appends transition `r` of episode `id` to `p`: its key (the L2-normalised
-/// concatenation of both features) and its action normalised by `dims`.
-fn push_row(p: &mut Payload, id: &str, r: Transition, train: bool, served: bool, dims: &[DimNorm]) {
-    p.episode_id.push(id.to_string());
-    p.step.push(r.step);
-    p.next_step.push(r.next);
-    p.task.push(r.task);
-    p.train.push(train);
-    p.served.push(served);
-    let mut key = [r.feat_t.as_slice(), r.feat_next.as_slice()].concat();
-    normalise(&mut key);
-    p.key.extend(key);
-    p.feat_t.extend(r.feat_t);
-    p.feat_next.extend(r.feat_next);
-    for (a, d) in r.action.iter().zip(dims) {
-        p.action_norm
-            .push(((*a as f64 - d.mean) / d.std_used) as f32);
-    }
-    p.action.extend(r.action);
-}
-
-/// Where the payload `p`, encoded as `bytes`, is and what it holds.
-fn payload_info(p: &Payload, bytes: &[u8]) -> PayloadInfo {
+/// The payload entry of a snapshot of `rows` transitions in `segments`.
+fn payload_info(segments: Vec<SegmentInfo>, rows: usize, feat_dim: usize) -> PayloadInfo {
+    let hashes: Vec<&str> = segments.iter().map(|s| s.sha256.as_str()).collect();
     PayloadInfo {
-        file: BANK_PAYLOAD.into(),
-        format: "arrow-ipc-file".into(),
-        sha256: sha256_hex(bytes),
-        bytes: bytes.len() as u64,
-        rows: p.len(),
-        feat_dim: p.feat_dim,
-        key_dim: 2 * p.feat_dim,
+        file: BANK_SEGMENTS.into(),
+        format: SEGMENTS_FORMAT.into(),
+        sha256: segments_digest(&hashes),
+        bytes: segments.iter().map(|s| s.bytes).sum(),
+        rows,
+        feat_dim,
+        key_dim: 2 * feat_dim,
+        segments,
     }
 }
 

@@ -1,5 +1,6 @@
 //! raidstore's bank stage: memory-bank snapshots — deterministic selection and
-//! episode-level split, train-split statistics, an Arrow IPC payload, a manifest
+//! episode-level split, train-split statistics, a payload in Arrow IPC segments
+//! shared between snapshots (a new snapshot writes only its new episodes), a manifest
 //! whose id hashes the content, crash-safe publishing, append-only tags,
 //! references, verification, gc — and exact cosine top-k retrieval over the keys.
 #![warn(missing_docs)]
@@ -14,6 +15,7 @@ pub mod publish;
 pub mod query;
 pub mod refs;
 pub mod retrieval;
+pub mod segment;
 pub mod selection;
 pub mod show;
 pub mod topk;

@@ -1,8 +1,10 @@
-//! A bank's payload: one row per transition of the selection, as an uncompressed
-//! Arrow IPC file (memory-mappable, readable by pyarrow as it is).
+//! A bank's payload: one row per transition of the selection, assembled from the
+//! snapshot's segments when it loads; as an uncompressed Arrow IPC file (readable
+//! by pyarrow as it is) it is `bank export`'s output and a format-1 snapshot.
 
 use crate::error::BankError;
-use crate::retrieval::Index;
+use crate::retrieval::{normalise, Index};
+use crate::segment::{Row, Segment};
 use deltalake::arrow::array::{
     Array, ArrayRef, AsArray, BooleanArray, FixedSizeListArray, Float32Array, Int64Array,
     StringArray,
@@ -11,8 +13,10 @@ use deltalake::arrow::datatypes::{Field, Float32Type, Int64Type};
 use deltalake::arrow::ipc::reader::FileReader;
 use deltalake::arrow::ipc::writer::FileWriter;
 use deltalake::arrow::record_batch::RecordBatch;
+use raid_schemas::bank::{DimNorm, Splits};
 use raid_schemas::columns::bank_payload as c;
 use raid_schemas::schema::{bank_payload_schema, ACTION_DIM};
+use raid_schemas::Protocol;
 use std::collections::HashMap;
 use std::sync::Arc;
 
@@ -53,7 +57,8 @@ pub struct Payload {
     pub action_norm: Vec<f32>,
 }
 
-fn fsl(values: &[f32], width: usize) -> Result<ArrayRef, BankError> {
+/// `values` as a fixed-size list column of `width` f32.
+pub(crate) fn fsl(values: &[f32], width: usize) -> Result<ArrayRef, BankError> {
     let item = Arc::new(Field::new(
         "item",
         deltalake::arrow::datatypes::DataType::Float32,
@@ -67,7 +72,12 @@ fn fsl(values: &[f32], width: usize) -> Result<ArrayRef, BankError> {
     )?))
 }
 
-fn fsl_values(batch: &RecordBatch, name: &str, width: usize) -> Result<Vec<f32>, BankError> {
+/// The values of fixed-size list column `name` of `width` f32.
+pub(crate) fn fsl_values(
+    batch: &RecordBatch,
+    name: &str,
+    width: usize,
+) -> Result<Vec<f32>, BankError> {
     let col = batch
         .column_by_name(name)
         .ok_or_else(|| BankError::Invalid(format!("payload has no column `{name}`")))?;
@@ -89,6 +99,26 @@ fn fsl_values(batch: &RecordBatch, name: &str, width: usize) -> Result<Vec<f32>,
         .as_primitive_opt::<Float32Type>()
         .ok_or_else(|| BankError::Invalid(format!("payload column `{name}` is not f32")))?;
     Ok(v.values()[start..start + list.len() * width].to_vec())
+}
+
+/// The values of text column `name`.
+pub(crate) fn string_values(batch: &RecordBatch, name: &str) -> Result<Vec<String>, BankError> {
+    let a = batch
+        .column_by_name(name)
+        .and_then(|a| a.as_string_opt::<i32>())
+        .ok_or_else(|| BankError::Invalid(format!("payload column `{name}` is not text")))?;
+    Ok(a.iter()
+        .map(|v| v.unwrap_or_default().to_string())
+        .collect())
+}
+
+/// The values of int64 column `name`.
+pub(crate) fn i64_values(batch: &RecordBatch, name: &str) -> Result<Vec<i64>, BankError> {
+    let a = batch
+        .column_by_name(name)
+        .and_then(|a| a.as_primitive_opt::<Int64Type>())
+        .ok_or_else(|| BankError::Invalid(format!("payload column `{name}` is not int64")))?;
+    Ok(a.values().to_vec())
 }
 
 impl Payload {
@@ -142,32 +172,12 @@ impl Payload {
         let d = feat_dim;
         for b in reader {
             let b = b?;
-            let str_col = |name: &str| -> Result<Vec<String>, BankError> {
-                let a = b
-                    .column_by_name(name)
-                    .and_then(|a| a.as_string_opt::<i32>().cloned())
-                    .ok_or_else(|| {
-                        BankError::Invalid(format!("payload column `{name}` is not text"))
-                    })?;
-                Ok(a.iter()
-                    .map(|v| v.unwrap_or_default().to_string())
-                    .collect())
-            };
-            let i64_col = |name: &str| -> Result<Vec<i64>, BankError> {
-                let a = b
-                    .column_by_name(name)
-                    .and_then(|a| a.as_primitive_opt::<Int64Type>().cloned())
-                    .ok_or_else(|| {
-                        BankError::Invalid(format!("payload column `{name}` is not int64"))
-                    })?;
-                Ok(a.values().to_vec())
-            };
-            p.episode_id.extend(str_col(c::EPISODE_ID)?);
-            p.step.extend(i64_col(c::STEP)?);
-            p.next_step.extend(i64_col(c::NEXT_STEP)?);
-            p.task.extend(i64_col(c::TASK)?);
+            p.episode_id.extend(string_values(&b, c::EPISODE_ID)?);
+            p.step.extend(i64_values(&b, c::STEP)?);
+            p.next_step.extend(i64_values(&b, c::NEXT_STEP)?);
+            p.task.extend(i64_values(&b, c::TASK)?);
             p.train
-                .extend(str_col(c::SPLIT)?.iter().map(|s| s == TRAIN));
+                .extend(string_values(&b, c::SPLIT)?.iter().map(|s| s == TRAIN));
             let served = b
                 .column_by_name(c::SERVED)
                 .and_then(|a| a.as_boolean_opt().cloned())
@@ -182,6 +192,60 @@ impl Payload {
             p.action_norm.extend(fsl_values(&b, c::ACTION_NORM, A)?);
         }
         Ok(p)
+    }
+
+    /// The payload of a snapshot from its segments: the train episodes in split
+    /// order, then the validation ones (served only under `paper`), each episode's
+    /// rows by step; a row's key is the L2-normalised concatenation of its two
+    /// features and its normalised action is z-scored by `dims`. An episode found
+    /// in no segment has no rows.
+    pub fn assemble(
+        segments: &[Segment],
+        splits: &Splits,
+        dims: &[DimNorm],
+        protocol: Protocol,
+        feat_dim: usize,
+    ) -> Payload {
+        let ranges: Vec<_> = segments.iter().map(Segment::ranges).collect();
+        let mut p = Payload {
+            feat_dim,
+            ..Default::default()
+        };
+        for (ids, train) in [(&splits.train, true), (&splits.val, false)] {
+            let served = train || protocol == Protocol::Paper;
+            for id in ids {
+                let found = segments
+                    .iter()
+                    .zip(&ranges)
+                    .find_map(|(s, r)| r.get(id.as_str()).map(|range| (s, range.clone())));
+                if let Some((segment, range)) = found {
+                    for i in range {
+                        p.push_row(segment.row(i), train, served, dims);
+                    }
+                }
+            }
+        }
+        p
+    }
+
+    /// Appends transition `r`, with its key and its action normalised by `dims`.
+    fn push_row(&mut self, r: Row<'_>, train: bool, served: bool, dims: &[DimNorm]) {
+        self.episode_id.push(r.episode_id.to_string());
+        self.step.push(r.step);
+        self.next_step.push(r.next_step);
+        self.task.push(r.task);
+        self.train.push(train);
+        self.served.push(served);
+        let mut key = [r.feat_t, r.feat_next].concat();
+        normalise(&mut key);
+        self.key.extend(key);
+        self.feat_t.extend_from_slice(r.feat_t);
+        self.feat_next.extend_from_slice(r.feat_next);
+        for (a, d) in r.action.iter().zip(dims) {
+            self.action_norm
+                .push(((*a as f64 - d.mean) / d.std_used) as f32);
+        }
+        self.action.extend_from_slice(r.action);
     }
 
     /// Key of row `r`.
@@ -232,5 +296,74 @@ impl EpisodeCodes {
     /// Code of episode `id` (`None`: not in the bank).
     pub fn code(&self, id: &str) -> Option<u32> {
         self.codes.get(id).copied()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use raid_schemas::EpisodeId;
+
+    fn segment(rows: &[(&str, i64, f32)]) -> Segment {
+        let mut s = Segment::new(2);
+        for &(e, step, a) in rows {
+            s.push(Row {
+                episode_id: e,
+                step,
+                next_step: step + 1,
+                task: 0,
+                feat_t: &[3.0, 0.0],
+                feat_next: &[0.0, 4.0],
+                action: &[a; 7],
+            });
+        }
+        s.sorted()
+    }
+
+    fn norm(mean: f64, std_used: f64) -> DimNorm {
+        DimNorm {
+            count: 1,
+            mean,
+            std: std_used,
+            std_used,
+            min: 0.0,
+            max: 0.0,
+            quantiles: vec![],
+        }
+    }
+
+    #[test]
+    fn assembly_follows_the_splits_and_derives_keys_and_normalised_actions() {
+        let segments = [
+            segment(&[("a", 1, 1.0), ("a", 0, 3.0), ("x", 0, 0.0)]),
+            segment(&[("b", 0, 5.0)]),
+        ];
+        let splits = Splits {
+            train: vec![EpisodeId::from_stored("b"), EpisodeId::from_stored("a")],
+            val: vec![EpisodeId::from_stored("c")],
+        };
+        let dims = vec![norm(1.0, 2.0); 7];
+        let p = Payload::assemble(&segments, &splits, &dims, Protocol::Honest, 2);
+        // Train episodes in split order, steps ascending; `x` is not selected and
+        // `c` is in no segment, so neither has rows.
+        assert_eq!(p.episode_id, vec!["b", "a", "a"]);
+        assert_eq!(p.step, vec![0, 0, 1]);
+        assert_eq!(
+            (p.train.clone(), p.served.clone()),
+            (vec![true; 3], vec![true; 3])
+        );
+        assert_eq!(p.key(0), &[0.6, 0.0, 0.0, 0.8]);
+        assert_eq!(&p.action_norm[..7], &[2.0; 7]);
+        assert_eq!(&p.action_norm[7..14], &[1.0; 7]);
+
+        let splits = Splits {
+            train: vec![EpisodeId::from_stored("a")],
+            val: vec![EpisodeId::from_stored("b")],
+        };
+        let honest = Payload::assemble(&segments, &splits, &dims, Protocol::Honest, 2);
+        assert_eq!(honest.served, vec![true, true, false]);
+        assert_eq!(honest.train, vec![true, true, false]);
+        let paper = Payload::assemble(&segments, &splits, &dims, Protocol::Paper, 2);
+        assert_eq!(paper.served, vec![true; 3]);
     }
 }

@@ -1,15 +1,16 @@
 //! Publishing snapshots and moving tags, crash-safe on any object store.
 //!
-//! A snapshot is `banks/<name>/<id>/payload.arrow` then `manifest.json`, both
-//! written put-if-absent; the manifest is the commit point (readers only see
-//! folders that have one, and check the payload against it). Then the tag
+//! A snapshot is a new payload segment `banks/<name>/segments/<sha256>.arrow`
+//! (when it has episodes no earlier segment holds) then `banks/<name>/<id>/manifest.json`,
+//! both written put-if-absent; the manifest is the commit point (readers only see
+//! folders that have one, and check every segment against it). Then the tag
 //! `latest` moves: a tag is an append-only history of put-if-absent records
 //! `tags/<tag>/<seq>.json`; the highest seq wins, and two concurrent moves both
 //! land (one gets seq n, the other n + 1), so none is ever lost.
 
 use crate::error::BankError;
 use raid_schemas::bank::{check_tag_name, TagRecord};
-use raid_schemas::layout::{bank_dir, tag_record_path, BANK_MANIFEST, BANK_PAYLOAD};
+use raid_schemas::layout::{bank_dir, tag_record_path, BANK_MANIFEST};
 use raid_schemas::{BankId, BankManifest};
 use raid_store::fault::{abort_at, BANK_AFTER_MANIFEST, BANK_AFTER_PAYLOAD};
 use raid_store::Store;
@@ -17,13 +18,13 @@ use raid_store::Store;
 /// The tag every build moves.
 pub const LATEST: &str = "latest";
 
-/// Publishes `manifest` (its id already set) with its payload `bytes`. When a
-/// snapshot with that id exists, nothing is written and the stored manifest is
-/// returned. Returns the manifest and whether it was new.
+/// Publishes `manifest` (its id already set) with its new segment (`(path,
+/// bytes)`, if any). When a snapshot with that id exists, nothing is written and
+/// the stored manifest is returned. Returns the manifest and whether it was new.
 pub async fn publish(
     store: &Store,
     manifest: BankManifest,
-    bytes: Vec<u8>,
+    segment: Option<(String, Vec<u8>)>,
 ) -> Result<(BankManifest, bool), BankError> {
     let dir = bank_dir(&manifest.name, manifest.id.as_str());
     if let Some(existing) = store
@@ -32,10 +33,11 @@ pub async fn publish(
     {
         return Ok((existing, false));
     }
-    // A payload left by a crashed build of the same content has the same bytes.
-    store
-        .put_if_absent(&format!("{dir}/{BANK_PAYLOAD}"), bytes)
-        .await?;
+    // A segment is named by its hash: one left by a crashed build, or written by
+    // another snapshot, has the same bytes.
+    if let Some((path, bytes)) = segment {
+        store.put_if_absent(&path, bytes).await?;
+    }
     // Crash-test hooks: tests abort here to show a crash never leaves a visible half.
     abort_at(BANK_AFTER_PAYLOAD);
     let text = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");

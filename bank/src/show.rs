@@ -1,6 +1,6 @@
 //! A snapshot's manifest as a person reads it (`bank show`).
 
-use raid_schemas::BankManifest;
+use raid_schemas::{short_id, BankManifest};
 use std::fmt;
 
 /// The summary `bank show` prints of a manifest (see [`describe`]).
@@ -58,6 +58,16 @@ impl fmt::Display for Description<'_> {
             "payload: {} ({} bytes, sha256 {})",
             m.payload.file, m.payload.bytes, m.payload.sha256
         )?;
+        for s in &m.payload.segments {
+            writeln!(
+                out,
+                "  segment {}: {} episodes, {} transitions, {} bytes",
+                short_id(&s.sha256),
+                s.episodes.len(),
+                s.rows,
+                s.bytes
+            )?;
+        }
         let t: Vec<String> = m
             .lineage
             .tables

@@ -8,8 +8,9 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;
 
-/// Version of the manifest layout.
-pub const MANIFEST_FORMAT: u32 = 1;
+/// Version of the manifest layout. 2: the payload is a list of segments shared
+/// between a bank's snapshots; 1 (still read): one `payload.arrow` per snapshot.
+pub const MANIFEST_FORMAT: u32 = 2;
 
 /// How a bank's selection, split, statistics and index are made.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -144,23 +145,45 @@ pub struct Counts {
     pub served: usize,
 }
 
-/// The payload file of a bank.
+/// One segment of a bank's payload, `banks/<name>/segments/<sha256>.arrow`: the
+/// raw transitions (features and actions; no split, key or normalisation) of some
+/// episodes, as an uncompressed Arrow IPC file. Snapshots of the bank share it, so
+/// a build that adds episodes writes only a segment of the new ones.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PayloadInfo {
-    /// File name inside the snapshot folder.
-    pub file: String,
-    /// Format: Arrow IPC file, uncompressed (memory-mappable).
-    pub format: String,
-    /// sha256 of the file's bytes.
+pub struct SegmentInfo {
+    /// sha256 of the file's bytes (also its name).
     pub sha256: String,
     /// Size in bytes.
     pub bytes: u64,
-    /// Rows (transitions).
+    /// Transitions in the file.
+    pub rows: usize,
+    /// Transitions of each episode in the file.
+    pub episodes: BTreeMap<EpisodeId, usize>,
+}
+
+/// The payload of a bank: its segments (format 2) or one file (format 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PayloadInfo {
+    /// Format 1: the file name inside the snapshot folder. Format 2: the folder of
+    /// the segments inside the bank's folder.
+    pub file: String,
+    /// `arrow-ipc-segments` (format 2) or `arrow-ipc-file` (format 1); uncompressed.
+    pub format: String,
+    /// Format 1: sha256 of the file. Format 2: sha256 of the segments' hashes, one
+    /// per line in order (each segment's bytes are checked against its own hash).
+    pub sha256: String,
+    /// Size in bytes (format 2: of all its segments).
+    pub bytes: u64,
+    /// Rows (transitions) of the loaded payload.
     pub rows: usize,
     /// Width of `feat_t` / `feat_next`.
     pub feat_dim: usize,
     /// Width of `key` (2 x feat_dim).
     pub key_dim: usize,
+    /// The segments, in order (format 2; absent in format 1, so old manifests
+    /// serialise, and hash, as they were written).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub segments: Vec<SegmentInfo>,
 }
 
 /// Where a bank came from; recorded, but not part of its id (the same content
@@ -373,6 +396,7 @@ mod id_tests {
                 rows: 1,
                 feat_dim: 2,
                 key_dim: 4,
+                segments: vec![],
             },
             lineage: Lineage {
                 created_at: "now".into(),

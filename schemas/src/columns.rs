@@ -150,8 +150,9 @@ pub mod episode_stats {
     pub const HIST_COUNTS: &str = "hist_counts";
 }
 
-/// Columns of a bank payload (`banks/<name>/<id>/payload.arrow`), one row per
-/// transition of the selection, train rows first.
+/// Columns of a bank payload, one row per transition of the selection, train rows
+/// first: a loaded snapshot, `bank export`'s file, a format-1 `payload.arrow`. A
+/// segment has the raw ones of them (see `schema::bank_segment_schema`).
 pub mod bank_payload {
     /// Episode of the transition.
     pub const EPISODE_ID: &str = "episode_id";

@@ -34,8 +34,11 @@ pub fn encoder_path(encoder_id: &str) -> String {
 pub const BANKS_DIR: &str = "banks";
 /// File name of a bank's manifest (the snapshot's commit point).
 pub const BANK_MANIFEST: &str = "manifest.json";
-/// File name of a bank's payload.
+/// File name of a format-1 bank's payload (inside the snapshot folder).
 pub const BANK_PAYLOAD: &str = "payload.arrow";
+/// Folder of a bank's payload segments (`banks/<name>/segments/<sha256>.arrow`),
+/// shared by its snapshots. Snapshot folders are hex ids, so the name never clashes.
+pub const BANK_SEGMENTS: &str = "segments";
 /// Folder of run outputs (`runs/<run_id>/manifest.json`).
 pub const RUNS_DIR: &str = "runs";
 
@@ -84,6 +87,16 @@ pub fn run_dir(run_id: &str) -> String {
 /// Folder of one bank snapshot.
 pub fn bank_dir(name: &str, bank_id: &str) -> String {
     format!("{BANKS_DIR}/{name}/{bank_id}")
+}
+
+/// Folder of the payload segments of bank `name`.
+pub fn segments_dir(name: &str) -> String {
+    format!("{BANKS_DIR}/{name}/{BANK_SEGMENTS}")
+}
+
+/// Path of the payload segment with content hash `sha256` of bank `name`.
+pub fn segment_path(name: &str, sha256: &str) -> String {
+    format!("{}/{sha256}.arrow", segments_dir(name))
 }
 
 /// Folder holding the history records of one tag of a bank.

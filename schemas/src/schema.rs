@@ -131,6 +131,21 @@ pub fn bank_payload_schema(dim: i32) -> SchemaRef {
     ]))
 }
 
+/// Schema of a bank payload segment (`banks/<name>/segments/<sha256>.arrow`): the
+/// raw transitions, sorted by episode and step; split, key and normalised action
+/// are derived when a snapshot loads.
+pub fn bank_segment_schema(dim: i32) -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new(b::EPISODE_ID, DataType::Utf8, false),
+        Field::new(b::STEP, DataType::Int64, false),
+        Field::new(b::NEXT_STEP, DataType::Int64, false),
+        Field::new(b::TASK, DataType::Int64, false),
+        Field::new(b::FEAT_T, feature_type(dim), false),
+        Field::new(b::FEAT_NEXT, feature_type(dim), false),
+        Field::new(b::ACTION, action_type(), false),
+    ]))
+}
+
 /// Schema of the `banks` table.
 pub fn banks_schema() -> SchemaRef {
     let tags = DataType::List(Arc::new(Field::new("item", DataType::Utf8, true)));

@@ -71,12 +71,31 @@ fn banks_tree(store: &str) -> BTreeMap<String, u64> {
     out
 }
 
+/// The snapshot's manifest as JSON.
+fn manifest_json(store: &str, name: &str, id: &str) -> serde_json::Value {
+    let path = Path::new(store).join(format!("banks/{name}/{id}/manifest.json"));
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+/// The files of the snapshot's payload segments, in order.
+fn segment_paths(store: &str, name: &str, id: &str) -> Vec<std::path::PathBuf> {
+    let m = manifest_json(store, name, id);
+    m["payload"]["segments"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let sha = s["sha256"].as_str().unwrap();
+            Path::new(store).join(format!("banks/{name}/segments/{sha}.arrow"))
+        })
+        .collect()
+}
+
+/// The file of a one-segment snapshot's payload.
 fn payload_path(store: &str, name: &str, id: &str) -> std::path::PathBuf {
-    Path::new(store)
-        .join("banks")
-        .join(name)
-        .join(id)
-        .join("payload.arrow")
+    let paths = segment_paths(store, name, id);
+    assert_eq!(paths.len(), 1, "{paths:?}");
+    paths[0].clone()
 }
 
 #[test]
@@ -279,6 +298,27 @@ fn same_inputs_give_the_same_id_and_bytes_and_a_new_demo_a_new_id() {
     assert!(out.contains("new snapshot"), "{out}");
     let new = id_of(&a, "nightly");
     assert_ne!(new, id);
+    // It shares the old snapshot's segment and writes one of the new episodes only.
+    let segments = segment_paths(&a, "nightly", &new);
+    assert_eq!(segments.len(), 2, "{out}");
+    assert_eq!(segments[0], payload_path(&a, "nightly", &id));
+    let seg = &manifest_json(&a, "nightly", &new)["payload"]["segments"][1];
+    assert_eq!(seg["episodes"].as_object().unwrap().len(), 2, "{seg}");
+    // What it loads is what a build from nothing loads (one segment of everything):
+    // the same rows, splits, keys and normalised actions, byte for byte when exported.
+    build(&a, "fresh", &[]);
+    let fresh = id_of(&a, "fresh");
+    assert_eq!(segment_paths(&a, "fresh", &fresh).len(), 1);
+    let (grown, whole) = (bank(&a, "nightly"), bank(&a, "fresh"));
+    assert_eq!(grown.payload, whole.payload);
+    assert_eq!(grown.manifest.splits, whole.manifest.splits);
+    assert_eq!(grown.manifest.counts, whole.manifest.counts);
+    let export = |r: &str| {
+        let f = dir.path().join(format!("{r}.arrow"));
+        ok(&a, &["bank", "export", r, "--out", f.to_str().unwrap()]);
+        std::fs::read(f).unwrap()
+    };
+    assert_eq!(export("nightly"), export("fresh"));
     let v = ok(&a, &["bank", "verify", &format!("nightly@{}", &id[..10])]);
     assert!(v.contains(": ok"), "{v}");
     let diff = ok(&a, &["bank", "diff", &format!("nightly@{id}"), "nightly"]);
@@ -331,7 +371,7 @@ fn tampered_or_truncated_snapshots_are_refused() {
     ok(&store, &["bank", "verify", "b"]);
 
     // Editing the manifest (here: the seed it claims) is caught too.
-    let mpath = path.with_file_name("manifest.json");
+    let mpath = Path::new(&store).join(format!("banks/b/{id}/manifest.json"));
     let text = std::fs::read_to_string(&mpath).unwrap();
     std::fs::write(&mpath, text.replacen("\"seed\": 0", "\"seed\": 1", 1)).unwrap();
     let out = run(&store, &["bank", "verify", "b"]);
@@ -356,7 +396,7 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     assert_eq!(ok(&store, &["bank", "list"]).lines().count(), 2);
     let gc = ok(&store, &["bank", "gc", "--dry-run", "--orphan-age", "0"]);
     assert!(
-        gc.contains("would remove 0 snapshot(s) and 1 leftover(s)"),
+        gc.contains("would remove 0 snapshot(s), 0 leftover(s) and 1 segment(s)"),
         "{gc}"
     );
     // The rebuild completes it.
@@ -381,10 +421,12 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
     assert_eq!(added, vec!["b/tags/latest/000000000003.json"]);
 
     // gc keeps everything a tag ever pointed at or a run names, removes the rest:
-    // two untagged snapshots of `other` (crashed before their tag), one named by a run.
+    // three untagged snapshots of `other` (crashed before their tag), one named by a
+    // run. The first two select the same episodes, so they list the same segment,
+    // which stays; the third's segment (task 0 only) goes with it.
     let mut untagged = Vec::new();
-    for seed in ["1", "2"] {
-        crashing_build(&store, "other", "bank.after_manifest", &["--seed", seed]);
+    for extra in [["--seed", "1"], ["--seed", "2"], ["--tasks", "0"]] {
+        crashing_build(&store, "other", "bank.after_manifest", &extra);
         let list = ok(&store, &["bank", "list", "other"]);
         let ids: Vec<String> = list
             .lines()
@@ -400,12 +442,23 @@ fn a_crash_while_publishing_leaves_the_old_state_or_the_new() {
         format!("{{\"bank\": {{\"id\": \"{named}\"}}}}"),
     )
     .unwrap();
+    let full: Vec<String> = untagged
+        .iter()
+        .map(|i| id_of(&store, &format!("other@{i}")))
+        .collect();
+    assert_eq!(
+        segment_paths(&store, "other", &full[0]),
+        segment_paths(&store, "other", &full[1])
+    );
+    let gone = payload_path(&store, "other", &full[2]);
     let gc = ok(&store, &["bank", "gc", "--orphan-age", "0"]);
     assert!(
         gc.contains(&format!("removed other@{}", untagged[1]))
-            && gc.contains("removed 1 snapshot(s) and 0 leftover(s)"),
+            && gc.contains(&format!("removed other@{}", untagged[2]))
+            && gc.contains("removed 2 snapshot(s), 0 leftover(s) and 1 segment(s)"),
         "{gc}"
     );
+    assert!(!gone.exists());
     ok(&store, &["bank", "verify", &format!("other@{named}")]);
     for id in [&v1, &v2, &v3] {
         ok(&store, &["bank", "verify", &format!("b@{id}")]);

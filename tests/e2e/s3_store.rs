@@ -109,11 +109,13 @@ fn banks_publish_resolve_verify_and_refuse_tampering_on_s3() {
         "{sql}"
     );
 
-    // Flip one byte of the payload in the bucket: loading refuses it.
-    let script = "import sys, boto3\n\
+    // Flip one byte of the payload's segment in the bucket: loading refuses it.
+    let script = "import sys, json, boto3\n\
         s3 = boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
         aws_secret_access_key='testing', region_name='us-east-1')\n\
-        key = 'store/banks/b/' + sys.argv[2] + '/payload.arrow'\n\
+        m = s3.get_object(Bucket='raidstore-banks', Key='store/banks/b/' + sys.argv[2] + '/manifest.json')\n\
+        sha = json.loads(m['Body'].read())['payload']['segments'][0]['sha256']\n\
+        key = 'store/banks/b/segments/' + sha + '.arrow'\n\
         b = bytearray(s3.get_object(Bucket='raidstore-banks', Key=key)['Body'].read())\n\
         b[len(b) // 2] ^= 1\n\
         s3.put_object(Bucket='raidstore-banks', Key=key, Body=bytes(b))";
