@@ -1,6 +1,6 @@
 //! Flags and wiring of `raidstore bank ...`.
 
-use crate::out::{note, out, outln};
+use crate::{note, out, outln};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use raid_bank::admin;

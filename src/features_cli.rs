@@ -1,6 +1,6 @@
 //! Flags and wiring of `raidstore features`, `raidstore stats` and `raidstore encoders`.
 
-use crate::out::{note, out, outln};
+use crate::{note, out, outln};
 use anyhow::{Context, Result};
 use clap::Args;
 use raid_features::registry::{self, list, load_encoder};

@@ -24,6 +24,7 @@ pub fn write_note(args: fmt::Arguments<'_>) {
 }
 
 /// `println!` that returns the I/O error instead of panicking.
+#[macro_export]
 macro_rules! outln {
     () => {
         $crate::out::write(format_args!("\n"))
@@ -34,6 +35,7 @@ macro_rules! outln {
 }
 
 /// `print!` that returns the I/O error instead of panicking.
+#[macro_export]
 macro_rules! out {
     ($($arg:tt)*) => {
         $crate::out::write(format_args!($($arg)*))
@@ -41,10 +43,9 @@ macro_rules! out {
 }
 
 /// `eprintln!` that never panics (a note that cannot be written is dropped).
+#[macro_export]
 macro_rules! note {
     ($($arg:tt)*) => {
         $crate::out::write_note(format_args!($($arg)*))
     };
 }
-
-pub(crate) use {note, out, outln};

@@ -1,6 +1,6 @@
 //! Flags and wiring of `raidstore rebuild` and `raidstore serve`.
 
-use crate::out::{note, outln};
+use crate::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use raid_service::auth::BearerToken;

@@ -1,7 +1,5 @@
 //! Flags and wiring of `raidstore sim collect` and `raidstore eval`.
 
-use crate::ingest;
-use crate::out::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use raid_ingest::SimRolloutReader;
@@ -14,6 +12,8 @@ use raid_sim::rollout::max_steps;
 use raid_sim::world::WorldModel;
 use raid_sim::{Rollout, Timeouts};
 use raid_store::Store;
+use raidstore::cli::ingest;
+use raidstore::{note, outln};
 use std::path::PathBuf;
 use std::sync::Arc;
 

@@ -1,7 +1,5 @@
 //! Flags and wiring of `raidstore train`, `raidstore runs ...` and `raidstore sweep`.
 
-use crate::bank_cli::{fill_missing_stats, SourceArgs};
-use crate::out::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use raid_bank::refs::match_prefix;
@@ -11,6 +9,8 @@ use raid_schemas::Protocol;
 use raid_store::Store;
 use raid_train::forward::{train_forward_run, ForwardConfig, FORWARD};
 use raid_train::{sweep, train_run, ModelKind, SweepSpec, TrainConfig};
+use raidstore::bank_cli::{fill_missing_stats, SourceArgs};
+use raidstore::{note, outln};
 
 /// Optimiser and schedule flags shared by `train` and `sweep`.
 #[derive(Args, Clone)]
