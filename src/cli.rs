@@ -24,11 +24,18 @@ use std::sync::Arc;
 #[derive(Parser)]
 #[command(name = "raidstore", version, about)]
 pub struct Cli {
-    /// Store root: a local path or s3://bucket/prefix.
-    #[arg(long, global = true, env = "RAIDSTORE_STORE", default_value = raid_store::location::DEFAULT_STORE)]
-    store: String,
+    #[command(flatten)]
+    store: StoreArg,
     #[command(subcommand)]
     command: Command,
+}
+
+/// The store a command works on (every command of both binaries takes it).
+#[derive(Args)]
+pub struct StoreArg {
+    /// Store root: a local path or s3://bucket/prefix.
+    #[arg(long, global = true, env = "RAIDSTORE_STORE", default_value = raid_store::location::DEFAULT_STORE)]
+    pub store: String,
 }
 
 #[derive(Subcommand)]
@@ -229,7 +236,7 @@ pub fn run(cli: Cli) -> Result<()> {
         | Command::Eval(_)
         | Command::Grpo(_) => to_torch_binary(),
         command => block_on(async move {
-            let store = open_store(&cli.store)?;
+            let store = open_store(&cli.store.store)?;
             match command {
                 Command::Ingest(IngestSource::Libero { paths, dataset }) => {
                     ingest(&store, Arc::new(LiberoReader), paths, dataset).await

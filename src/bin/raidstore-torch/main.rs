@@ -3,7 +3,7 @@
 //! loading libtorch. Run directly, it takes the same arguments as `raidstore`.
 
 use clap::{Parser, Subcommand};
-use raidstore::cli::open_store;
+use raidstore::cli::{open_store, StoreArg};
 use raidstore::process::block_on;
 
 mod sim_cli;
@@ -15,9 +15,8 @@ mod train_cli;
 // Named `raidstore` in usage and errors: users run it through `raidstore`.
 #[command(name = "raidstore", bin_name = "raidstore", version, about)]
 struct Cli {
-    /// Store root: a local path or s3://bucket/prefix.
-    #[arg(long, global = true, env = "RAIDSTORE_STORE", default_value = raid_store::location::DEFAULT_STORE)]
-    store: String,
+    #[command(flatten)]
+    store: StoreArg,
     #[command(subcommand)]
     command: Command,
 }
@@ -44,7 +43,7 @@ fn main() {
     raidstore::process::main(|| {
         let cli = Cli::parse();
         block_on(async move {
-            let store = open_store(&cli.store)?;
+            let store = open_store(&cli.store.store)?;
             match cli.command {
                 Command::Train(a) => train_cli::train(&store, *a).await,
                 Command::Runs(cmd) => train_cli::runs(&store, cmd).await,
