@@ -11,6 +11,12 @@ fn sim_python() -> String {
 }
 
 fn ok_sim(store: &str, args: &[&str]) -> String {
+    ok_sim_output(store, args).0
+}
+
+/// Standard output and standard error of a successful simulator command (per-episode
+/// errors, which a tally only counts, are notes on standard error).
+fn ok_sim_output(store: &str, args: &[&str]) -> (String, String) {
     let python = sim_python();
     let out = run_env(store, args, &[("RAIDSTORE_SIM_PYTHON", python.as_str())]);
     assert!(
@@ -18,7 +24,8 @@ fn ok_sim(store: &str, args: &[&str]) -> String {
         "raidstore {args:?} failed:\n{}",
         stderr(&out)
     );
-    String::from_utf8(out.stdout).unwrap()
+    let err = stderr(&out);
+    (String::from_utf8(out.stdout).unwrap(), err)
 }
 
 #[test]
@@ -41,10 +48,10 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
             "64",
         ];
         args.extend_from_slice(extra);
-        ok_sim(&store, &args)
+        ok_sim_output(&store, &args)
     };
-    let out = collect(&["--hdf5-out", &h5s]);
-    assert!(out.contains("task  0: 2/2 solved"), "{out}");
+    let (out, err) = collect(&["--hdf5-out", &h5s]);
+    assert!(out.contains("task  0: 2/2 solved"), "{out}\n{err}");
     assert!(out.contains("ingested 1 of 1 files"), "{out}");
     let rows = sql_json(
         &store,
@@ -57,8 +64,8 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
     assert_eq!(rows[0]["task_index"], 0);
     assert_eq!(rows[0]["n"], 2);
     // Collecting the same rollouts again writes the same bytes: an ingest no-op.
-    let again = collect(&[]);
-    assert!(again.contains("1 already in the store"), "{again}");
+    let (again, err) = collect(&[]);
+    assert!(again.contains("1 already in the store"), "{again}\n{err}");
     // The files are the official layout: `ingest libero` reads them, and the same
     // bytes are already in the store.
     let again = ok(&store, &["ingest", "libero", &h5s]);
