@@ -418,11 +418,10 @@ fn counts(
 
 /// The payload entry of a snapshot of `rows` transitions in `segments`.
 fn payload_info(segments: Vec<SegmentInfo>, rows: usize, feat_dim: usize) -> PayloadInfo {
-    let hashes: Vec<&str> = segments.iter().map(|s| s.sha256.as_str()).collect();
     PayloadInfo {
         file: BANK_SEGMENTS.into(),
         format: SEGMENTS_FORMAT.into(),
-        sha256: segments_digest(&hashes),
+        sha256: segments_digest(&segments),
         bytes: segments.iter().map(|s| s.bytes).sum(),
         rows,
         feat_dim,

@@ -103,8 +103,7 @@ async fn read_payload(store: &Store, name: &str, m: &BankManifest) -> Result<Pay
         let bytes = verified_file(store, (name, id), &path, p.bytes, &p.sha256).await?;
         return Payload::from_ipc(bytes, p.feat_dim);
     }
-    let hashes: Vec<&str> = p.segments.iter().map(|s| s.sha256.as_str()).collect();
-    if segments_digest(&hashes) != p.sha256 {
+    if segments_digest(&p.segments) != p.sha256 {
         return Err(corrupt(
             name,
             id,

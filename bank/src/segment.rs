@@ -154,7 +154,6 @@ impl Segment {
         SegmentInfo {
             sha256: sha256_hex(bytes),
             bytes: bytes.len() as u64,
-            rows: self.len(),
             episodes: self.episode_rows(),
         }
     }
@@ -201,10 +200,10 @@ impl Segment {
 
 /// `payload.sha256` of a segmented snapshot: the sha256 of its segments' hashes,
 /// one per line, in order.
-pub fn segments_digest(hashes: &[&str]) -> String {
+pub fn segments_digest(segments: &[SegmentInfo]) -> String {
     let mut text = String::new();
-    for h in hashes {
-        text.push_str(h);
+    for s in segments {
+        text.push_str(&s.sha256);
         text.push('\n');
     }
     sha256_hex(text.as_bytes())
@@ -237,7 +236,7 @@ pub fn plan(parent: &[SegmentInfo], wanted: &[EpisodeId]) -> SegmentPlan {
                 used_rows += rows;
             }
         }
-        kept_rows += s.rows;
+        kept_rows += s.rows();
         kept.push(s.clone());
     }
     let mut missing: Vec<EpisodeId> = wanted
@@ -268,7 +267,6 @@ mod tests {
         SegmentInfo {
             sha256: sha.into(),
             bytes: 1,
-            rows: episodes.iter().map(|e| e.1).sum(),
             episodes: episodes
                 .iter()
                 .map(|(e, n)| (EpisodeId::from_stored(e), *n))
@@ -348,7 +346,7 @@ mod tests {
         assert_eq!(sorted.to_ipc().unwrap(), bytes, "deterministic");
         assert_eq!(back.ranges()["b"], 2..4);
         let info = back.info(&bytes);
-        assert_eq!((info.rows, info.episodes.len()), (4, 2));
+        assert_eq!((info.rows(), info.episodes.len()), (4, 2));
         assert_eq!(info.sha256, sha256_hex(&bytes));
     }
 }

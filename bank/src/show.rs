@@ -64,7 +64,7 @@ impl fmt::Display for Description<'_> {
                 "  segment {}: {} episodes, {} transitions, {} bytes",
                 short_id(&s.sha256),
                 s.episodes.len(),
-                s.rows,
+                s.rows(),
                 s.bytes
             )?;
         }

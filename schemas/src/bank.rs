@@ -155,10 +155,15 @@ pub struct SegmentInfo {
     pub sha256: String,
     /// Size in bytes.
     pub bytes: u64,
-    /// Transitions in the file.
-    pub rows: usize,
     /// Transitions of each episode in the file.
     pub episodes: BTreeMap<EpisodeId, usize>,
+}
+
+impl SegmentInfo {
+    /// Transitions in the file.
+    pub fn rows(&self) -> usize {
+        self.episodes.values().sum()
+    }
 }
 
 /// The payload of a bank: its segments (format 2) or one file (format 1).

@@ -34,8 +34,6 @@ pub fn encoder_path(encoder_id: &str) -> String {
 pub const BANKS_DIR: &str = "banks";
 /// File name of a bank's manifest (the snapshot's commit point).
 pub const BANK_MANIFEST: &str = "manifest.json";
-/// File name of a format-1 bank's payload (inside the snapshot folder).
-pub const BANK_PAYLOAD: &str = "payload.arrow";
 /// Folder of a bank's payload segments (`banks/<name>/segments/<sha256>.arrow`),
 /// shared by its snapshots. Snapshot folders are hex ids, so the name never clashes.
 pub const BANK_SEGMENTS: &str = "segments";
