@@ -204,7 +204,10 @@ async fn plan(store: &Store, info: &EncoderInfo, batch: usize) -> Result<Plan, F
     let done = featurised_steps(&ctx, info).await?;
     let todo = episodes_to_do(&ctx, &done).await?;
     let missing = todo.values().map(|t| t.missing).sum();
-    let version = store.load_table(FEATURES).await?.and_then(|t| t.version());
+    let version = store
+        .current_table(FEATURES)
+        .await?
+        .and_then(|t| t.version());
     Ok(Plan {
         claim,
         work: Work { ctx, done, todo },

@@ -8,14 +8,15 @@ use url::Url;
 /// Default store location when neither `--store` nor `RAIDSTORE_STORE` is given.
 pub const DEFAULT_STORE: &str = "./raidstore-data";
 
-/// A store root. Cheap to clone; holds no open handles.
+/// A store root. Cheap to clone; clones share the table handles it keeps.
 #[derive(Debug, Clone)]
 pub struct Store {
     root: Url,
     options: HashMap<String, String>,
-    /// Tables this handle has written, kept so the next write reads only the commits
-    /// made since (re-reading the whole log per commit makes long runs quadratic).
-    pub(crate) written: Arc<Mutex<HashMap<String, deltalake::DeltaTable>>>,
+    /// Tables this handle has read or written, kept so the next use reads only the
+    /// commits made since: re-reading the whole log per commit makes long runs
+    /// quadratic, and per session makes every stage of a rebuild pay a full replay.
+    pub(crate) tables: Arc<Mutex<HashMap<String, deltalake::DeltaTable>>>,
 }
 
 static REGISTER_S3: Once = Once::new();
@@ -61,7 +62,7 @@ impl Store {
         Ok(Store {
             root,
             options: HashMap::new(),
-            written: Arc::default(),
+            tables: Arc::default(),
         })
     }
 

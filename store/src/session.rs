@@ -467,7 +467,7 @@ impl Store {
         as_name: &str,
         schema: SchemaRef,
     ) -> Result<Option<u64>, StoreError> {
-        let (provider, version): (Arc<dyn TableProvider>, _) = match self.load_table(table).await? {
+        let (provider, version): (Arc<dyn TableProvider>, _) = match self.current_table(table).await? {
             Some(t) => {
                 t.update_datafusion_session(&ctx.state())
                     .map_err(|e| StoreError::delta(table, e))?;

@@ -126,7 +126,8 @@ fn writer_properties() -> WriterProperties {
 }
 
 impl Store {
-    /// Opens table `name`; `Ok(None)` when it has never been written.
+    /// Opens table `name` afresh, replaying its whole log; `Ok(None)` when it has
+    /// never been written. Readers want [`Store::current_table`].
     pub async fn load_table(&self, name: &str) -> Result<Option<DeltaTable>, StoreError> {
         let mut table = self.table_handle(name)?;
         let err = |e| StoreError::delta(name, e);
@@ -153,10 +154,21 @@ impl Store {
         .await
     }
 
-    /// Table `name` at its latest version: the handle kept from this store's last
-    /// write brought up to date (reading only newer commits), else loaded afresh.
+    /// Table `name` at its latest version, to read: the handle this store last used
+    /// brought up to date (reading only the newer commits), else loaded afresh.
+    /// `Ok(None)` when it has never been written.
+    pub async fn current_table(&self, name: &str) -> Result<Option<DeltaTable>, StoreError> {
+        let table = self.latest_table(name).await?;
+        if let Some(t) = &table {
+            self.remember(name, t.clone());
+        }
+        Ok(table)
+    }
+
+    /// [`Store::current_table`], taking the kept handle out (a writer puts its
+    /// committed handle back with [`Store::remember`]).
     async fn latest_table(&self, name: &str) -> Result<Option<DeltaTable>, StoreError> {
-        let kept = self.written.lock().expect("table cache lock").remove(name);
+        let kept = self.tables.lock().expect("table cache lock").remove(name);
         match kept {
             Some(mut t) => {
                 t.update_incremental(None)
@@ -168,8 +180,9 @@ impl Store {
         }
     }
 
+    /// Keeps `table` as the handle the next use of `name` starts from.
     fn remember(&self, name: &str, table: DeltaTable) {
-        self.written
+        self.tables
             .lock()
             .expect("table cache lock")
             .insert(name.to_string(), table);
@@ -379,7 +392,7 @@ impl Store {
     pub async fn table_info(&self) -> Result<Vec<TableInfo>, StoreError> {
         let mut out = Vec::new();
         for name in layout::TABLES {
-            let info = match self.load_table(name).await? {
+            let info = match self.current_table(name).await? {
                 None => TableInfo {
                     name: name.to_string(),
                     version: None,
