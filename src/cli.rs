@@ -10,7 +10,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use raid_ingest::synth::{write_dataset, SynthOptions};
 use raid_ingest::{
-    ingest_paths, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader, TopicMapping,
+    ingest_paths, CommitLimits, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader,
+    TopicMapping,
 };
 use raid_schemas::Alignment;
 use raid_store::output::{check_output_path, query_read_only, write_batches, OutputFormat};
@@ -94,9 +95,31 @@ enum IngestSource {
         /// Dataset name (default: the LIBERO suite named by each file's bddl path).
         #[arg(long)]
         dataset: Option<String>,
+        #[command(flatten)]
+        batch: CommitArgs,
     },
     /// ROS 2 MCAP logs (files or directories); one episode per file unless --split-on-gap.
     Mcap(Box<McapArgs>),
+}
+
+/// How many sources one commit pair carries (each source stays all-or-nothing).
+#[derive(Args)]
+struct CommitArgs {
+    /// Commit staged sources once their rows hold this many bytes (e.g. 256MiB).
+    #[arg(long, default_value = "256MiB")]
+    commit_bytes: raid_store::session::ByteSize,
+    /// Commit staged sources once this many are staged.
+    #[arg(long, default_value_t = raid_ingest::DEFAULT_COMMIT_FILES)]
+    commit_files: usize,
+}
+
+impl CommitArgs {
+    fn limits(&self) -> CommitLimits {
+        CommitLimits {
+            bytes: self.commit_bytes.0,
+            files: self.commit_files,
+        }
+    }
 }
 
 #[derive(Args)]
@@ -104,6 +127,8 @@ struct McapArgs {
     /// Files or directories to ingest.
     #[arg(required = true)]
     paths: Vec<PathBuf>,
+    #[command(flatten)]
+    batch: CommitArgs,
     /// TOML file with the same settings (flags override it).
     #[arg(long)]
     mapping: Option<PathBuf>,
@@ -238,12 +263,18 @@ pub fn run(cli: Cli) -> Result<()> {
         command => block_on(async move {
             let store = open_store(&cli.store.store)?;
             match command {
-                Command::Ingest(IngestSource::Libero { paths, dataset }) => {
-                    ingest(&store, Arc::new(LiberoReader), paths, dataset).await
+                Command::Ingest(IngestSource::Libero {
+                    paths,
+                    dataset,
+                    batch,
+                }) => {
+                    let opts = ingest_options(dataset, &batch);
+                    ingest(&store, Arc::new(LiberoReader), paths, opts).await
                 }
                 Command::Ingest(IngestSource::Mcap(a)) => {
                     let reader = McapReader::new(a.mapping()?)?;
-                    ingest(&store, Arc::new(reader), a.paths, None).await
+                    let opts = ingest_options(None, &a.batch);
+                    ingest(&store, Arc::new(reader), a.paths, opts).await
                 }
                 Command::Features(a) => features_cli::features(&store, a).await,
                 Command::Stats(a) => features_cli::stats(&store, a).await,
@@ -264,18 +295,23 @@ pub fn open_store(url: &str) -> Result<Store> {
     Store::open(url).with_context(|| format!("opening store {url}"))
 }
 
+/// The options of an ingest command, with a progress bar.
+fn ingest_options(dataset: Option<String>, batch: &CommitArgs) -> IngestOptions {
+    IngestOptions {
+        dataset,
+        progress: true,
+        batch: batch.limits(),
+        ..Default::default()
+    }
+}
+
 /// Ingests `paths` with `reader`, prints what happened, fills in statistics.
 pub async fn ingest(
     store: &Store,
     reader: Arc<dyn SourceReader>,
     paths: Vec<PathBuf>,
-    dataset: Option<String>,
+    opts: IngestOptions,
 ) -> Result<()> {
-    let opts = IngestOptions {
-        dataset,
-        progress: true,
-        ..Default::default()
-    };
     let report = ingest_paths(store, reader, &paths, &opts).await?;
     for (path, outcome) in &report.files {
         match outcome {

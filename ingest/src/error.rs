@@ -25,6 +25,15 @@ pub enum IngestError {
         /// Expected vs found.
         message: String,
     },
+    /// The commit of the batch the source was staged in failed; nothing of the
+    /// batch is visible, and the next run commits it anew.
+    #[error("{file}: commit failed: {message}")]
+    Commit {
+        /// The source file.
+        file: String,
+        /// The store's error.
+        message: String,
+    },
     /// The store refused a read or a commit.
     #[error(transparent)]
     Store(#[from] StoreError),

@@ -1,5 +1,5 @@
 //! The ingest job: expand paths, read sources off the commit path, skip sources
-//! already in the store, and commit each new source atomically.
+//! already in the store, and commit new sources in batches, each source atomically.
 
 use crate::batches::{episodes_batch, steps_batch, SourceInfo};
 use crate::error::IngestError;
@@ -12,7 +12,7 @@ use raid_schemas::EpisodeId;
 use raid_store::datafusion::prelude::SessionContext;
 use raid_store::fault;
 use raid_store::output::query_read_only;
-use raid_store::session::sql_in_list;
+use raid_store::session::{has_uncommitted_steps, sql_in_list};
 use raid_store::{Appended, Claim, SessionOptions, Store, StoreError};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
@@ -32,6 +32,32 @@ pub struct IngestOptions {
     /// The URI to record for a file read from a local copy (an object fetched from
     /// a bucket): its `source_uri`. Other files record their canonical path.
     pub uris: HashMap<PathBuf, String>,
+    /// How many sources one commit pair carries.
+    pub batch: CommitLimits,
+}
+
+/// When a batch of staged sources is committed: once it holds `bytes` of Arrow data
+/// or `files` sources, whichever comes first (and at the end of the run).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CommitLimits {
+    /// Arrow bytes of the staged sources' rows that close a batch.
+    pub bytes: u64,
+    /// Staged sources that close a batch.
+    pub files: usize,
+}
+
+/// Default [`CommitLimits::bytes`]: about 256 MB of rows per commit.
+pub const DEFAULT_COMMIT_BYTES: u64 = 256 << 20;
+/// Default [`CommitLimits::files`].
+pub const DEFAULT_COMMIT_FILES: usize = 64;
+
+impl Default for CommitLimits {
+    fn default() -> Self {
+        CommitLimits {
+            bytes: DEFAULT_COMMIT_BYTES,
+            files: DEFAULT_COMMIT_FILES,
+        }
+    }
 }
 
 /// What happened to one source file.
@@ -118,9 +144,18 @@ struct Batches {
     uri: String,
 }
 
+impl Batches {
+    /// Bytes of Arrow memory the source's rows hold.
+    fn memory_bytes(&self) -> u64 {
+        let steps: usize = self.steps.iter().map(|b| b.get_array_memory_size()).sum();
+        (steps + self.episodes.get_array_memory_size()) as u64
+    }
+}
+
 /// Ingests every source under `paths` (files, or directories searched for the
 /// reader's extensions) into `store`. Sources fail one by one: a bad file is
-/// reported in the report and leaves no trace; the others still land.
+/// reported in the report and leaves no trace; the others still land. New sources
+/// are committed in batches (`opts.batch`), each source all-or-nothing.
 pub async fn ingest_paths(
     store: &Store,
     reader: Arc<dyn SourceReader>,
@@ -131,6 +166,7 @@ pub async fn ingest_paths(
     let files = expand(paths, reader.extensions())?;
     let ctx = store.session(SessionOptions::default()).await?;
     let mut known = ingested_sources(&ctx).await?;
+    let orphans_possible = has_uncommitted_steps(&ctx).await?;
 
     let total: u64 = files
         .iter()
@@ -148,7 +184,8 @@ pub async fn ingest_paths(
     };
 
     // Reading and Arrow conversion run on a thread of their own, one source ahead
-    // of the commits, so Parquet encoding overlaps with HDF5 decoding.
+    // of staging, and each full batch is committed on a task of its own while the
+    // next one is staged, so decoding overlaps Parquet encoding and the commits.
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Prepared>(1);
     let known_at_start = known.clone();
     let dataset = opts.dataset.clone();
@@ -173,11 +210,9 @@ pub async fn ingest_paths(
         }
     });
 
-    let mut report = IngestReport {
-        files: Vec::new(),
-        bytes: 0,
-        elapsed: Duration::ZERO,
-    };
+    let mut files: Vec<(PathBuf, Option<FileOutcome>)> = Vec::new();
+    let mut batches = BatchCommitter::new(store, orphans_possible);
+    let mut bytes = 0;
     while let Some(p) = rx.recv().await {
         bar.set_message(
             p.path
@@ -185,31 +220,159 @@ pub async fn ingest_paths(
                 .map(|n| n.to_string_lossy().to_string())
                 .unwrap_or_default(),
         );
-        report.bytes += p.bytes;
-        let outcome = match p.content {
-            Err(err) => FileOutcome::Failed(err),
-            Ok(_) if known.contains(&p.sha256) => FileOutcome::AlreadyIngested { sha256: p.sha256 },
-            Ok(None) => FileOutcome::AlreadyIngested { sha256: p.sha256 },
-            Ok(Some(b)) => match commit(store, &p.sha256, b).await {
-                Ok(o) => {
-                    known.insert(p.sha256);
-                    o
-                }
-                Err(err) => FileOutcome::Failed(err),
-            },
-        };
-        if let FileOutcome::Failed(err) = &outcome {
-            tracing::debug!("{err}");
-        }
+        bytes += p.bytes;
         bar.inc(p.bytes);
-        report.files.push((p.path, outcome));
+        if batches.holds(&p.sha256) {
+            // The same bytes twice in one run: the second copy is decided once the
+            // first is committed (or has failed, and is tried again).
+            batches.drain(&mut files, &mut known).await;
+        }
+        let outcome = match p.content {
+            Err(err) => Some(FileOutcome::Failed(err)),
+            Ok(_) if known.contains(&p.sha256) => {
+                Some(FileOutcome::AlreadyIngested { sha256: p.sha256 })
+            }
+            Ok(None) => Some(FileOutcome::AlreadyIngested { sha256: p.sha256 }),
+            Ok(Some(b)) => {
+                batches.stage(files.len(), &p.path, p.sha256, b);
+                None
+            }
+        };
+        files.push((p.path, outcome));
+        if batches.is_full(&opts.batch) {
+            batches.send(&mut files, &mut known).await;
+        }
     }
+    batches.drain(&mut files, &mut known).await;
     producer.join().expect("ingest reader thread panicked");
     bar.finish_and_clear();
-    report.elapsed = started.elapsed();
-    Ok(report)
+    let files = files
+        .into_iter()
+        .map(|(path, o)| {
+            (
+                path,
+                o.expect("every staged source was committed or failed"),
+            )
+        })
+        .collect::<Vec<_>>();
+    for (_, o) in &files {
+        if let FileOutcome::Failed(err) = o {
+            tracing::debug!("{err}");
+        }
+    }
+    Ok(IngestReport {
+        files,
+        bytes,
+        elapsed: started.elapsed(),
+    })
 }
 
+/// A source decoded, validated and waiting for its batch's commit.
+struct StagedSource {
+    /// Its place in the run's list of files.
+    index: usize,
+    path: PathBuf,
+    sha256: String,
+    batches: Batches,
+}
+
+/// The outcome of each source of one committed batch: its place in the run, its
+/// sha256 and what happened.
+type BatchOutcomes = Vec<(usize, String, FileOutcome)>;
+
+/// Collects staged sources into batches and commits each batch on a task of its
+/// own, so the next batch is read and staged meanwhile. One batch is in flight at
+/// a time, so batches land in the order they were staged.
+struct BatchCommitter {
+    store: Store,
+    orphans_possible: bool,
+    staged: Vec<StagedSource>,
+    staged_bytes: u64,
+    in_flight: Option<(HashSet<String>, tokio::task::JoinHandle<BatchOutcomes>)>,
+}
+
+impl BatchCommitter {
+    fn new(store: &Store, orphans_possible: bool) -> Self {
+        BatchCommitter {
+            store: store.clone(),
+            orphans_possible,
+            staged: Vec::new(),
+            staged_bytes: 0,
+            in_flight: None,
+        }
+    }
+
+    /// Whether a source with these bytes is staged or being committed.
+    fn holds(&self, sha256: &str) -> bool {
+        self.staged.iter().any(|s| s.sha256 == sha256)
+            || self
+                .in_flight
+                .as_ref()
+                .is_some_and(|(shas, _)| shas.contains(sha256))
+    }
+
+    fn stage(&mut self, index: usize, path: &Path, sha256: String, batches: Batches) {
+        self.staged_bytes += batches.memory_bytes();
+        self.staged.push(StagedSource {
+            index,
+            path: path.to_path_buf(),
+            sha256,
+            batches,
+        });
+    }
+
+    fn is_full(&self, limits: &CommitLimits) -> bool {
+        self.staged.len() >= limits.files.max(1) || self.staged_bytes >= limits.bytes
+    }
+
+    /// Waits for the batch in flight, then starts committing the staged one.
+    async fn send(
+        &mut self,
+        files: &mut [(PathBuf, Option<FileOutcome>)],
+        known: &mut HashSet<String>,
+    ) {
+        self.wait(files, known).await;
+        if self.staged.is_empty() {
+            return;
+        }
+        let staged = std::mem::take(&mut self.staged);
+        self.staged_bytes = 0;
+        let shas = staged.iter().map(|s| s.sha256.clone()).collect();
+        let store = self.store.clone();
+        let orphans_possible = self.orphans_possible;
+        let task =
+            tokio::spawn(async move { commit_batch(&store, staged, orphans_possible).await });
+        self.in_flight = Some((shas, task));
+    }
+
+    /// Commits everything staged and waits until it has landed (or failed).
+    async fn drain(
+        &mut self,
+        files: &mut [(PathBuf, Option<FileOutcome>)],
+        known: &mut HashSet<String>,
+    ) {
+        self.send(files, known).await;
+        self.wait(files, known).await;
+    }
+
+    /// Waits for the batch in flight and records its outcomes.
+    async fn wait(
+        &mut self,
+        files: &mut [(PathBuf, Option<FileOutcome>)],
+        known: &mut HashSet<String>,
+    ) {
+        let Some((_, task)) = self.in_flight.take() else {
+            return;
+        };
+        let outcomes = task.await.expect("ingest commit task panicked");
+        for (index, sha256, outcome) in outcomes {
+            if !matches!(outcome, FileOutcome::Failed(_)) {
+                known.insert(sha256);
+            }
+            files[index].1 = Some(outcome);
+        }
+    }
+}
 /// The URI a local file is recorded under: its canonical path.
 fn canonical_uri(path: &Path) -> String {
     std::fs::canonicalize(path)
@@ -296,53 +459,100 @@ fn source_claim(sha256: &str) -> Claim {
     Claim::new(format!("raidstore.ingest.source.{sha256}"), None)
 }
 
-/// Commits one source: its steps first, then its episodes row, which is the commit
-/// point (views show steps only of committed episodes). Each commit carries the
-/// source's claim, so of two writers of one source exactly one lands its steps and
-/// exactly one its episodes row; a run that finds the steps already claimed (by a
-/// writer still running, or one that died between the two commits) commits the
-/// episodes row over them, rolling the source forward.
-async fn commit(store: &Store, sha256: &str, b: Batches) -> Result<FileOutcome, IngestError> {
+/// Commits one batch of sources: all their steps in one commit, then all their
+/// episodes rows, the commit point (views show steps only of committed episodes),
+/// in a second. Each source's rows carry the source's own claim in both commits,
+/// so of two writers of one source exactly one lands its steps and exactly one its
+/// episodes row, while the other sources of either batch land as usual; a run
+/// that finds a source's steps already claimed (by a writer still running, or one
+/// that died between the two commits) commits its episodes row over them, rolling
+/// the source forward. A failed commit fails every source of the batch, and the
+/// next run commits them anew.
+async fn commit_batch(
+    store: &Store,
+    staged: Vec<StagedSource>,
+    orphans_possible: bool,
+) -> BatchOutcomes {
+    fault::pause_at(fault::INGEST_BEFORE_COMMIT);
+    fault::abort_at(fault::INGEST_BEFORE_COMMIT);
+    match commit_both(store, &staged, orphans_possible).await {
+        Ok(outcomes) => staged
+            .into_iter()
+            .zip(outcomes)
+            .map(|(s, o)| (s.index, s.sha256, o))
+            .collect(),
+        Err(e) => staged
+            .into_iter()
+            .map(|s| {
+                let err = IngestError::Commit {
+                    file: s.path.display().to_string(),
+                    message: e.to_string(),
+                };
+                (s.index, s.sha256, FileOutcome::Failed(err))
+            })
+            .collect(),
+    }
+}
+
+/// The two commits of [`commit_batch`]; the outcome of each source, in order.
+async fn commit_both(
+    store: &Store,
+    staged: &[StagedSource],
+    orphans_possible: bool,
+) -> Result<Vec<FileOutcome>, IngestError> {
+    let shas: Vec<&str> = staged.iter().map(|s| s.sha256.as_str()).collect();
+    let uris: Vec<&str> = staged.iter().map(|s| s.batches.uri.as_str()).collect();
     let meta: HashMap<String, Value> = HashMap::from([
         ("raidstore.operation".to_string(), json!("ingest")),
-        ("raidstore.source_sha256".to_string(), json!(sha256)),
-        ("raidstore.source_uri".to_string(), json!(b.uri)),
+        ("raidstore.source_sha256".to_string(), json!(shas)),
+        ("raidstore.source_uri".to_string(), json!(uris)),
         (
             "raidstore.version".to_string(),
             json!(env!("CARGO_PKG_VERSION")),
         ),
     ]);
-    fault::pause_at(fault::INGEST_BEFORE_COMMIT);
-    let n_eps = b.episode_ids.len();
-    let mut claim = source_claim(sha256);
-    // Steps of this source left without a claim were written by a version before
-    // claims and are an interrupted ingest's: remove them before writing anew.
+    if orphans_possible {
+        for s in staged {
+            // Steps of this source left without a claim were written by a version
+            // before claims and are an interrupted ingest's: remove them first.
+            store
+                .delete_unless_claimed(
+                    STEPS,
+                    &sql_in_list(s::EPISODE_ID, &s.batches.episode_ids),
+                    Some(&source_claim(&s.sha256).app_id),
+                )
+                .await?;
+        }
+    }
+    // Stale here means another writer's steps of that very source are in already.
+    let mut claims: Vec<Claim> = shas.iter().map(|sha| source_claim(sha)).collect();
+    let steps = staged.iter().map(|s| s.batches.steps.clone()).collect();
     store
-        .delete_unless_claimed(
-            STEPS,
-            &sql_in_list(s::EPISODE_ID, &b.episode_ids),
-            Some(&claim.app_id),
-        )
-        .await?;
-    // Stale here means another writer's steps of this very source are in already.
-    store
-        .append_claimed(STEPS, &mut claim, b.steps, meta.clone())
+        .append_claimed_units(STEPS, &mut claims, steps, meta.clone())
         .await?;
     fault::abort_at(fault::INGEST_BETWEEN_COMMITS);
-    let mut claim = source_claim(sha256);
-    match store
-        .append_claimed(EPISODES, &mut claim, vec![b.episodes], meta)
-        .await?
-    {
-        Appended::Committed(version) => Ok(FileOutcome::Ingested {
-            episodes: n_eps,
-            steps: b.n_steps,
-            version,
-        }),
-        Appended::Stale(_) => Ok(FileOutcome::AlreadyIngested {
-            sha256: sha256.to_string(),
-        }),
-    }
+    let mut claims: Vec<Claim> = shas.iter().map(|sha| source_claim(sha)).collect();
+    let episodes = staged
+        .iter()
+        .map(|s| vec![s.batches.episodes.clone()])
+        .collect();
+    let landed = store
+        .append_claimed_units(EPISODES, &mut claims, episodes, meta)
+        .await?;
+    Ok(staged
+        .iter()
+        .zip(landed)
+        .map(|(s, appended)| match appended {
+            Appended::Committed(version) => FileOutcome::Ingested {
+                episodes: s.batches.episode_ids.len(),
+                steps: s.batches.n_steps,
+                version,
+            },
+            Appended::Stale(_) => FileOutcome::AlreadyIngested {
+                sha256: s.sha256.clone(),
+            },
+        })
+        .collect())
 }
 
 /// sha256 of every source already in the store.
@@ -505,6 +715,50 @@ mod tests {
         .unwrap()
     }
 
+    /// Commits the sources `shas` as one batch, as a run that planned now would.
+    async fn commit_sources(store: &Store, shas: &[&str]) -> Vec<FileOutcome> {
+        let ctx = store.session(SessionOptions::default()).await.unwrap();
+        let orphans_possible = has_uncommitted_steps(&ctx).await.unwrap();
+        let staged = shas
+            .iter()
+            .enumerate()
+            .map(|(index, sha)| StagedSource {
+                index,
+                path: PathBuf::from("mem"),
+                sha256: sha.to_string(),
+                batches: source(sha),
+            })
+            .collect();
+        let outcomes = commit_batch(store, staged, orphans_possible).await;
+        outcomes.into_iter().map(|(_, _, o)| o).collect()
+    }
+
+    /// [`commit_sources`] of one source.
+    async fn commit_one(store: &Store, sha: &str) -> FileOutcome {
+        commit_sources(store, &[sha]).await.remove(0)
+    }
+
+    #[tokio::test]
+    async fn a_batch_lands_in_two_commits_and_leaves_out_a_source_another_writer_landed() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        commit_one(&store, "b").await;
+        let before = store.current_table(EPISODES).await.unwrap().unwrap();
+        let outcomes = commit_sources(&store, &["a", "b", "c"]).await;
+        let versions: Vec<_> = outcomes
+            .iter()
+            .map(|o| match o {
+                FileOutcome::Ingested { version, .. } => Some(*version),
+                _ => None,
+            })
+            .collect();
+        let next = before.version().unwrap() + 1;
+        assert_eq!(versions, [Some(next), None, Some(next)], "{outcomes:?}");
+        assert!(matches!(outcomes[1], FileOutcome::AlreadyIngested { .. }));
+        assert_eq!(count(&store, RAW_STEPS).await, 9, "b's steps once");
+        assert_eq!(count(&store, EPISODES).await, 3);
+    }
+
     #[tokio::test]
     async fn a_source_killed_between_its_commits_is_rolled_forward_once() {
         let dir = tempfile::tempdir().unwrap();
@@ -523,7 +777,7 @@ mod tests {
             steps_filtered(&store).await,
             "hidden by the episodes filter"
         );
-        let outcome = commit(&store, "abc", source("abc")).await.unwrap();
+        let outcome = commit_one(&store, "abc").await;
         assert!(matches!(
             outcome,
             FileOutcome::Ingested {
@@ -549,9 +803,9 @@ mod tests {
     async fn a_second_writer_of_a_committed_source_adds_nothing() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path().to_str().unwrap()).unwrap();
-        commit(&store, "abc", source("abc")).await.unwrap();
+        commit_one(&store, "abc").await;
         // A writer that planned before the first one committed.
-        let late = commit(&store, "abc", source("abc")).await.unwrap();
+        let late = commit_one(&store, "abc").await;
         assert!(
             matches!(late, FileOutcome::AlreadyIngested { .. }),
             "{late:?}"
@@ -567,7 +821,11 @@ mod tests {
         // Steps an earlier version wrote without a claim, then died.
         let b = source("abc");
         store.append(STEPS, b.steps, HashMap::new()).await.unwrap();
-        commit(&store, "abc", source("abc")).await.unwrap();
+        let outcome = commit_one(&store, "abc").await;
+        assert!(
+            matches!(outcome, FileOutcome::Ingested { .. }),
+            "{outcome:?}"
+        );
         assert_eq!(count(&store, RAW_STEPS).await, 3, "no duplicate steps");
         assert_eq!(count(&store, STEPS).await, 3);
     }

@@ -19,7 +19,10 @@ pub mod synth;
 pub mod validate;
 
 pub use error::IngestError;
-pub use job::{ingest_paths, FileOutcome, IngestOptions, IngestReport};
+pub use job::{
+    ingest_paths, CommitLimits, FileOutcome, IngestOptions, IngestReport, DEFAULT_COMMIT_BYTES,
+    DEFAULT_COMMIT_FILES,
+};
 pub use libero::{LiberoReader, SimRolloutReader};
 pub use mapping::{MappingError, TopicMapping};
 pub use mcap::McapReader;

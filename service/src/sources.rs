@@ -126,6 +126,7 @@ impl Ingest<'_> {
             dataset: self.dataset.map(str::to_string),
             progress: self.progress,
             uris,
+            ..Default::default()
         };
         let report = ingest_paths(self.store, self.reader.clone(), &paths, &opts).await?;
         let mut by_path: HashMap<PathBuf, NewFile> =

@@ -467,15 +467,16 @@ impl Store {
         as_name: &str,
         schema: SchemaRef,
     ) -> Result<Option<u64>, StoreError> {
-        let (provider, version): (Arc<dyn TableProvider>, _) = match self.current_table(table).await? {
-            Some(t) => {
-                t.update_datafusion_session(&ctx.state())
-                    .map_err(|e| StoreError::delta(table, e))?;
-                let v = t.version();
-                (t.table_provider().await?, v)
-            }
-            None => (Arc::new(MemTable::try_new(schema, vec![vec![]])?), None),
-        };
+        let (provider, version): (Arc<dyn TableProvider>, _) =
+            match self.current_table(table).await? {
+                Some(t) => {
+                    t.update_datafusion_session(&ctx.state())
+                        .map_err(|e| StoreError::delta(table, e))?;
+                    let v = t.version();
+                    (t.table_provider().await?, v)
+                }
+                None => (Arc::new(MemTable::try_new(schema, vec![vec![]])?), None),
+            };
         ctx.register_table(as_name, provider)?;
         Ok(version)
     }
@@ -485,7 +486,7 @@ impl Store {
 /// `episodes` row (an ingest that died between its two commits). Every committed
 /// episode has all its `n_steps` steps, each once, so there are none exactly when
 /// the step count equals the episodes' total.
-async fn has_uncommitted_steps(ctx: &SessionContext) -> Result<bool, StoreError> {
+pub async fn has_uncommitted_steps(ctx: &SessionContext) -> Result<bool, StoreError> {
     let q = format!(
         "SELECT (SELECT count(*) FROM {RAW_STEPS}) AS steps, \
                 (SELECT coalesce(sum({n}), 0) FROM {EPISODES}) AS committed",

@@ -208,9 +208,12 @@ impl Store {
         batches: Vec<RecordBatch>,
         metadata: HashMap<String, Value>,
     ) -> Result<u64, StoreError> {
-        match self.commit_append(name, None, batches, metadata).await? {
-            Appended::Committed(version) => Ok(version),
-            Appended::Stale(_) => unreachable!("an unclaimed append is never stale"),
+        let outcomes = self
+            .commit_append(name, Vec::new(), vec![batches], metadata)
+            .await?;
+        match outcomes.first() {
+            Some(Appended::Committed(version)) => Ok(*version),
+            _ => unreachable!("an unclaimed append commits or fails"),
         }
     }
 
@@ -226,8 +229,10 @@ impl Store {
         batches: Vec<RecordBatch>,
         metadata: HashMap<String, Value>,
     ) -> Result<Appended, StoreError> {
-        self.commit_append(name, Some(claim), batches, metadata)
-            .await
+        let outcomes = self
+            .commit_append(name, vec![claim], vec![batches], metadata)
+            .await?;
+        Ok(outcomes[0])
     }
 
     /// The transaction version of `app_id` in table `name` now (`None`: no commit was
@@ -243,39 +248,65 @@ impl Store {
         Ok(version)
     }
 
-    /// The commit loop of both appends: re-read the table, check the claim, write;
-    /// on a lost race, start again from the new version.
+    /// [`Store::append_claimed`] for several units at once, in one atomic commit:
+    /// unit `i` is `units[i]` under `claims[i]`. A unit whose claim another writer
+    /// committed under since it was seen is left out (its outcome is `Stale`); the
+    /// others land together or not at all, each claim an application transaction of
+    /// the one commit. Returns each unit's outcome, in order.
+    pub async fn append_claimed_units(
+        &self,
+        name: &str,
+        claims: &mut [Claim],
+        units: Vec<Vec<RecordBatch>>,
+        metadata: HashMap<String, Value>,
+    ) -> Result<Vec<Appended>, StoreError> {
+        assert_eq!(claims.len(), units.len(), "one claim per unit");
+        self.commit_append(name, claims.iter_mut().collect(), units, metadata)
+            .await
+    }
+
+    /// The commit loop of every append: re-read the table, leave out the units whose
+    /// claim moved, write the rest in one commit; on a lost race, start again from
+    /// the new version. `claims` is empty (one unclaimed unit) or one per unit.
     async fn commit_append(
         &self,
         name: &str,
-        mut claim: Option<&mut Claim>,
-        batches: Vec<RecordBatch>,
+        mut claims: Vec<&mut Claim>,
+        units: Vec<Vec<RecordBatch>>,
         metadata: HashMap<String, Value>,
-    ) -> Result<Appended, StoreError> {
+    ) -> Result<Vec<Appended>, StoreError> {
         let err = |e| StoreError::delta(name, e);
-        let batches = batches
+        let units = units
             .into_iter()
-            .map(physical::declared)
-            .collect::<Result<Vec<_>, _>>()
+            .map(|u| u.into_iter().map(physical::declared).collect())
+            .collect::<Result<Vec<Vec<_>>, _>>()
             .map_err(|e| err(e.into()))?;
         let mut attempt = 0;
         loop {
             let table = self.latest_table(name).await?;
-            let current = match (claim.as_deref(), &table) {
-                (Some(c), Some(t)) => txn_version(t, &c.app_id).await.map_err(err)?,
-                _ => None,
-            };
-            if claim.as_deref().is_some_and(|c| c.seen != current) {
+            let mut outcomes: Vec<Option<Appended>> = vec![None; units.len()];
+            let mut txns = Vec::new();
+            for (i, c) in claims.iter().enumerate() {
+                let current = match &table {
+                    Some(t) => txn_version(t, &c.app_id).await.map_err(err)?,
+                    None => None,
+                };
+                if c.seen == current {
+                    txns.push(Transaction::new(&c.app_id, current.map_or(1, |v| v + 1)));
+                } else {
+                    outcomes[i] = Some(Appended::Stale(current));
+                }
+            }
+            let live: Vec<usize> = (0..units.len())
+                .filter(|&i| outcomes[i].is_none())
+                .collect();
+            if live.is_empty() {
                 if let Some(t) = table {
                     self.remember(name, t);
                 }
-                return Ok(Appended::Stale(current));
+                return Ok(outcomes.into_iter().flatten().collect());
             }
-            let next = current.map_or(1, |v| v + 1);
-            let mut props = CommitProperties::default().with_metadata(metadata.clone());
-            if let Some(c) = claim.as_deref() {
-                props = props.with_application_transaction(Transaction::new(&c.app_id, next));
-            }
+            let batches: Vec<RecordBatch> = live.iter().flat_map(|&i| units[i].clone()).collect();
             let Some(table) = table else {
                 // Created by a commit of its own first: delta-rs commits a lost
                 // creation race over the winner without checking it for conflicts,
@@ -286,8 +317,11 @@ impl Store {
                 }
                 return Err(err(DeltaTableError::Generic("nothing to append".into())));
             };
+            let props = CommitProperties::default()
+                .with_metadata(metadata.clone())
+                .with_application_transactions(txns.clone());
             let write = table
-                .write(batches.clone())
+                .write(batches)
                 .with_save_mode(SaveMode::Append)
                 .with_writer_properties(writer_properties())
                 .with_commit_properties(props);
@@ -295,10 +329,15 @@ impl Store {
                 Ok(table) => {
                     let version = table.version().unwrap_or(0);
                     self.remember(name, table);
-                    if let Some(c) = claim.as_deref_mut() {
-                        c.seen = Some(next);
+                    let claimed = claims.iter_mut().enumerate();
+                    for (c, txn) in claimed.filter(|(i, _)| outcomes[*i].is_none()).zip(&txns) {
+                        c.1.seen = Some(txn.version);
                     }
-                    return Ok(Appended::Committed(version));
+                    let committed = Appended::Committed(version);
+                    return Ok(outcomes
+                        .into_iter()
+                        .map(|o| o.unwrap_or(committed))
+                        .collect());
                 }
                 Err(e) if is_conflict(&e) && attempt + 1 < COMMIT_ATTEMPTS => {
                     attempt += 1;

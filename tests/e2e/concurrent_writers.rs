@@ -149,7 +149,30 @@ fn two_feature_runs_at_once_encode_each_step_once() {
 }
 
 #[test]
-fn a_source_killed_between_its_commits_is_completed_by_the_next_ingest() {
+fn a_batch_killed_before_its_commits_leaves_nothing_and_the_next_ingest_lands_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, _) = two_datasets(dir.path());
+    let store = dir.path().join("store").display().to_string();
+    let died = run_env(
+        &store,
+        &["ingest", "libero", &a],
+        &[("RAIDSTORE_FAULT", "ingest.before_commit")],
+    );
+    assert!(!died.status.success(), "the fault point must abort");
+    let staged = sql_json(&store, "SELECT count(*) AS n FROM raw_steps", &[]);
+    assert_eq!(staged[0]["n"], 0, "staged sources are not in the store");
+    let said = ok(&store, &["ingest", "libero", &a]);
+    assert!(said.contains("ingested 2 of 2 files"), "{said}");
+    assert_eq!(
+        contents(&store, &[]),
+        contents(&reference(dir.path(), &[&a], false), &[])
+    );
+}
+
+/// The two sources of `a` are one batch: the run dies with the steps of both
+/// committed and neither's episodes row.
+#[test]
+fn a_batch_killed_between_its_commits_is_completed_by_the_next_ingest() {
     let dir = tempfile::tempdir().unwrap();
     let (a, _) = two_datasets(dir.path());
     let store = dir.path().join("store").display().to_string();
@@ -160,7 +183,13 @@ fn a_source_killed_between_its_commits_is_completed_by_the_next_ingest() {
     );
     assert!(!died.status.success(), "the fault point must abort");
     let visible = sql_json(&store, "SELECT count(*) AS n FROM steps", &[]);
-    assert_eq!(visible[0]["n"], 0, "a half-written source is invisible");
+    assert_eq!(visible[0]["n"], 0, "a half-written batch is invisible");
+    let raw = "SELECT count(DISTINCT episode_id) AS n FROM raw_steps";
+    assert_eq!(
+        sql_json(&store, raw, &[])[0]["n"],
+        6,
+        "both sources' steps landed"
+    );
     ok(&store, &["ingest", "libero", &a]);
     assert_eq!(
         contents(&store, &[]),

@@ -296,3 +296,66 @@ fn robomimic_image_names_and_lzf_files_ingest_like_libero_ones() {
         assert_eq!(frames(&store), frames(&reference), "{file}");
     }
 }
+
+/// Commits in table `name` of the local store `store` (files in its Delta log).
+fn commits(store: &str, name: &str) -> usize {
+    let log = std::path::Path::new(store).join(format!("tables/{name}/_delta_log"));
+    std::fs::read_dir(log)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "json")
+        })
+        .count()
+}
+
+#[test]
+fn sources_are_committed_together_up_to_the_batch_limits() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b, c) = (
+        dir.path().join("a"),
+        dir.path().join("b"),
+        dir.path().join("c"),
+    );
+    small_synth(&a, 2, 3, 1);
+    small_synth(&b, 3, 2, 2);
+    small_synth(&c, 2, 2, 3);
+    let store = dir.path().join("store").display().to_string();
+    let path = |p: &std::path::Path| p.display().to_string();
+    let said = ok(&store, &["ingest", "libero", &path(&a)]);
+    assert!(said.contains("ingested 2 of 2 files"), "{said}");
+    assert_eq!(
+        commits(&store, "episodes"),
+        2,
+        "the creation, then both files at once"
+    );
+    assert_eq!(commits(&store, "steps"), 2);
+    ok(
+        &store,
+        &["ingest", "libero", &path(&b), "--commit-files", "1"],
+    );
+    assert_eq!(commits(&store, "episodes"), 5, "then one commit per file");
+    ok(
+        &store,
+        &["ingest", "libero", &path(&c), "--commit-bytes", "1"],
+    );
+    assert_eq!(
+        commits(&store, "episodes"),
+        7,
+        "a batch is full at its first file"
+    );
+    let n = sql_json(&store, "SELECT count(*) AS n FROM episodes", &[]);
+    assert_eq!(n[0]["n"], 6 + 6 + 4);
+    let said = ok(
+        &store,
+        &["ingest", "libero", &path(&a), &path(&b), &path(&c)],
+    );
+    assert!(
+        said.contains("ingested 0 of 7 files (7 already in the store"),
+        "{said}"
+    );
+    assert_eq!(commits(&store, "episodes"), 7, "nothing new, no commit");
+}

@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use raid_ingest::SimRolloutReader;
+use raid_ingest::{IngestOptions, SimRolloutReader};
 use raid_sim::collect::{collect, write_rollouts, CollectOptions, DEFAULT_STEP_LIMIT};
 use raid_sim::eval::{evaluate, EvalOptions};
 use raid_sim::grpo::{GrpoConfig, GrpoOptions};
@@ -295,13 +295,12 @@ async fn record(
     let tmp = tempfile::tempdir().context("creating a temporary folder")?;
     let dir = keep.unwrap_or_else(|| tmp.path().to_path_buf());
     let files = write_rollouts(&dir, rollouts, provenance)?;
-    ingest(
-        store,
-        Arc::new(SimRolloutReader),
-        files,
-        Some(dataset.to_string()),
-    )
-    .await
+    let opts = IngestOptions {
+        dataset: Some(dataset.to_string()),
+        progress: true,
+        ..Default::default()
+    };
+    ingest(store, Arc::new(SimRolloutReader), files, opts).await
 }
 
 /// Runs `raidstore eval`.
