@@ -170,6 +170,10 @@ struct McapArgs {
     /// Language instruction.
     #[arg(long)]
     language: Option<String>,
+    /// Read a truncated or damaged log (a recorder that crashed) up to its first
+    /// damaged record instead of refusing it; its episodes' attrs record the salvage.
+    #[arg(long)]
+    salvage: bool,
 }
 
 impl McapArgs {
@@ -272,7 +276,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     ingest(&store, Arc::new(LiberoReader), paths, opts).await
                 }
                 Command::Ingest(IngestSource::Mcap(a)) => {
-                    let reader = McapReader::new(a.mapping()?)?;
+                    let reader = McapReader::new(a.mapping()?)?.with_salvage(a.salvage);
                     let opts = ingest_options(None, &a.batch);
                     ingest(&store, Arc::new(reader), a.paths, opts).await
                 }

@@ -23,14 +23,36 @@ pub const FORMAT: &str = "ros2_mcap";
 #[derive(Debug, Clone)]
 pub struct McapReader {
     mapping: TopicMapping,
+    salvage: bool,
 }
 
 impl McapReader {
     /// A reader for `mapping` (checked: image and action topics are required).
     pub fn new(mapping: TopicMapping) -> Result<McapReader, MappingError> {
         mapping.validate()?;
-        Ok(McapReader { mapping })
+        Ok(McapReader {
+            mapping,
+            salvage: false,
+        })
     }
+
+    /// With `salvage`, a truncated or damaged log (a recorder that crashed) yields
+    /// the messages before its first damaged record instead of being refused, and
+    /// its episodes' attrs say so (`attrs.salvage`).
+    pub fn with_salvage(mut self, salvage: bool) -> McapReader {
+        self.salvage = salvage;
+        self
+    }
+}
+
+/// What salvage recovered of a damaged log: the messages read before the first
+/// damaged record, and that record's error. How many messages came after it is
+/// not recorded anywhere in a log cut short (the counts live in its summary, which
+/// a crashed recorder never writes), so the loss is given as where it begins.
+#[derive(Debug, Clone, Default)]
+struct Salvage {
+    recovered_messages: u64,
+    damage: String,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
@@ -60,6 +82,8 @@ struct Decoded {
     wrist: Vec<(u64, Frame)>,
     vectors: HashMap<Role, Vec<(u64, Vec<f64>, u64)>>,
     counts: BTreeMap<String, u64>,
+    /// Set when the log was damaged and salvaged.
+    salvage: Option<Salvage>,
 }
 
 impl SourceReader for McapReader {
@@ -85,11 +109,16 @@ impl SourceReader for McapReader {
         // a source it ingests, and a source is a finished log by contract (its sha256
         // is its identity), so no writer exists while it is read.
         let buf = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| unreadable(e.to_string()))?;
-        let summary = mcap::read::Summary::read(&buf).map_err(|e| {
-            unreadable(format!(
-                "not a readable MCAP file (truncated, or not MCAP?): {e}"
-            ))
-        })?;
+        let summary = match mcap::read::Summary::read(&buf) {
+            Ok(summary) => summary,
+            // A crashed recorder leaves no summary and no end magic: stream the data.
+            Err(_) if self.salvage => None,
+            Err(e) => {
+                return Err(unreadable(format!(
+                    "not a readable MCAP file (truncated, or not MCAP? --salvage reads what is complete): {e}"
+                )))
+            }
+        };
         let roles = self.roles();
         if let Some(s) = &summary {
             let present: BTreeSet<&str> = s.channels.values().map(|c| c.topic.as_str()).collect();
@@ -99,9 +128,18 @@ impl SourceReader for McapReader {
                 }
             }
         }
-        let messages = messages(&buf, summary.as_ref(), &roles)
+        let messages = messages(&buf, summary.as_ref(), &roles, self.salvage)
             .map_err(|e| unreadable(format!("not a readable MCAP file: {e}")))?;
-        let decoded = self.decode_all(&file, messages, &roles)?;
+        let salvage = std::cell::RefCell::new(None);
+        let decoded = if self.salvage {
+            self.decode_all(&file, until_damaged(messages, &salvage), &roles)?
+        } else {
+            self.decode_all(&file, messages, &roles)?
+        };
+        let decoded = Decoded {
+            salvage: salvage.into_inner(),
+            ..decoded
+        };
         let episodes = self.assemble(&file, path, dataset, decoded, summary.is_some())?;
         Ok(episodes)
     }
@@ -283,7 +321,7 @@ impl McapReader {
                 language: m.language.clone().unwrap_or_default(),
                 fps: 1e9 / al.period as f64,
                 image_convention: "upright".into(),
-                attrs: self.attrs(&al, run.dropped, &d.counts, indexed),
+                attrs: self.attrs(&al, run.dropped, &d, indexed),
             };
             episodes.push(self.episode(file, meta, run, s.wrist.is_some())?);
         }
@@ -335,13 +373,7 @@ impl McapReader {
     }
 
     /// The episode's `attrs`: the mapping, how topics were aligned, message counts.
-    fn attrs(
-        &self,
-        al: &Alignment,
-        dropped: u64,
-        counts: &BTreeMap<String, u64>,
-        indexed: bool,
-    ) -> serde_json::Value {
+    fn attrs(&self, al: &Alignment, dropped: u64, d: &Decoded, indexed: bool) -> serde_json::Value {
         let pairing = match al.how {
             Matching::Nearest => "sample nearest in time to each step time, either side (header stamp, else log time)",
             Matching::Latest => "latest sample at or before each step time (header stamp, else log time)",
@@ -356,8 +388,13 @@ impl McapReader {
                 "pairing": pairing,
                 "dropped_steps": dropped,
             },
-            "messages": counts,
+            "messages": d.counts,
             "indexed": indexed,
+            "salvage": d.salvage.as_ref().map(|s| json!({
+                "salvaged": true,
+                "recovered_messages": s.recovered_messages,
+                "lost": format!("every record from the first damaged one on ({})", s.damage),
+            })),
         })
     }
 }
@@ -538,9 +575,15 @@ fn messages<'a>(
     buf: &'a [u8],
     summary: Option<&'a mcap::read::Summary>,
     roles: &BTreeMap<String, Vec<Role>>,
+    salvage: bool,
 ) -> mcap::McapResult<Messages<'a>> {
     let Some(s) = summary.filter(|s| !s.chunk_indexes.is_empty()) else {
-        let stream = mcap::MessageStream::new_with_options(buf, Options::ValidateChunkCrcs.into())?;
+        let options = if salvage {
+            Options::ValidateChunkCrcs | Options::IgnoreEndMagic
+        } else {
+            Options::ValidateChunkCrcs.into()
+        };
+        let stream = mcap::MessageStream::new_with_options(buf, options)?;
         return Ok(Box::new(stream.map(|r| r.map(borrowed))));
     };
     let wanted: BTreeSet<u16> = s
@@ -566,6 +609,33 @@ fn messages<'a>(
             }
         },
     )))
+}
+
+/// `messages` up to its first error, which ends the stream and is kept, with the
+/// count of messages before it, in `salvage`.
+fn until_damaged<'a, 's>(
+    messages: Messages<'a>,
+    salvage: &'s std::cell::RefCell<Option<Salvage>>,
+) -> impl Iterator<Item = mcap::McapResult<mcap::Message<'a>>> + 's
+where
+    'a: 's,
+{
+    let mut read = 0u64;
+    messages
+        .map_while(move |m| match m {
+            Ok(m) => {
+                read += 1;
+                Some(m)
+            }
+            Err(e) => {
+                *salvage.borrow_mut() = Some(Salvage {
+                    recovered_messages: read,
+                    damage: e.to_string(),
+                });
+                None
+            }
+        })
+        .map(Ok)
 }
 
 fn channel_for(file: &str, ch: &mcap::Channel, roles: Vec<Role>) -> Result<Channel, IngestError> {

@@ -327,6 +327,57 @@ fn truncated_mcap_is_refused() {
     refused(d.path(), &cut, &[], &["MCAP"]);
 }
 
+/// The episode's steps (step and action) and its attrs, from a store with one episode.
+fn steps_and_attrs(store: &str) -> (Vec<serde_json::Value>, serde_json::Value) {
+    let steps = sql_json(store, "SELECT step, action FROM steps ORDER BY step", &[]);
+    let attrs = sql_json(store, "SELECT attrs FROM episodes", &[]);
+    let a = serde_json::from_str(attrs[0]["attrs"].as_str().unwrap()).unwrap();
+    (steps, a)
+}
+
+#[test]
+fn salvage_ingests_the_complete_part_of_a_truncated_log() {
+    let d = tempfile::tempdir().unwrap();
+    let log = log_of(d.path(), "full.mcap", "demo_0", &[]);
+    let bytes = std::fs::read(&log).unwrap();
+    let cut = d.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let (whole, salvaged) = (d.path().join("whole"), d.path().join("salvaged"));
+    let (whole, salvaged) = (whole.to_str().unwrap(), salvaged.to_str().unwrap());
+    let out = ingest_mcap(whole, &log, &["--salvage"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = ingest_mcap(salvaged, &cut, &["--salvage"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (all, undamaged) = steps_and_attrs(whole);
+    let (some, a) = steps_and_attrs(salvaged);
+    assert_eq!(all.len(), 25);
+    assert!(
+        undamaged["salvage"].is_null(),
+        "an undamaged log reads the same with --salvage: {}",
+        undamaged["salvage"]
+    );
+    assert!(
+        !some.is_empty() && some.len() < all.len(),
+        "{} steps",
+        some.len()
+    );
+    assert_eq!(
+        some,
+        all[..some.len()],
+        "the recovered steps are the log's first ones"
+    );
+    assert_eq!(a["salvage"]["salvaged"], true);
+    let recovered = a["salvage"]["recovered_messages"].as_u64().unwrap();
+    let total: u64 = undamaged["messages"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|n| n.as_u64().unwrap())
+        .sum();
+    assert!(recovered > 0 && recovered < total, "{recovered} of {total}");
+    assert!(a["salvage"]["lost"].as_str().unwrap().contains("damaged"));
+}
+
 #[test]
 fn bad_chunk_crc_is_refused() {
     let d = tempfile::tempdir().unwrap();
