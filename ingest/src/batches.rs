@@ -9,7 +9,7 @@ use deltalake::arrow::buffer::{Buffer, OffsetBuffer};
 use deltalake::arrow::datatypes::{DataType, Field};
 use deltalake::arrow::error::ArrowError;
 use deltalake::arrow::record_batch::RecordBatch;
-use raid_schemas::schema::{episodes_schema, steps_schema, ACTION_DIM};
+use raid_schemas::schema::{episodes_schema, sources_schema, steps_schema, ACTION_DIM};
 use raid_schemas::EpisodeId;
 use std::sync::Arc;
 
@@ -22,6 +22,25 @@ pub struct SourceInfo {
     pub sha256: String,
     /// Reader format name.
     pub format: &'static str,
+}
+
+/// The `sources` row of a source of `bytes` bytes holding `n_episodes` episodes.
+pub fn sources_batch(
+    src: &SourceInfo,
+    bytes: u64,
+    n_episodes: usize,
+    attrs: &serde_json::Value,
+) -> Result<RecordBatch, ArrowError> {
+    let one = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v.to_string()])) };
+    let cols: Vec<ArrayRef> = vec![
+        one(&src.sha256),
+        one(&src.uri),
+        one(src.format),
+        Arc::new(Int64Array::from(vec![bytes as i64])),
+        Arc::new(Int64Array::from(vec![n_episodes as i64])),
+        one(&attrs.to_string()),
+    ];
+    RecordBatch::try_new(sources_schema(), cols)
 }
 
 /// One `episodes` row per episode of a source.

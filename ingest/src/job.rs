@@ -1,13 +1,13 @@
 //! The ingest job: expand paths, read sources off the commit path, skip sources
 //! already in the store, and commit new sources in batches, each source atomically.
 
-use crate::batches::{episodes_batch, steps_batch, SourceInfo};
+use crate::batches::{episodes_batch, sources_batch, steps_batch, SourceInfo};
 use crate::error::IngestError;
-use crate::source::{EpisodeData, SourceReader};
+use crate::source::{SourceData, SourceReader};
 use deltalake::arrow::array::{AsArray, RecordBatch};
 use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::{episodes as e, steps as s};
-use raid_schemas::layout::{EPISODES, STEPS};
+use raid_schemas::layout::{EPISODES, SOURCES, STEPS};
 use raid_schemas::EpisodeId;
 use raid_store::datafusion::prelude::SessionContext;
 use raid_store::fault;
@@ -137,6 +137,7 @@ struct Prepared {
 }
 
 struct Batches {
+    source: RecordBatch,
     episodes: RecordBatch,
     steps: Vec<RecordBatch>,
     episode_ids: Vec<String>,
@@ -148,7 +149,8 @@ impl Batches {
     /// Bytes of Arrow memory the source's rows hold.
     fn memory_bytes(&self) -> u64 {
         let steps: usize = self.steps.iter().map(|b| b.get_array_memory_size()).sum();
-        (steps + self.episodes.get_array_memory_size()) as u64
+        let rows = [&self.source, &self.episodes].map(|b| b.get_array_memory_size());
+        (steps + rows.iter().sum::<usize>()) as u64
     }
 }
 
@@ -408,7 +410,7 @@ fn prepare(
     } else {
         reader
             .read(path, dataset)
-            .and_then(|eps| to_batches(reader.format(), path, uri, &sha256, eps).map(Some))
+            .and_then(|src| to_batches(reader.format(), path, uri, &sha256, bytes, src).map(Some))
     };
     Prepared {
         path: path.to_path_buf(),
@@ -423,8 +425,10 @@ fn to_batches(
     path: &Path,
     uri: &str,
     sha256: &str,
-    eps: Vec<EpisodeData>,
+    bytes: u64,
+    data: SourceData,
 ) -> Result<Batches, IngestError> {
+    let eps = data.episodes;
     let src = SourceInfo {
         uri: uri.to_string(),
         sha256: sha256.to_string(),
@@ -434,6 +438,7 @@ fn to_batches(
         file: path.display().to_string(),
         message: format!("cannot build Arrow batches: {e}"),
     };
+    let source = sources_batch(&src, bytes, eps.len(), &data.attrs).map_err(arrow)?;
     let episodes = episodes_batch(&src, &eps).map_err(arrow)?;
     let episode_ids = eps
         .iter()
@@ -446,6 +451,7 @@ fn to_batches(
         .collect::<Result<_, _>>()
         .map_err(arrow)?;
     Ok(Batches {
+        source,
         episodes,
         steps,
         episode_ids,
@@ -459,9 +465,9 @@ fn source_claim(sha256: &str) -> Claim {
     Claim::new(format!("raidstore.ingest.source.{sha256}"), None)
 }
 
-/// Commits one batch of sources: all their steps in one commit, then all their
-/// episodes rows, the commit point (views show steps only of committed episodes),
-/// in a second. Each source's rows carry the source's own claim in both commits,
+/// Commits one batch of sources: all their steps in one commit, their `sources`
+/// rows in a second, then all their episodes rows, the commit point (the views
+/// show steps and sources only of committed episodes), in a third. Each source's rows carry the source's own claim in both commits,
 /// so of two writers of one source exactly one lands its steps and exactly one its
 /// episodes row, while the other sources of either batch land as usual; a run
 /// that finds a source's steps already claimed (by a writer still running, or one
@@ -531,6 +537,14 @@ async fn commit_both(
         .append_claimed_units(STEPS, &mut claims, steps, meta.clone())
         .await?;
     fault::abort_at(fault::INGEST_BETWEEN_COMMITS);
+    let mut claims: Vec<Claim> = shas.iter().map(|sha| source_claim(sha)).collect();
+    let sources = staged
+        .iter()
+        .map(|s| vec![s.batches.source.clone()])
+        .collect();
+    store
+        .append_claimed_units(SOURCES, &mut claims, sources, meta.clone())
+        .await?;
     let mut claims: Vec<Claim> = shas.iter().map(|sha| source_claim(sha)).collect();
     let episodes = staged
         .iter()
@@ -654,8 +668,8 @@ pub fn has_extension(path: &Path, extensions: &[&str]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::source::{EpisodeMeta, StepData};
-    use raid_store::session::RAW_STEPS;
+    use crate::source::{EpisodeData, EpisodeMeta, StepData};
+    use raid_store::session::{RAW_SOURCES, RAW_STEPS};
 
     fn episode(key: &str) -> EpisodeData {
         EpisodeData {
@@ -705,14 +719,11 @@ mod tests {
     }
 
     fn source(sha: &str) -> Batches {
-        to_batches(
-            "test",
-            Path::new("mem"),
-            "mem",
-            sha,
-            vec![episode("demo_0")],
-        )
-        .unwrap()
+        let data = SourceData {
+            attrs: json!({ "file": "level" }),
+            episodes: vec![episode("demo_0")],
+        };
+        to_batches("test", Path::new("mem"), "mem", sha, 3, data).unwrap()
     }
 
     /// Commits the sources `shas` as one batch, as a run that planned now would.
@@ -763,15 +774,20 @@ mod tests {
     async fn a_source_killed_between_its_commits_is_rolled_forward_once() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path().to_str().unwrap()).unwrap();
-        // A run that died after committing its claimed steps, before its episodes row.
-        let mut claim = source_claim("abc");
+        // A run that died after committing its claimed steps and sources row, before
+        // its episodes row.
         let b = source("abc");
-        store
-            .append_claimed(STEPS, &mut claim, b.steps, HashMap::new())
-            .await
-            .unwrap();
+        for (table, rows) in [(STEPS, b.steps), (SOURCES, vec![b.source])] {
+            let mut claim = source_claim("abc");
+            store
+                .append_claimed(table, &mut claim, rows, HashMap::new())
+                .await
+                .unwrap();
+        }
         assert_eq!(count(&store, RAW_STEPS).await, 3);
         assert_eq!(count(&store, STEPS).await, 0, "orphan steps are invisible");
+        assert_eq!(count(&store, RAW_SOURCES).await, 1);
+        assert_eq!(count(&store, SOURCES).await, 0, "so is the orphan source");
         assert_eq!(count(&store, "transitions").await, 0);
         assert!(
             steps_filtered(&store).await,
@@ -793,6 +809,12 @@ mod tests {
         );
         assert_eq!(count(&store, STEPS).await, 3);
         assert_eq!(count(&store, EPISODES).await, 1);
+        assert_eq!(
+            count(&store, RAW_SOURCES).await,
+            1,
+            "the claimed row is reused"
+        );
+        assert_eq!(count(&store, SOURCES).await, 1);
         assert!(
             !steps_filtered(&store).await,
             "every step is committed: no filter to pay for"

@@ -26,4 +26,4 @@ pub use job::{
 pub use libero::{LiberoReader, SimRolloutReader};
 pub use mapping::{MappingError, TopicMapping};
 pub use mcap::McapReader;
-pub use source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
+pub use source::{EpisodeData, EpisodeMeta, Matrix, SourceData, SourceReader, StepData};

@@ -3,7 +3,7 @@
 
 use crate::error::IngestError;
 use crate::hdf5_attrs::attrs_to_json;
-use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
+use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceData, SourceReader, StepData};
 use crate::validate::validate_steps;
 use hdf5::types::{IntSize, TypeDescriptor};
 use hdf5::{Dataset, Group};
@@ -35,7 +35,7 @@ impl SourceReader for LiberoReader {
         &["hdf5", "h5"]
     }
 
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError> {
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError> {
         let file = path.display().to_string();
         let h5 = hdf5::File::open(path).map_err(|e| IngestError::Unreadable {
             file: file.clone(),
@@ -80,19 +80,22 @@ impl SourceReader for LiberoReader {
                     language: info.language.clone(),
                     fps: info.fps,
                     image_convention: info.image_convention.clone(),
-                    attrs: episode_attrs(&file_attrs, demo_attrs, &skipped),
+                    attrs: episode_attrs(demo_attrs, &skipped),
                 },
                 steps,
             });
         }
-        Ok(out)
+        Ok(SourceData {
+            attrs: Value::Object(file_attrs),
+            episodes: out,
+        })
     }
 }
 
-/// An episode's attributes: the file's and the demo's, and the members of `data`
-/// that were skipped as not demos (only when there were any).
-fn episode_attrs(file: &Map<String, Value>, demo: Map<String, Value>, skipped: &[String]) -> Value {
-    let mut attrs = json!({ "file": Value::Object(file.clone()), "demo": Value::Object(demo) });
+/// An episode's attributes: the demo's, and the members of `data` that were
+/// skipped as not demos (only when there were any). The file's are the source's.
+fn episode_attrs(demo: Map<String, Value>, skipped: &[String]) -> Value {
+    let mut attrs = json!({ "demo": Value::Object(demo) });
     if !skipped.is_empty() {
         attrs["skipped_keys"] = json!(skipped);
     }
@@ -159,7 +162,7 @@ impl SourceReader for SimRolloutReader {
         LiberoReader.extensions()
     }
 
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError> {
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError> {
         LiberoReader.read(path, dataset)
     }
 }

@@ -8,7 +8,7 @@ use crate::mapping::{MappingError, TopicMapping};
 use crate::resample::{fixed_clock, median_period, split_on_gap, Matching, Stream};
 use crate::ros2msg::{self, normalise};
 use crate::ros_types::{self, FieldError, Frame};
-use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceReader, StepData};
+use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceData, SourceReader, StepData};
 use crate::validate::validate_steps;
 use mcap::read::Options;
 use serde_json::json;
@@ -95,7 +95,7 @@ impl SourceReader for McapReader {
         &["mcap"]
     }
 
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError> {
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError> {
         let file = path.display().to_string();
         let unreadable = |m: String| IngestError::Unreadable {
             file: file.clone(),
@@ -141,7 +141,10 @@ impl SourceReader for McapReader {
             ..decoded
         };
         let episodes = self.assemble(&file, path, dataset, decoded, summary.is_some())?;
-        Ok(episodes)
+        Ok(SourceData {
+            attrs: json!({ "mapping": &self.mapping, "indexed": summary.is_some() }),
+            episodes,
+        })
     }
 }
 

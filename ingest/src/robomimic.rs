@@ -215,7 +215,7 @@ mod tests {
         write_file(&a, &attrs, &[demo(3), demo(5)]).unwrap();
         write_file(&b, &attrs, &[demo(3), demo(5)]).unwrap();
         assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
-        let eps = LiberoReader.read(&a, None).unwrap();
+        let eps = LiberoReader.read(&a, None).unwrap().episodes;
         assert_eq!(eps.len(), 2);
         assert_eq!(eps[1].steps.len, 5);
         assert_eq!(eps[0].meta.dataset, "libero_spatial");

@@ -42,7 +42,7 @@ pub struct EpisodeMeta {
     pub fps: f64,
     /// Frame convention as recorded: `opengl` (bottom-up) or `upright`.
     pub image_convention: String,
-    /// Raw attributes (file and demo level) as JSON.
+    /// Raw demo-level attributes as JSON (the file's are [`SourceData::attrs`]).
     pub attrs: serde_json::Value,
 }
 
@@ -97,6 +97,15 @@ pub struct EpisodeData {
     pub steps: StepData,
 }
 
+/// Everything read from one source file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SourceData {
+    /// File-level attributes as JSON, kept once per file (the `sources` table).
+    pub attrs: serde_json::Value,
+    /// Its episodes.
+    pub episodes: Vec<EpisodeData>,
+}
+
 /// A reader for one input format: a file in, its episodes out (fully validated, or
 /// an error naming file, demo and field).
 pub trait SourceReader: Send + Sync {
@@ -106,7 +115,7 @@ pub trait SourceReader: Send + Sync {
     /// File extensions (lower case, no dot) picked up when a directory is given.
     fn extensions(&self) -> &'static [&'static str];
 
-    /// Reads every episode of `path`. `dataset` overrides the dataset name the
-    /// reader would infer.
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<Vec<EpisodeData>, IngestError>;
+    /// Reads every episode of `path`, and its file-level attributes. `dataset`
+    /// overrides the dataset name the reader would infer.
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError>;
 }

@@ -27,7 +27,24 @@ pub mod episodes {
     pub const FPS: &str = "fps";
     /// How frames are stored: `opengl` (bottom-up) or `upright`.
     pub const IMAGE_CONVENTION: &str = "image_convention";
-    /// Raw file and demo attributes as a JSON object.
+    /// Raw demo attributes as a JSON object (the file's are in `sources.attrs`;
+    /// stores ingested before the `sources` table keep them here under `file`).
+    pub const ATTRS: &str = "attrs";
+}
+
+/// Columns of the `sources` table (one row per ingested source file).
+pub mod sources {
+    /// sha256 of the file's bytes (the source's identity).
+    pub const SOURCE_SHA256: &str = "source_sha256";
+    /// Where it was read from (absolute path or URL).
+    pub const SOURCE_URI: &str = "source_uri";
+    /// Reader that read it, e.g. `libero_hdf5`.
+    pub const SOURCE_FORMAT: &str = "source_format";
+    /// Size in bytes.
+    pub const BYTES: &str = "bytes";
+    /// Episodes it holds.
+    pub const N_EPISODES: &str = "n_episodes";
+    /// File-level attributes as a JSON object (HDF5 `data` attributes, MCAP mapping).
     pub const ATTRS: &str = "attrs";
 }
 

@@ -2,6 +2,8 @@
 
 /// Name of the episodes table.
 pub const EPISODES: &str = "episodes";
+/// Table of source files, one row per file with its file-level attributes.
+pub const SOURCES: &str = "sources";
 /// Name of the steps table.
 pub const STEPS: &str = "steps";
 /// Name of the features table.
@@ -14,7 +16,7 @@ pub const BANKS: &str = "banks";
 pub const TRANSITIONS: &str = "transitions";
 
 /// Every Delta table of the store, in dependency order.
-pub const TABLES: &[&str] = &[EPISODES, STEPS, FEATURES, EPISODE_STATS];
+pub const TABLES: &[&str] = &[EPISODES, SOURCES, STEPS, FEATURES, EPISODE_STATS];
 
 /// Path of a Delta table relative to the store root.
 pub fn table_path(name: &str) -> String {

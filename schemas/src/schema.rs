@@ -1,7 +1,8 @@
 //! Arrow schemas of the store's tables.
 
 use crate::columns::{
-    bank_payload as b, banks as bk, episode_stats as st, episodes as e, features as f, steps as s,
+    bank_payload as b, banks as bk, episode_stats as st, episodes as e, features as f,
+    sources as src, steps as s,
 };
 use deltalake::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use std::sync::Arc;
@@ -37,6 +38,18 @@ pub fn episodes_schema() -> SchemaRef {
         Field::new(e::FPS, DataType::Float64, false),
         Field::new(e::IMAGE_CONVENTION, DataType::Utf8, false),
         Field::new(e::ATTRS, DataType::Utf8, false),
+    ]))
+}
+
+/// Schema of the `sources` table.
+pub fn sources_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new(src::SOURCE_SHA256, DataType::Utf8, false),
+        Field::new(src::SOURCE_URI, DataType::Utf8, false),
+        Field::new(src::SOURCE_FORMAT, DataType::Utf8, false),
+        Field::new(src::BYTES, DataType::Int64, false),
+        Field::new(src::N_EPISODES, DataType::Int64, false),
+        Field::new(src::ATTRS, DataType::Utf8, false),
     ]))
 }
 

@@ -240,7 +240,10 @@ mod tests {
         let r = rollout(3, 4, true);
         let path = write_task_file(dir.path(), &[&r, &r], &[]).unwrap();
         assert!(path.ends_with("task_3_demo.hdf5"));
-        let eps = SimRolloutReader.read(&path, Some("scripted")).unwrap();
+        let eps = SimRolloutReader
+            .read(&path, Some("scripted"))
+            .unwrap()
+            .episodes;
         assert_eq!(eps.len(), 2);
         let (meta, s) = (&eps[0].meta, &eps[0].steps);
         assert_eq!(meta.dataset, "scripted");

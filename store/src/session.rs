@@ -17,11 +17,11 @@ use deltalake::datafusion::execution::runtime_env::{RuntimeEnv, RuntimeEnvBuilde
 use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
 use raid_schemas::eval::EvalEpisode;
 use raid_schemas::layout::{
-    BANKS, EPISODES, EPISODE_STATS, EVALS, FEATURES, REBUILDS, RUNS, STEPS, TRANSITIONS,
+    BANKS, EPISODES, EPISODE_STATS, EVALS, FEATURES, REBUILDS, RUNS, SOURCES, STEPS, TRANSITIONS,
 };
 use raid_schemas::schema::{
     banks_schema, episode_stats_schema, episodes_schema, evals_schema, features_read_schema,
-    rebuilds_schema, runs_schema, steps_schema,
+    rebuilds_schema, runs_schema, sources_schema, steps_schema,
 };
 use raid_schemas::Alignment;
 use raid_schemas::{EvalManifest, RebuildRecord, RunManifest};
@@ -36,6 +36,11 @@ use std::time::Duration;
 /// that keeps only steps whose episode row is committed: steps are committed before
 /// their episodes row, so a crash between the two commits never shows a half source.
 pub const RAW_STEPS: &str = "raw_steps";
+
+/// Name under which the physical sources table is registered. `sources` itself is
+/// a view of the sources that have committed episodes: a source's row is committed
+/// before its episodes rows, as its steps are.
+pub const RAW_SOURCES: &str = "raw_sources";
 
 /// Camera whose features `transitions` carries unless told otherwise.
 pub const DEFAULT_CAMERA: &str = "agentview";
@@ -270,6 +275,7 @@ impl Store {
         let mut versions = BTreeMap::new();
         for (table, as_name, schema) in [
             (EPISODES, EPISODES, episodes_schema()),
+            (SOURCES, RAW_SOURCES, sources_schema()),
             (STEPS, RAW_STEPS, steps_schema()),
             (FEATURES, FEATURES, features_read_schema()),
             (EPISODE_STATS, EPISODE_STATS, episode_stats_schema()),
@@ -289,6 +295,7 @@ impl Store {
         }
         ctx.sql(&steps_view_sql(has_uncommitted_steps(&ctx).await?))
             .await?;
+        ctx.sql(&sources_view_sql()).await?;
         let features = opts.encoder.as_deref().map(|id| FeatureChoice {
             encoder_id: id,
             camera: opts.camera.as_deref().unwrap_or(DEFAULT_CAMERA),
@@ -511,6 +518,15 @@ fn steps_view_sql(filter_uncommitted: bool) -> String {
         String::new()
     };
     format!("CREATE VIEW {STEPS} AS SELECT * FROM {RAW_STEPS}{filter}")
+}
+
+/// SQL of the `sources` view: the sources whose episodes are committed.
+fn sources_view_sql() -> String {
+    let sha = raid_schemas::columns::sources::SOURCE_SHA256;
+    format!(
+        "CREATE VIEW {SOURCES} AS SELECT * FROM {RAW_SOURCES} \
+         WHERE {sha} IN (SELECT {sha} FROM {EPISODES})"
+    )
 }
 
 /// Which features the `transitions` view pairs with each transition.

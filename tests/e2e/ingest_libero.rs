@@ -39,10 +39,24 @@ fn fixture_ingests_two_episodes_fifty_steps_48_transitions() {
     assert_eq!(eps[0]["source_format"], "libero_hdf5");
     let attrs: serde_json::Value = serde_json::from_str(eps[0]["attrs"].as_str().unwrap()).unwrap();
     assert_eq!(attrs["demo"]["init_state"].as_array().unwrap().len(), 92);
-    assert!(attrs["file"]["env_args"]
-        .as_str()
-        .unwrap()
-        .contains("OSC_POSE"));
+    assert!(
+        attrs.get("file").is_none(),
+        "the file's attributes are kept once"
+    );
+    // The file's attributes, once per file, in `sources`.
+    let src = sql_json(&store, "SELECT * FROM sources", &[]);
+    assert_eq!(src.len(), 1);
+    assert_eq!(src[0]["source_sha256"], eps[0]["source_sha256"]);
+    assert_eq!(src[0]["source_uri"], eps[0]["source_uri"]);
+    assert_eq!(
+        (&src[0]["source_format"], &src[0]["n_episodes"]),
+        (&serde_json::json!("libero_hdf5"), &serde_json::json!(2))
+    );
+    let bytes = std::fs::metadata(fixture()).unwrap().len();
+    assert_eq!(src[0]["bytes"], bytes);
+    let file: serde_json::Value = serde_json::from_str(src[0]["attrs"].as_str().unwrap()).unwrap();
+    assert!(file["env_args"].as_str().unwrap().contains("OSC_POSE"));
+    assert!(file["bddl_file_content"].is_string());
     let flags = sql_json(
         &store,
         "SELECT sum(CAST(is_first AS INT)) AS f, sum(CAST(is_last AS INT)) AS l, sum(CAST(done AS INT)) AS d FROM steps",

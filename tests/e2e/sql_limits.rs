@@ -301,9 +301,9 @@ fn a_read_only_store_fails_in_one_line_without_a_panic() {
         "more than the error and the summary:\n{err}"
     );
     assert!(
-        errors
-            .iter()
-            .any(|l| l.starts_with("error: table `steps`: ")),
+        errors.iter().any(
+            |l| l.starts_with("error: ") && l.contains(".hdf5: commit failed: table `steps`: ")
+        ),
         "{err}"
     );
     assert_eq!(tables(&store), before, "the store changed");

@@ -52,11 +52,9 @@ fn synthetic_dataset_ingests_and_groups_by_task() {
         "SELECT attrs, image_convention, language FROM episodes LIMIT 1",
         &[],
     );
-    let a: serde_json::Value = serde_json::from_str(attrs[0]["attrs"].as_str().unwrap()).unwrap();
-    assert!(a["file"]["synthetic"]
-        .as_str()
-        .unwrap()
-        .contains("procedural"));
+    let src = sql_json(&store, "SELECT attrs FROM sources LIMIT 1", &[]);
+    let a: serde_json::Value = serde_json::from_str(src[0]["attrs"].as_str().unwrap()).unwrap();
+    assert!(a["synthetic"].as_str().unwrap().contains("procedural"));
     assert_eq!(attrs[0]["image_convention"], "opengl");
     assert!(attrs[0]["language"].as_str().unwrap().contains("synthetic"));
 }
