@@ -19,9 +19,9 @@ echo "peer (h5py + pyarrow -> Parquet): $PEER"
 
 rm -rf bench-data/store
 START=$(date +%s.%N)
-OURS=$($BIN --store bench-data/store ingest libero "$DATA" | tail -1)
+OURS=$($BIN --store bench-data/store ingest libero "$DATA" | grep '^ingested')
 END=$(date +%s.%N)
-echo "raidstore (HDF5 -> Delta, 2 commits per file): $OURS"
+echo "raidstore (HDF5 -> Delta, batched commits): $OURS"
 
 python3 - "$PEER" "$START" "$END" "$MB" <<'PY'
 import json, sys

@@ -27,7 +27,7 @@ echo "peer (mcap-ros2-support + pyarrow): $PEER"
 rm -rf bench-data/mcap-store
 START=$(date +%s.%N)
 OURS=$($BIN --store bench-data/mcap-store ingest mcap "$DATA" --image-topic /agentview/image \
-  --wrist-image-topic /wrist/image --action-topic /action --joint-topic /joint_states | tail -1)
+  --wrist-image-topic /wrist/image --action-topic /action --joint-topic /joint_states | grep '^ingested')
 END=$(date +%s.%N)
 echo "raidstore: $OURS"
 python3 - "$PEER" "$START" "$END" <<'PY'

@@ -106,7 +106,7 @@ enum IngestSource {
 #[derive(Args)]
 struct CommitArgs {
     /// Commit staged sources once their rows hold this many bytes (e.g. 256MiB).
-    #[arg(long, default_value = "256MiB")]
+    #[arg(long, default_value = "64MiB")]
     commit_bytes: raid_store::session::ByteSize,
     /// Commit staged sources once this many are staged.
     #[arg(long, default_value_t = raid_ingest::DEFAULT_COMMIT_FILES)]

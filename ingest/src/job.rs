@@ -46,8 +46,10 @@ pub struct CommitLimits {
     pub files: usize,
 }
 
-/// Default [`CommitLimits::bytes`]: about 256 MB of rows per commit.
-pub const DEFAULT_COMMIT_BYTES: u64 = 256 << 20;
+/// Default [`CommitLimits::bytes`]: 64 MiB of rows per commit. Per-commit overhead
+/// is tens of milliseconds, so larger batches save nothing on files this size and
+/// only delay the first commit, leaving a core idle while it fills.
+pub const DEFAULT_COMMIT_BYTES: u64 = 64 << 20;
 /// Default [`CommitLimits::files`].
 pub const DEFAULT_COMMIT_FILES: usize = 64;
 
