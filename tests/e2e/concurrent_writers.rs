@@ -148,53 +148,52 @@ fn two_feature_runs_at_once_encode_each_step_once() {
     );
 }
 
-#[test]
-fn a_batch_killed_before_its_commits_leaves_nothing_and_the_next_ingest_lands_it() {
+/// A store into which `ingest libero` of the two files of dataset `a` (one batch)
+/// aborted at fault point `point`; the folder, the store and `a`.
+fn killed_at(point: &str) -> (tempfile::TempDir, String, String) {
     let dir = tempfile::tempdir().unwrap();
     let (a, _) = two_datasets(dir.path());
     let store = dir.path().join("store").display().to_string();
     let died = run_env(
         &store,
         &["ingest", "libero", &a],
-        &[("RAIDSTORE_FAULT", "ingest.before_commit")],
+        &[("RAIDSTORE_FAULT", point)],
     );
     assert!(!died.status.success(), "the fault point must abort");
-    let staged = sql_json(&store, "SELECT count(*) AS n FROM raw_steps", &[]);
-    assert_eq!(staged[0]["n"], 0, "staged sources are not in the store");
-    let said = ok(&store, &["ingest", "libero", &a]);
+    (dir, store, a)
+}
+
+/// Ingests `a` again and checks the store equals one ingested once, cleanly.
+fn next_ingest_completes(dir: &Path, store: &str, a: &str) {
+    let said = ok(store, &["ingest", "libero", a]);
     assert!(said.contains("ingested 2 of 2 files"), "{said}");
     assert_eq!(
-        contents(&store, &[]),
-        contents(&reference(dir.path(), &[&a], false), &[])
+        contents(store, &[]),
+        contents(&reference(dir, &[a], false), &[])
     );
+}
+
+#[test]
+fn a_batch_killed_before_its_commits_leaves_nothing_and_the_next_ingest_lands_it() {
+    let (dir, store, a) = killed_at("ingest.before_commit");
+    let staged = sql_json(&store, "SELECT count(*) AS n FROM raw_steps", &[]);
+    assert_eq!(staged[0]["n"], 0, "staged sources are not in the store");
+    next_ingest_completes(dir.path(), &store, &a);
 }
 
 /// The two sources of `a` are one batch: the run dies with the steps of both
 /// committed and neither's episodes row.
 #[test]
 fn a_batch_killed_between_its_commits_is_completed_by_the_next_ingest() {
-    let dir = tempfile::tempdir().unwrap();
-    let (a, _) = two_datasets(dir.path());
-    let store = dir.path().join("store").display().to_string();
-    let died = run_env(
-        &store,
-        &["ingest", "libero", &a],
-        &[("RAIDSTORE_FAULT", "ingest.between_commits")],
-    );
-    assert!(!died.status.success(), "the fault point must abort");
+    let (dir, store, a) = killed_at("ingest.between_commits");
     let visible = sql_json(&store, "SELECT count(*) AS n FROM steps", &[]);
     assert_eq!(visible[0]["n"], 0, "a half-written batch is invisible");
     let raw = "SELECT count(DISTINCT episode_id) AS n FROM raw_steps";
-    assert_eq!(
-        sql_json(&store, raw, &[])[0]["n"],
-        6,
-        "both sources' steps landed"
-    );
-    ok(&store, &["ingest", "libero", &a]);
-    assert_eq!(
-        contents(&store, &[]),
-        contents(&reference(dir.path(), &[&a], false), &[])
-    );
+    let landed = sql_json(&store, raw, &[]);
+    assert_eq!(landed[0]["n"], 6, "both sources' steps landed");
+    let sources = sql_json(&store, "SELECT count(*) AS n FROM sources", &[]);
+    assert_eq!(sources[0]["n"], 0);
+    next_ingest_completes(dir.path(), &store, &a);
 }
 
 mod s3 {

@@ -317,13 +317,20 @@ fn refused(dir: &Path, log: &Path, extra: &[&str], expect: &[&str]) {
     assert_refused(&store, &args, log, expect);
 }
 
+/// The log of demo_0 as `full.mcap` and its first two thirds as `cut.mcap`, as a
+/// recorder that crashed leaves it (no summary, no end magic).
+fn full_and_cut(dir: &Path) -> (PathBuf, PathBuf) {
+    let log = log_of(dir, "full.mcap", "demo_0", &[]);
+    let bytes = std::fs::read(&log).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    (log, cut)
+}
+
 #[test]
 fn truncated_mcap_is_refused() {
     let d = tempfile::tempdir().unwrap();
-    let log = log_of(d.path(), "full.mcap", "demo_0", &[]);
-    let bytes = std::fs::read(&log).unwrap();
-    let cut = d.path().join("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let (_, cut) = full_and_cut(d.path());
     refused(d.path(), &cut, &[], &["MCAP"]);
 }
 
@@ -338,10 +345,7 @@ fn steps_and_attrs(store: &str) -> (Vec<serde_json::Value>, serde_json::Value) {
 #[test]
 fn salvage_ingests_the_complete_part_of_a_truncated_log() {
     let d = tempfile::tempdir().unwrap();
-    let log = log_of(d.path(), "full.mcap", "demo_0", &[]);
-    let bytes = std::fs::read(&log).unwrap();
-    let cut = d.path().join("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let (log, cut) = full_and_cut(d.path());
     let (whole, salvaged) = (d.path().join("whole"), d.path().join("salvaged"));
     let (whole, salvaged) = (whole.to_str().unwrap(), salvaged.to_str().unwrap());
     let out = ingest_mcap(whole, &log, &["--salvage"]);
