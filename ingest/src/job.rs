@@ -187,23 +187,34 @@ pub async fn ingest_paths(
         ProgressBar::hidden()
     };
 
-    // Reading and Arrow conversion run on a thread of their own, one source ahead
-    // of staging, and each full batch is committed on a task of its own while the
-    // next one is staged, so decoding overlaps Parquet encoding and the commits.
+    // Three stages side by side: a thread hashes each file (its identity, needed to
+    // skip known ones before decoding), a thread decodes and converts the hashed
+    // files to Arrow one source ahead of staging, and each full batch is committed
+    // on a task of its own while the next one is staged. So hashing, decoding and
+    // Parquet encoding overlap instead of running in turn.
+    let (hashed_tx, hashed_rx) = std::sync::mpsc::sync_channel(HASH_AHEAD);
+    let hashed_files = files.clone();
+    let hasher = std::thread::spawn(move || {
+        for path in hashed_files {
+            let hashed = hash_file(&path);
+            if hashed_tx.send((path, hashed)).is_err() {
+                break;
+            }
+        }
+    });
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Prepared>(1);
     let known_at_start = known.clone();
     let dataset = opts.dataset.clone();
-    let reader_files = files.clone();
     let uris = opts.uris.clone();
     let producer = std::thread::spawn(move || {
-        for path in reader_files {
+        for (path, hashed) in hashed_rx {
             let uri = uris
                 .get(&path)
                 .cloned()
                 .unwrap_or_else(|| canonical_uri(&path));
             let p = prepare(
                 reader.as_ref(),
-                &path,
+                (&path, hashed),
                 &uri,
                 dataset.as_deref(),
                 &known_at_start,
@@ -249,6 +260,7 @@ pub async fn ingest_paths(
     }
     batches.drain(&mut files, &mut known).await;
     producer.join().expect("ingest reader thread panicked");
+    hasher.join().expect("ingest hashing thread panicked");
     bar.finish_and_clear();
     let files = files
         .into_iter()
@@ -385,15 +397,20 @@ fn canonical_uri(path: &Path) -> String {
         .to_string()
 }
 
+/// Files hashed ahead of the decoder: enough to keep it fed, few enough that a
+/// run that stops early has not read much more than it used.
+const HASH_AHEAD: usize = 2;
+
+/// Decodes and converts one hashed file, unless its bytes are `known`.
 fn prepare(
     reader: &dyn SourceReader,
-    path: &Path,
+    (path, hashed): (&Path, std::io::Result<(String, u64)>),
     uri: &str,
     dataset: Option<&str>,
     known: &HashSet<String>,
 ) -> Prepared {
     let file = path.display().to_string();
-    let (sha256, bytes) = match hash_file(path) {
+    let (sha256, bytes) = match hashed {
         Ok(h) => h,
         Err(e) => {
             return Prepared {
