@@ -102,7 +102,7 @@ enum IngestSource {
     Mcap(Box<McapArgs>),
 }
 
-/// How many sources one commit pair carries (each source stays all-or-nothing).
+/// How many sources one batch of commits carries (each source stays all-or-nothing).
 #[derive(Args)]
 struct CommitArgs {
     /// Commit staged sources once their rows hold this many bytes (e.g. 256MiB).

@@ -32,7 +32,7 @@ pub struct IngestOptions {
     /// The URI to record for a file read from a local copy (an object fetched from
     /// a bucket): its `source_uri`. Other files record their canonical path.
     pub uris: HashMap<PathBuf, String>,
-    /// How many sources one commit pair carries.
+    /// How many sources one batch of commits carries.
     pub batch: CommitLimits,
 }
 
@@ -486,13 +486,13 @@ fn source_claim(sha256: &str) -> Claim {
 
 /// Commits one batch of sources: all their steps in one commit, their `sources`
 /// rows in a second, then all their episodes rows, the commit point (the views
-/// show steps and sources only of committed episodes), in a third. Each source's rows carry the source's own claim in both commits,
-/// so of two writers of one source exactly one lands its steps and exactly one its
-/// episodes row, while the other sources of either batch land as usual; a run
-/// that finds a source's steps already claimed (by a writer still running, or one
-/// that died between the two commits) commits its episodes row over them, rolling
-/// the source forward. A failed commit fails every source of the batch, and the
-/// next run commits them anew.
+/// show steps and sources only of committed episodes), in a third. Each source's
+/// rows carry the source's own claim in every commit, so of two writers of one
+/// source exactly one lands each of its rows, while the other sources of either
+/// batch land as usual; a run that finds a source's steps already claimed (by a
+/// writer still running, or one that died between the commits) commits the rest
+/// over them, rolling the source forward. A failed commit fails every source of the
+/// batch, and the next run commits them anew.
 async fn commit_batch(
     store: &Store,
     staged: Vec<StagedSource>,
@@ -500,7 +500,7 @@ async fn commit_batch(
 ) -> BatchOutcomes {
     fault::pause_at(fault::INGEST_BEFORE_COMMIT);
     fault::abort_at(fault::INGEST_BEFORE_COMMIT);
-    match commit_both(store, &staged, orphans_possible).await {
+    match commit_tables(store, &staged, orphans_possible).await {
         Ok(outcomes) => staged
             .into_iter()
             .zip(outcomes)
@@ -519,8 +519,8 @@ async fn commit_batch(
     }
 }
 
-/// The two commits of [`commit_batch`]; the outcome of each source, in order.
-async fn commit_both(
+/// The three commits of [`commit_batch`]; the outcome of each source, in order.
+async fn commit_tables(
     store: &Store,
     staged: &[StagedSource],
     orphans_possible: bool,
@@ -550,28 +550,11 @@ async fn commit_both(
         }
     }
     // Stale here means another writer's steps of that very source are in already.
-    let mut claims: Vec<Claim> = shas.iter().map(|sha| source_claim(sha)).collect();
-    let steps = staged.iter().map(|s| s.batches.steps.clone()).collect();
-    store
-        .append_claimed_units(STEPS, &mut claims, steps, meta.clone())
-        .await?;
+    append_per_source(store, STEPS, staged, |b| b.steps.clone(), &meta).await?;
     fault::abort_at(fault::INGEST_BETWEEN_COMMITS);
-    let mut claims: Vec<Claim> = shas.iter().map(|sha| source_claim(sha)).collect();
-    let sources = staged
-        .iter()
-        .map(|s| vec![s.batches.source.clone()])
-        .collect();
-    store
-        .append_claimed_units(SOURCES, &mut claims, sources, meta.clone())
-        .await?;
-    let mut claims: Vec<Claim> = shas.iter().map(|sha| source_claim(sha)).collect();
-    let episodes = staged
-        .iter()
-        .map(|s| vec![s.batches.episodes.clone()])
-        .collect();
-    let landed = store
-        .append_claimed_units(EPISODES, &mut claims, episodes, meta)
-        .await?;
+    append_per_source(store, SOURCES, staged, |b| vec![b.source.clone()], &meta).await?;
+    let landed =
+        append_per_source(store, EPISODES, staged, |b| vec![b.episodes.clone()], &meta).await?;
     Ok(staged
         .iter()
         .zip(landed)
@@ -586,6 +569,22 @@ async fn commit_both(
             },
         })
         .collect())
+}
+
+/// Appends `rows` of every staged source to `table` in one commit, each source's
+/// under its own claim; the outcome of each source, in order.
+async fn append_per_source(
+    store: &Store,
+    table: &str,
+    staged: &[StagedSource],
+    rows: impl Fn(&Batches) -> Vec<RecordBatch>,
+    meta: &HashMap<String, Value>,
+) -> Result<Vec<Appended>, StoreError> {
+    let mut claims: Vec<Claim> = staged.iter().map(|s| source_claim(&s.sha256)).collect();
+    let units = staged.iter().map(|s| rows(&s.batches)).collect();
+    store
+        .append_claimed_units(table, &mut claims, units, meta.clone())
+        .await
 }
 
 /// sha256 of every source already in the store.
@@ -769,7 +768,7 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn a_batch_lands_in_two_commits_and_leaves_out_a_source_another_writer_landed() {
+    async fn a_batch_lands_in_one_commit_per_table_and_leaves_out_a_source_another_writer_landed() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path().to_str().unwrap()).unwrap();
         commit_one(&store, "b").await;
