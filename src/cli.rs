@@ -272,12 +272,12 @@ pub fn run(cli: Cli) -> Result<()> {
                     dataset,
                     batch,
                 }) => {
-                    let opts = ingest_options(dataset, &batch);
+                    let opts = ingest_options(dataset, batch.limits());
                     ingest(&store, Arc::new(LiberoReader), paths, opts).await
                 }
                 Command::Ingest(IngestSource::Mcap(a)) => {
                     let reader = McapReader::new(a.mapping()?)?.with_salvage(a.salvage);
-                    let opts = ingest_options(None, &a.batch);
+                    let opts = ingest_options(None, a.batch.limits());
                     ingest(&store, Arc::new(reader), a.paths, opts).await
                 }
                 Command::Features(a) => features_cli::features(&store, a).await,
@@ -300,11 +300,11 @@ pub fn open_store(url: &str) -> Result<Store> {
 }
 
 /// The options of an ingest command, with a progress bar.
-fn ingest_options(dataset: Option<String>, batch: &CommitArgs) -> IngestOptions {
+pub fn ingest_options(dataset: Option<String>, batch: CommitLimits) -> IngestOptions {
     IngestOptions {
         dataset,
         progress: true,
-        batch: batch.limits(),
+        batch,
         ..Default::default()
     }
 }

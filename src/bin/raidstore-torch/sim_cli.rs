@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use raid_ingest::{IngestOptions, SimRolloutReader};
+use raid_ingest::{CommitLimits, SimRolloutReader};
 use raid_sim::collect::{collect, write_rollouts, CollectOptions, DEFAULT_STEP_LIMIT};
 use raid_sim::eval::{evaluate, EvalOptions};
 use raid_sim::grpo::{GrpoConfig, GrpoOptions};
@@ -12,7 +12,7 @@ use raid_sim::rollout::max_steps;
 use raid_sim::world::WorldModel;
 use raid_sim::{Rollout, Timeouts};
 use raid_store::Store;
-use raidstore::cli::ingest;
+use raidstore::cli::{ingest, ingest_options};
 use raidstore::{note, outln};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -295,11 +295,7 @@ async fn record(
     let tmp = tempfile::tempdir().context("creating a temporary folder")?;
     let dir = keep.unwrap_or_else(|| tmp.path().to_path_buf());
     let files = write_rollouts(&dir, rollouts, provenance)?;
-    let opts = IngestOptions {
-        dataset: Some(dataset.to_string()),
-        progress: true,
-        ..Default::default()
-    };
+    let opts = ingest_options(Some(dataset.to_string()), CommitLimits::default());
     ingest(store, Arc::new(SimRolloutReader), files, opts).await
 }
 
