@@ -53,7 +53,8 @@ fn not_an_hdf5_file_is_refused() {
 fn missing_data_group_is_refused() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("nodata_demo.hdf5");
-    hdf5::File::create(&p)
+    h5_for_editing()
+        .create(&p)
         .unwrap()
         .create_group("mask")
         .unwrap();
@@ -155,7 +156,7 @@ fn empty_demo_is_refused() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("empty_demo.hdf5");
     {
-        let f = hdf5::File::create(&p).unwrap();
+        let f = h5_for_editing().create(&p).unwrap();
         let g = f.create_group("data/demo_0").unwrap();
         g.new_dataset::<f64>()
             .shape([0, 7])

@@ -97,7 +97,7 @@ fn changed_file_with_same_name_is_a_new_source() {
     let p = path.display().to_string();
     ok(&store, &["ingest", "libero", &p]);
     {
-        let f = hdf5::File::open_rw(&path).unwrap();
+        let f = h5_for_editing().open_rw(&path).unwrap();
         let ds = f.dataset("data/demo_0/rewards").unwrap();
         let mut r = ds.read_raw::<u8>().unwrap();
         r[0] = 1;

@@ -84,8 +84,19 @@ pub fn py(script: &str, args: &[&str]) -> String {
 pub fn fixture_copy(dir: &Path, name: &str) -> (PathBuf, hdf5::File) {
     let p = dir.join(name);
     std::fs::copy(fixture(), &p).unwrap();
-    let f = hdf5::File::open_rw(&p).unwrap();
+    let f = h5_for_editing().open_rw(&p).unwrap();
     (p, f)
+}
+
+/// How tests open or create the HDF5 files they edit: without HDF5's file lock.
+/// libhdf5 takes the lock on a descriptor without close-on-exec, so a `raidstore`
+/// that another test spawns while the file is open inherits the descriptor and
+/// holds the lock for its whole life; the next ingest of the file then fails with
+/// "unable to lock file" (EAGAIN). The tests' own edits need no lock.
+pub fn h5_for_editing() -> hdf5::FileBuilder {
+    let mut b = hdf5::File::with_options();
+    b.with_fapl(|p| p.file_locking(false));
+    b
 }
 
 /// A store under `dir` that already holds the good fixture, so "unchanged" is a real check.
