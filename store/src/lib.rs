@@ -18,7 +18,7 @@ pub mod tables;
 pub use error::StoreError;
 pub use location::Store;
 pub use session::SessionOptions;
-pub use tables::{Appended, Claim, TableInfo};
+pub use tables::{Appended, Claim, StagedFiles, TableFileWriter, TableInfo};
 
 pub use deltalake;
 pub use deltalake::datafusion;

@@ -7,13 +7,16 @@ use crate::physical;
 use deltalake::arrow::datatypes::SchemaRef;
 use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::kernel::engine::arrow_conversion::TryIntoKernel as _;
+use deltalake::kernel::transaction::CommitBuilder;
 use deltalake::kernel::transaction::{CommitProperties, TransactionError};
 use deltalake::kernel::StructType;
 use deltalake::kernel::Transaction;
+use deltalake::kernel::{Action, Add};
 use deltalake::parquet::basic::Compression;
 use deltalake::parquet::file::properties::{EnabledStatistics, WriterProperties};
 use deltalake::parquet::schema::types::ColumnPath;
-use deltalake::protocol::SaveMode;
+use deltalake::protocol::{DeltaOperation, SaveMode};
+use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use deltalake::{DeltaTable, DeltaTableBuilder, DeltaTableError};
 use raid_schemas::columns::{features as f, steps as s};
 use raid_schemas::layout;
@@ -60,6 +63,76 @@ pub enum Appended {
     /// Another writer committed under the claim since it was seen (its transaction
     /// version is now this); nothing was written. Re-read, then retry or give up.
     Stale(Option<i64>),
+}
+
+/// Data files written into one table and not committed yet: no reader sees them
+/// until a commit lists them ([`Store::commit_staged_units`]), and
+/// [`Store::discard_staged`] removes them.
+#[derive(Debug, Clone, Default)]
+pub struct StagedFiles {
+    adds: Vec<Add>,
+    /// The schema they were written with (`None`: no rows were written).
+    schema: Option<SchemaRef>,
+}
+
+impl StagedFiles {
+    /// Bytes of the written files.
+    pub fn bytes(&self) -> u64 {
+        self.adds.iter().map(|a| a.size.max(0) as u64).sum()
+    }
+
+    /// Number of written files.
+    pub fn files(&self) -> usize {
+        self.adds.len()
+    }
+}
+
+/// Writes record batches into new data files of one table, encoding and streaming
+/// them to storage as they come (a file is rolled at [`TARGET_FILE_BYTES`]), so a
+/// long source never sits in memory whole. Nothing is committed, and a table that
+/// does not exist yet is not created: `finish` hands the files over as
+/// [`StagedFiles`].
+pub struct TableFileWriter {
+    store: Store,
+    name: String,
+    writer: Option<(RecordBatchWriter, SchemaRef)>,
+}
+
+/// Size at which a data file being written is closed and the next one begun.
+pub const TARGET_FILE_BYTES: u64 = 128 << 20;
+
+impl TableFileWriter {
+    /// Encodes `batch` into the open file.
+    pub async fn write(&mut self, batch: RecordBatch) -> Result<(), StoreError> {
+        let err = |e| StoreError::delta(&self.name, e);
+        let batch = physical::declared(batch).map_err(|e| err(e.into()))?;
+        let (writer, _) = match &mut self.writer {
+            Some(w) => w,
+            None => {
+                let w = self
+                    .store
+                    .data_file_writer(&self.name, batch.schema())
+                    .await?;
+                self.writer.insert((w, batch.schema()))
+            }
+        };
+        writer.write(batch).await.map_err(err)
+    }
+
+    /// Closes the open file; every file written, uncommitted.
+    pub async fn finish(self) -> Result<StagedFiles, StoreError> {
+        let Some((mut writer, schema)) = self.writer else {
+            return Ok(StagedFiles::default());
+        };
+        let adds = writer
+            .flush()
+            .await
+            .map_err(|e| StoreError::delta(&self.name, e))?;
+        Ok(StagedFiles {
+            adds,
+            schema: Some(schema),
+        })
+    }
 }
 
 /// Attempts at one commit before a lost race is reported as an error (each attempt
@@ -112,10 +185,15 @@ fn stats_columns(table: &str) -> Option<&'static str> {
     }
 }
 
+/// Largest row group a writer buffers before writing it out: 1024 steps of large
+/// frames would otherwise hold gigabytes in memory.
+const MAX_ROW_GROUP_BYTES: usize = 64 << 20;
+
 fn writer_properties() -> WriterProperties {
     let mut b = WriterProperties::builder()
         .set_compression(Compression::SNAPPY)
-        .set_max_row_group_row_count(Some(1024));
+        .set_max_row_group_row_count(Some(1024))
+        .set_max_row_group_bytes(Some(MAX_ROW_GROUP_BYTES));
     for c in FRAME_COLUMNS {
         let path = ColumnPath::from(*c);
         b = b
@@ -265,32 +343,120 @@ impl Store {
             .await
     }
 
-    /// The commit loop of every append: re-read the table, leave out the units whose
-    /// claim moved, write the rest in one commit; on a lost race, start again from
-    /// the new version. `claims` is empty (one unclaimed unit) or one per unit.
+    /// Every append: each unit's rows are written into data files once, then
+    /// committed by [`Store::commit_staged_units`]. `claims` is empty (one
+    /// unclaimed unit) or one per unit.
     async fn commit_append(
         &self,
         name: &str,
-        mut claims: Vec<&mut Claim>,
+        claims: Vec<&mut Claim>,
         units: Vec<Vec<RecordBatch>>,
         metadata: HashMap<String, Value>,
     ) -> Result<Vec<Appended>, StoreError> {
+        let mut staged = Vec::with_capacity(units.len());
+        for unit in units {
+            let mut writer = self.table_file_writer(name);
+            for batch in unit {
+                writer.write(batch).await?;
+            }
+            staged.push(writer.finish().await?);
+        }
+        self.commit_staged(name, claims, staged, metadata).await
+    }
+
+    /// A writer of new, uncommitted data files of table `name` (which need not
+    /// exist yet).
+    pub fn table_file_writer(&self, name: &str) -> TableFileWriter {
+        TableFileWriter {
+            store: self.clone(),
+            name: name.to_string(),
+            writer: None,
+        }
+    }
+
+    /// The delta-rs writer behind a [`TableFileWriter`]: with the table's own
+    /// statistics settings when it exists, else for its location with `schema`.
+    async fn data_file_writer(
+        &self,
+        name: &str,
+        schema: SchemaRef,
+    ) -> Result<RecordBatchWriter, StoreError> {
         let err = |e| StoreError::delta(name, e);
-        let units = units
-            .into_iter()
-            .map(|u| u.into_iter().map(physical::declared).collect())
-            .collect::<Result<Vec<Vec<_>>, _>>()
-            .map_err(|e| err(e.into()))?;
+        let writer = match self.latest_table(name).await? {
+            Some(table) => {
+                let w = RecordBatchWriter::for_table(&table).map_err(err)?;
+                self.remember(name, table);
+                w
+            }
+            None => RecordBatchWriter::try_new(
+                self.url_of(&layout::table_path(name)),
+                schema,
+                None,
+                Some(self.storage_options().clone()),
+            )
+            .map_err(err)?,
+        };
+        Ok(writer
+            .with_writer_properties(writer_properties())
+            .with_target_file_size(TARGET_FILE_BYTES))
+    }
+
+    /// Commits staged files of table `name` in one atomic commit, unit `i` being
+    /// `units[i]` under `claims[i]`, as [`Store::append_claimed_units`] commits
+    /// rows: a unit whose claim moved is left out (`Stale`) and its files removed.
+    /// Returns each unit's outcome, in order.
+    pub async fn commit_staged_units(
+        &self,
+        name: &str,
+        claims: &mut [Claim],
+        units: Vec<StagedFiles>,
+        metadata: HashMap<String, Value>,
+    ) -> Result<Vec<Appended>, StoreError> {
+        assert_eq!(claims.len(), units.len(), "one claim per unit");
+        self.commit_staged(name, claims.iter_mut().collect(), units, metadata)
+            .await
+    }
+
+    /// Removes staged files that will never be committed.
+    pub async fn discard_staged(&self, name: &str, files: StagedFiles) {
+        for add in files.adds {
+            let rel = format!("{}/{}", layout::table_path(name), add.path);
+            if let Err(e) = self.delete_object(&rel).await {
+                tracing::warn!("table `{name}`: cannot remove uncommitted file {rel}: {e}");
+            }
+        }
+    }
+
+    /// The commit loop: re-read the table, leave out the units whose claim moved,
+    /// commit the rest's files in one commit; on a lost race, start again from the
+    /// new version (the files stay as written). `claims` is empty (one unclaimed
+    /// unit) or one per unit.
+    async fn commit_staged(
+        &self,
+        name: &str,
+        mut claims: Vec<&mut Claim>,
+        mut units: Vec<StagedFiles>,
+        metadata: HashMap<String, Value>,
+    ) -> Result<Vec<Appended>, StoreError> {
+        let err = |e| StoreError::delta(name, e);
         let mut attempt = 0;
         loop {
-            let table = self.latest_table(name).await?;
+            let Some(table) = self.latest_table(name).await? else {
+                // Created by a commit of its own first: delta-rs commits a lost
+                // creation race over the winner without checking it for conflicts,
+                // so a claimed commit must never be the one that creates a table.
+                match units.iter().find_map(|u| u.schema.clone()) {
+                    Some(schema) => {
+                        self.create_table(name, schema).await?;
+                        continue;
+                    }
+                    None => return Err(err(DeltaTableError::Generic("nothing to append".into()))),
+                }
+            };
             let mut outcomes: Vec<Option<Appended>> = vec![None; units.len()];
             let mut txns = Vec::new();
             for (i, c) in claims.iter().enumerate() {
-                let current = match &table {
-                    Some(t) => txn_version(t, &c.app_id).await.map_err(err)?,
-                    None => None,
-                };
+                let current = txn_version(&table, &c.app_id).await.map_err(err)?;
                 if c.seen == current {
                     txns.push(Transaction::new(&c.app_id, current.map_or(1, |v| v + 1)));
                 } else {
@@ -301,34 +467,34 @@ impl Store {
                 .filter(|&i| outcomes[i].is_none())
                 .collect();
             if live.is_empty() {
-                if let Some(t) = table {
-                    self.remember(name, t);
-                }
+                self.remember(name, table);
+                self.discard_stale(name, &outcomes, &mut units).await;
                 return Ok(outcomes.into_iter().flatten().collect());
             }
-            let batches: Vec<RecordBatch> = live.iter().flat_map(|&i| units[i].clone()).collect();
-            let Some(table) = table else {
-                // Created by a commit of its own first: delta-rs commits a lost
-                // creation race over the winner without checking it for conflicts,
-                // so a claimed append must never be the commit that creates a table.
-                if let Some(b) = batches.first() {
-                    self.create_table(name, b.schema()).await?;
-                    continue;
-                }
-                return Err(err(DeltaTableError::Generic("nothing to append".into())));
-            };
+            let actions: Vec<Action> = live
+                .iter()
+                .flat_map(|&i| units[i].adds.iter().cloned().map(Action::Add))
+                .collect();
             let props = CommitProperties::default()
                 .with_metadata(metadata.clone())
                 .with_application_transactions(txns.clone());
-            let write = table
-                .write(batches)
-                .with_save_mode(SaveMode::Append)
-                .with_writer_properties(writer_properties())
-                .with_commit_properties(props);
-            match write.await {
-                Ok(table) => {
-                    let version = table.version().unwrap_or(0);
+            let operation = DeltaOperation::Write {
+                mode: SaveMode::Append,
+                partition_by: None,
+                predicate: None,
+            };
+            let snapshot = table.snapshot().map_err(err)?;
+            let commit = CommitBuilder::from(props)
+                .with_actions(actions)
+                .build(Some(snapshot), table.log_store(), operation)
+                .await;
+            match commit {
+                Ok(done) => {
+                    let version = done.version();
+                    let mut table = table;
+                    table.state = Some(done.snapshot());
                     self.remember(name, table);
+                    self.discard_stale(name, &outcomes, &mut units).await;
                     let claimed = claims.iter_mut().enumerate();
                     for (c, txn) in claimed.filter(|(i, _)| outcomes[*i].is_none()).zip(&txns) {
                         c.1.seen = Some(txn.version);
@@ -345,6 +511,20 @@ impl Store {
                     back_off(attempt).await;
                 }
                 Err(e) => return Err(err(e)),
+            }
+        }
+    }
+
+    /// Removes the files of the units left out as stale.
+    async fn discard_stale(
+        &self,
+        name: &str,
+        outcomes: &[Option<Appended>],
+        units: &mut [StagedFiles],
+    ) {
+        for (o, unit) in outcomes.iter().zip(units) {
+            if o.is_some() {
+                self.discard_staged(name, std::mem::take(unit)).await;
             }
         }
     }
