@@ -105,7 +105,7 @@ enum IngestSource {
 /// How many sources one batch of commits carries (each source stays all-or-nothing).
 #[derive(Args)]
 struct CommitArgs {
-    /// Commit staged sources once their rows hold this many bytes (e.g. 256MiB).
+    /// Commit staged sources once their staged data (step files as written, and rows) holds this many bytes (e.g. 256MiB).
     #[arg(long, default_value = "64MiB")]
     commit_bytes: raid_store::session::ByteSize,
     /// Commit staged sources once this many are staged.
@@ -174,6 +174,11 @@ struct McapArgs {
     /// damaged record instead of refusing it; its episodes' attrs record the salvage.
     #[arg(long)]
     salvage: bool,
+    /// Most memory a log's decoded frames may take at once: a log with more is read
+    /// in two passes, its frames decoded again chunk by chunk (e.g. 256MiB; 1 reads every
+    /// log in two passes).
+    #[arg(long, default_value = "256MiB")]
+    frame_memory: raid_store::session::ByteSize,
 }
 
 impl McapArgs {
@@ -276,7 +281,9 @@ pub fn run(cli: Cli) -> Result<()> {
                     ingest(&store, Arc::new(LiberoReader), paths, opts).await
                 }
                 Command::Ingest(IngestSource::Mcap(a)) => {
-                    let reader = McapReader::new(a.mapping()?)?.with_salvage(a.salvage);
+                    let reader = McapReader::new(a.mapping()?)?
+                        .with_salvage(a.salvage)
+                        .with_frame_memory(a.frame_memory.0 as usize);
                     let opts = ingest_options(None, a.batch.limits());
                     ingest(&store, Arc::new(reader), a.paths, opts).await
                 }

@@ -1,6 +1,6 @@
 //! Turning episodes into Arrow record batches of the `episodes` and `steps` schemas.
 
-use crate::source::{EpisodeData, Matrix};
+use crate::source::{EpisodeSummary, Matrix, StepChunk};
 use deltalake::arrow::array::{
     new_null_array, ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array,
     Float64Array, Int32Array, Int64Array, ListArray, StringArray,
@@ -46,7 +46,7 @@ pub fn sources_batch(
 /// One `episodes` row per episode of a source.
 pub fn episodes_batch(
     src: &SourceInfo,
-    episodes: &[EpisodeData],
+    episodes: &[EpisodeSummary],
 ) -> Result<RecordBatch, ArrowError> {
     let m: Vec<_> = episodes.iter().map(|e| &e.meta).collect();
     let strs = |f: &dyn Fn(usize) -> String| -> ArrayRef {
@@ -65,10 +65,7 @@ pub fn episodes_batch(
         strs(&|_| src.format.to_string()),
         strs(&|i| m[i].demo_key.clone()),
         Arc::new(Int64Array::from(
-            episodes
-                .iter()
-                .map(|e| e.steps.len as i64)
-                .collect::<Vec<_>>(),
+            episodes.iter().map(|e| e.len as i64).collect::<Vec<_>>(),
         )),
         Arc::new(Float64Array::from(
             m.iter().map(|e| e.fps).collect::<Vec<_>>(),
@@ -79,10 +76,12 @@ pub fn episodes_batch(
     RecordBatch::try_new(episodes_schema(), cols)
 }
 
-/// The `steps` rows of one episode, as one batch. Consumes the frames (no copy).
-pub fn steps_batch(src: &SourceInfo, ep: EpisodeData) -> Result<RecordBatch, ArrowError> {
-    let id = EpisodeId::derive(&src.sha256, &ep.meta.demo_key).to_string();
-    let s = ep.steps;
+/// The `steps` rows of one chunk of an episode, as one batch. Consumes the frames
+/// (no copy).
+pub fn steps_batch(src: &SourceInfo, chunk: StepChunk<'_>) -> Result<RecordBatch, ArrowError> {
+    let id = EpisodeId::derive(&src.sha256, chunk.demo_key).to_string();
+    let (first, total) = (chunk.first, chunk.total);
+    let s = chunk.steps;
     let n = s.len;
     let frame = s.frame_bytes();
     let item = Arc::new(Field::new("item", DataType::Float32, true));
@@ -105,7 +104,9 @@ pub fn steps_batch(src: &SourceInfo, ep: EpisodeData) -> Result<RecordBatch, Arr
     };
     let cols: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from(vec![id; n])),
-        Arc::new(Int64Array::from_iter_values(0..n as i64)),
+        Arc::new(Int64Array::from_iter_values(
+            (first..first + n).map(|i| i as i64),
+        )),
         Arc::new(action),
         list(s.joint_states, n),
         list(s.gripper_states, n),
@@ -117,10 +118,12 @@ pub fn steps_batch(src: &SourceInfo, ep: EpisodeData) -> Result<RecordBatch, Arr
         Arc::new(Float32Array::from(s.rewards)),
         Arc::new(BooleanArray::from(s.dones)),
         Arc::new(BooleanArray::from(
-            (0..n).map(|i| i == 0).collect::<Vec<_>>(),
+            (first..first + n).map(|i| i == 0).collect::<Vec<_>>(),
         )),
         Arc::new(BooleanArray::from(
-            (0..n).map(|i| i + 1 == n).collect::<Vec<_>>(),
+            (first..first + n)
+                .map(|i| i + 1 == total)
+                .collect::<Vec<_>>(),
         )),
         frames(s.agentview),
         eye,

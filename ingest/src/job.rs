@@ -3,7 +3,7 @@
 
 use crate::batches::{episodes_batch, sources_batch, steps_batch, SourceInfo};
 use crate::error::IngestError;
-use crate::source::{SourceData, SourceReader};
+use crate::source::{SourceMeta, SourceReader, StepChunk, StepSink};
 use deltalake::arrow::array::{AsArray, RecordBatch};
 use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::{episodes as e, steps as s};
@@ -13,11 +13,10 @@ use raid_store::datafusion::prelude::SessionContext;
 use raid_store::fault;
 use raid_store::output::query_read_only;
 use raid_store::session::{has_uncommitted_steps, sql_in_list};
-use raid_store::{Appended, Claim, SessionOptions, Store, StoreError};
+use raid_store::{Appended, Claim, SessionOptions, StagedFiles, Store, StoreError};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 use std::collections::{HashMap, HashSet};
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -36,17 +35,18 @@ pub struct IngestOptions {
     pub batch: CommitLimits,
 }
 
-/// When a batch of staged sources is committed: once it holds `bytes` of Arrow data
+/// When a batch of staged sources is committed: once it holds `bytes` of staged data
 /// or `files` sources, whichever comes first (and at the end of the run).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CommitLimits {
-    /// Arrow bytes of the staged sources' rows that close a batch.
+    /// Bytes of the staged sources' data (their step files as written, and their
+    /// other rows) that close a batch.
     pub bytes: u64,
     /// Staged sources that close a batch.
     pub files: usize,
 }
 
-/// Default [`CommitLimits::bytes`]: 64 MiB of rows per commit. Per-commit overhead
+/// Default [`CommitLimits::bytes`]: 64 MiB of data per commit. Per-commit overhead
 /// is tens of milliseconds, so larger batches save nothing on files this size and
 /// only delay the first commit, leaving a core idle while it fills.
 pub const DEFAULT_COMMIT_BYTES: u64 = 64 << 20;
@@ -138,21 +138,22 @@ struct Prepared {
     content: Result<Option<Batches>, IngestError>,
 }
 
+/// A source ready to commit: its steps written into uncommitted data files as they
+/// were decoded, its `sources` and `episodes` rows in memory.
 struct Batches {
     source: RecordBatch,
     episodes: RecordBatch,
-    steps: Vec<RecordBatch>,
+    steps: StagedFiles,
     episode_ids: Vec<String>,
     n_steps: usize,
     uri: String,
 }
 
 impl Batches {
-    /// Bytes of Arrow memory the source's rows hold.
-    fn memory_bytes(&self) -> u64 {
-        let steps: usize = self.steps.iter().map(|b| b.get_array_memory_size()).sum();
+    /// Bytes the source's staged data takes: its step files and its rows.
+    fn staged_bytes(&self) -> u64 {
         let rows = [&self.source, &self.episodes].map(|b| b.get_array_memory_size());
-        (steps + rows.iter().sum::<usize>()) as u64
+        self.steps.bytes() + rows.iter().sum::<usize>() as u64
     }
 }
 
@@ -187,11 +188,12 @@ pub async fn ingest_paths(
         ProgressBar::hidden()
     };
 
-    // Three stages side by side: a thread hashes each file (its identity, needed to
-    // skip known ones before decoding), a thread decodes and converts the hashed
-    // files to Arrow one source ahead of staging, and each full batch is committed
-    // on a task of its own while the next one is staged. So hashing, decoding and
-    // Parquet encoding overlap instead of running in turn.
+    // Four stages side by side: a thread hashes each file (its identity, needed to
+    // skip known ones before decoding), a thread decodes the hashed files chunk by
+    // chunk, a task encodes each chunk into uncommitted Parquet files of `steps` as
+    // it comes, and each full batch of staged sources is committed on a task of its
+    // own while the next one is staged. So hashing, decoding and encoding overlap,
+    // and no source is ever held in memory whole.
     let (hashed_tx, hashed_rx) = std::sync::mpsc::sync_channel(HASH_AHEAD);
     let hashed_files = files.clone();
     let hasher = std::thread::spawn(move || {
@@ -206,13 +208,17 @@ pub async fn ingest_paths(
     let known_at_start = known.clone();
     let dataset = opts.dataset.clone();
     let uris = opts.uris.clone();
+    let stager = Stager {
+        store: store.clone(),
+        runtime: tokio::runtime::Handle::current(),
+    };
     let producer = std::thread::spawn(move || {
         for (path, hashed) in hashed_rx {
             let uri = uris
                 .get(&path)
                 .cloned()
                 .unwrap_or_else(|| canonical_uri(&path));
-            let p = prepare(
+            let p = stager.prepare(
                 reader.as_ref(),
                 (&path, hashed),
                 &uri,
@@ -328,7 +334,7 @@ impl BatchCommitter {
     }
 
     fn stage(&mut self, index: usize, path: &Path, sha256: String, batches: Batches) {
-        self.staged_bytes += batches.memory_bytes();
+        self.staged_bytes += batches.staged_bytes();
         self.staged.push(StagedSource {
             index,
             path: path.to_path_buf(),
@@ -401,81 +407,206 @@ fn canonical_uri(path: &Path) -> String {
 /// run that stops early has not read much more than it used.
 const HASH_AHEAD: usize = 2;
 
-/// Decodes and converts one hashed file, unless its bytes are `known`.
-fn prepare(
-    reader: &dyn SourceReader,
-    (path, hashed): (&Path, std::io::Result<(String, u64)>),
-    uri: &str,
-    dataset: Option<&str>,
-    known: &HashSet<String>,
-) -> Prepared {
-    let file = path.display().to_string();
-    let (sha256, bytes) = match hashed {
-        Ok(h) => h,
-        Err(e) => {
-            return Prepared {
-                path: path.to_path_buf(),
-                sha256: String::new(),
-                bytes: 0,
-                content: Err(IngestError::Unreadable {
-                    file,
-                    message: e.to_string(),
-                }),
+/// Reads sources on the reader thread, writing their steps into uncommitted data
+/// files of the store's `steps` table as they are decoded.
+struct Stager {
+    store: Store,
+    runtime: tokio::runtime::Handle,
+}
+
+impl Stager {
+    /// Decodes and stages one hashed file, unless its bytes are `known`.
+    fn prepare(
+        &self,
+        reader: &dyn SourceReader,
+        (path, hashed): (&Path, std::io::Result<(String, u64)>),
+        uri: &str,
+        dataset: Option<&str>,
+        known: &HashSet<String>,
+    ) -> Prepared {
+        let file = path.display().to_string();
+        let (sha256, bytes) = match hashed {
+            Ok(h) => h,
+            Err(e) => {
+                return Prepared {
+                    path: path.to_path_buf(),
+                    sha256: String::new(),
+                    bytes: 0,
+                    content: Err(IngestError::Unreadable {
+                        file,
+                        message: e.to_string(),
+                    }),
+                }
+            }
+        };
+        let content = if known.contains(&sha256) {
+            Ok(None)
+        } else {
+            let src = SourceInfo {
+                uri: uri.to_string(),
+                sha256: sha256.clone(),
+                format: reader.format(),
+            };
+            self.stage(reader, path, &src, bytes, dataset).map(Some)
+        };
+        Prepared {
+            path: path.to_path_buf(),
+            sha256,
+            bytes,
+            content,
+        }
+    }
+
+    /// Reads `path` with its steps going straight into data files; on any error
+    /// the files written so far are removed.
+    fn stage(
+        &self,
+        reader: &dyn SourceReader,
+        path: &Path,
+        src: &SourceInfo,
+        bytes: u64,
+        dataset: Option<&str>,
+    ) -> Result<Batches, IngestError> {
+        let file = path.display().to_string();
+        let mut sink = StepFiles {
+            stager: self,
+            src,
+            file: &file,
+            writer: None,
+        };
+        let read = reader
+            .read_into(path, dataset, &mut sink)
+            .and_then(|meta| source_rows(src, &file, bytes, meta));
+        let steps = sink.finish();
+        match (read, steps) {
+            (Ok(rows), Ok(steps)) => Ok(Batches { steps, ..rows }),
+            (read, steps) => {
+                let write_error = match steps {
+                    Ok(files) => {
+                        let discard = self.store.discard_staged(STEPS, files);
+                        self.runtime.block_on(discard);
+                        None
+                    }
+                    Err(e) => Some(e),
+                };
+                Err(read
+                    .err()
+                    .or(write_error)
+                    .expect("the read or the write failed"))
             }
         }
-    };
-    let content = if known.contains(&sha256) {
-        Ok(None)
-    } else {
-        reader
-            .read(path, dataset)
-            .and_then(|src| to_batches(reader.format(), path, uri, &sha256, bytes, src).map(Some))
-    };
-    Prepared {
-        path: path.to_path_buf(),
-        sha256,
-        bytes,
-        content,
     }
 }
 
-fn to_batches(
-    format: &'static str,
-    path: &Path,
-    uri: &str,
-    sha256: &str,
-    bytes: u64,
-    data: SourceData,
-) -> Result<Batches, IngestError> {
-    let eps = data.episodes;
-    let src = SourceInfo {
-        uri: uri.to_string(),
-        sha256: sha256.to_string(),
-        format,
-    };
-    let arrow = |e: deltalake::arrow::error::ArrowError| IngestError::Unreadable {
-        file: path.display().to_string(),
+/// The step sink of one source: each chunk becomes a `steps` batch, which a task
+/// of its own encodes into the source's open data file while the reader decodes
+/// the next chunk. At most [`CHUNKS_AHEAD`] batches wait for it, so memory stays
+/// bounded.
+struct StepFiles<'a> {
+    stager: &'a Stager,
+    src: &'a SourceInfo,
+    file: &'a str,
+    writer: Option<StepWriter>,
+}
+
+/// The writing task of a [`StepFiles`] and the way batches reach it.
+struct StepWriter {
+    batches: tokio::sync::mpsc::Sender<RecordBatch>,
+    task: tokio::task::JoinHandle<Result<StagedFiles, StoreError>>,
+}
+
+/// Chunk batches waiting to be encoded, at most.
+const CHUNKS_AHEAD: usize = 2;
+
+/// Encodes every batch it receives into new `steps` data files; the files, once
+/// the senders are gone.
+async fn write_steps(
+    store: Store,
+    mut batches: tokio::sync::mpsc::Receiver<RecordBatch>,
+) -> Result<StagedFiles, StoreError> {
+    let mut writer = store.table_file_writer(STEPS);
+    while let Some(batch) = batches.recv().await {
+        writer.write(batch).await?;
+    }
+    writer.finish().await
+}
+
+impl StepFiles<'_> {
+    fn store_error(&self, e: StoreError) -> IngestError {
+        IngestError::Commit {
+            file: self.file.to_string(),
+            message: e.to_string(),
+        }
+    }
+
+    /// Waits for the writing task: the source's staged step files.
+    fn finish(mut self) -> Result<StagedFiles, IngestError> {
+        let Some(StepWriter { batches, task }) = self.writer.take() else {
+            return Ok(StagedFiles::default());
+        };
+        drop(batches);
+        let written = self.stager.runtime.block_on(task);
+        written
+            .expect("steps writing task panicked")
+            .map_err(|e| self.store_error(e))
+    }
+}
+
+impl StepSink for StepFiles<'_> {
+    fn push(&mut self, chunk: StepChunk<'_>) -> Result<(), IngestError> {
+        let batch = steps_batch(self.src, chunk).map_err(|e| arrow_error(self.file, e))?;
+        let stager = self.stager;
+        let writer = self.writer.get_or_insert_with(|| {
+            let (batches, rx) = tokio::sync::mpsc::channel(CHUNKS_AHEAD);
+            let task = stager.runtime.spawn(write_steps(stager.store.clone(), rx));
+            StepWriter { batches, task }
+        });
+        if writer.batches.blocking_send(batch).is_ok() {
+            return Ok(());
+        }
+        // The task stopped at an error: it is the error to report.
+        let StepWriter { task, .. } = self.writer.take().expect("taken above");
+        match stager
+            .runtime
+            .block_on(task)
+            .expect("steps writing task panicked")
+        {
+            Err(e) => Err(self.store_error(e)),
+            Ok(_) => unreachable!("the writing task ends early only on an error"),
+        }
+    }
+}
+
+fn arrow_error(file: &str, e: deltalake::arrow::error::ArrowError) -> IngestError {
+    IngestError::Unreadable {
+        file: file.to_string(),
         message: format!("cannot build Arrow batches: {e}"),
-    };
-    let source = sources_batch(&src, bytes, eps.len(), &data.attrs).map_err(arrow)?;
-    let episodes = episodes_batch(&src, &eps).map_err(arrow)?;
+    }
+}
+
+/// The `sources` and `episodes` rows of a source read into `meta` (its steps are
+/// not in the result: the caller puts its staged files there).
+fn source_rows(
+    src: &SourceInfo,
+    file: &str,
+    bytes: u64,
+    meta: SourceMeta,
+) -> Result<Batches, IngestError> {
+    let eps = meta.episodes;
+    let source =
+        sources_batch(src, bytes, eps.len(), &meta.attrs).map_err(|e| arrow_error(file, e))?;
+    let episodes = episodes_batch(src, &eps).map_err(|e| arrow_error(file, e))?;
     let episode_ids = eps
         .iter()
-        .map(|e| EpisodeId::derive(sha256, &e.meta.demo_key).to_string())
+        .map(|e| EpisodeId::derive(&src.sha256, &e.meta.demo_key).to_string())
         .collect();
-    let n_steps = eps.iter().map(|e| e.steps.len).sum();
-    let steps = eps
-        .into_iter()
-        .map(|e| steps_batch(&src, e))
-        .collect::<Result<_, _>>()
-        .map_err(arrow)?;
     Ok(Batches {
         source,
         episodes,
-        steps,
+        steps: StagedFiles::default(),
         episode_ids,
-        n_steps,
-        uri: uri.to_string(),
+        n_steps: eps.iter().map(|e| e.len).sum(),
+        uri: src.uri.clone(),
     })
 }
 
@@ -549,8 +680,13 @@ async fn commit_tables(
                 .await?;
         }
     }
-    // Stale here means another writer's steps of that very source are in already.
-    append_per_source(store, STEPS, staged, |b| b.steps.clone(), &meta).await?;
+    // Stale here means another writer's steps of that very source are in already
+    // (its staged files are removed).
+    let mut claims: Vec<Claim> = staged.iter().map(|s| source_claim(&s.sha256)).collect();
+    let files = staged.iter().map(|s| s.batches.steps.clone()).collect();
+    store
+        .commit_staged_units(STEPS, &mut claims, files, meta.clone())
+        .await?;
     fault::abort_at(fault::INGEST_BETWEEN_COMMITS);
     append_per_source(store, SOURCES, staged, |b| vec![b.source.clone()], &meta).await?;
     let landed =
@@ -608,20 +744,34 @@ fn string_column(batches: &[RecordBatch]) -> Vec<String> {
     out
 }
 
+/// Bytes of a file hashed through one map at a time.
+const HASH_WINDOW: u64 = 64 << 20;
+
+/// sha256 and length of the file at `path`, hashed through read-only maps of
+/// [`HASH_WINDOW`] bytes at a time: the pages come from the page cache (where the
+/// decoder, a file behind, finds them again) without a copy into a buffer, and
+/// resident memory stays at one window however large the file.
 fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
-    let mut f = std::fs::File::open(path)?;
+    let f = std::fs::File::open(path)?;
+    let len = f.metadata()?.len();
     let mut h = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    let mut n = 0u64;
-    loop {
-        let k = f.read(&mut buf)?;
-        if k == 0 {
-            break;
-        }
-        n += k as u64;
-        h.update(&buf[..k]);
+    let mut offset = 0;
+    while offset < len {
+        let window = HASH_WINDOW.min(len - offset);
+        // SAFETY: as for the MCAP reader's map: a source is a finished file by
+        // contract (its sha256 is its identity), nothing in raidstore writes one, and
+        // the map is read-only and dropped at once.
+        let map = unsafe {
+            memmap2::MmapOptions::new()
+                .offset(offset)
+                .len(window as usize)
+                .populate()
+                .map(&f)
+        }?;
+        h.update(&map[..]);
+        offset += window;
     }
-    Ok((hex::encode(h.finalize()), n))
+    Ok((hex::encode(h.finalize()), len))
 }
 
 /// Files named by `paths`: files as given, directories searched recursively for
@@ -686,7 +836,7 @@ pub fn has_extension(path: &Path, extensions: &[&str]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::source::{EpisodeData, EpisodeMeta, StepData};
+    use crate::source::{EpisodeData, EpisodeMeta, EpisodeSummary, StepData};
     use raid_store::session::{RAW_SOURCES, RAW_STEPS};
 
     fn episode(key: &str) -> EpisodeData {
@@ -736,28 +886,58 @@ mod tests {
         text.contains("Semi")
     }
 
-    fn source(sha: &str) -> Batches {
-        let data = SourceData {
-            attrs: json!({ "file": "level" }),
-            episodes: vec![episode("demo_0")],
+    fn info(sha: &str) -> SourceInfo {
+        SourceInfo {
+            uri: "mem".into(),
+            sha256: sha.into(),
+            format: "test",
+        }
+    }
+
+    /// The `steps` rows of the one episode of source `sha`.
+    fn steps_rows(sha: &str) -> RecordBatch {
+        let ep = episode("demo_0");
+        let chunk = StepChunk {
+            demo_key: &ep.meta.demo_key,
+            first: 0,
+            total: ep.steps.len,
+            steps: ep.steps.clone(),
         };
-        to_batches("test", Path::new("mem"), "mem", sha, 3, data).unwrap()
+        steps_batch(&info(sha), chunk).unwrap()
+    }
+
+    /// Source `sha`, one episode of 3 steps, its steps staged in `store`.
+    async fn source(store: &Store, sha: &str) -> Batches {
+        let meta = SourceMeta {
+            attrs: json!({ "file": "level" }),
+            episodes: vec![EpisodeSummary {
+                meta: episode("demo_0").meta,
+                len: 3,
+            }],
+        };
+        let rows = source_rows(&info(sha), "mem", 3, meta).unwrap();
+        let batch = steps_rows(sha);
+        let mut w = store.table_file_writer(STEPS);
+        w.write(batch).await.unwrap();
+        Batches {
+            steps: w.finish().await.unwrap(),
+            ..rows
+        }
     }
 
     /// Commits the sources `shas` as one batch, as a run that planned now would.
     async fn commit_sources(store: &Store, shas: &[&str]) -> Vec<FileOutcome> {
         let ctx = store.session(SessionOptions::default()).await.unwrap();
         let orphans_possible = has_uncommitted_steps(&ctx).await.unwrap();
-        let staged = shas
-            .iter()
-            .enumerate()
-            .map(|(index, sha)| StagedSource {
+        let mut staged = Vec::new();
+        for (index, sha) in shas.iter().enumerate() {
+            staged.push(StagedSource {
                 index,
                 path: PathBuf::from("mem"),
                 sha256: sha.to_string(),
-                batches: source(sha),
-            })
-            .collect();
+                batches: source(store, sha).await,
+            });
+        }
         let outcomes = commit_batch(store, staged, orphans_possible).await;
         outcomes.into_iter().map(|(_, _, o)| o).collect()
     }
@@ -794,8 +974,21 @@ mod tests {
         let store = Store::open(dir.path().to_str().unwrap()).unwrap();
         // A run that died after committing its claimed steps and sources row, before
         // its episodes row.
-        let b = source("abc");
-        for (table, rows) in [(STEPS, b.steps), (SOURCES, vec![b.source])] {
+        let rows = source_rows(
+            &info("abc"),
+            "mem",
+            3,
+            SourceMeta {
+                attrs: json!({}),
+                episodes: vec![EpisodeSummary {
+                    meta: episode("demo_0").meta,
+                    len: 3,
+                }],
+            },
+        )
+        .unwrap();
+        for (table, rows) in [(STEPS, steps_rows("abc")), (SOURCES, rows.source)] {
+            let rows = vec![rows];
             let mut claim = source_claim("abc");
             store
                 .append_claimed(table, &mut claim, rows, HashMap::new())
@@ -859,8 +1052,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path().to_str().unwrap()).unwrap();
         // Steps an earlier version wrote without a claim, then died.
-        let b = source("abc");
-        store.append(STEPS, b.steps, HashMap::new()).await.unwrap();
+        let rows = vec![steps_rows("abc")];
+        store.append(STEPS, rows, HashMap::new()).await.unwrap();
         let outcome = commit_one(&store, "abc").await;
         assert!(
             matches!(outcome, FileOutcome::Ingested { .. }),

@@ -10,6 +10,7 @@ pub mod job;
 pub mod libero;
 pub mod mapping;
 pub mod mcap;
+pub mod mcap_steps;
 pub mod resample;
 pub mod robomimic;
 pub mod ros2msg;
@@ -26,4 +27,7 @@ pub use job::{
 pub use libero::{LiberoReader, SimRolloutReader};
 pub use mapping::{MappingError, TopicMapping};
 pub use mcap::McapReader;
-pub use source::{EpisodeData, EpisodeMeta, Matrix, SourceData, SourceReader, StepData};
+pub use source::{
+    EpisodeData, EpisodeMeta, EpisodeSummary, Matrix, SourceData, SourceMeta, SourceReader,
+    StepChunk, StepData, StepSink,
+};

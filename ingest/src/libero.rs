@@ -3,7 +3,9 @@
 
 use crate::error::IngestError;
 use crate::hdf5_attrs::attrs_to_json;
-use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceData, SourceReader, StepData};
+use crate::source::{
+    EpisodeMeta, EpisodeSummary, Matrix, SourceMeta, SourceReader, StepChunk, StepData, StepSink,
+};
 use crate::validate::validate_steps;
 use hdf5::types::{IntSize, TypeDescriptor};
 use hdf5::{Dataset, Group};
@@ -35,7 +37,12 @@ impl SourceReader for LiberoReader {
         &["hdf5", "h5"]
     }
 
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError> {
+    fn read_into(
+        &self,
+        path: &Path,
+        dataset: Option<&str>,
+        sink: &mut dyn StepSink,
+    ) -> Result<SourceMeta, IngestError> {
         let file = path.display().to_string();
         let h5 = hdf5::File::open(path).map_err(|e| IngestError::Unreadable {
             file: file.clone(),
@@ -71,7 +78,14 @@ impl SourceReader for LiberoReader {
             validate_steps(&steps, &file, &|f| format!("data/{key}/{f}"))?;
             let demo_attrs =
                 attrs_to_json(&g).map_err(|e| h5err(&format!("data/{key} (attributes)"), e))?;
-            out.push(EpisodeData {
+            let len = steps.len;
+            sink.push(StepChunk {
+                demo_key: &key,
+                first: 0,
+                total: len,
+                steps,
+            })?;
+            out.push(EpisodeSummary {
                 meta: EpisodeMeta {
                     demo_key: key,
                     dataset: info.dataset.clone(),
@@ -82,10 +96,10 @@ impl SourceReader for LiberoReader {
                     image_convention: info.image_convention.clone(),
                     attrs: episode_attrs(demo_attrs, &skipped),
                 },
-                steps,
+                len,
             });
         }
-        Ok(SourceData {
+        Ok(SourceMeta {
             attrs: Value::Object(file_attrs),
             episodes: out,
         })
@@ -162,8 +176,13 @@ impl SourceReader for SimRolloutReader {
         LiberoReader.extensions()
     }
 
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError> {
-        LiberoReader.read(path, dataset)
+    fn read_into(
+        &self,
+        path: &Path,
+        dataset: Option<&str>,
+        sink: &mut dyn StepSink,
+    ) -> Result<SourceMeta, IngestError> {
+        LiberoReader.read_into(path, dataset, sink)
     }
 }
 

@@ -3,13 +3,14 @@
 //! episode per file (or per run of actions, with `split_on_gap`).
 
 use crate::cdr;
+use crate::cdr::Value;
 use crate::error::IngestError;
 use crate::mapping::{MappingError, TopicMapping};
+use crate::mcap_steps::{Camera, Emitter, PlannedEpisode, PlannedStep};
 use crate::resample::{fixed_clock, median_period, split_on_gap, Matching, Stream};
 use crate::ros2msg::{self, normalise};
 use crate::ros_types::{self, FieldError, Frame};
-use crate::source::{EpisodeData, EpisodeMeta, Matrix, SourceData, SourceReader, StepData};
-use crate::validate::validate_steps;
+use crate::source::{EpisodeMeta, EpisodeSummary, SourceMeta, SourceReader, StepSink};
 use mcap::read::Options;
 use serde_json::json;
 use std::collections::hash_map::Entry;
@@ -24,6 +25,7 @@ pub const FORMAT: &str = "ros2_mcap";
 pub struct McapReader {
     mapping: TopicMapping,
     salvage: bool,
+    frame_memory: usize,
 }
 
 impl McapReader {
@@ -33,7 +35,16 @@ impl McapReader {
         Ok(McapReader {
             mapping,
             salvage: false,
+            frame_memory: KEPT_FRAME_BYTES,
         })
+    }
+
+    /// Keeps at most `bytes` of frames from the first pass over a log (default
+    /// [`KEPT_FRAME_BYTES`]); a log with more is read in two passes, its frames
+    /// decoded chunk by chunk in the second.
+    pub fn with_frame_memory(mut self, bytes: usize) -> McapReader {
+        self.frame_memory = bytes;
+        self
     }
 
     /// With `salvage`, a truncated or damaged log (a recorder that crashed) yields
@@ -75,15 +86,84 @@ struct Channel {
     decoder: Decoder,
 }
 
+/// Pixels the first pass keeps by default, at most: a log whose frames fit is decoded once;
+/// a longer one keeps only its frames' stamps, and a second pass over the file
+/// decodes each frame as the chunk that needs it is built, so resident memory stays
+/// bounded however long the log is.
+pub const KEPT_FRAME_BYTES: usize = 256 << 20;
+
+/// An image message: its place among its topic's messages, and its frame when the
+/// first pass kept it.
+struct ImageRef {
+    index: u64,
+    frame: Option<Frame>,
+}
+
 /// Everything decoded from the mapped topics.
-#[derive(Default)]
 struct Decoded {
-    images: Vec<(u64, Frame)>,
-    wrist: Vec<(u64, Frame)>,
+    images: Vec<(u64, ImageRef)>,
+    wrist: Vec<(u64, ImageRef)>,
     vectors: HashMap<Role, Vec<(u64, Vec<f64>, u64)>>,
     counts: BTreeMap<String, u64>,
+    /// Whether every image message's frame is kept.
+    keeping: bool,
+    kept_bytes: usize,
+    /// Most bytes of frames to keep.
+    budget: usize,
+    /// Each camera's frame size, from its first decoded frame.
+    sizes: HashMap<Role, (usize, usize)>,
     /// Set when the log was damaged and salvaged.
     salvage: Option<Salvage>,
+}
+
+impl Decoded {
+    /// Nothing decoded yet; at most `budget` bytes of frames to keep.
+    fn new(budget: usize) -> Self {
+        Decoded {
+            images: Vec::new(),
+            wrist: Vec::new(),
+            vectors: HashMap::new(),
+            counts: BTreeMap::new(),
+            keeping: true,
+            kept_bytes: 0,
+            budget,
+            sizes: HashMap::new(),
+            salvage: None,
+        }
+    }
+
+    /// Keeps `frame` while the kept frames fit the budget; past that, drops every
+    /// kept frame (the second pass decodes them).
+    fn keep(&mut self, frame: Frame) -> Option<Frame> {
+        self.kept_bytes += frame.rgb.len();
+        if self.kept_bytes <= self.budget {
+            return Some(frame);
+        }
+        self.keeping = false;
+        for (_, r) in self.images.iter_mut().chain(self.wrist.iter_mut()) {
+            r.frame = None;
+        }
+        None
+    }
+}
+
+/// Checks that `frame` has the size of its camera's first frame.
+fn same_size(
+    sizes: &mut HashMap<Role, (usize, usize)>,
+    role: Role,
+    frame: &Frame,
+) -> Result<(), FieldError> {
+    let (h, w) = *sizes.entry(role).or_insert((frame.height, frame.width));
+    if (h, w) != (frame.height, frame.width) {
+        return Err(FieldError {
+            field: "height".into(),
+            message: format!(
+                "frame is {}x{}, earlier frames are {h}x{w}",
+                frame.height, frame.width
+            ),
+        });
+    }
+    Ok(())
 }
 
 impl SourceReader for McapReader {
@@ -95,7 +175,12 @@ impl SourceReader for McapReader {
         &["mcap"]
     }
 
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError> {
+    fn read_into(
+        &self,
+        path: &Path,
+        dataset: Option<&str>,
+        sink: &mut dyn StepSink,
+    ) -> Result<SourceMeta, IngestError> {
         let file = path.display().to_string();
         let unreadable = |m: String| IngestError::Unreadable {
             file: file.clone(),
@@ -128,22 +213,93 @@ impl SourceReader for McapReader {
                 }
             }
         }
-        let messages = messages(&buf, summary.as_ref(), &roles, self.salvage)
-            .map_err(|e| unreadable(format!("not a readable MCAP file: {e}")))?;
+        let release = |offset: u64, len: u64| {
+            // SAFETY: the map is a read-only view of a file; dropping its pages only
+            // makes a later read fault them in again from the page cache or the file.
+            // Resident memory would otherwise grow to the whole log as it is read.
+            let dropped = unsafe {
+                buf.unchecked_advise_range(
+                    memmap2::UncheckedAdvice::DontNeed,
+                    offset as usize,
+                    len as usize,
+                )
+            };
+            if let Err(e) = dropped {
+                tracing::debug!("{file}: madvise: {e}");
+            }
+        };
+        let log = Log {
+            file: &file,
+            buf: &buf,
+            summary: summary.as_ref(),
+            roles: &roles,
+            salvage: self.salvage,
+            release: &release,
+        };
         let salvage = std::cell::RefCell::new(None);
         let decoded = if self.salvage {
-            self.decode_all(&file, until_damaged(messages, &salvage), &roles)?
+            self.decode_all(&file, until_damaged(log.messages()?, &salvage), &roles)?
         } else {
-            self.decode_all(&file, messages, &roles)?
+            self.decode_all(&file, log.messages()?, &roles)?
         };
-        let decoded = Decoded {
+        let mut decoded = Decoded {
             salvage: salvage.into_inner(),
             ..decoded
         };
-        let episodes = self.assemble(&file, path, dataset, decoded, summary.is_some())?;
-        Ok(SourceData {
+        let (episodes, plan) =
+            self.assemble(&file, path, dataset, &mut decoded, summary.is_some())?;
+        let mut emitter = Emitter::new(&file, plan);
+        for (role, refs) in [(Role::Image, decoded.images), (Role::Wrist, decoded.wrist)] {
+            for (_, r) in refs {
+                if let Some(frame) = r.frame {
+                    emitter.offer((camera(role), r.index), frame, sink)?;
+                }
+            }
+        }
+        if !emitter.done() {
+            self.decode_frames(&log, &mut decoded.sizes, &mut emitter, sink)?;
+        }
+        Ok(SourceMeta {
             attrs: json!({ "mapping": &self.mapping, "indexed": summary.is_some() }),
             episodes,
+        })
+    }
+}
+
+/// The camera an image role feeds.
+fn camera(role: Role) -> Camera {
+    if role == Role::Wrist {
+        Camera::Wrist
+    } else {
+        Camera::Agent
+    }
+}
+
+/// One mapped log: its bytes, its summary when it has one, and what its topics feed.
+struct Log<'a> {
+    file: &'a str,
+    buf: &'a [u8],
+    summary: Option<&'a mcap::read::Summary>,
+    roles: &'a BTreeMap<String, Vec<Role>>,
+    /// Read past a missing end (a log cut short).
+    salvage: bool,
+    /// Drops the pages of a range of the file read to its end.
+    release: &'a dyn Fn(u64, u64),
+}
+
+impl<'a> Log<'a> {
+    /// The log's messages, from the start (see [`messages`]).
+    fn messages(&self) -> Result<Messages<'a>, IngestError> {
+        messages(
+            self.buf,
+            self.summary,
+            self.roles,
+            self.salvage,
+            self.release,
+        )
+        .map_err(|e| IngestError::Unreadable {
+            file: self.file.to_string(),
+            message: format!("not a readable MCAP file: {e}"),
         })
     }
 }
@@ -168,6 +324,47 @@ fn at(topic: &str, index: u64, field: &str) -> String {
     }
 }
 
+/// The mapped channel a message is on, decided once per channel (unmapped ones are
+/// `None`).
+fn mapped_channel<'c>(
+    channels: &'c mut HashMap<u16, Option<Channel>>,
+    file: &str,
+    msg: &mcap::Message<'_>,
+    roles: &BTreeMap<String, Vec<Role>>,
+) -> Result<Option<&'c Channel>, IngestError> {
+    let ch = match channels.entry(msg.channel.id) {
+        Entry::Occupied(e) => e.into_mut(),
+        Entry::Vacant(e) => e.insert(
+            roles
+                .get(msg.channel.topic.as_str())
+                .map(|r| channel_for(file, &msg.channel, r.clone()))
+                .transpose()?,
+        ),
+    };
+    Ok(ch.as_ref())
+}
+
+/// Decodes message `i` of its topic by the channel's schema.
+fn decode_value(
+    file: &str,
+    ch: &Channel,
+    topic: &str,
+    i: u64,
+    data: &[u8],
+) -> Result<Value, IngestError> {
+    match &ch.decoder {
+        Decoder::Cdr(schema) => cdr::decode(schema, data).map_err(|e| {
+            IngestError::invalid(file, at(topic, i, ""), format!("cannot decode CDR: {e}"))
+        }),
+        Decoder::Json => {
+            let j: serde_json::Value = serde_json::from_slice(data).map_err(|e| {
+                IngestError::invalid(file, at(topic, i, ""), format!("invalid JSON: {e}"))
+            })?;
+            Ok(ros_types::from_json(&j))
+        }
+    }
+}
+
 impl McapReader {
     /// What each mapped topic feeds; one topic may feed several roles (a
     /// JointState topic for both joints and gripper, say).
@@ -188,6 +385,8 @@ impl McapReader {
         out
     }
 
+    /// The first pass: every mapped message decoded; frames kept while they fit
+    /// the frame memory, else only their stamps.
     fn decode_all<'a>(
         &self,
         file: &str,
@@ -195,7 +394,7 @@ impl McapReader {
         roles: &BTreeMap<String, Vec<Role>>,
     ) -> Result<Decoded, IngestError> {
         let mut channels: HashMap<u16, Option<Channel>> = HashMap::new();
-        let mut out = Decoded::default();
+        let mut out = Decoded::new(self.frame_memory);
         let mut seen_topics = BTreeSet::new();
         for (seen, msg) in stream.enumerate() {
             let msg = msg.map_err(|e| {
@@ -209,54 +408,31 @@ impl McapReader {
             if !seen_topics.contains(topic) {
                 seen_topics.insert(topic.to_string());
             }
-            // Decided once per channel: unmapped channels stay `None` and are skipped.
-            let ch = match channels.entry(msg.channel.id) {
-                Entry::Occupied(e) => e.into_mut(),
-                Entry::Vacant(e) => e.insert(
-                    roles
-                        .get(topic)
-                        .map(|r| channel_for(file, &msg.channel, r.clone()))
-                        .transpose()?,
-                ),
+            let Some(ch) = mapped_channel(&mut channels, file, &msg, roles)? else {
+                continue;
             };
-            let Some(ch) = ch.as_ref() else { continue };
             let index = out.counts.entry(topic.to_string()).or_default();
             let i = *index;
             *index += 1;
-            let value = match &ch.decoder {
-                Decoder::Cdr(schema) => cdr::decode(schema, &msg.data).map_err(|e| {
-                    IngestError::invalid(file, at(topic, i, ""), format!("cannot decode CDR: {e}"))
-                })?,
-                Decoder::Json => {
-                    let j: serde_json::Value = serde_json::from_slice(&msg.data).map_err(|e| {
-                        IngestError::invalid(file, at(topic, i, ""), format!("invalid JSON: {e}"))
-                    })?;
-                    ros_types::from_json(&j)
-                }
-            };
+            let value = decode_value(file, ch, topic, i, &msg.data)?;
             let stamp = ros_types::header_stamp(&value).unwrap_or(msg.log_time);
             let bad = |e: FieldError| IngestError::invalid(file, at(topic, i, &e.field), e.message);
             for &role in &ch.roles {
                 match role {
                     Role::Image | Role::Wrist => {
-                        let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
+                        let frame = if out.keeping {
+                            let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
+                            same_size(&mut out.sizes, role, &frame).map_err(bad)?;
+                            out.keep(frame)
+                        } else {
+                            None
+                        };
                         let list = if role == Role::Image {
                             &mut out.images
                         } else {
                             &mut out.wrist
                         };
-                        if let Some((_, first)) = list.first() {
-                            if (first.height, first.width) != (frame.height, frame.width) {
-                                return Err(bad(FieldError {
-                                    field: "height".into(),
-                                    message: format!(
-                                        "frame is {}x{}, earlier frames are {}x{}",
-                                        frame.height, frame.width, first.height, first.width
-                                    ),
-                                }));
-                            }
-                        }
-                        list.push((stamp, frame));
+                        list.push((stamp, ImageRef { index: i, frame }));
                     }
                     role => {
                         let v = ros_types::vector(&ch.type_name, &value).map_err(bad)?;
@@ -274,18 +450,71 @@ impl McapReader {
         Ok(out)
     }
 
-    /// Resamples the decoded topics onto the clock: one episode per run of actions.
+    /// The second pass: the frames the first did not keep, decoded in file order and
+    /// offered to `emitter`, until every step is pushed.
+    fn decode_frames(
+        &self,
+        log: &Log<'_>,
+        sizes: &mut HashMap<Role, (usize, usize)>,
+        emitter: &mut Emitter<'_>,
+        sink: &mut dyn StepSink,
+    ) -> Result<(), IngestError> {
+        let file = log.file;
+        let mut channels: HashMap<u16, Option<Channel>> = HashMap::new();
+        let mut counts: HashMap<String, u64> = HashMap::new();
+        for msg in log.messages()? {
+            // The first pass read this far without damage; a salvaged log's steps
+            // all lie before its first damaged record.
+            let Ok(msg) = msg else { break };
+            let Some(ch) = mapped_channel(&mut channels, file, &msg, log.roles)? else {
+                continue;
+            };
+            let topic = msg.channel.topic.as_str();
+            let index = counts.entry(topic.to_string()).or_default();
+            let i = *index;
+            *index += 1;
+            let images = ch
+                .roles
+                .iter()
+                .filter(|r| matches!(r, Role::Image | Role::Wrist));
+            let wanted: Vec<Role> = images
+                .copied()
+                .filter(|&r| emitter.wants((camera(r), i)))
+                .collect();
+            if wanted.is_empty() {
+                continue;
+            }
+            let bad = |e: FieldError| IngestError::invalid(file, at(topic, i, &e.field), e.message);
+            let value = decode_value(file, ch, topic, i, &msg.data)?;
+            let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
+            for role in wanted {
+                same_size(sizes, role, &frame).map_err(bad)?;
+                emitter.offer((camera(role), i), frame.clone(), sink)?;
+            }
+            if emitter.done() {
+                return Ok(());
+            }
+        }
+        Err(IngestError::invalid(
+            file,
+            "frames",
+            "frames the first pass found are missing in the second (did the file change while it was read?)",
+        ))
+    }
+
+    /// Resamples the decoded topics onto the clock: one episode per run of actions,
+    /// each with its steps planned.
     fn assemble(
         &self,
         file: &str,
         path: &Path,
         dataset: Option<&str>,
-        mut d: Decoded,
+        d: &mut Decoded,
         indexed: bool,
-    ) -> Result<Vec<EpisodeData>, IngestError> {
+    ) -> Result<(Vec<EpisodeSummary>, Vec<PlannedEpisode>), IngestError> {
         let m = &self.mapping;
         let action_topic = m.action_topic.as_deref().unwrap_or_default();
-        let s = streams(file, action_topic, &mut d)?;
+        let s = streams(file, action_topic, d)?;
         let (ticks, al) = clock(m, &s);
         let runs = match m.split_on_gap {
             Some(gap) => split_on_gap(&s.actions.stamps, (gap * 1e9) as u64),
@@ -297,36 +526,41 @@ impl McapReader {
             .or_else(|| m.dataset.clone())
             .unwrap_or_else(|| "mcap".into());
         let task_name = m.task_name.clone().unwrap_or_else(|| stem.to_string());
-        let mut episodes = Vec::new();
+        let (mut episodes, mut plan) = (Vec::new(), Vec::new());
         for (k, (start, end)) in runs.into_iter().enumerate() {
             let tol = al.tolerance;
             let times = ticks
                 .iter()
                 .copied()
                 .filter(|t| *t + tol >= start && *t <= end + tol);
-            let run = s.run(times, &al);
-            if run.steps.len == 0 {
+            let (steps, dropped) = s.plan(times, &al);
+            if steps.is_empty() {
                 continue;
             }
-            if run.dropped > 0 {
+            if dropped > 0 {
                 tracing::warn!(
-                    "{file}: episode {k}: dropped {} steps with a mapped topic missing within {} ms ({} match)",
-                    run.dropped,
+                    "{file}: episode {k}: dropped {dropped} steps with a mapped topic missing within {} ms ({} match)",
                     tol / 1_000_000,
                     al.how
                 );
             }
+            let demo_key = format!("episode_{k}");
+            self.check_joints(file, &steps)?;
             let meta = EpisodeMeta {
-                demo_key: format!("episode_{k}"),
+                demo_key: demo_key.clone(),
                 dataset: dataset.clone(),
                 task_index: raid_schemas::tasks::task_index(&dataset, &task_name),
                 task_name: task_name.clone(),
                 language: m.language.clone().unwrap_or_default(),
                 fps: 1e9 / al.period as f64,
                 image_convention: "upright".into(),
-                attrs: self.attrs(&al, run.dropped, &d, indexed),
+                attrs: self.attrs(&al, dropped, d, indexed),
             };
-            episodes.push(self.episode(file, meta, run, s.wrist.is_some())?);
+            episodes.push(EpisodeSummary {
+                meta,
+                len: steps.len(),
+            });
+            plan.push(PlannedEpisode { demo_key, steps });
         }
         if episodes.is_empty() {
             return Err(IngestError::invalid(
@@ -335,29 +569,14 @@ impl McapReader {
                 "no step has every mapped topic within the tolerance",
             ));
         }
-        Ok(episodes)
+        Ok((episodes, plan))
     }
 
-    /// Finishes and validates the steps of one run as an episode.
-    fn episode(
-        &self,
-        file: &str,
-        meta: EpisodeMeta,
-        run: Run,
-        has_wrist: bool,
-    ) -> Result<EpisodeData, IngestError> {
-        let Run {
-            mut steps,
-            joint_rows,
-            wrist,
-            ..
-        } = run;
-        let n = steps.len;
-        steps.rewards = vec![0.0; n];
-        steps.dones = (0..n).map(|i| i + 1 == n).collect();
-        steps.eye_in_hand = has_wrist.then_some(wrist);
-        if let Some(width) = joint_rows.first().map(Vec::len) {
-            if joint_rows.iter().any(|r| r.len() != width) {
+    /// Refuses an episode whose joint vectors change length.
+    fn check_joints(&self, file: &str, steps: &[PlannedStep]) -> Result<(), IngestError> {
+        let mut widths = steps.iter().filter_map(|s| s.joints.as_ref().map(Vec::len));
+        if let Some(width) = widths.next() {
+            if widths.any(|w| w != width) {
                 let topic = self.mapping.joint_topic.as_deref().unwrap_or_default();
                 return Err(IngestError::invalid(
                     file,
@@ -365,14 +584,8 @@ impl McapReader {
                     "joint vectors change length between messages",
                 ));
             }
-            steps.joint_states = Some(Matrix {
-                width,
-                values: joint_rows.concat(),
-            });
         }
-        let demo_key = meta.demo_key.clone();
-        validate_steps(&steps, file, &|f| format!("{demo_key} ({f})"))?;
-        Ok(EpisodeData { meta, steps })
+        Ok(())
     }
 
     /// The episode's `attrs`: the mapping, how topics were aligned, message counts.
@@ -402,10 +615,11 @@ impl McapReader {
     }
 }
 
-/// The mapped topics as streams, ready to be sampled at step times.
+/// The mapped topics as streams, ready to be sampled at step times. Image streams
+/// hold each message's place in its topic (its frame, if kept, stays in [`Decoded`]).
 struct Streams {
-    images: Stream<Frame>,
-    wrist: Option<Stream<Frame>>,
+    images: Stream<u64>,
+    wrist: Option<Stream<u64>>,
     actions: Stream<Vec<f64>>,
     joints: Option<Stream<Vec<f64>>>,
     gripper: Option<Stream<f64>>,
@@ -423,24 +637,6 @@ impl Alignment {
     fn sample<T>(&self, s: &Stream<T>, t: u64) -> Option<usize> {
         s.at(t, self.tolerance, self.how)
     }
-}
-
-/// The samples one step takes: indices into the streams, and the gripper value.
-struct Picked {
-    image: usize,
-    action: usize,
-    wrist: Option<usize>,
-    joint: Option<usize>,
-    gripper: f64,
-}
-
-/// The steps of one run, before rewards, dones and validation.
-#[derive(Default)]
-struct Run {
-    steps: StepData,
-    joint_rows: Vec<Vec<f64>>,
-    wrist: Vec<u8>,
-    dropped: u64,
 }
 
 /// Moves the decoded topics into streams, checking every action's length.
@@ -467,10 +663,12 @@ fn streams(file: &str, action_topic: &str, d: &mut Decoded) -> Result<Streams, I
             ));
         }
     }
-    let wrist = std::mem::take(&mut d.wrist);
+    let places = |refs: &[(u64, ImageRef)]| {
+        Stream::from_unsorted(refs.iter().map(|(t, r)| (*t, r.index)).collect())
+    };
     Ok(Streams {
-        images: Stream::from_unsorted(std::mem::take(&mut d.images)),
-        wrist: (!wrist.is_empty()).then(|| Stream::from_unsorted(wrist)),
+        images: places(&d.images),
+        wrist: (!d.wrist.is_empty()).then(|| places(&d.wrist)),
         actions: Stream::from_unsorted(actions.into_iter().map(|(t, a, _)| (t, a)).collect()),
         joints: d
             .vectors
@@ -509,58 +707,47 @@ fn clock(m: &TopicMapping, s: &Streams) -> (Vec<u64>, Alignment) {
 }
 
 impl Streams {
-    /// The samples of step time `t`, or `None` when a mapped topic has none in reach.
-    fn pick(&self, t: u64, al: &Alignment) -> Option<Picked> {
+    /// What step time `t` takes, or `None` when a mapped topic has no sample in reach.
+    fn pick(&self, t: u64, al: &Alignment) -> Option<PlannedStep> {
         let image = al.sample(&self.images, t)?;
-        let action = al.sample(&self.actions, t)?;
+        let a = &self.actions.values[al.sample(&self.actions, t)?];
         let wrist = match &self.wrist {
-            Some(w) => Some(al.sample(w, t)?),
+            Some(w) => Some((Camera::Wrist, w.values[al.sample(w, t)?])),
             None => None,
         };
-        let joint = match &self.joints {
-            Some(j) => Some(al.sample(j, t)?),
+        let joints = match &self.joints {
+            Some(j) => Some(j.values[al.sample(j, t)?].clone()),
             None => None,
         };
-        let a = &self.actions.values[action];
         let gripper = if a.len() == 6 {
             let g = self.gripper.as_ref()?;
             g.values[al.sample(g, t)?]
         } else {
             a[6]
         };
-        Some(Picked {
-            image,
-            action,
+        let mut action = [0f32; 7];
+        for (x, v) in action.iter_mut().zip(&a[..6]) {
+            *x = *v as f32;
+        }
+        action[6] = gripper as f32;
+        Some(PlannedStep {
+            agent: (Camera::Agent, self.images.values[image]),
             wrist,
-            joint,
-            gripper,
+            action,
+            joints,
         })
     }
 
     /// The steps at `times`, dropping (and counting) those missing a mapped topic.
-    fn run(&self, times: impl Iterator<Item = u64>, al: &Alignment) -> Run {
-        let mut r = Run::default();
+    fn plan(&self, times: impl Iterator<Item = u64>, al: &Alignment) -> (Vec<PlannedStep>, u64) {
+        let (mut steps, mut dropped) = (Vec::new(), 0);
         for t in times {
-            let Some(p) = self.pick(t, al) else {
-                r.dropped += 1;
-                continue;
-            };
-            let a = &self.actions.values[p.action];
-            r.steps.actions.extend(a[..6].iter().map(|x| *x as f32));
-            r.steps.actions.push(p.gripper as f32);
-            let frame = &self.images.values[p.image];
-            r.steps.height = frame.height;
-            r.steps.width = frame.width;
-            r.steps.agentview.extend_from_slice(&frame.rgb);
-            if let (Some(w), Some(i)) = (&self.wrist, p.wrist) {
-                r.wrist.extend_from_slice(&w.values[i].rgb);
+            match self.pick(t, al) {
+                Some(step) => steps.push(step),
+                None => dropped += 1,
             }
-            if let (Some(j), Some(i)) = (&self.joints, p.joint) {
-                r.joint_rows.push(j.values[i].clone());
-            }
-            r.steps.len += 1;
         }
-        r
+        (steps, dropped)
     }
 }
 
@@ -573,12 +760,14 @@ type Messages<'a> = Box<dyn Iterator<Item = mcap::McapResult<mcap::Message<'a>>>
 
 /// The messages of the file in order: through the chunk index when the file has
 /// one (skipping chunks without a mapped channel), else by streaming every record.
-/// Chunk CRCs are checked either way.
+/// Chunk CRCs are checked either way. `release(offset, len)` is told of each
+/// indexed chunk read to its end.
 fn messages<'a>(
     buf: &'a [u8],
     summary: Option<&'a mcap::read::Summary>,
     roles: &BTreeMap<String, Vec<Role>>,
     salvage: bool,
+    release: &'a dyn Fn(u64, u64),
 ) -> mcap::McapResult<Messages<'a>> {
     let Some(s) = summary.filter(|s| !s.chunk_indexes.is_empty()) else {
         let options = if salvage {
@@ -604,8 +793,13 @@ fn messages<'a>(
         })
         .collect();
     chunks.sort_by_key(|c| c.chunk_start_offset);
+    let mut read: Option<(u64, u64)> = None;
     Ok(Box::new(chunks.into_iter().flat_map(
         move |c| -> Messages<'a> {
+            // The chunk before this one is done with: its pages may go.
+            if let Some((offset, len)) = read.replace((c.chunk_start_offset, c.chunk_length)) {
+                release(offset, len);
+            }
             match s.stream_chunk(buf, c) {
                 Ok(it) => Box::new(it),
                 Err(e) => Box::new(std::iter::once(Err(e))),

@@ -86,6 +86,35 @@ impl StepData {
     pub fn frame_bytes(&self) -> usize {
         self.height * self.width * 3
     }
+
+    /// Appends the steps of `next` (the chunk after these, of the same episode).
+    pub fn extend(&mut self, next: StepData) {
+        if self.len == 0 {
+            *self = next;
+            return;
+        }
+        self.len += next.len;
+        self.actions.extend(next.actions);
+        for (m, n) in [
+            (&mut self.joint_states, next.joint_states),
+            (&mut self.gripper_states, next.gripper_states),
+            (&mut self.ee_pos, next.ee_pos),
+            (&mut self.ee_ori, next.ee_ori),
+            (&mut self.ee_states, next.ee_states),
+            (&mut self.robot_states, next.robot_states),
+            (&mut self.states, next.states),
+        ] {
+            if let (Some(m), Some(n)) = (m.as_mut(), n) {
+                m.values.extend(n.values);
+            }
+        }
+        self.rewards.extend(next.rewards);
+        self.dones.extend(next.dones);
+        self.agentview.extend(next.agentview);
+        if let (Some(e), Some(n)) = (self.eye_in_hand.as_mut(), next.eye_in_hand) {
+            e.extend(n);
+        }
+    }
 }
 
 /// One demonstration read from a source.
@@ -106,6 +135,60 @@ pub struct SourceData {
     pub episodes: Vec<EpisodeData>,
 }
 
+/// One episode of a source as a streamed read reports it: its facts and its length.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeSummary {
+    /// Episode-level facts.
+    pub meta: EpisodeMeta,
+    /// Number of steps.
+    pub len: usize,
+}
+
+/// What a streamed read returns once every step went to its sink.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SourceMeta {
+    /// File-level attributes as JSON, kept once per file (the `sources` table).
+    pub attrs: serde_json::Value,
+    /// Its episodes, in order.
+    pub episodes: Vec<EpisodeSummary>,
+}
+
+/// A run of consecutive, validated steps of one episode.
+#[derive(Debug)]
+pub struct StepChunk<'a> {
+    /// Key of the demo inside its source.
+    pub demo_key: &'a str,
+    /// Index of the chunk's first step in the episode.
+    pub first: usize,
+    /// Steps of the whole episode.
+    pub total: usize,
+    /// The steps.
+    pub steps: StepData,
+}
+
+/// Where a streamed read puts the steps it decodes, chunk by chunk, in order, so
+/// that no reader needs a whole long log in memory.
+pub trait StepSink {
+    /// Takes the next chunk of steps (episodes in order, each chunk after the last).
+    fn push(&mut self, chunk: StepChunk<'_>) -> Result<(), IngestError>;
+}
+
+/// A sink that keeps every episode's steps in memory (for [`SourceReader::read`]).
+#[derive(Default)]
+struct Collect(Vec<(String, StepData)>);
+
+impl StepSink for Collect {
+    fn push(&mut self, chunk: StepChunk<'_>) -> Result<(), IngestError> {
+        match self.0.last_mut() {
+            Some((key, steps)) if key == chunk.demo_key && chunk.first > 0 => {
+                steps.extend(chunk.steps)
+            }
+            _ => self.0.push((chunk.demo_key.to_string(), chunk.steps)),
+        }
+        Ok(())
+    }
+}
+
 /// A reader for one input format: a file in, its episodes out (fully validated, or
 /// an error naming file, demo and field).
 pub trait SourceReader: Send + Sync {
@@ -115,7 +198,33 @@ pub trait SourceReader: Send + Sync {
     /// File extensions (lower case, no dot) picked up when a directory is given.
     fn extensions(&self) -> &'static [&'static str];
 
-    /// Reads every episode of `path`, and its file-level attributes. `dataset`
-    /// overrides the dataset name the reader would infer.
-    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError>;
+    /// Reads every episode of `path`, passing its steps to `sink` as they are
+    /// decoded, and returns the file-level attributes and each episode's facts.
+    /// `dataset` overrides the dataset name the reader would infer. On an error,
+    /// what the sink took is not a source: its taker discards it.
+    fn read_into(
+        &self,
+        path: &Path,
+        dataset: Option<&str>,
+        sink: &mut dyn StepSink,
+    ) -> Result<SourceMeta, IngestError>;
+
+    /// Reads every episode of `path` into memory, and its file-level attributes.
+    fn read(&self, path: &Path, dataset: Option<&str>) -> Result<SourceData, IngestError> {
+        let mut steps = Collect::default();
+        let meta = self.read_into(path, dataset, &mut steps)?;
+        let episodes = meta
+            .episodes
+            .into_iter()
+            .zip(steps.0)
+            .map(|(e, (_, steps))| EpisodeData {
+                meta: e.meta,
+                steps,
+            })
+            .collect();
+        Ok(SourceData {
+            attrs: meta.attrs,
+            episodes,
+        })
+    }
 }

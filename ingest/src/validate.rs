@@ -11,6 +11,17 @@ pub fn validate_steps(
     file: &str,
     loc: &dyn Fn(&str) -> String,
 ) -> Result<(), IngestError> {
+    validate_chunk(steps, 0, file, loc)
+}
+
+/// [`validate_steps`] for a chunk of an episode whose first step is step `first`
+/// (the step numbers in errors count from the episode's start).
+pub fn validate_chunk(
+    steps: &StepData,
+    first: usize,
+    file: &str,
+    loc: &dyn Fn(&str) -> String,
+) -> Result<(), IngestError> {
     let n = steps.len;
     let dim = ACTION_DIM as usize;
     if n == 0 {
@@ -38,7 +49,7 @@ pub fn validate_steps(
             format!(
                 "non-finite value {} at step {}, dim {}",
                 steps.actions[i],
-                i / dim,
+                first + i / dim,
                 i % dim
             ),
         ));
@@ -77,13 +88,17 @@ pub fn validate_steps(
         ("robot_states", &steps.robot_states),
         ("states", &steps.states),
     ] {
-        check_rows(m.as_ref(), n, file, &loc(name))?;
+        check_rows(m.as_ref(), n, first, file, &loc(name))?;
     }
     if let Some(i) = steps.rewards.iter().position(|v| !v.is_finite()) {
         return Err(IngestError::invalid(
             file,
             loc("rewards"),
-            format!("non-finite value {} at step {i}", steps.rewards[i]),
+            format!(
+                "non-finite value {} at step {}",
+                steps.rewards[i],
+                first + i
+            ),
         ));
     }
     if steps.rewards.len() != n || steps.dones.len() != n {
@@ -101,7 +116,13 @@ pub fn validate_steps(
 }
 
 /// Checks a per-step matrix: `n` rows of one width, every value finite.
-fn check_rows(m: Option<&Matrix>, n: usize, file: &str, location: &str) -> Result<(), IngestError> {
+fn check_rows(
+    m: Option<&Matrix>,
+    n: usize,
+    first: usize,
+    file: &str,
+    location: &str,
+) -> Result<(), IngestError> {
     let Some(m) = m else { return Ok(()) };
     if m.width == 0 || m.values.len() != n * m.width {
         return Err(IngestError::invalid(
@@ -121,7 +142,7 @@ fn check_rows(m: Option<&Matrix>, n: usize, file: &str, location: &str) -> Resul
             format!(
                 "non-finite value {} at step {}, dim {}",
                 m.values[i],
-                i / m.width,
+                first + i / m.width,
                 i % m.width
             ),
         )),

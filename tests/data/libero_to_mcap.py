@@ -5,6 +5,8 @@ own slightly jittered clock. Options produce the bad inputs the tests need.
 
 Usage: libero_to_mcap.py HDF5 DEMO OUT.mcap [--jpeg] [--pad N] [--no-compression]
        [--action-dims K] [--short-image-at I] [--corrupt-jpeg-at I] [--protobuf-action]
+       [--repeat R]
+--repeat R logs the demo R times over, one continuous recording (a long log).
 """
 import argparse
 import io
@@ -54,13 +56,15 @@ def main():
     p.add_argument("--corrupt-jpeg-at", type=int, default=-1)
     p.add_argument("--protobuf-action", action="store_true")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--repeat", type=int, default=1)
     a = p.parse_args()
 
     g = h5py.File(a.hdf5, "r")["data"][a.demo]
-    actions = g["actions"][:]
-    agent = g["obs/agentview_rgb"][:][:, ::-1]  # LIBERO stores bottom-up; cameras publish upright
-    wrist = g["obs/eye_in_hand_rgb"][:][:, ::-1]
-    joints = g["obs/joint_states"][:]
+    actions = np.tile(g["actions"][:], (a.repeat, 1))
+    # LIBERO stores frames bottom-up; cameras publish upright.
+    agent = np.tile(g["obs/agentview_rgb"][:][:, ::-1], (a.repeat, 1, 1, 1))
+    wrist = np.tile(g["obs/eye_in_hand_rgb"][:][:, ::-1], (a.repeat, 1, 1, 1))
+    joints = np.tile(g["obs/joint_states"][:], (a.repeat, 1))
     rng = np.random.default_rng(a.seed)
     t0 = 1_700_000_000_000_000_000
     dt = 50_000_000  # 20 Hz

@@ -382,6 +382,74 @@ fn salvage_ingests_the_complete_part_of_a_truncated_log() {
     assert!(a["salvage"]["lost"].as_str().unwrap().contains("damaged"));
 }
 
+/// Every column of every step, frames as digests, in step order.
+fn all_steps(store: &str) -> Vec<serde_json::Value> {
+    sql_json(
+        store,
+        "SELECT episode_id, step, action, joint_states, is_first, is_last, done, \
+         md5(agentview_rgb) AS agent, md5(eye_in_hand_rgb) AS wrist, image_height, image_width \
+         FROM steps ORDER BY step",
+        &[],
+    )
+}
+
+#[test]
+fn a_log_too_long_for_frame_memory_reads_the_same_in_two_passes() {
+    let d = tempfile::tempdir().unwrap();
+    // 150 steps: more than one chunk of steps.
+    let log = log_of(d.path(), "long.mcap", "demo_0", &["--repeat", "6"]);
+    let (once, twice) = (d.path().join("once"), d.path().join("twice"));
+    let (once, twice) = (once.to_str().unwrap(), twice.to_str().unwrap());
+    let out = ingest_mcap(once, &log, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = ingest_mcap(twice, &log, &["--frame-memory", "100KB"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (a, b) = (all_steps(once), all_steps(twice));
+    assert_eq!(a.len(), 150);
+    assert_eq!(a, b, "the two-pass read gives the same steps");
+    let flags: Vec<_> = a
+        .iter()
+        .map(|r| (r["is_first"].clone(), r["is_last"].clone()))
+        .collect();
+    assert_eq!(flags[0], (true.into(), false.into()));
+    assert_eq!(flags[149], (false.into(), true.into()));
+    assert!(flags[1..149]
+        .iter()
+        .all(|f| *f == (false.into(), false.into())));
+    let steps: Vec<u64> = a.iter().map(|r| r["step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, (0..150).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_bad_frame_late_in_a_two_pass_read_is_refused_and_leaves_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    // The short frame is step 140's: in the second chunk of the second pass.
+    let log = log_of(
+        d.path(),
+        "late.mcap",
+        "demo_0",
+        &["--repeat", "6", "--short-image-at", "140"],
+    );
+    let store = d.path().join("s");
+    let store = store.to_str().unwrap();
+    let out = ingest_mcap(store, &log, &["--frame-memory", "1"]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("late.mcap") && err.contains("message 140"),
+        "{err}"
+    );
+    let steps = d.path().join("s/tables/steps");
+    let files: Vec<_> = std::fs::read_dir(&steps)
+        .map(|r| {
+            r.flatten()
+                .filter(|e| e.path().extension().is_some_and(|x| x == "parquet"))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(files.is_empty(), "no staged step file is left: {files:?}");
+}
+
 #[test]
 fn bad_chunk_crc_is_refused() {
     let d = tempfile::tempdir().unwrap();
