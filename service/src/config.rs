@@ -8,6 +8,7 @@
 //! paths = ["demos/*.hdf5"]          # files, folders or globs, or s3:// prefixes
 //!                                   # and key globs ("s3://bucket/demos/**/*.hdf5")
 //! dataset = "libero_spatial"        # optional: else each file's own
+//! # salvage = true                  # mcap only: read crashed recordings' complete part
 //!
 //! [[encoder]]
 //! encoder = "builtin"               # builtin, a spec file, or a registered name
@@ -74,6 +75,10 @@ pub struct SourceSpec {
     pub dataset: Option<String>,
     /// Topic mapping of an MCAP source (TOML).
     pub mapping: Option<PathBuf>,
+    /// Read truncated or damaged MCAP logs up to their first damaged record
+    /// instead of refusing them (`ingest mcap --salvage`).
+    #[serde(default)]
+    pub salvage: bool,
 }
 
 /// One encoder to keep featurised.
@@ -254,6 +259,11 @@ impl PipelineConfig {
                 }
                 _ => {}
             }
+            if s.salvage && s.format != SourceFormat::Mcap {
+                return Err(format!(
+                    "source[{i}].salvage: only an mcap source can be salvaged"
+                ));
+            }
         }
         let mut names = std::collections::HashSet::new();
         for (i, b) in self.banks.iter().enumerate() {
@@ -400,6 +410,7 @@ mod tests {
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\nprotocl = \"x\"\n", "protocl"),
             ("[[source]]\nformat = \"mcap\"\npaths = [\"a\"]\n", "source[0].mapping"),
             ("[[source]]\nformat = \"libero\"\npaths = []\n", "source[0].paths"),
+            ("[[source]]\nformat = \"libero\"\npaths = [\"a\"]\nsalvage = true\n", "source[0].salvage"),
             ("[[source]]\nformat = \"libero\"\npaths = [\"gs://b/x\"]\n", "unsupported scheme `gs`"),
             ("[[source]]\nformat = \"libero\"\npaths = [\"s3:///x\"]\n", "no bucket"),
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\nval_fraction = 1.5\n", "val_fraction"),

@@ -70,7 +70,9 @@ fn reader_of(source: &SourceSpec) -> Result<Arc<dyn SourceReader>, ServiceError>
             let path = source.mapping.as_ref().expect("checked at load");
             let mapping = TopicMapping::from_toml_file(path)
                 .map_err(|e| ServiceError::Config(e.to_string()))?;
-            Arc::new(McapReader::new(mapping).map_err(|e| ServiceError::Config(e.to_string()))?)
+            let reader =
+                McapReader::new(mapping).map_err(|e| ServiceError::Config(e.to_string()))?;
+            Arc::new(reader.with_salvage(source.salvage))
         }
     })
 }
