@@ -45,10 +45,11 @@ def ingest(path, out_dir):
     clock = np.array(streams["/agentview/image"][0])
     period = np.median(np.diff(np.sort(clock)))
     cols = {"image": [], "wrist": [], "action": [], "joints": []}
+    stamps = {topic: np.array(streams[topic][0]) for topic in TOPICS}
     for t in clock:
         row = {}
         for key, topic in [("image", "/agentview/image"), ("wrist", "/wrist/image"), ("action", "/action"), ("joints", "/joint_states")]:
-            st = np.array(streams[topic][0])
+            st = stamps[topic]
             i = np.searchsorted(st, t, side="right") - 1
             if i < 0 or t - st[i] > period:
                 row = None
