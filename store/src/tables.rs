@@ -85,6 +85,12 @@ impl StagedFiles {
     pub fn files(&self) -> usize {
         self.adds.len()
     }
+
+    /// Adds the files of `other` (written with the same schema).
+    pub fn extend(&mut self, other: StagedFiles) {
+        self.adds.extend(other.adds);
+        self.schema = self.schema.take().or(other.schema);
+    }
 }
 
 /// Writes record batches into new data files of one table, encoding and streaming
@@ -99,7 +105,7 @@ pub struct TableFileWriter {
 }
 
 /// Size at which a data file being written is closed and the next one begun.
-pub const TARGET_FILE_BYTES: u64 = 128 << 20;
+pub const TARGET_FILE_BYTES: u64 = 64 << 20;
 
 impl TableFileWriter {
     /// Encodes `batch` into the open file.
@@ -187,7 +193,7 @@ fn stats_columns(table: &str) -> Option<&'static str> {
 
 /// Largest row group a writer buffers before writing it out: 1024 steps of large
 /// frames would otherwise hold gigabytes in memory.
-const MAX_ROW_GROUP_BYTES: usize = 64 << 20;
+const MAX_ROW_GROUP_BYTES: usize = 32 << 20;
 
 fn writer_properties() -> WriterProperties {
     let mut b = WriterProperties::builder()
@@ -382,12 +388,20 @@ impl Store {
         schema: SchemaRef,
     ) -> Result<RecordBatchWriter, StoreError> {
         let err = |e| StoreError::delta(name, e);
-        let writer = match self.latest_table(name).await? {
-            Some(table) => {
-                let w = RecordBatchWriter::for_table(&table).map_err(err)?;
-                self.remember(name, table);
-                w
-            }
+        // The writer needs only the table's schema and settings, which no commit of
+        // raidstore changes: a kept handle serves as it is, without a log read.
+        let kept = self
+            .tables
+            .lock()
+            .expect("table cache lock")
+            .get(name)
+            .cloned();
+        let table = match kept {
+            Some(t) => Some(t),
+            None => self.current_table(name).await?,
+        };
+        let writer = match table {
+            Some(table) => RecordBatchWriter::for_table(&table).map_err(err)?,
             None => RecordBatchWriter::try_new(
                 self.url_of(&layout::table_path(name)),
                 schema,
@@ -455,8 +469,11 @@ impl Store {
             };
             let mut outcomes: Vec<Option<Appended>> = vec![None; units.len()];
             let mut txns = Vec::new();
-            for (i, c) in claims.iter().enumerate() {
-                let current = txn_version(&table, &c.app_id).await.map_err(err)?;
+            // Each lookup replays the log's transactions on the blocking pool: all
+            // at once, not one after another.
+            let lookups = claims.iter().map(|c| txn_version(&table, &c.app_id));
+            let versions = futures::future::try_join_all(lookups).await.map_err(err)?;
+            for (i, (c, current)) in claims.iter().zip(versions).enumerate() {
                 if c.seen == current {
                     txns.push(Transaction::new(&c.app_id, current.map_or(1, |v| v + 1)));
                 } else {
