@@ -1,9 +1,10 @@
 //! The ingest job: expand paths, read sources off the commit path, skip sources
 //! already in the store, and commit new sources in batches, each source atomically.
 
-use crate::batches::{episodes_batch, sources_batch, steps_batch, SourceInfo};
+use crate::batches::{episodes_batch, sources_batch, SourceInfo};
 use crate::error::IngestError;
-use crate::source::{SourceMeta, SourceReader, StepChunk, StepSink};
+use crate::source::{SourceMeta, SourceReader};
+use crate::step_files::{PendingFiles, StepFiles};
 use deltalake::arrow::array::{AsArray, RecordBatch};
 use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::{episodes as e, steps as s};
@@ -135,7 +136,21 @@ struct Prepared {
     path: PathBuf,
     sha256: String,
     bytes: u64,
-    content: Result<Option<Batches>, IngestError>,
+    content: Result<Option<Staging>, IngestError>,
+}
+
+/// A source read whole, whose last step files may still be being encoded.
+struct Staging {
+    rows: Batches,
+    files: PendingFiles,
+}
+
+impl Staging {
+    /// Waits for the step files: the source ready to commit.
+    async fn finish(self) -> Result<Batches, IngestError> {
+        let steps = self.files.wait().await?;
+        Ok(Batches { steps, ..self.rows })
+    }
 }
 
 /// A source ready to commit: its steps written into uncommitted data files as they
@@ -248,9 +263,16 @@ pub async fn ingest_paths(
             // first is committed (or has failed, and is tried again).
             batches.drain(&mut files, &mut known).await;
         }
-        let outcome = match p.content {
+        let content = match p.content {
+            Ok(Some(staging)) => staging.finish().await.map(Some),
+            Ok(None) => Ok(None),
+            Err(e) => Err(e),
+        };
+        let outcome = match content {
             Err(err) => Some(FileOutcome::Failed(err)),
-            Ok(_) if known.contains(&p.sha256) => {
+            Ok(Some(b)) if known.contains(&p.sha256) => {
+                // Committed meanwhile (an earlier copy of the same bytes in this run).
+                store.discard_staged(STEPS, b.steps).await;
                 Some(FileOutcome::AlreadyIngested { sha256: p.sha256 })
             }
             Ok(None) => Some(FileOutcome::AlreadyIngested { sha256: p.sha256 }),
@@ -457,8 +479,9 @@ impl Stager {
         }
     }
 
-    /// Reads `path` with its steps going straight into data files; on any error
-    /// the files written so far are removed.
+    /// Reads `path` with its steps going straight into data files (the last of them
+    /// still being encoded when this returns); on any error the files written so
+    /// far are removed.
     fn stage(
         &self,
         reader: &dyn SourceReader,
@@ -466,118 +489,31 @@ impl Stager {
         src: &SourceInfo,
         bytes: u64,
         dataset: Option<&str>,
-    ) -> Result<Batches, IngestError> {
+    ) -> Result<Staging, IngestError> {
         let file = path.display().to_string();
-        let mut sink = StepFiles {
-            stager: self,
-            src,
-            file: &file,
-            writer: None,
-        };
+        let mut sink = StepFiles::new(&self.store, &self.runtime, src, &file);
         let read = reader
             .read_into(path, dataset, &mut sink)
             .and_then(|meta| source_rows(src, &file, bytes, meta));
-        let steps = sink.finish();
-        match (read, steps) {
-            (Ok(rows), Ok(steps)) => Ok(Batches { steps, ..rows }),
-            (read, steps) => {
-                let write_error = match steps {
-                    Ok(files) => {
-                        let discard = self.store.discard_staged(STEPS, files);
-                        self.runtime.block_on(discard);
-                        None
+        let files = sink.finish();
+        match read {
+            Ok(rows) => Ok(Staging { rows, files }),
+            Err(e) => {
+                // Nothing of a bad source stays: wait for its writers, remove their files.
+                let store = &self.store;
+                self.runtime.block_on(async {
+                    if let Ok(staged) = files.wait().await {
+                        store.discard_staged(STEPS, staged).await;
                     }
-                    Err(e) => Some(e),
-                };
-                Err(read
-                    .err()
-                    .or(write_error)
-                    .expect("the read or the write failed"))
+                });
+                Err(e)
             }
         }
     }
 }
 
-/// The step sink of one source: each chunk becomes a `steps` batch, which a task
-/// of its own encodes into the source's open data file while the reader decodes
-/// the next chunk. At most [`CHUNKS_AHEAD`] batches wait for it, so memory stays
-/// bounded.
-struct StepFiles<'a> {
-    stager: &'a Stager,
-    src: &'a SourceInfo,
-    file: &'a str,
-    writer: Option<StepWriter>,
-}
-
-/// The writing task of a [`StepFiles`] and the way batches reach it.
-struct StepWriter {
-    batches: tokio::sync::mpsc::Sender<RecordBatch>,
-    task: tokio::task::JoinHandle<Result<StagedFiles, StoreError>>,
-}
-
-/// Chunk batches waiting to be encoded, at most.
-const CHUNKS_AHEAD: usize = 2;
-
-/// Encodes every batch it receives into new `steps` data files; the files, once
-/// the senders are gone.
-async fn write_steps(
-    store: Store,
-    mut batches: tokio::sync::mpsc::Receiver<RecordBatch>,
-) -> Result<StagedFiles, StoreError> {
-    let mut writer = store.table_file_writer(STEPS);
-    while let Some(batch) = batches.recv().await {
-        writer.write(batch).await?;
-    }
-    writer.finish().await
-}
-
-impl StepFiles<'_> {
-    fn store_error(&self, e: StoreError) -> IngestError {
-        IngestError::Commit {
-            file: self.file.to_string(),
-            message: e.to_string(),
-        }
-    }
-
-    /// Waits for the writing task: the source's staged step files.
-    fn finish(mut self) -> Result<StagedFiles, IngestError> {
-        let Some(StepWriter { batches, task }) = self.writer.take() else {
-            return Ok(StagedFiles::default());
-        };
-        drop(batches);
-        let written = self.stager.runtime.block_on(task);
-        written
-            .expect("steps writing task panicked")
-            .map_err(|e| self.store_error(e))
-    }
-}
-
-impl StepSink for StepFiles<'_> {
-    fn push(&mut self, chunk: StepChunk<'_>) -> Result<(), IngestError> {
-        let batch = steps_batch(self.src, chunk).map_err(|e| arrow_error(self.file, e))?;
-        let stager = self.stager;
-        let writer = self.writer.get_or_insert_with(|| {
-            let (batches, rx) = tokio::sync::mpsc::channel(CHUNKS_AHEAD);
-            let task = stager.runtime.spawn(write_steps(stager.store.clone(), rx));
-            StepWriter { batches, task }
-        });
-        if writer.batches.blocking_send(batch).is_ok() {
-            return Ok(());
-        }
-        // The task stopped at an error: it is the error to report.
-        let StepWriter { task, .. } = self.writer.take().expect("taken above");
-        match stager
-            .runtime
-            .block_on(task)
-            .expect("steps writing task panicked")
-        {
-            Err(e) => Err(self.store_error(e)),
-            Ok(_) => unreachable!("the writing task ends early only on an error"),
-        }
-    }
-}
-
-fn arrow_error(file: &str, e: deltalake::arrow::error::ArrowError) -> IngestError {
+/// The error of a batch that Arrow refused to build.
+pub(crate) fn arrow_error(file: &str, e: deltalake::arrow::error::ArrowError) -> IngestError {
     IngestError::Unreadable {
         file: file.to_string(),
         message: format!("cannot build Arrow batches: {e}"),
@@ -836,7 +772,8 @@ pub fn has_extension(path: &Path, extensions: &[&str]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::source::{EpisodeData, EpisodeMeta, EpisodeSummary, StepData};
+    use crate::batches::steps_batch;
+    use crate::source::{EpisodeData, EpisodeMeta, EpisodeSummary, StepChunk, StepData};
     use raid_store::session::{RAW_SOURCES, RAW_STEPS};
 
     fn episode(key: &str) -> EpisodeData {
@@ -966,6 +903,12 @@ mod tests {
         assert!(matches!(outcomes[1], FileOutcome::AlreadyIngested { .. }));
         assert_eq!(count(&store, RAW_STEPS).await, 9, "b's steps once");
         assert_eq!(count(&store, EPISODES).await, 3);
+        let files = std::fs::read_dir(dir.path().join("tables/steps"))
+            .unwrap()
+            .flatten()
+            .filter(|e| e.path().extension().is_some_and(|x| x == "parquet"))
+            .count();
+        assert_eq!(files, 3, "the staged file of b's second copy is removed");
     }
 
     #[tokio::test]

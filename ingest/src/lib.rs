@@ -16,6 +16,7 @@ pub mod robomimic;
 pub mod ros2msg;
 pub mod ros_types;
 pub mod source;
+mod step_files;
 pub mod synth;
 pub mod validate;
 

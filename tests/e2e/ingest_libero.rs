@@ -1,6 +1,7 @@
 //! End-to-end: ingesting the real LIBERO fixture, idempotence, SQL, alignment.
 
 use crate::common::*;
+use std::path::Path;
 
 fn ingested() -> (tempfile::TempDir, String) {
     let dir = tempfile::tempdir().unwrap();
@@ -85,6 +86,49 @@ fn reingest_same_file_adds_nothing() {
         tables(&store),
         before,
         "Delta versions and row counts must not change"
+    );
+}
+
+/// The Parquet files under `dir`, committed or not.
+fn parquet_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "parquet"))
+        .count()
+}
+
+#[test]
+fn two_copies_in_one_run_land_once_and_leave_no_stray_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("src");
+    std::fs::create_dir(&src).unwrap();
+    for name in ["a.hdf5", "b.hdf5"] {
+        std::fs::copy(fixture(), src.join(name)).unwrap();
+    }
+    let store = dir.path().join("store").display().to_string();
+    // One source per batch: the copy is decoded and staged before the first lands.
+    let out = ok(
+        &store,
+        &[
+            "ingest",
+            "libero",
+            &src.display().to_string(),
+            "--commit-files",
+            "1",
+        ],
+    );
+    assert!(
+        out.contains("ingested 1 of 2 files (1 already in the store"),
+        "{out}"
+    );
+    let steps = dir.path().join("store/tables/steps");
+    let listed = sql_json(&store, "SELECT count(*) AS n FROM steps", &[]);
+    assert_eq!(listed[0]["n"], 50);
+    assert_eq!(
+        parquet_files(&steps),
+        1,
+        "the copy's staged file is removed"
     );
 }
 
