@@ -117,6 +117,12 @@ impl Value {
 
 /// Decodes one CDR payload (with its 4-byte encapsulation header) against `schema`.
 pub fn decode(schema: &Schema, payload: &[u8]) -> Result<Value, CdrError> {
+    decode_prefix(schema, payload, usize::MAX)
+}
+
+/// [`decode`] of only the first `fields` fields of the message (its `header`, say,
+/// without the image data after it).
+pub fn decode_prefix(schema: &Schema, payload: &[u8], fields: usize) -> Result<Value, CdrError> {
     if payload.len() < 4 {
         return Err(CdrError::NoHeader { len: payload.len() });
     }
@@ -134,7 +140,7 @@ pub fn decode(schema: &Schema, payload: &[u8]) -> Result<Value, CdrError> {
         pos: 0,
         little,
     };
-    r.message(schema, schema.root_def(), &schema.root)
+    r.fields(schema, schema.root_def(), &schema.root, fields)
 }
 
 struct Reader<'a> {
@@ -178,8 +184,19 @@ impl Reader<'_> {
     }
 
     fn message(&mut self, schema: &Schema, def: &MsgDef, name: &str) -> Result<Value, CdrError> {
-        let mut fields = Vec::with_capacity(def.fields.len());
-        for f in &def.fields {
+        self.fields(schema, def, name, usize::MAX)
+    }
+
+    /// The first `limit` fields of a message of `def`.
+    fn fields(
+        &mut self,
+        schema: &Schema,
+        def: &MsgDef,
+        name: &str,
+        limit: usize,
+    ) -> Result<Value, CdrError> {
+        let mut fields = Vec::with_capacity(def.fields.len().min(limit));
+        for f in def.fields.iter().take(limit) {
             let what = format!("{name}.{}", f.name);
             let v = match f.arity {
                 Arity::Single => self.one(schema, &f.ty, &what)?,

@@ -365,6 +365,31 @@ fn decode_value(
     }
 }
 
+/// Decodes only the leading `header` of a CDR message that starts with one (the
+/// whole message otherwise): all the first pass needs of a frame it does not keep.
+fn decode_header(
+    file: &str,
+    ch: &Channel,
+    topic: &str,
+    i: u64,
+    data: &[u8],
+) -> Result<Value, IngestError> {
+    match &ch.decoder {
+        Decoder::Cdr(schema)
+            if schema
+                .root_def()
+                .fields
+                .first()
+                .is_some_and(|f| f.name == "header") =>
+        {
+            cdr::decode_prefix(schema, data, 1).map_err(|e| {
+                IngestError::invalid(file, at(topic, i, ""), format!("cannot decode CDR: {e}"))
+            })
+        }
+        _ => decode_value(file, ch, topic, i, data),
+    }
+}
+
 impl McapReader {
     /// What each mapped topic feeds; one topic may feed several roles (a
     /// JointState topic for both joints and gripper, say).
@@ -414,7 +439,16 @@ impl McapReader {
             let index = out.counts.entry(topic.to_string()).or_default();
             let i = *index;
             *index += 1;
-            let value = decode_value(file, ch, topic, i, &msg.data)?;
+            let images_only = ch
+                .roles
+                .iter()
+                .all(|r| matches!(r, Role::Image | Role::Wrist));
+            let value = if images_only && !out.keeping {
+                // Only the stamp is kept: the second pass decodes the frame.
+                decode_header(file, ch, topic, i, &msg.data)?
+            } else {
+                decode_value(file, ch, topic, i, &msg.data)?
+            };
             let stamp = ros_types::header_stamp(&value).unwrap_or(msg.log_time);
             let bad = |e: FieldError| IngestError::invalid(file, at(topic, i, &e.field), e.message);
             for &role in &ch.roles {
@@ -473,27 +507,36 @@ impl McapReader {
             let index = counts.entry(topic.to_string()).or_default();
             let i = *index;
             *index += 1;
-            let images = ch
+            let images: Vec<Role> = ch
                 .roles
                 .iter()
-                .filter(|r| matches!(r, Role::Image | Role::Wrist));
-            let wanted: Vec<Role> = images
                 .copied()
-                .filter(|&r| emitter.wants((camera(r), i)))
+                .filter(|r| matches!(r, Role::Image | Role::Wrist))
                 .collect();
-            if wanted.is_empty() {
+            if images.is_empty() {
                 continue;
             }
+            // Every frame is decoded, used or not, so a log is refused for a bad
+            // frame whichever pass decodes it.
             let bad = |e: FieldError| IngestError::invalid(file, at(topic, i, &e.field), e.message);
             let value = decode_value(file, ch, topic, i, &msg.data)?;
             let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
-            for role in wanted {
+            for &role in &images {
                 same_size(sizes, role, &frame).map_err(bad)?;
-                emitter.offer((camera(role), i), frame.clone(), sink)?;
             }
-            if emitter.done() {
-                return Ok(());
+            let wanted: Vec<Role> = images
+                .into_iter()
+                .filter(|&r| emitter.wants((camera(r), i)))
+                .collect();
+            if let Some((&last, rest)) = wanted.split_last() {
+                for &role in rest {
+                    emitter.offer((camera(role), i), frame.clone(), sink)?;
+                }
+                emitter.offer((camera(last), i), frame, sink)?;
             }
+        }
+        if emitter.done() {
+            return Ok(());
         }
         Err(IngestError::invalid(
             file,

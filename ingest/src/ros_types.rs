@@ -119,10 +119,28 @@ fn raw_image(v: &Value) -> Result<Frame, FieldError> {
             ),
         ));
     }
-    let mut rgb = Vec::with_capacity(height * width * 3);
-    for row in data.chunks_exact(step) {
-        for px in row[..width * channels].chunks_exact(channels) {
-            rgb.extend_from_slice(&[px[order[0]], px[order[1]], px[order[2]]]);
+    if height == 0 || width == 0 {
+        // Refused as a zero-size frame by the episode's validation.
+        return Ok(Frame {
+            height,
+            width,
+            rgb: Vec::new(),
+        });
+    }
+    let mut rgb = vec![0u8; height * width * 3];
+    let rows = rgb.chunks_exact_mut(width * 3).zip(data.chunks_exact(step));
+    if channels == 3 && order == [0, 1, 2] {
+        for (out, row) in rows {
+            out.copy_from_slice(&row[..width * 3]);
+        }
+    } else {
+        for (out, row) in rows {
+            let pixels = out.chunks_exact_mut(3).zip(row.chunks_exact(channels));
+            for (o, px) in pixels {
+                o[0] = px[order[0]];
+                o[1] = px[order[1]];
+                o[2] = px[order[2]];
+            }
         }
     }
     Ok(Frame { height, width, rgb })
