@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 pub fn main(command: impl FnOnce() -> Result<()>) {
     init_logging();
     quiet_caught_upload_panics();
+    bound_upload_memory();
     let result = command().and_then(|()| out::flush().context("writing output"));
     if let Err(e) = result {
         if is_broken_pipe(&e) {
@@ -17,6 +18,24 @@ pub fn main(command: impl FnOnce() -> Result<()>) {
         tracing::debug!("{e:?}");
         note!("error: {e:#}");
         std::process::exit(1);
+    }
+}
+
+/// Bytes of closed data files whose upload may be in flight at once, unless
+/// `DELTARS_MAX_IN_FLIGHT_UPLOAD_BYTES` says otherwise: two files of
+/// [`raid_store::tables::TARGET_FILE_BYTES`].
+const UPLOAD_BYTES_IN_FLIGHT: u64 = 2 * raid_store::tables::TARGET_FILE_BYTES;
+
+/// delta-rs lets closed data files wait for their upload in memory up to a quarter
+/// of the machine's RAM (at least 4 files, at most 32), so ingesting one 2 GB MCAP log
+/// held 1.4-1.5 GB resident; two files in flight keep it at 0.7 GB and are as fast
+/// (8.0 s against 8.2-9.6 s), since a store takes a file as fast as it is encoded.
+/// delta-rs reads the setting only from the environment, so it is set here, before
+/// any other thread exists.
+fn bound_upload_memory() {
+    const VAR: &str = "DELTARS_MAX_IN_FLIGHT_UPLOAD_BYTES";
+    if std::env::var_os(VAR).is_none() {
+        std::env::set_var(VAR, UPLOAD_BYTES_IN_FLIGHT.to_string());
     }
 }
 
