@@ -344,16 +344,17 @@ fn mapped_channel<'c>(
     Ok(ch.as_ref())
 }
 
-/// Decodes message `i` of its topic by the channel's schema.
+/// Decodes message `i` of its topic by the channel's schema (of a CDR message,
+/// only its first `fields` fields).
 fn decode_value(
     file: &str,
     ch: &Channel,
-    topic: &str,
-    i: u64,
+    (topic, i): (&str, u64),
     data: &[u8],
+    fields: usize,
 ) -> Result<Value, IngestError> {
     match &ch.decoder {
-        Decoder::Cdr(schema) => cdr::decode(schema, data).map_err(|e| {
+        Decoder::Cdr(schema) => cdr::decode_prefix(schema, data, fields).map_err(|e| {
             IngestError::invalid(file, at(topic, i, ""), format!("cannot decode CDR: {e}"))
         }),
         Decoder::Json => {
@@ -365,15 +366,9 @@ fn decode_value(
     }
 }
 
-/// Decodes only the leading `header` of a CDR message that starts with one (the
-/// whole message otherwise): all the first pass needs of a frame it does not keep.
-fn decode_header(
-    file: &str,
-    ch: &Channel,
-    topic: &str,
-    i: u64,
-    data: &[u8],
-) -> Result<Value, IngestError> {
+/// How many leading fields of an image message the first pass decodes when it does
+/// not keep the frame: its `header` alone when the message starts with one.
+fn header_fields(ch: &Channel) -> usize {
     match &ch.decoder {
         Decoder::Cdr(schema)
             if schema
@@ -382,11 +377,9 @@ fn decode_header(
                 .first()
                 .is_some_and(|f| f.name == "header") =>
         {
-            cdr::decode_prefix(schema, data, 1).map_err(|e| {
-                IngestError::invalid(file, at(topic, i, ""), format!("cannot decode CDR: {e}"))
-            })
+            1
         }
-        _ => decode_value(file, ch, topic, i, data),
+        _ => usize::MAX,
     }
 }
 
@@ -443,12 +436,13 @@ impl McapReader {
                 .roles
                 .iter()
                 .all(|r| matches!(r, Role::Image | Role::Wrist));
-            let value = if images_only && !out.keeping {
-                // Only the stamp is kept: the second pass decodes the frame.
-                decode_header(file, ch, topic, i, &msg.data)?
+            // Only the stamp of a frame not kept is needed: the second pass decodes it.
+            let fields = if images_only && !out.keeping {
+                header_fields(ch)
             } else {
-                decode_value(file, ch, topic, i, &msg.data)?
+                usize::MAX
             };
+            let value = decode_value(file, ch, (topic, i), &msg.data, fields)?;
             let stamp = ros_types::header_stamp(&value).unwrap_or(msg.log_time);
             let bad = |e: FieldError| IngestError::invalid(file, at(topic, i, &e.field), e.message);
             for &role in &ch.roles {
@@ -519,7 +513,7 @@ impl McapReader {
             // Every frame is decoded, used or not, so a log is refused for a bad
             // frame whichever pass decodes it.
             let bad = |e: FieldError| IngestError::invalid(file, at(topic, i, &e.field), e.message);
-            let value = decode_value(file, ch, topic, i, &msg.data)?;
+            let value = decode_value(file, ch, (topic, i), &msg.data, usize::MAX)?;
             let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
             for &role in &images {
                 same_size(sizes, role, &frame).map_err(bad)?;
