@@ -1,5 +1,6 @@
 //! Ingest: read robot demonstrations (LIBERO HDF5, ROS 2 MCAP) into the store's
-//! `episodes` and `steps` tables, one atomic commit per source file.
+//! `sources`, `episodes` and `steps` tables, streamed chunk by chunk and committed in
+//! batches, each source file all-or-nothing.
 #![warn(missing_docs)]
 
 pub mod batches;
