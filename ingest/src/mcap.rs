@@ -105,8 +105,7 @@ struct Decoded {
     wrist: Vec<(u64, ImageRef)>,
     vectors: HashMap<Role, Vec<(u64, Vec<f64>, u64)>>,
     counts: BTreeMap<String, u64>,
-    /// Whether every image message's frame is kept.
-    keeping: bool,
+    /// Bytes of the frames kept so far (counting the one that went past the budget).
     kept_bytes: usize,
     /// Most bytes of frames to keep.
     budget: usize,
@@ -124,7 +123,6 @@ impl Decoded {
             wrist: Vec::new(),
             vectors: HashMap::new(),
             counts: BTreeMap::new(),
-            keeping: true,
             kept_bytes: 0,
             budget,
             sizes: HashMap::new(),
@@ -132,14 +130,18 @@ impl Decoded {
         }
     }
 
+    /// Whether every image message's frame is kept so far.
+    fn keeping(&self) -> bool {
+        self.kept_bytes <= self.budget
+    }
+
     /// Keeps `frame` while the kept frames fit the budget; past that, drops every
     /// kept frame (the second pass decodes them).
     fn keep(&mut self, frame: Frame) -> Option<Frame> {
         self.kept_bytes += frame.rgb.len();
-        if self.kept_bytes <= self.budget {
+        if self.keeping() {
             return Some(frame);
         }
-        self.keeping = false;
         for (_, r) in self.images.iter_mut().chain(self.wrist.iter_mut()) {
             r.frame = None;
         }
@@ -437,7 +439,7 @@ impl McapReader {
                 .iter()
                 .all(|r| matches!(r, Role::Image | Role::Wrist));
             // Only the stamp of a frame not kept is needed: the second pass decodes it.
-            let fields = if images_only && !out.keeping {
+            let fields = if images_only && !out.keeping() {
                 header_fields(ch)
             } else {
                 usize::MAX
@@ -448,7 +450,7 @@ impl McapReader {
             for &role in &ch.roles {
                 match role {
                     Role::Image | Role::Wrist => {
-                        let frame = if out.keeping {
+                        let frame = if out.keeping() {
                             let frame = ros_types::frame(&ch.type_name, &value).map_err(bad)?;
                             same_size(&mut out.sizes, role, &frame).map_err(bad)?;
                             out.keep(frame)

@@ -59,7 +59,6 @@ pub struct Emitter<'a> {
     /// Next step to emit: episode and step index.
     next: (usize, usize),
     chunk: StepData,
-    chunk_first: usize,
 }
 
 impl<'a> Emitter<'a> {
@@ -79,7 +78,6 @@ impl<'a> Emitter<'a> {
             ready: HashMap::new(),
             next: (0, 0),
             chunk: StepData::default(),
-            chunk_first: 0,
         }
     }
 
@@ -167,16 +165,12 @@ impl<'a> Emitter<'a> {
     /// Validates the chunk and hands it to the sink.
     fn push(&mut self, total: usize, sink: &mut dyn StepSink) -> Result<(), IngestError> {
         let mut steps = std::mem::take(&mut self.chunk);
-        let first = self.chunk_first;
+        // The chunk holds the steps just before the next one of this episode.
+        let first = self.next.1 - steps.len;
         steps.rewards = vec![0.0; steps.len];
         steps.dones = (first..first + steps.len).map(|i| i + 1 == total).collect();
         let demo_key = &self.plan[self.next.0].demo_key;
         validate_chunk(&steps, first, self.file, &|f| format!("{demo_key} ({f})"))?;
-        self.chunk_first = if first + steps.len == total {
-            0
-        } else {
-            first + steps.len
-        };
         sink.push(StepChunk {
             demo_key,
             first,

@@ -81,11 +81,6 @@ impl StagedFiles {
         self.adds.iter().map(|a| a.size.max(0) as u64).sum()
     }
 
-    /// Number of written files.
-    pub fn files(&self) -> usize {
-        self.adds.len()
-    }
-
     /// Adds the files of `other` (written with the same schema).
     pub fn extend(&mut self, other: StagedFiles) {
         self.adds.extend(other.adds);
