@@ -226,6 +226,7 @@ pub async fn ingest_paths(
     let stager = Stager {
         store: store.clone(),
         runtime: tokio::runtime::Handle::current(),
+        writers: std::thread::available_parallelism().map_or(1, |n| n.get()),
     };
     let producer = std::thread::spawn(move || {
         for (path, hashed) in hashed_rx {
@@ -434,6 +435,8 @@ const HASH_AHEAD: usize = 2;
 struct Stager {
     store: Store,
     runtime: tokio::runtime::Handle,
+    /// Writing tasks a source may use at most: one per core.
+    writers: usize,
 }
 
 impl Stager {
@@ -491,7 +494,7 @@ impl Stager {
         dataset: Option<&str>,
     ) -> Result<Staging, IngestError> {
         let file = path.display().to_string();
-        let mut sink = StepFiles::new(&self.store, &self.runtime, src, &file);
+        let mut sink = StepFiles::new(&self.store, &self.runtime, self.writers, src, &file);
         let read = reader
             .read_into(path, dataset, &mut sink)
             .and_then(|meta| source_rows(src, &file, bytes, meta));
@@ -618,7 +621,7 @@ async fn commit_tables(
     }
     // Stale here means another writer's steps of that very source are in already
     // (its staged files are removed).
-    let mut claims: Vec<Claim> = staged.iter().map(|s| source_claim(&s.sha256)).collect();
+    let mut claims = source_claims(staged);
     let files = staged.iter().map(|s| s.batches.steps.clone()).collect();
     store
         .commit_staged_units(STEPS, &mut claims, files, meta.clone())
@@ -643,6 +646,11 @@ async fn commit_tables(
         .collect())
 }
 
+/// The claim of each staged source, in order.
+fn source_claims(staged: &[StagedSource]) -> Vec<Claim> {
+    staged.iter().map(|s| source_claim(&s.sha256)).collect()
+}
+
 /// Appends `rows` of every staged source to `table` in one commit, each source's
 /// under its own claim; the outcome of each source, in order.
 async fn append_per_source(
@@ -652,7 +660,7 @@ async fn append_per_source(
     rows: impl Fn(&Batches) -> Vec<RecordBatch>,
     meta: &HashMap<String, Value>,
 ) -> Result<Vec<Appended>, StoreError> {
-    let mut claims: Vec<Claim> = staged.iter().map(|s| source_claim(&s.sha256)).collect();
+    let mut claims = source_claims(staged);
     let units = staged.iter().map(|s| rows(&s.batches)).collect();
     store
         .append_claimed_units(table, &mut claims, units, meta.clone())
@@ -843,16 +851,21 @@ mod tests {
         steps_batch(&info(sha), chunk).unwrap()
     }
 
-    /// Source `sha`, one episode of 3 steps, its steps staged in `store`.
-    async fn source(store: &Store, sha: &str) -> Batches {
+    /// The `sources` and `episodes` rows of source `sha`: one episode of 3 steps.
+    fn rows_of(sha: &str, attrs: Value) -> Batches {
         let meta = SourceMeta {
-            attrs: json!({ "file": "level" }),
+            attrs,
             episodes: vec![EpisodeSummary {
                 meta: episode("demo_0").meta,
                 len: 3,
             }],
         };
-        let rows = source_rows(&info(sha), "mem", 3, meta).unwrap();
+        source_rows(&info(sha), "mem", 3, meta).unwrap()
+    }
+
+    /// Source `sha`, one episode of 3 steps, its steps staged in `store`.
+    async fn source(store: &Store, sha: &str) -> Batches {
+        let rows = rows_of(sha, json!({ "file": "level" }));
         let batch = steps_rows(sha);
         let mut w = store.table_file_writer(STEPS);
         w.write(batch).await.unwrap();
@@ -917,19 +930,7 @@ mod tests {
         let store = Store::open(dir.path().to_str().unwrap()).unwrap();
         // A run that died after committing its claimed steps and sources row, before
         // its episodes row.
-        let rows = source_rows(
-            &info("abc"),
-            "mem",
-            3,
-            SourceMeta {
-                attrs: json!({}),
-                episodes: vec![EpisodeSummary {
-                    meta: episode("demo_0").meta,
-                    len: 3,
-                }],
-            },
-        )
-        .unwrap();
+        let rows = rows_of("abc", json!({}));
         for (table, rows) in [(STEPS, steps_rows("abc")), (SOURCES, rows.source)] {
             let rows = vec![rows];
             let mut claim = source_claim("abc");

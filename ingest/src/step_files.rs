@@ -50,10 +50,12 @@ async fn write_steps(
 }
 
 impl<'a> StepFiles<'a> {
-    /// A sink writing source `src` (read from `file`) into `store` on `runtime`.
+    /// A sink writing source `src` (read from `file`) into `store` on `runtime`,
+    /// with at most `max_writers` writing tasks.
     pub(crate) fn new(
         store: &'a Store,
         runtime: &'a tokio::runtime::Handle,
+        max_writers: usize,
         src: &'a SourceInfo,
         file: &'a str,
     ) -> Self {
@@ -63,7 +65,7 @@ impl<'a> StepFiles<'a> {
             src,
             file,
             writers: Vec::new(),
-            max_writers: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            max_writers,
             next: 0,
         }
     }
