@@ -18,8 +18,8 @@ use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::run_dir;
 use raid_schemas::{short_id, RunManifest};
 use raid_store::{Store, StoreError};
-use raid_train::checkpoint::Checkpoint;
-use raid_train::model::Policy;
+use raid_train::checkpoint::{Checkpoint, NeighbourSlices};
+use raid_train::model::{Policy, Retrieved, MISSING_SIMILARITY};
 use raid_train::run::files::CHECKPOINT;
 use raid_train::TrainError;
 use std::time::Instant;
@@ -227,8 +227,21 @@ pub struct HeadInput {
     pub f_next: Vec<f32>,
     /// k x 7 z-scored actions of the retrieved neighbours.
     pub nb_actions: Vec<f32>,
+    /// k cosine similarities of the neighbours to the query (−1 where invalid).
+    pub nb_sims: Vec<f32>,
     /// k validity flags.
     pub nb_valid: Vec<bool>,
+}
+
+impl HeadInput {
+    /// The neighbours as `Checkpoint::predict` reads them.
+    pub fn neighbours(&self) -> NeighbourSlices<'_> {
+        NeighbourSlices {
+            actions: &self.nb_actions,
+            sims: &self.nb_sims,
+            valid: &self.nb_valid,
+        }
+    }
 }
 
 /// Time spent in each stage of the policy, summed over calls.
@@ -267,8 +280,7 @@ impl DeployPolicy<'_> {
             &self.head,
             &input.f_t,
             &input.f_next,
-            &input.nb_actions,
-            &input.nb_valid,
+            input.neighbours(),
         )?;
         self.stages.head += head_started.elapsed().as_secs_f64();
         self.stages.calls += 1;
@@ -314,6 +326,12 @@ impl DeployPolicy<'_> {
         Ok(HeadInput {
             f_t,
             f_next,
+            nb_sims: nb
+                .scores
+                .iter()
+                .zip(&nb.valid)
+                .map(|(s, v)| if *v { *s } else { MISSING_SIMILARITY })
+                .collect(),
             nb_actions: nb.actions,
             nb_valid: nb.valid,
         })
@@ -322,12 +340,18 @@ impl DeployPolicy<'_> {
     /// The head's z-scored output (the mean of the GRPO policy) for `input`.
     pub fn mean_z(&self, input: &HeadInput) -> Vec<f32> {
         let x: Vec<f32> = [input.f_t.as_slice(), input.f_next.as_slice()].concat();
-        let k = self.source.checkpoint.meta.config.k as i64;
+        let k = self.source.checkpoint.meta.config.k;
+        let nb = Retrieved::from_slices(
+            k,
+            &input.nb_actions,
+            &input.nb_sims,
+            &input.nb_valid,
+            tch::Device::Cpu,
+        );
         let z = tch::no_grad(|| {
             self.head.forward(
                 &tch::Tensor::from_slice(&x).reshape([1, x.len() as i64]),
-                &tch::Tensor::from_slice(&input.nb_actions).reshape([1, k, ACTION_DIM as i64]),
-                &tch::Tensor::from_slice(&input.nb_valid).reshape([1, k]),
+                &nb,
                 false,
             )
         });

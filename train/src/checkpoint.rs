@@ -8,7 +8,7 @@
 use crate::config::TrainConfig;
 use crate::data::A;
 use crate::error::TrainError;
-use crate::model::Policy;
+use crate::model::{Policy, Retrieved, Standardisation};
 use raid_schemas::short_id;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
@@ -23,6 +23,17 @@ const META_KEY: &str = "raidstore";
 /// Tensor names of the action statistics.
 const ACTION_MEAN: &str = "norm.action_mean";
 const ACTION_STD: &str = "norm.action_std";
+
+/// One batch of retrieved neighbours as row-major slices: what `predict` reads.
+#[derive(Debug, Clone, Copy)]
+pub struct NeighbourSlices<'a> {
+    /// n x k x 7 z-scored actions (zeros where invalid).
+    pub actions: &'a [f32],
+    /// n x k cosine similarities (−1 where invalid).
+    pub sims: &'a [f32],
+    /// n x k validity.
+    pub valid: &'a [bool],
+}
 
 /// What a checkpoint says about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -176,8 +187,7 @@ impl Checkpoint {
             &vs.root(),
             in_dim,
             &self.meta.config,
-            &vec![0.0; in_dim],
-            &vec![1.0; in_dim],
+            &Standardisation::identity(in_dim),
         );
         let vars = vs.variables();
         for name in vars.keys() {
@@ -212,15 +222,20 @@ impl Checkpoint {
     }
 
     /// Raw 7-D actions for transitions (`f_t`, `f_next`: n x feat_dim each) and
-    /// their neighbours' z-scored actions (n x k x 7) with validity (n x k).
+    /// their neighbours: z-scored actions (n x k x 7), similarities and validity
+    /// (n x k).
     pub fn predict(
         &self,
         policy: &Policy,
         f_t: &[f32],
         f_next: &[f32],
-        nb_actions: &[f32],
-        nb_valid: &[bool],
+        nb: NeighbourSlices<'_>,
     ) -> Result<Vec<f32>, TrainError> {
+        let NeighbourSlices {
+            actions: nb_actions,
+            sims: nb_sims,
+            valid: nb_valid,
+        } = nb;
         let d = self.meta.feat_dim;
         let n = f_t.len() / d.max(1);
         let k = self.meta.config.k;
@@ -228,11 +243,13 @@ impl Checkpoint {
             || f_next.len() != n * d
             || nb_actions.len() != n * k * A
             || nb_valid.len() != n * k
+            || nb_sims.len() != n * k
         {
             return Err(TrainError::PredictShape {
                 f_t: f_t.len(),
                 f_next: f_next.len(),
                 actions: nb_actions.len(),
+                sims: nb_sims.len(),
                 flags: nb_valid.len(),
                 n,
                 feat_dim: d,
@@ -250,8 +267,7 @@ impl Checkpoint {
         let z = tch::no_grad(|| {
             policy.forward(
                 &Tensor::from_slice(&x).reshape([n as i64, 2 * d as i64]),
-                &Tensor::from_slice(nb_actions).reshape([n as i64, k as i64, A as i64]),
-                &Tensor::from_slice(nb_valid).reshape([n as i64, k as i64]),
+                &Retrieved::from_slices(k, nb_actions, nb_sims, nb_valid, Device::Cpu),
                 false,
             )
         });
@@ -284,27 +300,48 @@ mod tests {
 
     #[test]
     fn round_trip_predicts_the_same_and_bytes_are_stable() {
-        let c = TrainConfig {
-            hidden: 8,
-            attn_dim: 4,
-            ..Default::default()
-        };
-        tch::manual_seed(7);
-        let vs = VarStore::new(Device::Cpu);
-        let policy = Policy::new(&vs.root(), 6, &c, &[0.5; 6], &[2.0; 6]);
-        let ck = Checkpoint::capture(meta(c), &vs, &[1.0; 7], &[0.5; 7]);
-        let bytes = ck.to_bytes();
-        assert_eq!(bytes, ck.to_bytes());
-        let back = Checkpoint::from_bytes(&bytes, "x.safetensors").unwrap();
-        assert_eq!(back.meta, ck.meta);
-        let (_vs2, p2) = back.policy(Device::Cpu).unwrap();
-        let f: Vec<f32> = (0..6).map(|i| i as f32 * 0.3).collect();
-        let nb: Vec<f32> = (0..42).map(|i| (i as f32 * 0.7).sin()).collect();
-        let valid = [true, true, false, true, false, false];
-        let a = ck.predict(&policy, &f, &f, &nb, &valid).unwrap();
-        let b = back.predict(&p2, &f, &f, &nb, &valid).unwrap();
-        assert_eq!(a, b);
-        assert_eq!(a.len(), 14);
+        for model in [ModelKind::Raid, ModelKind::RaidSa] {
+            let c = TrainConfig {
+                model,
+                hidden: 8,
+                attn_dim: 4,
+                ..Default::default()
+            };
+            tch::manual_seed(7);
+            let vs = VarStore::new(Device::Cpu);
+            let norm = Standardisation {
+                input_mean: vec![0.5; 6],
+                input_std: vec![2.0; 6],
+                sim_mean: 0.8,
+                sim_std: 0.1,
+            };
+            let policy = Policy::new(&vs.root(), 6, &c, &norm);
+            let ck = Checkpoint::capture(meta(c), &vs, &[1.0; 7], &[0.5; 7]);
+            let bytes = ck.to_bytes();
+            assert_eq!(bytes, ck.to_bytes());
+            let back = Checkpoint::from_bytes(&bytes, "x.safetensors").unwrap();
+            assert_eq!(back.meta, ck.meta);
+            let (_vs2, p2) = back.policy(Device::Cpu).unwrap();
+            let f: Vec<f32> = (0..6).map(|i| i as f32 * 0.3).collect();
+            let actions: Vec<f32> = (0..42).map(|i| (i as f32 * 0.7).sin()).collect();
+            let valid = [true, true, false, true, false, false];
+            let sims = [0.9, 0.8, -1.0, 0.7, -1.0, -1.0];
+            let nb = NeighbourSlices {
+                actions: &actions,
+                sims: &sims,
+                valid: &valid,
+            };
+            let a = ck.predict(&policy, &f, &f, nb).unwrap();
+            let b = back.predict(&p2, &f, &f, nb).unwrap();
+            assert_eq!(a, b, "{model}");
+            assert_eq!(a.len(), 14);
+            let short = NeighbourSlices {
+                sims: &sims[..5],
+                ..nb
+            };
+            let err = back.predict(&p2, &f, &f, short).unwrap_err().to_string();
+            assert!(err.contains("5 similarities"), "{err}");
+        }
     }
 
     #[test]
@@ -315,7 +352,7 @@ mod tests {
             ..Default::default()
         };
         let vs = VarStore::new(Device::Cpu);
-        let _p = Policy::new(&vs.root(), 6, &c, &[0.0; 6], &[1.0; 6]);
+        let _p = Policy::new(&vs.root(), 6, &c, &Standardisation::identity(6));
         let mut ck = Checkpoint::capture(meta(c), &vs, &[0.0; 7], &[1.0; 7]);
         let bytes = ck.to_bytes();
         let err = Checkpoint::from_bytes(&bytes[..40], "cut.safetensors").unwrap_err();

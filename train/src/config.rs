@@ -11,6 +11,9 @@ use std::str::FromStr;
 pub enum ModelKind {
     /// MLP trunk blended with a cross-attention prior over retrieved actions.
     Raid,
+    /// RAID whose attention and gate also see how similar each neighbour is.
+    #[serde(rename = "raid-sa")]
+    RaidSa,
     /// The trunk alone.
     Direct,
     /// Mean of the retrieved actions (nothing trained).
@@ -19,12 +22,18 @@ pub enum ModelKind {
 
 impl ModelKind {
     /// Every model, in table order.
-    pub const ALL: [ModelKind; 3] = [ModelKind::Raid, ModelKind::Direct, ModelKind::Knn];
+    pub const ALL: [ModelKind; 4] = [
+        ModelKind::Raid,
+        ModelKind::RaidSa,
+        ModelKind::Direct,
+        ModelKind::Knn,
+    ];
 
     /// The name on the command line.
     pub fn as_str(self) -> &'static str {
         match self {
             ModelKind::Raid => "raid",
+            ModelKind::RaidSa => "raid-sa",
             ModelKind::Direct => "direct",
             ModelKind::Knn => "knn",
         }
@@ -33,6 +42,11 @@ impl ModelKind {
     /// Whether the model has weights to train.
     pub fn trains(self) -> bool {
         self != ModelKind::Knn
+    }
+
+    /// Whether its predictions depend on the retrieved neighbours (and so on k).
+    pub fn reads_neighbours(self) -> bool {
+        self != ModelKind::Direct
     }
 }
 
@@ -47,6 +61,7 @@ impl FromStr for ModelKind {
     fn from_str(s: &str) -> Result<Self, ConfigError> {
         match s {
             "raid" => Ok(ModelKind::Raid),
+            "raid-sa" => Ok(ModelKind::RaidSa),
             "direct" => Ok(ModelKind::Direct),
             "knn" => Ok(ModelKind::Knn),
             o => Err(ConfigError::UnknownModel(o.into())),
@@ -157,6 +172,8 @@ mod tests {
         assert!(c.validate().is_ok());
         for m in ModelKind::ALL {
             assert_eq!(m.as_str().parse::<ModelKind>().unwrap(), m);
+            let json = serde_json::to_string(&m).unwrap();
+            assert_eq!(json, format!("\"{m}\""), "serde and the CLI spell it alike");
         }
         let bad = TrainConfig {
             device: "tpu".into(),
@@ -226,7 +243,7 @@ mod tests {
         );
         assert_eq!(
             "mlp".parse::<ModelKind>().unwrap_err().to_string(),
-            "unknown model `mlp` (expected raid, direct or knn)"
+            "unknown model `mlp` (expected raid, raid-sa, direct or knn)"
         );
     }
 }

@@ -14,6 +14,8 @@ use raid_schemas::run::RetrievalAudit;
 use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::Protocol;
 
+pub use crate::model::MISSING_SIMILARITY;
+
 /// Action dimensions.
 pub const A: usize = ACTION_DIM as usize;
 
@@ -28,6 +30,9 @@ pub struct Split {
     pub y: Vec<f32>,
     /// n x k x 7 z-scored actions of the neighbours (zeros where invalid).
     pub nb_actions: Vec<f32>,
+    /// n x k cosine similarities of the neighbours to their query
+    /// ([`MISSING_SIMILARITY`] where invalid).
+    pub nb_sims: Vec<f32>,
     /// n x k validity of the neighbours.
     pub nb_valid: Vec<bool>,
     /// n x k payload rows of the neighbours (`-1`: none).
@@ -43,6 +48,12 @@ impl Split {
     /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.rows.is_empty()
+    }
+
+    /// Each query's top-1 similarity ([`MISSING_SIMILARITY`] when it has no
+    /// neighbour), for `k` neighbours per query.
+    pub fn top1_sims(&self, k: usize) -> Vec<f32> {
+        self.nb_sims.chunks_exact(k).map(|s| s[0]).collect()
     }
 }
 
@@ -160,11 +171,18 @@ impl Retriever<'_> {
             })
             .collect();
         let audit = self.audit(&rows, &nb_rows);
+        let nb_sims = nb
+            .scores
+            .iter()
+            .zip(&nb.valid)
+            .map(|(s, v)| if *v { *s } else { MISSING_SIMILARITY })
+            .collect();
         let split = Split {
             rows,
             x,
             y,
             nb_actions: nb.actions,
+            nb_sims,
             nb_valid: nb.valid,
             nb_rows,
         };
@@ -194,6 +212,28 @@ impl Retriever<'_> {
         }
         audit
     }
+}
+
+/// Floor of the similarity std `raid-sa` standardises with.
+const MIN_SIM_STD: f64 = 1e-3;
+
+/// Mean and std (floored at 1e-3) of the valid neighbours' similarities of
+/// `split`: (0, 1) when it has none.
+pub fn similarity_stats(split: &Split) -> (f32, f32) {
+    let valid: Vec<f64> = split
+        .nb_sims
+        .iter()
+        .zip(&split.nb_valid)
+        .filter(|(_, v)| **v)
+        .map(|(s, _)| *s as f64)
+        .collect();
+    if valid.is_empty() {
+        return (0.0, 1.0);
+    }
+    let n = valid.len() as f64;
+    let mean = valid.iter().sum::<f64>() / n;
+    let var = valid.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / n;
+    (mean as f32, var.sqrt().max(MIN_SIM_STD) as f32)
 }
 
 /// Per-dimension mean and std of the training inputs (std floored at 1e-6), the
@@ -305,6 +345,50 @@ pub(crate) mod tests {
         p.served.iter_mut().for_each(|t| *t = true);
         let err = prepare(&p, Protocol::Honest, 3).unwrap_err().to_string();
         assert!(err.contains("no validation"), "{err}");
+    }
+
+    #[test]
+    fn similarities_are_the_cosines_of_the_keys_and_minus_one_where_missing() {
+        // 3 train episodes: a training query has 2 other episodes' rows at its step.
+        let p = toy_payload(5, 4, false);
+        let prep = prepare(&p, Protocol::Honest, 3).unwrap();
+        let s = &prep.train;
+        let w = 2 * p.feat_dim;
+        for q in 0..s.len() {
+            for j in 0..3 {
+                let (h, sim) = (s.nb_rows[q * 3 + j], s.nb_sims[q * 3 + j]);
+                if h < 0 {
+                    assert_eq!(sim, MISSING_SIMILARITY);
+                    assert!(!s.nb_valid[q * 3 + j]);
+                    continue;
+                }
+                let (a, b) = (p.key(s.rows[q]), p.key(h as usize));
+                let cos: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+                assert!(
+                    (cos - sim).abs() < 1e-5,
+                    "query {q} neighbour {j}: {cos} vs {sim}"
+                );
+                assert_eq!(a.len(), w);
+            }
+            let row = &s.nb_sims[q * 3..q * 3 + 3];
+            assert!(row[0] >= row[1] && row[1] >= row[2], "best first: {row:?}");
+        }
+        assert_eq!(s.top1_sims(3).len(), s.len());
+        let (mean, std) = similarity_stats(s);
+        assert!(mean > 0.0 && mean <= 1.0 && std >= 1e-3, "{mean} {std}");
+    }
+
+    #[test]
+    fn similarity_stats_count_only_valid_neighbours() {
+        let s = Split {
+            nb_sims: vec![0.5, 0.7, MISSING_SIMILARITY, 0.6],
+            nb_valid: vec![true, true, false, true],
+            ..Default::default()
+        };
+        let (mean, std) = similarity_stats(&s);
+        assert!((mean - 0.6).abs() < 1e-6);
+        assert!((std - (0.02f32 / 3.0).sqrt()).abs() < 1e-6);
+        assert_eq!(similarity_stats(&Split::default()), (0.0, 1.0));
     }
 
     #[test]

@@ -56,8 +56,8 @@ pub enum TrainError {
     },
     /// Inputs to `predict` whose lengths do not describe whole transitions.
     #[error(
-        "predict: {f_t} + {f_next} feature values, {actions} neighbour actions and {flags} flags \
-         do not describe {n} transitions (feat_dim {feat_dim}, k {k})"
+        "predict: {f_t} + {f_next} feature values, {actions} neighbour actions, {sims} \
+         similarities and {flags} flags do not describe {n} transitions (feat_dim {feat_dim}, k {k})"
     )]
     PredictShape {
         /// Values of `f_t`.
@@ -66,6 +66,8 @@ pub enum TrainError {
         f_next: usize,
         /// Values of the neighbours' actions.
         actions: usize,
+        /// Neighbour similarities.
+        sims: usize,
         /// Neighbour validity flags.
         flags: usize,
         /// Transitions `f_t` describes.
@@ -100,7 +102,7 @@ pub enum TrainError {
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ConfigError {
     /// `--model` names no model.
-    #[error("unknown model `{0}` (expected raid, direct or knn)")]
+    #[error("unknown model `{0}` (expected raid, raid-sa, direct or knn)")]
     UnknownModel(String),
     /// A trained model with 0 epochs.
     #[error("--epochs must be at least 1")]

@@ -1,5 +1,6 @@
 //! raidstore's training stage: the RAID head (MLP trunk blended by a per-dimension
-//! gate with a cross-attention prior over retrieved actions), the direct-MLP and
+//! gate with a cross-attention prior over retrieved actions) and its
+//! similarity-aware variant `raid-sa`, the direct-MLP and
 //! kNN baselines, the trainer (AdamW, cosine schedule, clipping, best-validation
 //! checkpoint), runs with their figures, and demo-count sweeps — on libtorch (tch).
 #![warn(missing_docs)]

@@ -2,9 +2,9 @@
 //! weights, per-epoch and per-dimension MSE, a progress bar with the live loss.
 
 use crate::config::TrainConfig;
-use crate::data::{input_stats, Prepared, Split, A};
+use crate::data::{input_stats, similarity_stats, Prepared, Split, A};
 use crate::error::{ConfigError, TrainError};
-use crate::model::Policy;
+use crate::model::{Policy, Retrieved, Standardisation};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -64,8 +64,7 @@ struct Tensors {
     n: usize,
     x: Tensor,
     y: Tensor,
-    nb: Tensor,
-    valid: Tensor,
+    nb: Retrieved,
 }
 
 impl Tensors {
@@ -79,12 +78,7 @@ impl Tensors {
             y: Tensor::from_slice(&s.y)
                 .reshape([n, A as i64])
                 .to_device(device),
-            nb: Tensor::from_slice(&s.nb_actions)
-                .reshape([n, k as i64, A as i64])
-                .to_device(device),
-            valid: Tensor::from_slice(&s.nb_valid)
-                .reshape([n, k as i64])
-                .to_device(device),
+            nb: Retrieved::from_slices(k, &s.nb_actions, &s.nb_sims, &s.nb_valid, device),
         }
     }
 }
@@ -106,12 +100,7 @@ fn evaluate(policy: &Policy, t: &Tensors, batch: usize) -> (Vec<f64>, Tensor) {
         for start in (0..t.n).step_by(batch.max(1) * 4) {
             let len = (batch * 4).min(t.n - start) as i64;
             let s = start as i64;
-            preds.push(policy.forward(
-                &t.x.narrow(0, s, len),
-                &t.nb.narrow(0, s, len),
-                &t.valid.narrow(0, s, len),
-                false,
-            ));
+            preds.push(policy.forward(&t.x.narrow(0, s, len), &t.nb.narrow(s, len), false));
         }
         let pred = Tensor::cat(&preds, 0);
         let per_dim = (&pred - &t.y)
@@ -144,6 +133,18 @@ pub fn cosine_lr(lr: f64, epoch: usize, epochs: usize) -> f64 {
     0.5 * lr * (1.0 + (std::f64::consts::PI * epoch as f64 / epochs.max(1) as f64).cos())
 }
 
+/// What a predictor trained on `train` standardises with.
+fn standardisation(train: &Split, in_dim: usize) -> Standardisation {
+    let (input_mean, input_std) = input_stats(train, in_dim);
+    let (sim_mean, sim_std) = similarity_stats(train);
+    Standardisation {
+        input_mean,
+        input_std,
+        sim_mean,
+        sim_std,
+    }
+}
+
 /// Trains `c.model` on `data` (kNN: evaluates it) and keeps the best-validation
 /// weights. Deterministic on CPU for equal data, config and seed.
 pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained, TrainError> {
@@ -152,9 +153,8 @@ pub fn train(data: &Prepared, c: &TrainConfig, progress: bool) -> Result<Trained
     // Seeded before the variables exist: their initialisation draws from it.
     tch::manual_seed(c.seed as i64);
     let in_dim = data.in_dim();
-    let (mean_x, std_x) = input_stats(&data.train, in_dim);
     let vs = VarStore::new(device);
-    let policy = Policy::new(&vs.root(), in_dim, c, &mean_x, &std_x);
+    let policy = Policy::new(&vs.root(), in_dim, c, &standardisation(&data.train, in_dim));
     let train_t = Tensors::of(&data.train, in_dim, data.k, device);
     let val_t = Tensors::of(&data.val, in_dim, data.k, device);
     if !c.model.trains() {
@@ -273,12 +273,7 @@ fn train_epoch(
     let (mut loss_sum, mut seen) = (0f64, 0usize);
     for chunk in order.chunks(c.batch) {
         let idx = Tensor::from_slice(chunk).to_device(t.x.device());
-        let pred = policy.forward(
-            &t.x.index_select(0, &idx),
-            &t.nb.index_select(0, &idx),
-            &t.valid.index_select(0, &idx),
-            true,
-        );
+        let pred = policy.forward(&t.x.index_select(0, &idx), &t.nb.index_select(&idx), true);
         let loss = pred.mse_loss(&t.y.index_select(0, &idx), tch::Reduction::Mean);
         opt.backward_step_clip_norm(&loss, c.grad_clip);
         loss_sum += loss.double_value(&[]) * chunk.len() as f64;

@@ -327,6 +327,7 @@ fn rollout(seat: &mut Seat<'_>, d: Draw<'_>) -> Result<RolloutRun, GrpoError> {
         run.traj.x.extend_from_slice(&input.f_t);
         run.traj.x.extend_from_slice(&input.f_next);
         run.traj.nb_actions.extend_from_slice(&input.nb_actions);
+        run.traj.nb_sims.extend_from_slice(&input.nb_sims);
         run.traj.nb_valid.extend_from_slice(&input.nb_valid);
         run.traj.steps += 1;
         obs = seat.env.step(&action)?;

@@ -6,7 +6,7 @@
 
 use crate::grpo::GrpoError;
 use raid_train::checkpoint::Checkpoint;
-use raid_train::model::Policy;
+use raid_train::model::{Policy, Retrieved};
 use std::collections::BTreeMap;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -34,6 +34,8 @@ pub struct Trajectory {
     pub x: Vec<f32>,
     /// steps x k x 7 neighbour actions (z-scored).
     pub nb_actions: Vec<f32>,
+    /// steps x k neighbour similarities (−1 where invalid).
+    pub nb_sims: Vec<f32>,
     /// steps x k validity.
     pub nb_valid: Vec<bool>,
     /// steps x 7 sampled z-scored actions, before clipping.
@@ -168,11 +170,16 @@ impl Learner {
         for (traj, adv) in group.iter().filter(|(t, _)| t.steps > 0) {
             let n = traj.steps as i64;
             let x = Tensor::from_slice(&traj.x).reshape([n, self.in_dim]);
-            let nb = Tensor::from_slice(&traj.nb_actions).reshape([n, self.k, A]);
-            let valid = Tensor::from_slice(&traj.nb_valid).reshape([n, self.k]);
+            let nb = Retrieved::from_slices(
+                self.k as usize,
+                &traj.nb_actions,
+                &traj.nb_sims,
+                &traj.nb_valid,
+                Device::Cpu,
+            );
             let z = Tensor::from_slice(&traj.z).reshape([n, A]);
-            let mu = self.policy.forward(&x, &nb, &valid, false);
-            let mu_ref = tch::no_grad(|| self.reference.forward(&x, &nb, &valid, false));
+            let mu = self.policy.forward(&x, &nb, false);
+            let mu_ref = tch::no_grad(|| self.reference.forward(&x, &nb, false));
             let logp = gaussian_log_prob(&z, &mu, &log_std).mean(Kind::Float);
             let kl = gaussian_kl(&mu, &log_std, &mu_ref, &ref_log_std);
             kl_sum += kl.sum(Kind::Double).double_value(&[]);
