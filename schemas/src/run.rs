@@ -82,7 +82,7 @@ pub struct RetrievalAudit {
     pub short_queries: usize,
 }
 
-/// The leakage audit of both splits.
+/// The leakage audit of both splits, and how close their neighbours were.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RunRetrieval {
     /// Neighbours per query.
@@ -91,6 +91,54 @@ pub struct RunRetrieval {
     pub train: RetrievalAudit,
     /// Validation queries.
     pub val: RetrievalAudit,
+    /// Top-1 similarities and validation error by similarity (absent in
+    /// manifests written before they were recorded, and in GRPO runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnostics: Option<RetrievalDiagnostics>,
+}
+
+/// The distribution of one split's top-1 neighbour similarity (−1 for a query
+/// with no neighbour).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SimilarityDistribution {
+    /// Queries.
+    pub queries: usize,
+    /// Mean.
+    pub mean: f64,
+    /// Quantiles 0, 0.05, 0.25, 0.5, 0.75, 0.95 and 1.
+    pub quantiles: Vec<f64>,
+    /// Histogram counts over [`RetrievalDiagnostics::bin_edges`].
+    pub histogram: Vec<usize>,
+}
+
+/// Validation error of the queries in one decile of top-1 similarity.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SimilarityDecile {
+    /// Decile, 1 (least similar) to 10.
+    pub decile: usize,
+    /// Queries in it.
+    pub queries: usize,
+    /// Lowest top-1 similarity in it.
+    pub min_similarity: f64,
+    /// Highest top-1 similarity in it.
+    pub max_similarity: f64,
+    /// The run's validation MSE on them (z-scored actions, mean over dims).
+    pub val_mse: f64,
+    /// MSE of the mean of their retrieved actions (the kNN prior), for reference.
+    pub knn_mse: f64,
+}
+
+/// Where retrieval was close and where the model erred: every training run's.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RetrievalDiagnostics {
+    /// Edges of the similarity histogram bins (one more than the bins).
+    pub bin_edges: Vec<f64>,
+    /// Training queries' top-1 similarity.
+    pub train_top1: SimilarityDistribution,
+    /// Validation queries' top-1 similarity.
+    pub val_top1: SimilarityDistribution,
+    /// Validation MSE by decile of top-1 similarity, least similar first.
+    pub val_by_decile: Vec<SimilarityDecile>,
 }
 
 /// Where a run's time went (not part of its results: timings vary run to run).

@@ -8,6 +8,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod diagnostics;
 pub mod error;
 pub mod forward;
 pub mod frames;

@@ -9,6 +9,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
+use raid_schemas::run::{RetrievalDiagnostics, SimilarityDecile, SimilarityDistribution};
 use std::sync::Once;
 
 /// Names of the action dimensions, in order.
@@ -360,15 +361,21 @@ fn blit(buf: &mut [u8], w: usize, f: &Frame, x0: usize, y0: usize) {
     }
 }
 
-/// `sweep.png`: validation MSE vs number of demos, one line per model and
-/// protocol (mean ± sd over seeds).
-pub fn sweep(title: &str, lines: &[SweepLine]) -> Result<Vec<u8>, TrainError> {
-    line_chart(
-        "sweep.png",
-        title,
-        ("demos (N)", "val MSE (z-scored actions)"),
-        lines,
-    )
+/// `sweep.png` panels: validation MSE against demos or k, one line per model
+/// and protocol (mean ± sd over seeds).
+pub fn sweep(panels_: &[Panel]) -> Result<Vec<u8>, TrainError> {
+    panels("sweep.png", panels_)
+}
+
+/// One panel of a multi-panel line figure: title, axis labels, lines.
+#[derive(Debug, Clone)]
+pub struct Panel {
+    /// Caption.
+    pub title: String,
+    /// x and y axis labels.
+    pub desc: (String, String),
+    /// Lines with ± sd error bars (none drawn where sd is 0).
+    pub lines: Vec<SweepLine>,
 }
 
 /// A line chart (PNG bytes) of `lines` with ± sd error bars, axes labelled
@@ -379,62 +386,145 @@ pub fn line_chart(
     desc: (&str, &str),
     lines: &[SweepLine],
 ) -> Result<Vec<u8>, TrainError> {
-    let (w, h) = (900, 560);
+    let panel = Panel {
+        title: title.into(),
+        desc: (desc.0.into(), desc.1.into()),
+        lines: lines.to_vec(),
+    };
+    panels(file, &[panel])
+}
+
+/// Panels side by side, 900 x 560 each (PNG bytes); `file` names it in errors.
+pub fn panels(file: &str, panels: &[Panel]) -> Result<Vec<u8>, TrainError> {
+    let (w, h) = (900 * panels.len().max(1) as u32, 560);
     let buf = canvas(file, w, h, |root| {
         root.fill(&WHITE)?;
-        let xs: Vec<f64> = lines
-            .iter()
-            .flat_map(|l| l.points.iter().map(|p| p.0))
-            .collect();
-        let (x0, x1) = (
-            xs.iter().copied().fold(f64::INFINITY, f64::min).min(1e9),
-            xs.iter().copied().fold(0.0, f64::max),
-        );
-        let (x0, x1) = if x1 > x0 {
-            (x0, x1)
-        } else {
-            (x0 - 1.0, x0 + 1.0)
-        };
-        let pad = (x1 - x0) * 0.05;
-        // From 0, or below it for negative values (rewards); headroom for the legend.
-        let ymin = lines
-            .iter()
-            .flat_map(|l| l.points.iter().map(|p| p.1 - p.2))
-            .fold(0.0, f64::min);
-        let ymax = y_top(
-            lines
-                .iter()
-                .flat_map(|l| l.points.iter().map(|p| p.1 + p.2 - ymin)),
-            1.4,
-        ) + ymin;
-        let mut chart = titled_chart(root, title, (x0 - pad)..(x1 + pad), ymin * 1.1..ymax)?;
-        chart
-            .configure_mesh()
-            .x_desc(desc.0)
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_desc(desc.1)
-            .label_style(("sans-serif", 14))
-            .draw()?;
-        let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
-        for (i, l) in lines.iter().enumerate() {
-            let color = palette[i % palette.len()];
-            let style = color.stroke_width(2);
-            let pts: Vec<(f64, f64)> = l.points.iter().map(|p| (p.0, p.1)).collect();
-            let anno = if l.dashed {
-                chart.draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))?
-            } else {
-                chart.draw_series(LineSeries::new(pts.clone(), style))?
-            };
-            anno.label(l.label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-            chart.draw_series(l.points.iter().map(|p| {
-                ErrorBar::new_vertical(p.0, p.1 - p.2, p.1, p.1 + p.2, color.filled(), 8)
-            }))?;
+        let areas = root.split_evenly((1, panels.len().max(1)));
+        for (area, p) in areas.iter().zip(panels) {
+            draw_lines(area, p)?;
         }
-        draw_legend(&mut chart, 14)?;
         Ok(())
     })?;
     png(file, w, h, buf)
+}
+
+/// Draws one panel's lines with their error bars and legend into `area`.
+fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<(), DrawError> {
+    let lines = &p.lines;
+    let xs: Vec<f64> = lines
+        .iter()
+        .flat_map(|l| l.points.iter().map(|p| p.0))
+        .collect();
+    let (x0, x1) = (
+        xs.iter().copied().fold(f64::INFINITY, f64::min).min(1e9),
+        xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    );
+    let (x0, x1) = if x1 > x0 {
+        (x0, x1)
+    } else {
+        (x0.min(1e9) - 1.0, x0.min(1e9) + 1.0)
+    };
+    let pad = (x1 - x0) * 0.05;
+    // From 0, or below it for negative values (rewards); headroom for the legend.
+    let ymin = lines
+        .iter()
+        .flat_map(|l| l.points.iter().map(|p| p.1 - p.2))
+        .fold(0.0, f64::min);
+    let ymax = y_top(
+        lines
+            .iter()
+            .flat_map(|l| l.points.iter().map(|p| p.1 + p.2 - ymin)),
+        1.4,
+    ) + ymin;
+    let mut chart = titled_chart(area, &p.title, (x0 - pad)..(x1 + pad), ymin * 1.1..ymax)?;
+    // Similarities span less than 1: label them with decimals.
+    let decimals = if x1 - x0 < 5.0 { 2 } else { 0 };
+    chart
+        .configure_mesh()
+        .x_desc(p.desc.0.as_str())
+        .x_label_formatter(&|x| format!("{x:.decimals$}"))
+        .y_desc(p.desc.1.as_str())
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
+    for (i, l) in lines.iter().enumerate() {
+        let color = palette[i % palette.len()];
+        let style = color.stroke_width(2);
+        let pts: Vec<(f64, f64)> = l.points.iter().map(|p| (p.0, p.1)).collect();
+        let anno = if l.dashed {
+            chart.draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))?
+        } else {
+            chart.draw_series(LineSeries::new(pts.clone(), style))?
+        };
+        anno.label(l.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+        chart.draw_series(
+            l.points
+                .iter()
+                .filter(|p| p.2 > 0.0)
+                .map(|p| ErrorBar::new_vertical(p.0, p.1 - p.2, p.1, p.1 + p.2, color.filled(), 8)),
+        )?;
+    }
+    draw_legend(&mut chart, 14)
+}
+
+/// `retrieval.png`: the top-1 similarity histograms of both splits (fraction
+/// of queries per bin) and the validation MSE by similarity decile, the
+/// model's beside the kNN prior's.
+pub fn retrieval(title: &str, d: &RetrievalDiagnostics) -> Result<Vec<u8>, TrainError> {
+    let centres: Vec<f64> = d
+        .bin_edges
+        .windows(2)
+        .map(|w| (w[0] + w[1]) / 2.0)
+        .collect();
+    let fractions = |label: &str, s: &SimilarityDistribution, dashed: bool| SweepLine {
+        label: format!(
+            "{label} ({} queries, median {:.3})",
+            s.queries, s.quantiles[3]
+        ),
+        points: centres
+            .iter()
+            .zip(&s.histogram)
+            .map(|(x, c)| (*x, *c as f64 / s.queries.max(1) as f64, 0.0))
+            .collect(),
+        dashed,
+    };
+    let by_decile = |label: &str, pick: fn(&SimilarityDecile) -> f64, dashed: bool| SweepLine {
+        label: label.into(),
+        points: d
+            .val_by_decile
+            .iter()
+            .map(|g| (g.decile as f64, pick(g), 0.0))
+            .collect(),
+        dashed,
+    };
+    panels(
+        "retrieval.png",
+        &[
+            Panel {
+                title: format!("top-1 similarity: {title}"),
+                desc: (
+                    "cosine similarity of the top-1 neighbour".into(),
+                    "fraction of queries".into(),
+                ),
+                lines: vec![
+                    fractions("train", &d.train_top1, false),
+                    fractions("val", &d.val_top1, true),
+                ],
+            },
+            Panel {
+                title: "val MSE by decile of top-1 similarity".into(),
+                desc: (
+                    "decile (1 = least similar)".into(),
+                    "val MSE (z-scored actions)".into(),
+                ),
+                lines: vec![
+                    by_decile("model", |g| g.val_mse, false),
+                    by_decile("kNN prior (mean of the k actions)", |g| g.knn_mse, true),
+                ],
+            },
+        ],
+    )
 }
 
 #[cfg(test)]
@@ -485,7 +575,14 @@ mod tests {
             points: vec![(25.0, 0.5, 0.05), (50.0, 0.4, 0.02)],
             dashed: true,
         };
-        let img = decode(&sweep("sweep", &[line]).unwrap());
+        let panel = |x: &str| Panel {
+            title: "sweep".into(),
+            desc: (x.into(), "val MSE".into()),
+            lines: vec![line.clone()],
+        };
+        let img = decode(&sweep(&[panel("demos")]).unwrap());
         assert_eq!(img.dimensions(), (900, 560));
+        let img = decode(&sweep(&[panel("demos"), panel("k")]).unwrap());
+        assert_eq!(img.dimensions(), (1800, 560));
     }
 }

@@ -5,6 +5,7 @@
 use crate::checkpoint::{Checkpoint, CheckpointMeta, CHECKPOINT_FORMAT};
 use crate::config::TrainConfig;
 use crate::data::{prepare, Prepared, A};
+use crate::diagnostics::diagnostics;
 use crate::error::TrainError;
 use crate::frames::frames;
 use crate::plots::{self, TransitionRow};
@@ -12,7 +13,9 @@ use crate::trainer::{train, EpochRecord, Trained};
 use raid_bank::{load, resolve, Bank};
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{run_dir, RUN_MANIFEST};
-use raid_schemas::run::{RunBank, RunMetrics, RunRetrieval, RunTiming, RUN_FORMAT};
+use raid_schemas::run::{
+    RetrievalDiagnostics, RunBank, RunMetrics, RunRetrieval, RunTiming, RUN_FORMAT,
+};
 use raid_schemas::{short_id, RunId, RunManifest};
 use raid_store::objects::{IfFileExists, PublishOutcome};
 use raid_store::Store;
@@ -35,6 +38,8 @@ pub mod files {
     pub const PER_DIM_PNG: &str = "val_mse_per_dim.png";
     /// Predicted vs ground-truth actions of 16 validation transitions.
     pub const TRANSITIONS_PNG: &str = "transitions.png";
+    /// Top-1 similarity histograms and validation MSE by similarity decile.
+    pub const RETRIEVAL_PNG: &str = "retrieval.png";
 }
 
 /// Validation transitions drawn in `transitions.png`.
@@ -79,6 +84,7 @@ impl RunReport {
              val MSE {val:.4}{best} (train loss {train:.4}); {nt} train / {nv} val transitions; \
              {wall:.1} s ({spe:.3} s/epoch, retrieval once {ret:.2} s)\n\
              per dim: {dims}\n\
+             {retrieval}\n\
              files: {dir}/",
             id = m.id,
             model = m.model,
@@ -94,9 +100,31 @@ impl RunReport {
             wall = m.wall_seconds,
             spe = m.timing.seconds_per_epoch,
             ret = m.timing.retrieval_seconds,
+            retrieval = retrieval_line(m),
             dir = run_dir(m.id.as_str()),
         )
     }
+}
+
+/// One line on the run's neighbours: k, median top-1 similarity of both splits,
+/// and the validation MSE in the least and most similar deciles.
+fn retrieval_line(m: &RunManifest) -> String {
+    let k = m.retrieval.k;
+    let Some(d) = &m.retrieval.diagnostics else {
+        return format!("retrieval: k={k}");
+    };
+    let (first, last) = (d.val_by_decile.first(), d.val_by_decile.last());
+    let deciles = match (first, last) {
+        (Some(lo), Some(hi)) => format!(
+            "; val MSE {:.4} in the least similar decile (kNN {:.4}), {:.4} in the most (kNN {:.4})",
+            lo.val_mse, lo.knn_mse, hi.val_mse, hi.knn_mse
+        ),
+        _ => String::new(),
+    };
+    format!(
+        "retrieval: k={k}, median top-1 similarity train {:.3} / val {:.3}{deciles}",
+        d.train_top1.quantiles[3], d.val_top1.quantiles[3]
+    )
 }
 
 /// Trains `config.model` on the bank `reference` resolves to and records the run.
@@ -126,6 +154,7 @@ pub async fn train_run(
         data: &data,
         config,
         trained: &trained,
+        diagnostics: diagnostics(&data, &trained.val_predictions),
     };
     write_run(store, run, timing, started).await
 }
@@ -202,6 +231,7 @@ struct RunInputs<'a> {
     data: &'a Prepared,
     config: &'a TrainConfig,
     trained: &'a Trained,
+    diagnostics: RetrievalDiagnostics,
 }
 
 /// Writes `runs/<run_id>/`: the checkpoint and figures, then the manifest last.
@@ -300,6 +330,10 @@ async fn run_files(
             &trained.best_val_per_dim,
         )?,
     ));
+    out.push((
+        files::RETRIEVAL_PNG,
+        plots::retrieval(&format!("k={}, {title}", c.k), &run.diagnostics)?,
+    ));
     let rows = figure_rows(store, run.bank, run.data, trained, c.seed).await?;
     out.push((
         files::TRANSITIONS_PNG,
@@ -373,6 +407,7 @@ fn run_manifest(
             k: data.k,
             train: data.train_audit.clone(),
             val: data.val_audit.clone(),
+            diagnostics: Some(run.diagnostics.clone()),
         },
         wall_seconds: started.elapsed().as_secs_f64(),
         timing,
