@@ -1,12 +1,13 @@
-//! `raidstore sweep`: validation MSE vs number of demos, for each model and
-//! protocol over several seeds. One bank per (protocol, N) is built or reused by
-//! id; every (protocol, N, model, seed) cell is one run. Finished cells are
-//! recorded in `sweeps/<sweep_id>/cells/`, so a rerun trains only what is
-//! missing. The summary is `sweep.json`, `sweep.md` and `sweep.png`.
+//! `raidstore sweep`: validation MSE vs number of demos and neighbours k, for
+//! each model and protocol over several seeds. One bank per (protocol, N) is
+//! built or reused by id; every (protocol, N, model, k, seed) cell is one run
+//! (`direct` reads no neighbours, so it runs at the first k only). Finished
+//! cells are recorded in `sweeps/<sweep_id>/cells/`, so a rerun trains only
+//! what is missing. The summary is `sweep.json`, `sweep.md` and `sweep.png`.
 
 use crate::config::{ModelKind, TrainConfig};
 use crate::error::TrainError;
-use crate::plots::{self, SweepLine};
+use crate::plots::{self, Panel, SweepLine};
 use crate::run::train_run;
 use raid_bank::build_bank;
 use raid_schemas::bank::Selection;
@@ -35,6 +36,8 @@ pub struct SweepSpec {
     pub seeds: Vec<u64>,
     /// Models.
     pub models: Vec<ModelKind>,
+    /// Neighbours per query to sweep (`train.k` is set per cell).
+    pub ks: Vec<usize>,
     /// Protocols.
     pub protocols: Vec<Protocol>,
     /// Validation fraction of each task's demos.
@@ -62,6 +65,9 @@ pub struct Cell {
     pub demos: usize,
     /// Model.
     pub model: ModelKind,
+    /// Neighbours per query.
+    #[serde(default = "default_k")]
+    pub k: usize,
     /// Training seed.
     pub seed: u64,
     /// Bank name.
@@ -74,13 +80,20 @@ pub struct Cell {
     pub val_mse: f64,
 }
 
-/// Mean ± sd of one (protocol, model, N) over seeds.
+/// The k of cells recorded before k was swept.
+fn default_k() -> usize {
+    TrainConfig::default().k
+}
+
+/// Mean ± sd of one (protocol, model, k, N) over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Aggregate {
     /// Protocol.
     pub protocol: Protocol,
     /// Model.
     pub model: ModelKind,
+    /// Neighbours per query.
+    pub k: usize,
     /// Demos.
     pub demos: usize,
     /// Seeds finished.
@@ -102,7 +115,7 @@ pub struct SweepSummary {
     pub spec: SweepSpec,
     /// Every cell.
     pub cells: Vec<Cell>,
-    /// Mean ± sd per (protocol, model, N).
+    /// Mean ± sd per (protocol, model, k, N).
     pub table: Vec<Aggregate>,
 }
 
@@ -121,8 +134,20 @@ pub struct SweepReport {
     pub dir: String,
 }
 
-fn cell_key(p: Protocol, n: usize, m: ModelKind, seed: u64) -> String {
-    format!("{p}-n{n}-{m}-s{seed}")
+fn cell_key(p: Protocol, n: usize, m: ModelKind, k: usize, seed: u64) -> String {
+    format!("{p}-n{n}-{m}-k{k}-s{seed}")
+}
+
+impl SweepSpec {
+    /// The k values `model` is run at: every swept k, or only the first for a
+    /// model that reads no neighbours.
+    pub fn ks_of(&self, model: ModelKind) -> &[usize] {
+        if model.reads_neighbours() {
+            &self.ks
+        } else {
+            &self.ks[..1.min(self.ks.len())]
+        }
+    }
 }
 
 /// Bank name of the sweep's (protocol, N) bank.
@@ -150,15 +175,18 @@ pub async fn sweep(
         for &n in &spec.demos {
             let bank = sweep_bank(store, spec, protocol, n).await?;
             for &model in &spec.models {
-                for &seed in &spec.seeds {
-                    let (cell, resumed_cell) =
-                        cell(store, spec, &dir, &bank, model, seed, progress).await?;
-                    if resumed_cell {
-                        resumed += 1;
-                    } else {
-                        trained += 1;
+                for &k in spec.ks_of(model) {
+                    for &seed in &spec.seeds {
+                        let at = CellAt { model, k, seed };
+                        let (cell, resumed_cell) =
+                            cell(store, spec, &dir, &bank, at, progress).await?;
+                        if resumed_cell {
+                            resumed += 1;
+                        } else {
+                            trained += 1;
+                        }
+                        cells.push(cell);
                     }
-                    cells.push(cell);
                 }
             }
         }
@@ -184,9 +212,17 @@ fn check(spec: &SweepSpec) -> Result<(), TrainError> {
     if spec.demos.is_empty()
         || spec.seeds.is_empty()
         || spec.models.is_empty()
+        || spec.ks.is_empty()
         || spec.protocols.is_empty()
     {
         return Err(TrainError::EmptySweep);
+    }
+    for &k in &spec.ks {
+        TrainConfig {
+            k,
+            ..spec.train.clone()
+        }
+        .validate()?;
     }
     Ok(spec.train.validate()?)
 }
@@ -229,6 +265,14 @@ async fn sweep_bank(
     })
 }
 
+/// Where a cell sits on a bank: model, k and seed.
+#[derive(Debug, Clone, Copy)]
+struct CellAt {
+    model: ModelKind,
+    k: usize,
+    seed: u64,
+}
+
 /// One cell: the recorded one when it is finished on this bank snapshot (and
 /// `true`), else a new run, recorded (and `false`).
 async fn cell(
@@ -236,11 +280,11 @@ async fn cell(
     spec: &SweepSpec,
     dir: &str,
     bank: &SweepBank,
-    model: ModelKind,
-    seed: u64,
+    at: CellAt,
     progress: bool,
 ) -> Result<(Cell, bool), TrainError> {
-    let key = cell_key(bank.protocol, bank.demos, model, seed);
+    let CellAt { model, k, seed } = at;
+    let key = cell_key(bank.protocol, bank.demos, model, k, seed);
     let path = format!("{dir}/cells/{key}.json");
     if let Some(cell) = finished_cell(store, &path, &bank.id).await? {
         return Ok((cell, true));
@@ -248,6 +292,7 @@ async fn cell(
     let config = TrainConfig {
         model,
         seed,
+        k,
         ..spec.train.clone()
     };
     let reference = format!("{}@{}", bank.name, bank.id);
@@ -265,6 +310,7 @@ async fn cell(
         protocol: bank.protocol,
         demos: bank.demos,
         model,
+        k,
         seed,
         bank_name: bank.name.clone(),
         bank_id: bank.id.clone(),
@@ -304,16 +350,8 @@ async fn write_summary(
     dir: &str,
     summary: &SweepSummary,
 ) -> Result<String, TrainError> {
-    let spec = &summary.spec;
     let markdown = markdown(summary);
-    let png = plots::sweep(
-        &format!(
-            "val MSE vs demos: {} / {}",
-            spec.dataset,
-            short_id(spec.encoder_id.as_str())
-        ),
-        &plot_lines(summary),
-    )?;
+    let png = plots::sweep(&plot_panels(summary))?;
     store
         .put_object(
             &format!("{dir}/sweep.json"),
@@ -327,12 +365,12 @@ async fn write_summary(
     Ok(markdown)
 }
 
-/// Mean ± sample sd over seeds of every (protocol, model, N).
+/// Mean ± sample sd over seeds of every (protocol, model, k, N).
 pub fn aggregate(cells: &[Cell]) -> Vec<Aggregate> {
-    let mut groups: BTreeMap<(String, ModelKind, usize), Vec<&Cell>> = BTreeMap::new();
+    let mut groups: BTreeMap<(String, ModelKind, usize, usize), Vec<&Cell>> = BTreeMap::new();
     for c in cells {
         groups
-            .entry((c.protocol.to_string(), c.model, c.demos))
+            .entry((c.protocol.to_string(), c.model, c.k, c.demos))
             .or_default()
             .push(c);
     }
@@ -349,6 +387,7 @@ pub fn aggregate(cells: &[Cell]) -> Vec<Aggregate> {
             Aggregate {
                 protocol: g[0].protocol,
                 model: g[0].model,
+                k: g[0].k,
                 demos: g[0].demos,
                 runs: g.len(),
                 mean,
@@ -359,64 +398,126 @@ pub fn aggregate(cells: &[Cell]) -> Vec<Aggregate> {
         .collect()
 }
 
-fn plot_lines(s: &SweepSummary) -> Vec<SweepLine> {
-    let mut lines: BTreeMap<(String, ModelKind), SweepLine> = BTreeMap::new();
-    for a in &s.table {
-        lines
-            .entry((a.protocol.to_string(), a.model))
-            .or_insert_with(|| SweepLine {
-                label: format!(
-                    "{} ({})",
-                    a.model,
-                    if a.protocol == Protocol::Paper {
-                        "PAPER, leaky"
-                    } else {
-                        "honest"
-                    }
-                ),
-                points: Vec::new(),
-                dashed: a.protocol == Protocol::Paper,
-            })
-            .points
-            .push((a.demos as f64, a.mean, a.sd));
+impl SweepSummary {
+    /// The aggregate of (protocol, model, k, N); `direct` is found at any k.
+    pub fn at(&self, p: Protocol, m: ModelKind, k: usize, n: usize) -> Option<&Aggregate> {
+        self.table.iter().find(|a| {
+            a.protocol == p && a.model == m && a.demos == n && (a.k == k || !m.reads_neighbours())
+        })
     }
-    lines.into_values().collect()
+
+    /// The k the demos panel is drawn at: 3 (the paper's) when swept, else the first.
+    pub fn reference_k(&self) -> usize {
+        let ks = &self.spec.ks;
+        if ks.contains(&3) {
+            3
+        } else {
+            ks[0]
+        }
+    }
 }
 
-/// `sweep.md`: one table per protocol, models as rows, N as columns.
+/// A legend entry: model and protocol.
+fn line_label(m: ModelKind, p: Protocol) -> String {
+    let protocol = if p == Protocol::Paper {
+        "PAPER, leaky"
+    } else {
+        "honest"
+    };
+    format!("{m} ({protocol})")
+}
+
+/// One line per (protocol, model) through `xs`, each point from `point`.
+fn lines_over<'a>(
+    s: &'a SweepSummary,
+    xs: &[usize],
+    point: impl Fn(Protocol, ModelKind, usize) -> Option<&'a Aggregate>,
+) -> Vec<SweepLine> {
+    let mut lines = Vec::new();
+    for &p in &s.spec.protocols {
+        for &m in &s.spec.models {
+            let points: Vec<(f64, f64, f64)> = xs
+                .iter()
+                .filter_map(|&x| point(p, m, x).map(|a| (x as f64, a.mean, a.sd)))
+                .collect();
+            if !points.is_empty() {
+                lines.push(SweepLine {
+                    label: line_label(m, p),
+                    points,
+                    dashed: p == Protocol::Paper,
+                });
+            }
+        }
+    }
+    lines
+}
+
+/// `sweep.png`'s panels: val MSE vs N at the reference k, and (when several k
+/// are swept) val MSE vs k at the largest N, `direct` flat across k.
+fn plot_panels(s: &SweepSummary) -> Vec<Panel> {
+    let spec = &s.spec;
+    let what = format!("{} / {}", spec.dataset, short_id(spec.encoder_id.as_str()));
+    let y = "val MSE (z-scored actions)".to_string();
+    let k = s.reference_k();
+    let mut panels = vec![Panel {
+        title: format!("val MSE vs demos at k={k}: {what}"),
+        desc: ("demos (N)".into(), y.clone()),
+        lines: lines_over(s, &spec.demos, |p, m, n| s.at(p, m, k, n)),
+    }];
+    if spec.ks.len() > 1 {
+        let n = *spec.demos.iter().max().expect("demos checked non-empty");
+        panels.push(Panel {
+            title: format!("val MSE vs k at N={n}: {what}"),
+            desc: ("neighbours per query (k)".into(), y),
+            lines: lines_over(s, &spec.ks, |p, m, k| s.at(p, m, k, n)),
+        });
+    }
+    panels
+}
+
+/// `sweep.md`: one table per protocol, (model, k) as rows, N as columns, the
+/// best k of each model per N, and every cell.
 pub fn markdown(s: &SweepSummary) -> String {
     let mut md = format!(
-        "# Sweep {}\n\nDataset `{}`, encoder `{}`, seeds {:?}, {} epochs, batch {}, lr {}; validation MSE on \
-         z-scored actions (mean ± sd over seeds).\n",
+        "# Sweep {}\n\nDataset `{}`, encoder `{}`, seeds {:?}, k {:?}, {} epochs, batch {}, lr {}; \
+         validation MSE on z-scored actions (mean ± sd over seeds). `direct` reads no neighbours, \
+         so it runs at the first k only.\n",
         s.id,
         s.spec.dataset,
         s.spec.encoder_id,
         s.spec.seeds,
+        s.spec.ks,
         s.spec.train.epochs,
         s.spec.train.batch,
         s.spec.train.lr
     );
     for &p in &s.spec.protocols {
-        md.push_str(&format!("\n## {}\n\n{}\n\n| model |", p, p.label()));
+        md.push_str(&format!("\n## {}\n\n{}\n\n| model | k |", p, p.label()));
         for n in &s.spec.demos {
             md.push_str(&format!(" N={n} |"));
         }
-        md.push_str("\n|---|");
+        md.push_str("\n|---|---|");
         md.push_str(&"---|".repeat(s.spec.demos.len()));
         md.push('\n');
         for &m in &s.spec.models {
-            md.push_str(&format!("| {m} |"));
-            for &n in &s.spec.demos {
-                match s
-                    .table
-                    .iter()
-                    .find(|a| a.protocol == p && a.model == m && a.demos == n)
-                {
-                    Some(a) => md.push_str(&format!(" {:.3} ± {:.3} |", a.mean, a.sd)),
-                    None => md.push_str(" – |"),
+            for &k in s.spec.ks_of(m) {
+                let shown = if m.reads_neighbours() {
+                    k.to_string()
+                } else {
+                    "–".into()
+                };
+                md.push_str(&format!("| {m} | {shown} |"));
+                for &n in &s.spec.demos {
+                    match s.at(p, m, k, n) {
+                        Some(a) => md.push_str(&format!(" {:.3} ± {:.3} |", a.mean, a.sd)),
+                        None => md.push_str(" – |"),
+                    }
                 }
+                md.push('\n');
             }
-            md.push('\n');
+        }
+        if s.spec.ks.len() > 1 {
+            md.push_str(&best_k_lines(s, p));
         }
         md.push_str("\nBanks: ");
         let banks: Vec<String> = s
@@ -439,13 +540,14 @@ pub fn markdown(s: &SweepSummary) -> String {
         md.push_str(&banks.join(", "));
         md.push('\n');
     }
-    md.push_str("\n## Cells\n\n| protocol | N | model | seed | val MSE | bank id | run |\n|---|---|---|---|---|---|---|\n");
+    md.push_str("\n## Cells\n\n| protocol | N | model | k | seed | val MSE | bank id | run |\n|---|---|---|---|---|---|---|---|\n");
     for c in &s.cells {
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {:.4} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {:.4} | {} | {} |\n",
             c.protocol,
             c.demos,
             c.model,
+            c.k,
             c.seed,
             c.val_mse,
             short_id(&c.bank_id),
@@ -453,6 +555,30 @@ pub fn markdown(s: &SweepSummary) -> String {
         ));
     }
     md
+}
+
+/// The lowest-mean k of every neighbour-reading model at each N, under `p`.
+fn best_k_lines(s: &SweepSummary, p: Protocol) -> String {
+    let mut out = String::from("\nBest k (lowest mean):");
+    for &m in s.spec.models.iter().filter(|m| m.reads_neighbours()) {
+        let best: Vec<String> = s
+            .spec
+            .demos
+            .iter()
+            .filter_map(|&n| {
+                s.spec
+                    .ks
+                    .iter()
+                    .filter_map(|&k| s.at(p, m, k, n))
+                    .min_by(|a, b| a.mean.total_cmp(&b.mean))
+                    .map(|a| format!("N={n} k={}", a.k))
+            })
+            .collect();
+        out.push_str(&format!(" {m}: {};", best.join(", ")));
+    }
+    out.pop();
+    out.push('\n');
+    out
 }
 
 #[cfg(test)]
@@ -464,6 +590,7 @@ mod tests {
             protocol: p,
             demos: n,
             model: m,
+            k: 3,
             seed,
             bank_name: "b".into(),
             bank_id: "f".repeat(64),
@@ -491,6 +618,7 @@ mod tests {
             demos: vec![25],
             seeds: vec![1, 2],
             models: vec![ModelKind::Raid],
+            ks: vec![3],
             protocols: vec![Protocol::Honest, Protocol::Paper],
             val_fraction: 0.2,
             split_seed: 0,
@@ -503,11 +631,94 @@ mod tests {
             table: t,
         };
         let md = markdown(&s);
-        assert!(md.contains("| raid | 0.500 ± 0.141 |"), "{md}");
+        assert!(md.contains("| raid | 3 | 0.500 ± 0.141 |"), "{md}");
         assert!(md.contains("PAPER"), "paper protocol is labelled");
         assert_eq!(
             md.matches("| r1 |").count() + md.matches("| r2 |").count(),
             3
+        );
+    }
+
+    #[test]
+    fn a_k_sweep_has_a_row_per_k_runs_direct_once_and_draws_a_k_panel() {
+        let spec = SweepSpec {
+            dataset: "d".into(),
+            encoder_id: EncoderId::from_stored("e"),
+            camera: "agentview".into(),
+            alignment: Alignment::Next,
+            demos: vec![10, 20],
+            seeds: vec![1],
+            models: vec![ModelKind::RaidSa, ModelKind::Direct],
+            ks: vec![1, 5],
+            protocols: vec![Protocol::Honest],
+            val_fraction: 0.2,
+            split_seed: 0,
+            train: TrainConfig::default(),
+        };
+        assert_eq!(spec.ks_of(ModelKind::RaidSa), &[1, 5]);
+        assert_eq!(spec.ks_of(ModelKind::Direct), &[1]);
+        let mut cells = Vec::new();
+        for n in [10, 20] {
+            let later = if n == 20 { 0.125 } else { 0.0 };
+            for (k, v) in [(1, 0.75), (5, 0.5)] {
+                cells.push(Cell {
+                    k,
+                    ..cell(Protocol::Honest, n, ModelKind::RaidSa, 1, v + later)
+                });
+            }
+            cells.push(Cell {
+                k: 1,
+                ..cell(Protocol::Honest, n, ModelKind::Direct, 1, 0.5)
+            });
+        }
+        let s = SweepSummary {
+            id: spec.id(),
+            table: aggregate(&cells),
+            spec,
+            cells,
+        };
+        assert_eq!(s.reference_k(), 1);
+        assert_eq!(
+            s.at(Protocol::Honest, ModelKind::Direct, 5, 10)
+                .unwrap()
+                .mean,
+            0.5
+        );
+        let md = markdown(&s);
+        assert!(
+            md.contains("| raid-sa | 1 | 0.750 ± 0.000 | 0.875 ± 0.000 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| raid-sa | 5 | 0.500 ± 0.000 | 0.625 ± 0.000 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| direct | – | 0.500 ± 0.000 | 0.500 ± 0.000 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("Best k (lowest mean): raid-sa: N=10 k=5, N=20 k=5\n"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| honest | 20 | raid-sa | 5 | 1 | 0.6250 |"),
+            "{md}"
+        );
+        let panels = plot_panels(&s);
+        assert_eq!(panels.len(), 2);
+        assert!(
+            panels[1].title.contains("vs k at N=20"),
+            "{}",
+            panels[1].title
+        );
+        let k_axis: Vec<Vec<(f64, f64, f64)>> =
+            panels[1].lines.iter().map(|l| l.points.clone()).collect();
+        assert_eq!(k_axis[0], vec![(1.0, 0.875, 0.0), (5.0, 0.625, 0.0)]);
+        assert_eq!(
+            k_axis[1],
+            vec![(1.0, 0.5, 0.0), (5.0, 0.5, 0.0)],
+            "direct is flat"
         );
     }
 }

@@ -33,10 +33,11 @@ pub struct OptimArgs {
 }
 
 impl OptimArgs {
-    fn config(&self, model: ModelKind, seed: u64) -> TrainConfig {
+    fn config(&self, model: ModelKind, seed: u64, k: usize) -> TrainConfig {
         TrainConfig {
             model,
             seed,
+            k,
             epochs: self.epochs,
             batch: self.batch,
             lr: self.lr,
@@ -53,9 +54,13 @@ pub struct TrainArgs {
     /// The bank: NAME (its `latest`), NAME@TAG or NAME@ID-PREFIX; the run pins the id.
     #[arg(long)]
     bank: String,
-    /// `raid`, `direct`, `knn`, or `forward` (a latent world model f_t -> f_{t+1}).
+    /// `raid`, `raid-sa` (similarity-aware RAID), `direct`, `knn`, or `forward`
+    /// (a latent world model f_t -> f_{t+1}).
     #[arg(long, default_value = "raid")]
     model: String,
+    /// Neighbours retrieved per transition (the run and its checkpoint keep it).
+    #[arg(long, default_value_t = 3)]
+    k: usize,
     /// Seed of initialisation, shuffling, dropout and jitter.
     #[arg(long, default_value_t = 42)]
     seed: u64,
@@ -89,9 +94,12 @@ pub struct SweepArgs {
     /// Training seeds.
     #[arg(long, value_delimiter = ',', default_value = "42,1337,2024")]
     seeds: Vec<u64>,
-    /// Models.
+    /// Models: any of raid, raid-sa, direct, knn.
     #[arg(long, value_delimiter = ',', default_value = "raid,direct,knn")]
     models: Vec<ModelKind>,
+    /// Neighbours per transition to sweep, e.g. 1,3,5,10 (direct runs at the first only).
+    #[arg(long, value_delimiter = ',', default_value = "3")]
+    k: Vec<usize>,
     /// `honest`, `paper` or `both`.
     #[arg(long, default_value = "honest")]
     protocol: String,
@@ -108,7 +116,7 @@ pub async fn train(store: &Store, a: TrainArgs) -> Result<()> {
         return train_forward(store, a).await;
     }
     let model: ModelKind = a.model.parse()?;
-    let config = a.optim.config(model, a.seed);
+    let config = a.optim.config(model, a.seed, a.k);
     let report = train_run(store, &a.bank, &config, true)
         .await
         .with_context(|| format!("training {} on bank `{}`", a.model, a.bank))?;
@@ -152,9 +160,10 @@ pub async fn runs(store: &Store, cmd: RunsCommand) -> Result<()> {
     match cmd {
         RunsCommand::List => {
             outln!(
-                "{:<34} {:<7} {:<22} {:<7} {:>6} {:>7} {:>10} {:>8}",
+                "{:<34} {:<7} {:>3} {:<22} {:<7} {:>6} {:>7} {:>10} {:>8}",
                 "run",
                 "model",
+                "k",
                 "bank",
                 "proto",
                 "seed",
@@ -164,9 +173,10 @@ pub async fn runs(store: &Store, cmd: RunsCommand) -> Result<()> {
             )?;
             for m in store.run_manifests().await? {
                 outln!(
-                    "{:<34} {:<7} {:<22} {:<7} {:>6} {:>7} {:>10.4} {:>8.1}",
+                    "{:<34} {:<7} {:>3} {:<22} {:<7} {:>6} {:>7} {:>10.4} {:>8.1}",
                     m.id,
                     m.model,
+                    m.retrieval.k,
                     format!("{}@{}", m.bank.name, &m.bank.id.as_str()[..8]),
                     m.bank.protocol,
                     m.seed,
@@ -216,10 +226,11 @@ pub async fn run_sweep(store: &Store, a: SweepArgs) -> Result<()> {
         demos: a.demos,
         seeds: a.seeds,
         models: a.models,
+        ks: a.k,
         protocols,
         val_fraction: a.source.val_fraction,
         split_seed: a.split_seed,
-        train: a.optim.config(ModelKind::Raid, 0),
+        train: a.optim.config(ModelKind::Raid, 0, TrainConfig::default().k),
     };
     let report = sweep(store, &spec, true).await?;
     outln!("{}", report.markdown)?;
