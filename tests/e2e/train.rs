@@ -1,7 +1,8 @@
 //! End-to-end tests of `raidstore train`, `runs` and `sweep` on a synthetic
 //! dataset with the built-in encoder: learning beats the baselines, the paper
 //! protocol's leak is reproduced (and the honest one has none), CPU runs are
-//! bit-identical, runs are listed and queryable, sweeps resume.
+//! bit-identical, runs are listed and queryable, sweeps resume and sweep k;
+//! `raid-sa` trains, keeps its k and records retrieval diagnostics.
 
 use crate::common::*;
 use raid_bank::load_ref;
@@ -135,7 +136,12 @@ fn raid_and_direct_beat_knn_and_the_zero_predictor() {
             "{name}"
         );
     }
-    for png in ["loss.png", "val_mse_per_dim.png", "transitions.png"] {
+    for png in [
+        "loss.png",
+        "val_mse_per_dim.png",
+        "transitions.png",
+        "retrieval.png",
+    ] {
         let img = image::open(run_file(&raid, png)).unwrap();
         assert!(img.width() > 500, "{png}");
     }
@@ -320,4 +326,151 @@ fn a_sweep_tabulates_every_cell_and_resumes() {
     assert!(std::fs::read_to_string(dir.join("sweep.md"))
         .unwrap()
         .contains("| raid |"));
+}
+
+#[test]
+fn raid_sa_trains_at_the_k_asked_and_records_retrieval_diagnostics() {
+    let sa = train("honest", "raid-sa", &["--k", "5"]);
+    let knn = train("honest", "knn", &["--k", "5"]);
+    let zero = zero_predictor_mse("honest");
+    let (v, k) = (val_mse(&sa), val_mse(&knn));
+    eprintln!("val MSE: raid-sa {v:.4}, knn {k:.4}, zero {zero:.4}");
+    assert!(
+        v < 0.9 * k && v < 0.7 * zero,
+        "raid-sa {v:.4} vs knn {k:.4}, zero {zero:.4}"
+    );
+    assert_eq!(sa["model"], "raid-sa");
+    assert_eq!(sa["config"]["model"], "raid-sa");
+    assert_eq!(sa["config"]["k"], 5);
+    let r = &sa["retrieval"];
+    assert_eq!(r["k"], 5);
+    assert_eq!(
+        r["val"]["neighbours"],
+        5 * sa["metrics"]["val_transitions"].as_u64().unwrap()
+    );
+    let d = &r["diagnostics"];
+    let edges = d["bin_edges"].as_array().unwrap();
+    for (split, n) in [
+        ("train_top1", "train_transitions"),
+        ("val_top1", "val_transitions"),
+    ] {
+        let hist = d[split]["histogram"].as_array().unwrap();
+        assert_eq!(hist.len() + 1, edges.len());
+        let total: u64 = hist.iter().map(|c| c.as_u64().unwrap()).sum();
+        assert_eq!(total, sa["metrics"][n].as_u64().unwrap(), "{split}");
+        let q: Vec<f64> = d[split]["quantiles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert!(
+            q.windows(2).all(|w| w[0] <= w[1]) && q[6] <= 1.0 + 1e-6,
+            "{q:?}"
+        );
+    }
+    let deciles = d["val_by_decile"].as_array().unwrap();
+    assert_eq!(deciles.len(), 10);
+    // Weighted by queries, the deciles' MSE is the run's validation MSE.
+    let (mut sum, mut n) = (0.0, 0.0);
+    for g in deciles {
+        let q = g["queries"].as_f64().unwrap();
+        sum += g["val_mse"].as_f64().unwrap() * q;
+        n += q;
+        assert!(g["min_similarity"].as_f64() <= g["max_similarity"].as_f64());
+    }
+    assert!((sum / n - v).abs() < 1e-4, "{} vs {v}", sum / n);
+    // The kNN run's model error is its prior's, decile by decile.
+    for g in knn["retrieval"]["diagnostics"]["val_by_decile"]
+        .as_array()
+        .unwrap()
+    {
+        let (m, p) = (
+            g["val_mse"].as_f64().unwrap(),
+            g["knn_mse"].as_f64().unwrap(),
+        );
+        assert!((m - p).abs() < 1e-5, "{g}");
+    }
+    let img = image::open(run_file(&sa, "retrieval.png")).unwrap();
+    assert_eq!((img.width(), img.height()), (1800, 560));
+    // The checkpoint carries k and the similarity standardisation.
+    let ck = std::fs::read(run_file(&sa, "model.safetensors")).unwrap();
+    let ck = raid_train::Checkpoint::from_bytes(&ck, "model.safetensors").unwrap();
+    assert_eq!(ck.meta.config.k, 5);
+    assert!(ck.tensors.contains_key("norm.sim_std"));
+    let listed = ok(store(), &["runs", "list"]);
+    let line = listed
+        .lines()
+        .find(|l| l.starts_with(sa["id"].as_str().unwrap()))
+        .unwrap();
+    assert!(line.contains("raid-sa   5 honest@"), "{line}");
+}
+
+#[test]
+fn a_k_sweep_runs_every_model_at_every_k_and_draws_the_k_axis() {
+    let args = [
+        "sweep",
+        "--dataset",
+        DATASET,
+        "--demos",
+        "8,20",
+        "--seeds",
+        "3",
+        "--models",
+        "raid,raid-sa,direct,knn",
+        "--k",
+        "1,3",
+        "--protocol",
+        "both",
+        "--epochs",
+        "2",
+        "--batch",
+        "64",
+    ];
+    let out = ok(store(), &args);
+    // Per protocol and N: raid, raid-sa and knn at 2 k, direct once.
+    assert!(
+        out.contains("28 cells trained, 0 already finished"),
+        "{out}"
+    );
+    let id = out
+        .lines()
+        .find_map(|l| l.strip_prefix("sweep "))
+        .and_then(|l| l.split(':').next())
+        .unwrap()
+        .to_string();
+    let dir = Path::new(store()).join("sweeps").join(&id);
+    let summary: Value =
+        serde_json::from_slice(&std::fs::read(dir.join("sweep.json")).unwrap()).unwrap();
+    let cells = summary["cells"].as_array().unwrap();
+    for (model, ks) in [
+        ("raid", vec![1, 3]),
+        ("raid-sa", vec![1, 3]),
+        ("knn", vec![1, 3]),
+        ("direct", vec![1]),
+    ] {
+        let mut got: Vec<u64> = cells
+            .iter()
+            .filter(|c| c["model"] == model)
+            .map(|c| c["k"].as_u64().unwrap())
+            .collect();
+        got.sort_unstable();
+        got.dedup();
+        assert_eq!(got, ks, "{model}");
+    }
+    for c in cells {
+        let run = ok(store(), &["runs", "show", c["run_id"].as_str().unwrap()]);
+        let run: Value = serde_json::from_str(&run).unwrap();
+        assert_eq!(run["retrieval"]["k"], c["k"], "{c}");
+        assert_eq!(run["config"]["model"], c["model"], "{c}");
+    }
+    let md = std::fs::read_to_string(dir.join("sweep.md")).unwrap();
+    assert!(
+        md.contains("| raid-sa | 1 |") && md.contains("| raid-sa | 3 |"),
+        "{md}"
+    );
+    assert!(md.contains("| direct | – |"), "{md}");
+    assert!(md.contains("Best k (lowest mean): raid: N=8 k="), "{md}");
+    let img = image::open(dir.join("sweep.png")).unwrap();
+    assert_eq!(img.width(), 1800, "a demos panel and a k panel");
 }
