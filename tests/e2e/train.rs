@@ -101,6 +101,18 @@ fn zero_predictor_mse(reference: &str) -> f64 {
     sum / n as f64
 }
 
+/// The folder of the sweep `sweep`'s output names, and its `sweep.json`.
+fn sweep_outputs(out: &str) -> (std::path::PathBuf, Value) {
+    let id = out
+        .lines()
+        .find_map(|l| l.strip_prefix("sweep "))
+        .and_then(|l| l.split(':').next())
+        .unwrap();
+    let dir = Path::new(store()).join("sweeps").join(id);
+    let summary = serde_json::from_slice(&std::fs::read(dir.join("sweep.json")).unwrap()).unwrap();
+    (dir, summary)
+}
+
 fn run_file(run: &Value, name: &str) -> std::path::PathBuf {
     Path::new(store())
         .join("runs")
@@ -302,15 +314,7 @@ fn a_sweep_tabulates_every_cell_and_resumes() {
         again.contains("0 cells trained, 16 already finished"),
         "{again}"
     );
-    let id = again
-        .lines()
-        .find_map(|l| l.strip_prefix("sweep "))
-        .and_then(|l| l.split(':').next())
-        .unwrap()
-        .to_string();
-    let dir = Path::new(store()).join("sweeps").join(&id);
-    let summary: Value =
-        serde_json::from_slice(&std::fs::read(dir.join("sweep.json")).unwrap()).unwrap();
+    let (dir, summary) = sweep_outputs(&again);
     assert_eq!(
         summary["cells"].as_array().unwrap().len(),
         16,
@@ -433,15 +437,7 @@ fn a_k_sweep_runs_every_model_at_every_k_and_draws_the_k_axis() {
         out.contains("28 cells trained, 0 already finished"),
         "{out}"
     );
-    let id = out
-        .lines()
-        .find_map(|l| l.strip_prefix("sweep "))
-        .and_then(|l| l.split(':').next())
-        .unwrap()
-        .to_string();
-    let dir = Path::new(store()).join("sweeps").join(&id);
-    let summary: Value =
-        serde_json::from_slice(&std::fs::read(dir.join("sweep.json")).unwrap()).unwrap();
+    let (dir, summary) = sweep_outputs(&out);
     let cells = summary["cells"].as_array().unwrap();
     for (model, ks) in [
         ("raid", vec![1, 3]),
