@@ -4,7 +4,9 @@
 //! and where it hurts.
 
 use crate::data::{Prepared, Split, A};
+use crate::model::{knn, Retrieved};
 use raid_schemas::run::{RetrievalDiagnostics, SimilarityDecile, SimilarityDistribution};
+use tch::Device;
 
 /// Bins of the similarity histograms.
 pub const BINS: usize = 20;
@@ -80,6 +82,7 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
 /// prior's MSE in each. Fewer groups when there are fewer queries.
 fn deciles(val: &Split, k: usize, predictions: &[f32]) -> Vec<SimilarityDecile> {
     let top1 = val.top1_sims(k);
+    let prior = knn_predictions(val, k);
     let n = top1.len();
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|a, b| top1[*a].total_cmp(&top1[*b]).then(a.cmp(b)));
@@ -87,45 +90,38 @@ fn deciles(val: &Split, k: usize, predictions: &[f32]) -> Vec<SimilarityDecile> 
         .filter_map(|g| {
             let group = &order[g * n / DECILES..(g + 1) * n / DECILES];
             let sims = group.iter().map(|q| top1[*q] as f64);
-            let model = mean_sq(group, |q| predictions[q * A..(q + 1) * A].to_vec(), val);
-            let knn = mean_sq(group, |q| knn_mean(val, k, q), val);
             (!group.is_empty()).then(|| SimilarityDecile {
                 decile: g + 1,
                 queries: group.len(),
                 min_similarity: sims.clone().fold(f64::INFINITY, f64::min),
                 max_similarity: sims.fold(f64::NEG_INFINITY, f64::max),
-                val_mse: model,
-                knn_mse: knn,
+                val_mse: mean_sq(group, predictions, val),
+                knn_mse: mean_sq(group, &prior, val),
             })
         })
         .collect()
 }
 
-/// Mean over `queries` and the 7 dims of (prediction − target)².
-fn mean_sq(queries: &[usize], predict: impl Fn(usize) -> Vec<f32>, val: &Split) -> f64 {
+/// Mean over `queries` and the 7 dims of (prediction − target)², for
+/// `predictions` of every query of `val` (n x 7).
+fn mean_sq(queries: &[usize], predictions: &[f32], val: &Split) -> f64 {
     let mut sum = 0f64;
     for &q in queries {
-        for (p, y) in predict(q).iter().zip(&val.y[q * A..(q + 1) * A]) {
-            sum += ((p - y) as f64).powi(2);
-        }
+        let (p, y) = (&predictions[q * A..(q + 1) * A], &val.y[q * A..(q + 1) * A]);
+        sum += p
+            .iter()
+            .zip(y)
+            .map(|(p, y)| ((p - y) as f64).powi(2))
+            .sum::<f64>();
     }
     sum / (queries.len() * A).max(1) as f64
 }
 
-/// The mean of query `q`'s valid neighbours' actions (zeros when none), as the
-/// kNN baseline predicts.
-fn knn_mean(s: &Split, k: usize, q: usize) -> Vec<f32> {
-    let mut mean = vec![0f32; A];
-    let mut count = 0;
-    for j in 0..k {
-        if s.nb_valid[q * k + j] {
-            count += 1;
-            let a = &s.nb_actions[(q * k + j) * A..(q * k + j + 1) * A];
-            mean.iter_mut().zip(a).for_each(|(m, v)| *m += v);
-        }
-    }
-    mean.iter_mut().for_each(|m| *m /= count.max(1) as f32);
-    mean
+/// What the kNN baseline predicts for every query of `s` (n x 7): [`knn`].
+fn knn_predictions(s: &Split, k: usize) -> Vec<f32> {
+    let nb = Retrieved::from_slices(k, s.neighbours(), Device::Cpu);
+    let mean = knn(&nb.actions, &nb.valid);
+    Vec::<f32>::try_from(mean.flatten(0, -1)).expect("f32 tensor")
 }
 
 #[cfg(test)]
