@@ -18,8 +18,8 @@ use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::run_dir;
 use raid_schemas::{short_id, RunManifest};
 use raid_store::{Store, StoreError};
-use raid_train::checkpoint::{Checkpoint, NeighbourSlices};
-use raid_train::model::{Policy, Retrieved, MISSING_SIMILARITY};
+use raid_train::checkpoint::Checkpoint;
+use raid_train::model::{similarities, NeighbourSlices, Policy, Retrieved};
 use raid_train::run::files::CHECKPOINT;
 use raid_train::TrainError;
 use std::time::Instant;
@@ -326,12 +326,7 @@ impl DeployPolicy<'_> {
         Ok(HeadInput {
             f_t,
             f_next,
-            nb_sims: nb
-                .scores
-                .iter()
-                .zip(&nb.valid)
-                .map(|(s, v)| if *v { *s } else { MISSING_SIMILARITY })
-                .collect(),
+            nb_sims: similarities(&nb.scores, &nb.valid),
             nb_actions: nb.actions,
             nb_valid: nb.valid,
         })
@@ -341,13 +336,7 @@ impl DeployPolicy<'_> {
     pub fn mean_z(&self, input: &HeadInput) -> Vec<f32> {
         let x: Vec<f32> = [input.f_t.as_slice(), input.f_next.as_slice()].concat();
         let k = self.source.checkpoint.meta.config.k;
-        let nb = Retrieved::from_slices(
-            k,
-            &input.nb_actions,
-            &input.nb_sims,
-            &input.nb_valid,
-            tch::Device::Cpu,
-        );
+        let nb = Retrieved::from_slices(k, input.neighbours(), tch::Device::Cpu);
         let z = tch::no_grad(|| {
             self.head.forward(
                 &tch::Tensor::from_slice(&x).reshape([1, x.len() as i64]),

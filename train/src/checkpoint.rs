@@ -8,7 +8,7 @@
 use crate::config::TrainConfig;
 use crate::data::A;
 use crate::error::TrainError;
-use crate::model::{Policy, Retrieved, Standardisation};
+use crate::model::{NeighbourSlices, Policy, Retrieved, Standardisation};
 use raid_schemas::short_id;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
@@ -23,17 +23,6 @@ const META_KEY: &str = "raidstore";
 /// Tensor names of the action statistics.
 const ACTION_MEAN: &str = "norm.action_mean";
 const ACTION_STD: &str = "norm.action_std";
-
-/// One batch of retrieved neighbours as row-major slices: what `predict` reads.
-#[derive(Debug, Clone, Copy)]
-pub struct NeighbourSlices<'a> {
-    /// n x k x 7 z-scored actions (zeros where invalid).
-    pub actions: &'a [f32],
-    /// n x k cosine similarities (−1 where invalid).
-    pub sims: &'a [f32],
-    /// n x k validity.
-    pub valid: &'a [bool],
-}
 
 /// What a checkpoint says about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -231,26 +220,21 @@ impl Checkpoint {
         f_next: &[f32],
         nb: NeighbourSlices<'_>,
     ) -> Result<Vec<f32>, TrainError> {
-        let NeighbourSlices {
-            actions: nb_actions,
-            sims: nb_sims,
-            valid: nb_valid,
-        } = nb;
         let d = self.meta.feat_dim;
         let n = f_t.len() / d.max(1);
         let k = self.meta.config.k;
         if f_t.len() != n * d
             || f_next.len() != n * d
-            || nb_actions.len() != n * k * A
-            || nb_valid.len() != n * k
-            || nb_sims.len() != n * k
+            || nb.actions.len() != n * k * A
+            || nb.valid.len() != n * k
+            || nb.sims.len() != n * k
         {
             return Err(TrainError::PredictShape {
                 f_t: f_t.len(),
                 f_next: f_next.len(),
-                actions: nb_actions.len(),
-                sims: nb_sims.len(),
-                flags: nb_valid.len(),
+                actions: nb.actions.len(),
+                sims: nb.sims.len(),
+                flags: nb.valid.len(),
                 n,
                 feat_dim: d,
                 k,
@@ -267,7 +251,7 @@ impl Checkpoint {
         let z = tch::no_grad(|| {
             policy.forward(
                 &Tensor::from_slice(&x).reshape([n as i64, 2 * d as i64]),
-                &Retrieved::from_slices(k, nb_actions, nb_sims, nb_valid, Device::Cpu),
+                &Retrieved::from_slices(k, nb, Device::Cpu),
                 false,
             )
         });

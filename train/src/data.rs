@@ -15,6 +15,7 @@ use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::Protocol;
 
 pub use crate::model::MISSING_SIMILARITY;
+use crate::model::{similarities, NeighbourSlices};
 
 /// Action dimensions.
 pub const A: usize = ACTION_DIM as usize;
@@ -48,6 +49,15 @@ impl Split {
     /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.rows.is_empty()
+    }
+
+    /// The neighbours of every transition, as slices.
+    pub fn neighbours(&self) -> NeighbourSlices<'_> {
+        NeighbourSlices {
+            actions: &self.nb_actions,
+            sims: &self.nb_sims,
+            valid: &self.nb_valid,
+        }
     }
 
     /// Each query's top-1 similarity ([`MISSING_SIMILARITY`] when it has no
@@ -171,12 +181,7 @@ impl Retriever<'_> {
             })
             .collect();
         let audit = self.audit(&rows, &nb_rows);
-        let nb_sims = nb
-            .scores
-            .iter()
-            .zip(&nb.valid)
-            .map(|(s, v)| if *v { *s } else { MISSING_SIMILARITY })
-            .collect();
+        let nb_sims = similarities(&nb.scores, &nb.valid);
         let split = Split {
             rows,
             x,

@@ -17,11 +17,32 @@ const MASKED_LOGIT: f64 = -1e9;
 /// Similarity a missing neighbour counts as.
 pub const MISSING_SIMILARITY: f32 = -1.0;
 
+/// The similarities the heads read from a search's cosine `scores`:
+/// [`MISSING_SIMILARITY`] where the neighbour is not `valid`.
+pub fn similarities(scores: &[f32], valid: &[bool]) -> Vec<f32> {
+    scores
+        .iter()
+        .zip(valid)
+        .map(|(s, v)| if *v { *s } else { MISSING_SIMILARITY })
+        .collect()
+}
+
 /// Width of the similarity summary the `raid-sa` gate reads: max, mean, sd.
 const SUMMARY: i64 = 3;
 
 /// Initial scale λ of the standardised similarity in the `raid-sa` attention.
 const SIM_SCALE_INIT: f64 = 1.0;
+
+/// One batch of retrieved neighbours as row-major slices: as stored and passed around.
+#[derive(Debug, Clone, Copy)]
+pub struct NeighbourSlices<'a> {
+    /// n x k x 7 z-scored actions (zeros where invalid).
+    pub actions: &'a [f32],
+    /// n x k cosine similarities (−1 where invalid).
+    pub sims: &'a [f32],
+    /// n x k validity.
+    pub valid: &'a [bool],
+}
 
 /// The retrieved neighbours of a batch, as the heads read them.
 #[derive(Debug)]
@@ -35,22 +56,19 @@ pub struct Retrieved {
 }
 
 impl Retrieved {
-    /// The neighbours of `n` queries from row-major slices (`actions` n x k x 7,
-    /// `sims` and `valid` n x k), on `device`.
-    pub fn from_slices(
-        k: usize,
-        actions: &[f32],
-        sims: &[f32],
-        valid: &[bool],
-        device: Device,
-    ) -> Retrieved {
-        let (n, k) = ((valid.len() / k.max(1)) as i64, k as i64);
+    /// The neighbours of `n` queries, `k` each, from their slices, on `device`.
+    pub fn from_slices(k: usize, nb: NeighbourSlices<'_>, device: Device) -> Retrieved {
+        let (n, k) = ((nb.valid.len() / k.max(1)) as i64, k as i64);
         Retrieved {
-            actions: Tensor::from_slice(actions)
+            actions: Tensor::from_slice(nb.actions)
                 .reshape([n, k, A as i64])
                 .to_device(device),
-            sims: Tensor::from_slice(sims).reshape([n, k]).to_device(device),
-            valid: Tensor::from_slice(valid).reshape([n, k]).to_device(device),
+            sims: Tensor::from_slice(nb.sims)
+                .reshape([n, k])
+                .to_device(device),
+            valid: Tensor::from_slice(nb.valid)
+                .reshape([n, k])
+                .to_device(device),
         }
     }
 
@@ -400,7 +418,12 @@ mod tests {
             0., 2., 0., 0., 0., 0., 0., //
             0., 0., 3., 0., 0., 0., 0.,
         ];
-        Retrieved::from_slices(3, &a, &sims, &valid, Device::Cpu)
+        let nb = NeighbourSlices {
+            actions: &a,
+            sims: &sims,
+            valid: &valid,
+        };
+        Retrieved::from_slices(3, nb, Device::Cpu)
     }
 
     fn neighbours() -> Retrieved {

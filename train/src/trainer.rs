@@ -78,7 +78,7 @@ impl Tensors {
             y: Tensor::from_slice(&s.y)
                 .reshape([n, A as i64])
                 .to_device(device),
-            nb: Retrieved::from_slices(k, &s.nb_actions, &s.nb_sims, &s.nb_valid, device),
+            nb: Retrieved::from_slices(k, s.neighbours(), device),
         }
     }
 }

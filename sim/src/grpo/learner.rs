@@ -6,7 +6,7 @@
 
 use crate::grpo::GrpoError;
 use raid_train::checkpoint::Checkpoint;
-use raid_train::model::{Policy, Retrieved};
+use raid_train::model::{NeighbourSlices, Policy, Retrieved};
 use std::collections::BTreeMap;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -40,6 +40,17 @@ pub struct Trajectory {
     pub nb_valid: Vec<bool>,
     /// steps x 7 sampled z-scored actions, before clipping.
     pub z: Vec<f32>,
+}
+
+impl Trajectory {
+    /// The neighbours of every step, as slices.
+    pub fn neighbours(&self) -> NeighbourSlices<'_> {
+        NeighbourSlices {
+            actions: &self.nb_actions,
+            sims: &self.nb_sims,
+            valid: &self.nb_valid,
+        }
+    }
 }
 
 /// The numbers of one optimiser step.
@@ -170,13 +181,7 @@ impl Learner {
         for (traj, adv) in group.iter().filter(|(t, _)| t.steps > 0) {
             let n = traj.steps as i64;
             let x = Tensor::from_slice(&traj.x).reshape([n, self.in_dim]);
-            let nb = Retrieved::from_slices(
-                self.k as usize,
-                &traj.nb_actions,
-                &traj.nb_sims,
-                &traj.nb_valid,
-                Device::Cpu,
-            );
+            let nb = Retrieved::from_slices(self.k as usize, traj.neighbours(), Device::Cpu);
             let z = Tensor::from_slice(&traj.z).reshape([n, A]);
             let mu = self.policy.forward(&x, &nb, false);
             let mu_ref = tch::no_grad(|| self.reference.forward(&x, &nb, false));
