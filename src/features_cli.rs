@@ -1,5 +1,6 @@
 //! Flags and wiring of `raidstore features`, `raidstore stats` and `raidstore encoders`.
 
+use crate::shard_cli::ShardArgs;
 use crate::{note, out, outln};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -33,6 +34,8 @@ pub struct FeaturesArgs {
     /// Where inference runs: cpu or cuda (needs onnxruntime-gpu).
     #[arg(long, default_value = "cpu")]
     device: Device,
+    #[command(flatten)]
+    shard: ShardArgs,
 }
 
 /// `raidstore stats`.
@@ -59,8 +62,12 @@ pub async fn features(store: &Store, a: FeaturesArgs) -> Result<()> {
         commit_every: a.commit_every,
         limit: a.limit,
         progress: true,
+        shard: a.shard.resolve()?,
     };
     let report = featurise(store, encoder, spec.as_ref(), &opts).await?;
+    if !opts.shard.is_whole() {
+        out!("shard {}: ", opts.shard)?;
+    }
     outln!("{}", report.summary())?;
     Ok(())
 }

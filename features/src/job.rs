@@ -25,6 +25,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::{episodes as e, features as f, steps as s};
 use raid_schemas::layout::{EPISODES, FEATURES};
 use raid_schemas::schema::features_schema;
+use raid_schemas::Shard;
 use raid_store::columns::{binaries, i64s, strings};
 use raid_store::fault;
 use raid_store::output::query_read_only;
@@ -50,6 +51,8 @@ pub struct FeatureOptions {
     pub limit: Option<usize>,
     /// Show a progress bar.
     pub progress: bool,
+    /// The part of the store this run featurises: the episodes it owns.
+    pub shard: Shard,
 }
 
 impl Default for FeatureOptions {
@@ -59,6 +62,7 @@ impl Default for FeatureOptions {
             commit_every: 4096,
             limit: None,
             progress: false,
+            shard: Shard::WHOLE,
         }
     }
 }
@@ -141,7 +145,7 @@ pub async fn featurise(
         work,
         missing,
         version,
-    } = plan(store, &info, batch).await?;
+    } = plan(store, &info, batch, opts.shard).await?;
     let want = opts.limit.map_or(missing, |l| missing.min(l as u64));
     let mut report = FeatureReport {
         encoder: info.clone(),
@@ -190,7 +194,13 @@ struct Work {
 }
 
 /// Reads the claim, then what is already featurised and what is left.
-async fn plan(store: &Store, info: &EncoderInfo, batch: usize) -> Result<Plan, FeatureError> {
+/// Only `shard`'s episodes are planned.
+async fn plan(
+    store: &Store,
+    info: &EncoderInfo,
+    batch: usize,
+    shard: Shard,
+) -> Result<Plan, FeatureError> {
     // The claim is read before the plan, so a commit the plan did not see makes
     // this run's next append stale (and it re-reads what is done).
     let app_id = features_claim(info);
@@ -201,8 +211,10 @@ async fn plan(store: &Store, info: &EncoderInfo, batch: usize) -> Result<Plan, F
             ..Default::default()
         })
         .await?;
-    let done = featurised_steps(&ctx, info).await?;
-    let todo = episodes_to_do(&ctx, &done).await?;
+    let mut done = featurised_steps(&ctx, info).await?;
+    done.retain(|(episode, _)| shard.owns(episode));
+    let mut todo = episodes_to_do(&ctx, &done).await?;
+    todo.retain(|episode, _| shard.owns(episode));
     let missing = todo.values().map(|t| t.missing).sum();
     let version = store
         .current_table(FEATURES)

@@ -46,6 +46,7 @@ async fn featurise_encodes_every_step_once_and_resumes_where_a_limit_stopped() {
         commit_every: 8,
         limit: Some(10),
         progress: false,
+        ..Default::default()
     };
     let encoder = Box::new(BuiltinEncoder::new("agentview"));
     let part = featurise(&store, encoder, None, &opts).await.unwrap();
@@ -70,4 +71,70 @@ async fn featurise_encodes_every_step_once_and_resumes_where_a_limit_stopped() {
     )
     .await as u64;
     assert_eq!((rows, keys), (steps, steps));
+}
+
+#[tokio::test]
+async fn three_shards_in_turn_encode_exactly_the_steps_of_one_run_each_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synth");
+    write_dataset(&SynthOptions {
+        out: data.clone(),
+        tasks: 2,
+        demos: 4,
+        min_steps: 6,
+        max_steps: 9,
+        image_size: 16,
+        seed: 9,
+    })
+    .unwrap();
+    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+    ingest_paths(
+        &store,
+        Arc::new(LiberoReader),
+        &[data],
+        &IngestOptions::default(),
+    )
+    .await
+    .unwrap();
+    let steps = count(&store, "SELECT count(*) FROM steps").await as u64;
+    let mut encoded = Vec::new();
+    for i in 0..3 {
+        let opts = FeatureOptions {
+            shard: raid_schemas::Shard::new(i, 3).unwrap(),
+            ..Default::default()
+        };
+        let report = featurise(
+            &store,
+            Box::new(BuiltinEncoder::new("agentview")),
+            None,
+            &opts,
+        )
+        .await
+        .unwrap();
+        assert_eq!(report.remaining, 0, "{report:?}");
+        encoded.push(report.encoded);
+        // Each shard's episodes are featurised whole: no episode is split.
+        let split = count(
+            &store,
+            "SELECT count(*) FROM (SELECT f.episode_id FROM features f \
+             JOIN episodes e USING (episode_id) GROUP BY f.episode_id, e.n_steps \
+             HAVING count(*) <> e.n_steps)",
+        )
+        .await;
+        assert_eq!(split, 0, "shard {i} left an episode half-featurised");
+    }
+    assert_eq!(encoded.iter().sum::<u64>(), steps, "{encoded:?}");
+    assert!(
+        encoded.iter().filter(|&&n| n > 0).count() >= 2,
+        "{encoded:?}"
+    );
+    let whole = featurise(
+        &store,
+        Box::new(BuiltinEncoder::new("agentview")),
+        None,
+        &FeatureOptions::default(),
+    )
+    .await
+    .unwrap();
+    assert_eq!((whole.encoded, whole.already), (0, steps));
 }

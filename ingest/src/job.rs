@@ -9,7 +9,7 @@ use deltalake::arrow::array::{AsArray, RecordBatch};
 use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::{episodes as e, steps as s};
 use raid_schemas::layout::{EPISODES, SOURCES, STEPS};
-use raid_schemas::EpisodeId;
+use raid_schemas::{EpisodeId, Shard};
 use raid_store::datafusion::prelude::SessionContext;
 use raid_store::fault;
 use raid_store::output::query_read_only;
@@ -34,6 +34,8 @@ pub struct IngestOptions {
     pub uris: HashMap<PathBuf, String>,
     /// How many sources one batch of commits carries.
     pub batch: CommitLimits,
+    /// The part of the sources this run ingests: those whose sha256 it owns.
+    pub shard: Shard,
 }
 
 /// When a batch of staged sources is committed: once it holds `bytes` of staged data
@@ -91,6 +93,8 @@ pub struct IngestReport {
     pub files: Vec<(PathBuf, FileOutcome)>,
     /// Bytes of all source files read.
     pub bytes: u64,
+    /// Sources left to the other shards (hashed, not read further).
+    pub other_shards: usize,
     /// Wall time of the run.
     pub elapsed: Duration,
 }
@@ -123,9 +127,13 @@ impl IngestReport {
         let secs = self.elapsed.as_secs_f64().max(1e-9);
         let mb = self.bytes as f64 / 1e6;
         format!(
-            "ingested {new} of {} files ({skipped} already in the store, {} failed): {eps} episodes, {steps} steps, {mb:.1} MB in {secs:.2} s ({:.1} MB/s)",
+            "ingested {new} of {} files ({skipped} already in the store, {} failed{}): {eps} episodes, {steps} steps, {mb:.1} MB in {secs:.2} s ({:.1} MB/s)",
             self.files.len(),
             self.failed(),
+            match self.other_shards {
+                0 => String::new(),
+                n => format!("; {n} left to other shards"),
+            },
             mb / secs
         )
     }
@@ -211,13 +219,21 @@ pub async fn ingest_paths(
     // and no source is ever held in memory whole.
     let (hashed_tx, hashed_rx) = std::sync::mpsc::sync_channel(HASH_AHEAD);
     let hashed_files = files.clone();
+    let shard = opts.shard;
     let hasher = std::thread::spawn(move || {
+        let mut others = 0;
         for path in hashed_files {
             let hashed = hash_file(&path);
+            // A file that cannot be read has no sha256: every shard reports it.
+            if matches!(&hashed, Ok((sha, _)) if !shard.owns(sha)) {
+                others += 1;
+                continue;
+            }
             if hashed_tx.send((path, hashed)).is_err() {
                 break;
             }
         }
+        others
     });
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Prepared>(1);
     let known_at_start = known.clone();
@@ -289,7 +305,7 @@ pub async fn ingest_paths(
     }
     batches.drain(&mut files, &mut known).await;
     producer.join().expect("ingest reader thread panicked");
-    hasher.join().expect("ingest hashing thread panicked");
+    let other_shards = hasher.join().expect("ingest hashing thread panicked");
     bar.finish_and_clear();
     let files = files
         .into_iter()
@@ -308,6 +324,7 @@ pub async fn ingest_paths(
     Ok(IngestReport {
         files,
         bytes,
+        other_shards,
         elapsed: started.elapsed(),
     })
 }

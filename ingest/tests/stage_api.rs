@@ -100,3 +100,63 @@ async fn a_bad_source_fails_alone_and_writes_nothing_of_itself() {
     assert!(err.to_string().contains("zz_broken_demo.hdf5"), "{err}");
     assert_eq!(count(&store, "episodes").await, 4);
 }
+
+#[tokio::test]
+async fn shards_ingest_disjoint_sources_by_sha256_and_together_all_of_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synth");
+    write_dataset(&SynthOptions {
+        out: data.clone(),
+        tasks: 6,
+        demos: 1,
+        min_steps: 4,
+        max_steps: 6,
+        image_size: 8,
+        seed: 5,
+    })
+    .unwrap();
+    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+    let mut ingested = Vec::new();
+    for i in 0..3 {
+        let opts = IngestOptions {
+            shard: raid_schemas::Shard::new(i, 3).unwrap(),
+            ..Default::default()
+        };
+        let report = ingest_paths(
+            &store,
+            Arc::new(LiberoReader),
+            std::slice::from_ref(&data),
+            &opts,
+        )
+        .await
+        .unwrap();
+        assert_eq!(report.files.len() + report.other_shards, 6);
+        for (_, outcome) in &report.files {
+            assert!(
+                matches!(outcome, FileOutcome::Ingested { .. }),
+                "{outcome:?}"
+            );
+        }
+        ingested.push(report.files.len());
+    }
+    assert_eq!(ingested.iter().sum::<usize>(), 6, "{ingested:?}");
+    assert_eq!(count(&store, "sources").await, 6);
+    assert_eq!(count(&store, "episodes").await, 6);
+    // A shard run again finds its sources in the store and writes nothing.
+    let again = ingest_paths(
+        &store,
+        Arc::new(LiberoReader),
+        &[data],
+        &IngestOptions {
+            shard: raid_schemas::Shard::new(1, 3).unwrap(),
+            ..Default::default()
+        },
+    )
+    .await
+    .unwrap();
+    assert_eq!(again.files.len(), ingested[1]);
+    assert!(again
+        .files
+        .iter()
+        .all(|(_, o)| matches!(o, FileOutcome::AlreadyIngested { .. })));
+}

@@ -12,6 +12,7 @@ pub mod layout;
 pub mod rebuild;
 pub mod run;
 pub mod schema;
+pub mod shard;
 pub mod tasks;
 
 pub use alignment::Alignment;
@@ -22,3 +23,4 @@ pub use eval::EvalManifest;
 pub use ids::{short_id, BankId, EncoderId, EpisodeId, RunId};
 pub use rebuild::{BankChange, KnownFile, LeaseRecord, RebuildRecord};
 pub use run::RunManifest;
+pub use shard::{Shard, ShardError};

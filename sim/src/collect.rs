@@ -9,6 +9,7 @@ use crate::progress::EpisodeBar;
 use crate::record::{recording_cameras, write_task_file, RecordError};
 use crate::rollout::{expert_episode, Rollout, RolloutError, EXPERT_STEP_LIMIT};
 use crate::ResetRequest;
+use raid_schemas::Shard;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -35,6 +36,9 @@ pub struct CollectOptions {
     pub python: PathBuf,
     /// Draw a progress bar.
     pub progress: bool,
+    /// The part of the tasks this run collects: every N-th of the list, from I.
+    /// A task stays whole, so its file is the one an unsharded run writes.
+    pub shard: Shard,
 }
 
 /// One attempted episode.
@@ -113,9 +117,15 @@ pub fn collect(opts: &CollectOptions) -> Result<Collection, CollectError> {
         });
     }
     let started = std::time::Instant::now();
+    let tasks = shard_tasks(&opts.tasks, opts.shard);
+    if tasks.is_empty() {
+        return Ok(Collection {
+            attempts: Vec::new(),
+            seconds: 0.0,
+        });
+    }
     let scripts = WorkerScripts::unpack().map_err(CollectError::Unpack)?;
-    let jobs: Vec<ResetRequest> = opts
-        .tasks
+    let jobs: Vec<ResetRequest> = tasks
         .iter()
         .flat_map(|&task| {
             opts.init_states[..opts.episodes]
@@ -161,6 +171,16 @@ pub fn collect(opts: &CollectOptions) -> Result<Collection, CollectError> {
         attempts,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The tasks of `tasks` that `shard` collects: those at its positions.
+pub fn shard_tasks(tasks: &[usize], shard: Shard) -> Vec<usize> {
+    tasks
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| shard.owns_position(*i))
+        .map(|(_, &t)| t)
+        .collect()
 }
 
 impl Collection {
@@ -229,3 +249,20 @@ pub fn write_rollouts(
 
 /// The default step limit of an expert episode.
 pub const DEFAULT_STEP_LIMIT: usize = EXPERT_STEP_LIMIT;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_deal_out_whole_tasks_by_position() {
+        let tasks = [3, 4, 5, 6, 7, 8, 9];
+        let of = |i| shard_tasks(&tasks, Shard::new(i, 3).unwrap());
+        assert_eq!(
+            (of(0), of(1), of(2)),
+            (vec![3, 6, 9], vec![4, 7], vec![5, 8])
+        );
+        assert_eq!(shard_tasks(&tasks, Shard::WHOLE), tasks.to_vec());
+        assert!(shard_tasks(&[1], Shard::new(1, 2).unwrap()).is_empty());
+    }
+}

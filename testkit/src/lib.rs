@@ -46,6 +46,7 @@ pub async fn store_with_bank(root: &Path, camera: &str, bank: &str) -> (Store, B
         commit_every: 4096,
         limit: None,
         progress: false,
+        ..Default::default()
     };
     let features = featurise(&store, Box::new(BuiltinEncoder::new(camera)), None, &opts)
         .await

@@ -17,24 +17,53 @@ fn twice_at_once(
     pause: &str,
     env: &[(&str, String)],
 ) -> [Output; 2] {
-    let spawn = |args: &[&str]| {
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_raidstore"));
-        cmd.arg("--store").arg(store).args(args);
-        cmd.env_remove("RAIDSTORE_STORE");
-        cmd.env("RAIDSTORE_FAULT_PAUSE", pause);
-        for (k, v) in env {
-            cmd.env(k, v);
-        }
-        cmd.stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("raidstore starts")
-    };
-    let (first, second) = (spawn(a), spawn(b));
-    let outs = [
-        first.wait_with_output().unwrap(),
-        second.wait_with_output().unwrap(),
-    ];
+    let runs = [a, b].map(|args| Run {
+        args: args.iter().map(|s| s.to_string()).collect(),
+        env: Vec::new(),
+    });
+    let [first, second]: [Output; 2] = at_once(store, &runs, pause, env)
+        .try_into()
+        .expect("two outputs");
+    [first, second]
+}
+
+/// One process of [`at_once`]: its arguments and its own environment.
+pub(crate) struct Run {
+    /// The arguments after `--store STORE`.
+    pub args: Vec<String>,
+    /// Variables only this process gets.
+    pub env: Vec<(&'static str, String)>,
+}
+
+/// Runs every `run` at once against `store`, each pausing `pause` (`point:ms`)
+/// before its first commit, with `env` besides its own; asserts that every one
+/// succeeded and returns their outputs in order.
+pub(crate) fn at_once(
+    store: &str,
+    runs: &[Run],
+    pause: &str,
+    env: &[(&str, String)],
+) -> Vec<Output> {
+    let children: Vec<_> = runs
+        .iter()
+        .map(|run| {
+            let mut cmd = Command::new(env!("CARGO_BIN_EXE_raidstore"));
+            cmd.arg("--store").arg(store).args(&run.args);
+            cmd.env_remove("RAIDSTORE_STORE");
+            cmd.env("RAIDSTORE_FAULT_PAUSE", pause);
+            for (k, v) in env.iter().chain(&run.env) {
+                cmd.env(k, v);
+            }
+            cmd.stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("raidstore starts")
+        })
+        .collect();
+    let outs: Vec<Output> = children
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
     for o in &outs {
         assert!(
             o.status.success(),
@@ -47,7 +76,7 @@ fn twice_at_once(
 
 /// What two stores must agree on: per table, its rows and distinct keys, and every
 /// episode's step count, so a doubled or lost row anywhere shows.
-fn contents(store: &str, env: &[(&str, String)]) -> String {
+pub(crate) fn contents(store: &str, env: &[(&str, String)]) -> String {
     let queries = [
         "SELECT count(*) AS n, count(DISTINCT episode_id) AS ids FROM episodes",
         "SELECT count(*) AS n, count(DISTINCT episode_id || '/' || CAST(step AS VARCHAR)) AS keys FROM raw_steps",
@@ -69,7 +98,7 @@ fn contents(store: &str, env: &[(&str, String)]) -> String {
 }
 
 /// Two synthetic datasets with no file in common.
-fn two_datasets(dir: &Path) -> (String, String) {
+pub(crate) fn two_datasets(dir: &Path) -> (String, String) {
     let (a, b) = (dir.join("a"), dir.join("b"));
     small_synth(&a, 2, 3, 1);
     small_synth(&b, 2, 3, 2);
@@ -77,7 +106,7 @@ fn two_datasets(dir: &Path) -> (String, String) {
 }
 
 /// A store that one process filled with `ingests`, then `features` when asked.
-fn reference(dir: &Path, ingests: &[&str], features: bool) -> String {
+pub(crate) fn reference(dir: &Path, ingests: &[&str], features: bool) -> String {
     let store = dir.join("reference").display().to_string();
     for i in ingests {
         ok(&store, &["ingest", "libero", i]);
@@ -91,8 +120,8 @@ fn reference(dir: &Path, ingests: &[&str], features: bool) -> String {
     store
 }
 
-const INGEST_PAUSE: &str = "ingest.before_commit:1500";
-const FEATURES_PAUSE: &str = "features.before_commit:1500";
+pub(crate) const INGEST_PAUSE: &str = "ingest.before_commit:1500";
+pub(crate) const FEATURES_PAUSE: &str = "features.before_commit:1500";
 
 #[test]
 fn two_ingests_of_the_same_files_at_once_equal_one() {

@@ -47,6 +47,7 @@ async fn prepared_store(dir: &std::path::Path) -> (Store, EncoderId) {
         commit_every: 4096,
         limit: None,
         progress: false,
+        ..Default::default()
     };
     let features = featurise(&store, Box::new(BuiltinEncoder::new(CAMERA)), None, &opts)
         .await

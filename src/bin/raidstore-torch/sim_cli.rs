@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use raid_ingest::{CommitLimits, SimRolloutReader};
-use raid_sim::collect::{collect, write_rollouts, CollectOptions, DEFAULT_STEP_LIMIT};
+use raid_sim::collect::{collect, shard_tasks, write_rollouts, CollectOptions, DEFAULT_STEP_LIMIT};
 use raid_sim::eval::{evaluate, EvalOptions};
 use raid_sim::grpo::{GrpoConfig, GrpoOptions};
 use raid_sim::indices::parse_indices;
@@ -13,6 +13,7 @@ use raid_sim::world::WorldModel;
 use raid_sim::{Rollout, Timeouts};
 use raid_store::Store;
 use raidstore::cli::{ingest, ingest_options};
+use raidstore::shard_cli::ShardArgs;
 use raidstore::{note, outln};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -90,6 +91,8 @@ pub struct CollectArgs {
     /// Dataset name in the store.
     #[arg(long, default_value = SCRIPTED_DATASET)]
     dataset: String,
+    #[command(flatten)]
+    shard: ShardArgs,
 }
 
 /// `raidstore eval`.
@@ -245,7 +248,12 @@ async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
         keep_failures: a.keep_failures,
         python: python(a.sim.python.as_deref()),
         progress: true,
+        shard: a.shard.resolve()?,
     };
+    if !opts.shard.is_whole() {
+        let mine = shard_tasks(&opts.tasks, opts.shard);
+        outln!("shard {}: tasks {mine:?}", opts.shard)?;
+    }
     let collection = tokio::task::block_in_place(|| collect(&opts)).context("collecting")?;
     outln!(
         "scripted expert on {} (init states {}):",
