@@ -4,7 +4,8 @@
 
 use crate::forward::{to_torch_binary, Forwarded};
 use crate::process::block_on;
-use crate::{bank_cli, features_cli, service_cli};
+use crate::shard_cli::ShardArgs;
+use crate::{bank_cli, cluster_cli, features_cli, service_cli};
 use crate::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -83,6 +84,10 @@ enum Command {
     /// A read-only Arrow Flight SQL endpoint over the store (every table and view of
     /// `sql`), optionally rebuilding a pipeline file on a cron schedule.
     Serve(service_cli::ServeArgs),
+    /// An Apache DataFusion Ballista cluster's roles, for `sql --cluster` and
+    /// `serve --cluster`: one scheduler, any number of executors.
+    #[command(subcommand)]
+    Cluster(cluster_cli::ClusterCommand),
 }
 
 #[derive(Subcommand)]
@@ -102,7 +107,8 @@ enum IngestSource {
     Mcap(Box<McapArgs>),
 }
 
-/// How many sources one batch of commits carries (each source stays all-or-nothing).
+/// How many sources one batch of commits carries (each source stays all-or-nothing),
+/// and which shard of the sources this process ingests.
 #[derive(Args)]
 struct CommitArgs {
     /// Commit staged sources once their staged data (step files as written, and rows) holds this many bytes (e.g. 256MiB).
@@ -111,14 +117,21 @@ struct CommitArgs {
     /// Commit staged sources once this many are staged.
     #[arg(long, default_value_t = raid_ingest::DEFAULT_COMMIT_FILES)]
     commit_files: usize,
+    #[command(flatten)]
+    shard: ShardArgs,
 }
 
 impl CommitArgs {
-    fn limits(&self) -> CommitLimits {
-        CommitLimits {
+    /// The ingest options these flags ask for.
+    fn options(&self, dataset: Option<String>) -> Result<IngestOptions> {
+        let limits = CommitLimits {
             bytes: self.commit_bytes.0,
             files: self.commit_files,
-        }
+        };
+        Ok(IngestOptions {
+            shard: self.shard.resolve()?,
+            ..ingest_options(dataset, limits)
+        })
     }
 }
 
@@ -232,6 +245,11 @@ struct SqlArgs {
     /// Longest the query may run: seconds, or e.g. 30s, 5m, 1h.
     #[arg(long, default_value = "300s", value_parser = raid_store::session::parse_duration)]
     timeout: std::time::Duration,
+    /// Run the query on a Ballista cluster (df://HOST:PORT: its scheduler) over the
+    /// Parquet files of each table's current version; the catalogs (banks, runs, ...)
+    /// are not served there.
+    #[arg(long, value_name = "df://HOST:PORT")]
+    cluster: Option<String>,
 }
 
 #[derive(Args)]
@@ -269,6 +287,7 @@ pub fn run(cli: Cli) -> Result<()> {
         | Command::Sim(_)
         | Command::Eval(_)
         | Command::Grpo(_) => to_torch_binary(),
+        Command::Cluster(cmd) => block_on(cluster_cli::cluster(cmd)),
         command => block_on(async move {
             let store = open_store(&cli.store.store)?;
             match command {
@@ -277,14 +296,14 @@ pub fn run(cli: Cli) -> Result<()> {
                     dataset,
                     batch,
                 }) => {
-                    let opts = ingest_options(dataset, batch.limits());
+                    let opts = batch.options(dataset)?;
                     ingest(&store, Arc::new(LiberoReader), paths, opts).await
                 }
                 Command::Ingest(IngestSource::Mcap(a)) => {
                     let reader = McapReader::new(a.mapping()?)?
                         .with_salvage(a.salvage)
                         .with_frame_memory(a.frame_memory.0 as usize);
-                    let opts = ingest_options(None, a.batch.limits());
+                    let opts = a.batch.options(None)?;
                     ingest(&store, Arc::new(reader), a.paths, opts).await
                 }
                 Command::Features(a) => features_cli::features(&store, a).await,
@@ -369,7 +388,18 @@ async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
         catalog: true,
         ..Default::default()
     };
-    let (ctx, _) = store.session_with_limits(opts, limits).await?;
+    let ctx = match &a.cluster {
+        Some(url) => {
+            let opts = SessionOptions {
+                catalog: false,
+                ..opts
+            };
+            raid_service::cluster::cluster_session(store, url, opts, limits)
+                .await?
+                .0
+        }
+        None => store.session_with_limits(opts, limits).await?.0,
+    };
     let batches = query_read_only(&ctx, &a.query).await.map_err(|e| match e {
         StoreError::MemoryLimit { .. } => anyhow::anyhow!("{e} (--memory-limit)"),
         StoreError::Timeout(_) => anyhow::anyhow!("{e} (--timeout)"),

@@ -5,8 +5,10 @@
 
 pub mod bank_cli;
 pub mod cli;
+pub mod cluster_cli;
 pub mod features_cli;
 pub mod forward;
 pub mod out;
 pub mod process;
 pub mod service_cli;
+pub mod shard_cli;

@@ -92,6 +92,10 @@ pub struct ServeArgs {
     /// Longest one query may run.
     #[arg(long, default_value = "300s", value_parser = raid_store::session::parse_duration)]
     timeout: std::time::Duration,
+    /// Run the queries on a Ballista cluster (df://HOST:PORT: its scheduler) over the
+    /// Parquet files of each table's current version; the catalogs are not served there.
+    #[arg(long, value_name = "df://HOST:PORT")]
+    cluster: Option<String>,
 }
 
 /// Schedule used when `--config` is given without `--schedule`: nightly at 03:00.
@@ -121,6 +125,10 @@ pub async fn serve_cmd(store: &Store, a: ServeArgs) -> Result<()> {
         .with_context(|| format!("binding {}", a.addr))?;
     let addr = listener.local_addr().context("reading the bound address")?;
     outln!("serving Flight SQL on grpc://{addr}")?;
+    if let Some(url) = &a.cluster {
+        raid_service::cluster::check_cluster_url(url)?;
+        outln!("queries run on the Ballista cluster {url}")?;
+    }
     if let Some(r) = &rebuilds {
         outln!("rebuilding {} on {}", r.config.path.display(), r.schedule)?;
     }
@@ -135,6 +143,7 @@ pub async fn serve_cmd(store: &Store, a: ServeArgs) -> Result<()> {
             timeout: Some(a.timeout),
         },
         rebuilds,
+        cluster: a.cluster,
     };
     serve(store.clone(), listener, opts, terminated()).await?;
     outln!("stopped")?;

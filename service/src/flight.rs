@@ -89,10 +89,16 @@ impl PlanCache {
 }
 
 impl SqlEndpoint {
-    /// An endpoint over `store`, each query bounded by `limits`.
-    pub fn new(store: Store, limits: QueryLimits, health: Arc<Health>) -> SqlEndpoint {
+    /// An endpoint over `store`, each query bounded by `limits`, run in process or
+    /// on the Ballista `cluster` (df://HOST:PORT).
+    pub fn new(
+        store: Store,
+        limits: QueryLimits,
+        health: Arc<Health>,
+        cluster: Option<String>,
+    ) -> SqlEndpoint {
         SqlEndpoint {
-            sessions: LiveSession::new(store, limits),
+            sessions: LiveSession::new(store, limits).on_cluster(cluster),
             plans: Default::default(),
             health,
         }

@@ -18,6 +18,8 @@ type Versions = BTreeMap<String, Option<u64>>;
 pub struct LiveSession {
     store: Store,
     limits: QueryLimits,
+    /// The Ballista scheduler that runs the queries (`None`: in process).
+    cluster: Option<String>,
     /// The session and the versions it reads.
     current: Mutex<Option<(Versions, SessionContext)>>,
 }
@@ -28,8 +30,14 @@ impl LiveSession {
         LiveSession {
             store,
             limits,
+            cluster: None,
             current: Mutex::new(None),
         }
+    }
+
+    /// Sessions whose queries the Ballista scheduler at `cluster` runs, when given.
+    pub fn on_cluster(self, cluster: Option<String>) -> LiveSession {
+        LiveSession { cluster, ..self }
     }
 
     /// A session that reads the latest committed version of every table, with the
@@ -56,7 +64,18 @@ impl LiveSession {
             catalog: true,
             ..Default::default()
         };
-        let (ctx, read) = self.store.session_with_limits(opts, self.limits).await?;
+        let (ctx, read) = match &self.cluster {
+            None => self.store.session_with_limits(opts, self.limits).await?,
+            Some(url) => {
+                let opts = SessionOptions {
+                    catalog: false,
+                    ..opts
+                };
+                crate::cluster::cluster_session(&self.store, url, opts, self.limits)
+                    .await
+                    .map_err(|e| StoreError::Object(e.to_string()))?
+            }
+        };
         tracing::debug!(?read, "new endpoint session");
         // The versions the session read: a commit that landed after them is found
         // by the next probe.

@@ -43,6 +43,8 @@ pub struct ServeOptions {
     pub limits: QueryLimits,
     /// Scheduled rebuilds, if any.
     pub rebuilds: Option<ScheduledRebuild>,
+    /// A Ballista scheduler (df://HOST:PORT) that runs the queries (`None`: in process).
+    pub cluster: Option<String>,
 }
 
 /// Serves `store` on `listener` until `shutdown` resolves. Then the scheduler stops,
@@ -85,7 +87,7 @@ pub async fn serve(
         }
         tracing::info!("no rebuild running; the endpoint stops after the calls in flight");
     };
-    let endpoint = SqlEndpoint::new(store, opts.limits, health);
+    let endpoint = SqlEndpoint::new(store, opts.limits, health, opts.cluster);
     let token = opts.token;
     let server = FlightServiceServer::new(endpoint)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -253,6 +255,7 @@ mod tests {
                 clock: Arc::new(clock.clone()),
                 events: Some(events),
             }),
+            cluster: None,
         };
         let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
         let server = tokio::spawn(serve(store.clone(), listener, opts, async {

@@ -22,6 +22,19 @@ pub enum StoreError {
         /// What the user passed.
         location: String,
     },
+    /// A table whose files do not hold its rows as they are (deletion vectors,
+    /// column mapping), so it cannot be served as a plain listing of Parquet files.
+    #[error(
+        "table `{table}` at version {version} cannot be read as plain Parquet files: {reason}"
+    )]
+    NotListable {
+        /// The table.
+        table: String,
+        /// Its Delta version.
+        version: u64,
+        /// What stands in the way.
+        reason: String,
+    },
     /// A local store path with a `%`, which the table layer would read as an escape.
     #[error(
         "invalid store location `{location}`: `%` in a local store path is not supported \

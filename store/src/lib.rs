@@ -7,6 +7,7 @@ mod catalog_table;
 pub mod columns;
 pub mod error;
 pub mod fault;
+pub mod listing;
 pub mod location;
 pub mod objects;
 pub mod output;

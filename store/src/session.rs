@@ -264,13 +264,7 @@ impl Store {
         opts: SessionOptions,
         limits: QueryLimits,
     ) -> Result<(SessionContext, BTreeMap<String, Option<u64>>), StoreError> {
-        let mut config = SessionConfig::new()
-            .with_information_schema(true)
-            .with_default_catalog_and_schema("raidstore", "public")
-            .with_extension(Arc::new(limits));
-        if let Some(n) = opts.batch_size {
-            config = config.with_batch_size(n);
-        }
+        let config = session_config(&opts, limits);
         let ctx = SessionContext::new_with_config_rt(config, limits.runtime()?);
         let mut versions = BTreeMap::new();
         for (table, as_name, schema) in [
@@ -293,15 +287,7 @@ impl Store {
             let rebuilds = CatalogTable::new(self.clone(), Catalog::Rebuilds, rebuilds_schema());
             ctx.register_table(REBUILDS, Arc::new(rebuilds))?;
         }
-        ctx.sql(&steps_view_sql(has_uncommitted_steps(&ctx).await?))
-            .await?;
-        ctx.sql(&sources_view_sql()).await?;
-        let features = opts.encoder.as_deref().map(|id| FeatureChoice {
-            encoder_id: id,
-            camera: opts.camera.as_deref().unwrap_or(DEFAULT_CAMERA),
-        });
-        ctx.sql(&transitions_view_sql(opts.alignment, features))
-            .await?;
+        register_views(&ctx, &opts).await?;
         Ok((ctx, versions))
     }
 
@@ -506,6 +492,37 @@ pub async fn has_uncommitted_steps(ctx: &SessionContext) -> Result<bool, StoreEr
     let steps = crate::columns::i64s(batch, "steps")?.value(0);
     let committed = crate::columns::i64s(batch, "committed")?.value(0);
     Ok(steps != committed)
+}
+
+/// The configuration of every raidstore session: tables in `raidstore.public`, the
+/// information schema on, `opts`' batch size, and `limits` for [`QueryLimits::of`].
+pub fn session_config(opts: &SessionOptions, limits: QueryLimits) -> SessionConfig {
+    let config = SessionConfig::new()
+        .with_information_schema(true)
+        .with_default_catalog_and_schema("raidstore", "public")
+        .with_extension(Arc::new(limits));
+    match opts.batch_size {
+        Some(n) => config.with_batch_size(n),
+        None => config,
+    }
+}
+
+/// Creates the `steps`, `sources` and `transitions` views over the session's
+/// `raw_steps`, `raw_sources` and `episodes` (and `features`, when `opts` names an encoder).
+pub(crate) async fn register_views(
+    ctx: &SessionContext,
+    opts: &SessionOptions,
+) -> Result<(), StoreError> {
+    ctx.sql(&steps_view_sql(has_uncommitted_steps(ctx).await?))
+        .await?;
+    ctx.sql(&sources_view_sql()).await?;
+    let features = opts.encoder.as_deref().map(|id| FeatureChoice {
+        encoder_id: id,
+        camera: opts.camera.as_deref().unwrap_or(DEFAULT_CAMERA),
+    });
+    ctx.sql(&transitions_view_sql(opts.alignment, features))
+        .await?;
+    Ok(())
 }
 
 /// SQL of the `steps` view: the raw steps, filtered to committed episodes only when

@@ -652,13 +652,13 @@ fn row_count(table: &DeltaTable) -> Result<u64, DeltaTableError> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use deltalake::arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, StringArray};
     use raid_schemas::schema::episodes_schema;
     use std::sync::Arc;
 
-    fn episodes(ids: &[&str]) -> RecordBatch {
+    pub(crate) fn episodes(ids: &[&str]) -> RecordBatch {
         let n = ids.len();
         let s = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v; n])) };
         RecordBatch::try_new(
