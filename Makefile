@@ -12,9 +12,9 @@ PY := $(VENV)/bin/python
 STORE ?= ./raidstore-data
 DEMO_DATA ?= ./demo-data/synthetic_libero
 
-.PHONY: setup apt venv libtorch setup-sim build demo test lint fmt-check bench clean-demo
+.PHONY: setup apt venv venv-duckdb libtorch setup-sim build demo test lint fmt-check bench clean-demo
 
-setup: apt venv libtorch setup-sim
+setup: apt venv venv-duckdb libtorch setup-sim
 
 APT_PACKAGES := libhdf5-dev pkg-config libegl1 libegl-mesa0 libgl1-mesa-dri
 
@@ -43,6 +43,14 @@ $(VENV)/.installed: requirements.txt
 
 # tch builds and links against the libtorch inside the venv's torch wheel; .cargo/config.toml
 # points LIBTORCH at this link, and build.rs adds an rpath to its lib/.
+DUCKDB_VENV := .venv-duckdb
+venv-duckdb: $(DUCKDB_VENV)/.installed
+
+$(DUCKDB_VENV)/.installed: requirements-duckdb.txt
+	@test -x $(DUCKDB_VENV)/bin/python || python3 -m venv $(DUCKDB_VENV)
+	$(DUCKDB_VENV)/bin/python -m pip install -q --disable-pip-version-check -r requirements-duckdb.txt
+	@touch $@
+
 libtorch: $(VENV)/.installed
 	@target=$$($(PY) -c 'import os, torch; print(os.path.dirname(torch.__file__))'); \
 	if [ "$$(readlink $(VENV)/libtorch)" != "$$target" ]; then ln -sfn "$$target" $(VENV)/libtorch; fi
@@ -105,6 +113,8 @@ bench: setup
 	bash benches/closed_loop.sh
 	bash benches/rebuild_incremental.sh
 	bash benches/flight_vs_duckdb.sh
+	bash benches/features_shards.sh
+	bash benches/ballista_vs_local.sh
 
 clean-demo:
 	rm -rf $(STORE) ./demo-data

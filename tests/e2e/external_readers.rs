@@ -1,6 +1,6 @@
 //! End-to-end: the store's tables are plain Delta tables that the tools users already
-//! have read as they are: Polars (`pl.read_delta`) and Python `deltalake` read every
-//! table, and agree with `raidstore sql` row for row.
+//! have read as they are: Polars (`pl.read_delta`), Python `deltalake` and DuckDB
+//! (`delta_scan`) read every table, and agree with `raidstore sql` row for row.
 
 use crate::common::*;
 use std::path::Path;
@@ -79,4 +79,57 @@ print("ok")
 "#;
     let out = py(script, &[&store, &expected.to_string()]);
     assert_eq!(out.trim(), "ok");
+}
+
+/// The Python of the DuckDB venv (`make setup`: DuckDB with its Delta extension).
+fn duckdb_python() -> std::path::PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-duckdb/bin/python");
+    assert!(
+        p.exists(),
+        "{} missing: run `make setup` first",
+        p.display()
+    );
+    p
+}
+
+#[test]
+fn duckdb_delta_scan_reads_every_table_and_agrees_with_sql_row_for_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = full_store(dir.path());
+    let expected = raidstore_view(&store);
+    let per_episode = "SELECT episode_id, count(*) AS n, min(step) AS lo, max(step) AS hi, \
+        round(sum(action[1]), 4) AS a1 FROM {steps} GROUP BY 1 ORDER BY 1";
+    let ours = sql_json(&store, &per_episode.replace("{steps}", "raw_steps"), &[]);
+    let script = r#"
+import glob, json, os, sys
+import duckdb, duckdb_extension_delta
+root, expected, query, ours = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3], json.loads(sys.argv[4])
+ext = glob.glob(os.path.join(os.path.dirname(duckdb_extension_delta.__file__), "extensions/*/delta.duckdb_extension"))[0]
+con = duckdb.connect(config={"allow_unsigned_extensions": "true"})
+con.execute(f"LOAD '{ext}'")
+scan = lambda name: f"delta_scan('{root}/tables/{name}')"
+for name in ["episodes", "steps", "features", "episode_stats"]:
+    n = con.execute(f"SELECT count(*) FROM {scan(name)}").fetchone()[0]
+    assert n == expected[name], (name, n, expected[name])
+cur = con.execute(query.replace("{steps}", scan("steps")))
+cols = [d[0] for d in cur.description]
+theirs = [dict(zip(cols, r)) for r in cur.fetchall()]
+assert len(theirs) == len(ours), (len(theirs), len(ours))
+for t, o in zip(theirs, ours):
+    assert t["episode_id"] == o["episode_id"] and (t["n"], t["lo"], t["hi"]) == (o["n"], o["lo"], o["hi"]), (t, o)
+    assert abs(t["a1"] - o["a1"]) <= 1e-3, (t, o)
+print("ok", len(theirs))
+"#;
+    let out = std::process::Command::new(duckdb_python())
+        .args(["-c", script, &store, &expected.to_string(), per_episode])
+        .arg(serde_json::Value::Array(ours.clone()).to_string())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "duckdb: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(said.trim(), format!("ok {}", ours.len()));
 }
