@@ -51,12 +51,17 @@ pub struct ServeOptions {
 /// a running rebuild is abandoned within 100 ms (its commits so
 /// far are whole; its lease is released) and awaited, and only then does the
 /// endpoint stop, after the calls in flight have been answered.
-pub async fn serve(
+///
+/// The schedule starts when `serve` is called, not when its future is first polled
+/// (a caller that spawns it and then moves the clock sees every occurrence after
+/// the call), so the scheduler is started here and the endpoint in the future.
+/// Call it within a Tokio runtime.
+pub fn serve(
     store: Store,
     listener: TcpListener,
     opts: ServeOptions,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> Result<(), ServiceError> {
+) -> impl Future<Output = Result<(), ServiceError>> + Send + 'static {
     let health = Arc::new(Health::new(
         opts.rebuilds.as_ref().map(|r| r.schedule.to_string()),
     ));
@@ -89,6 +94,17 @@ pub async fn serve(
     };
     let endpoint = SqlEndpoint::new(store, opts.limits, health, opts.cluster);
     let token = opts.token;
+    serve_endpoint(endpoint, token, listener, stopping)
+}
+
+/// Serves `endpoint` on `listener` (calls checked against `token`) until `stopping`
+/// has resolved and the calls in flight are answered.
+async fn serve_endpoint(
+    endpoint: SqlEndpoint,
+    token: Option<BearerToken>,
+    listener: TcpListener,
+    stopping: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServiceError> {
     let server = FlightServiceServer::new(endpoint)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
