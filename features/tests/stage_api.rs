@@ -16,21 +16,27 @@ async fn count(store: &Store, query: &str) -> i64 {
     b[0].column(0).as_primitive::<Int64Type>().value(0)
 }
 
-#[tokio::test]
-async fn featurise_encodes_every_step_once_and_resumes_where_a_limit_stopped() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("synth");
+/// A store under `dir` holding `tasks` x `demos` synthetic demos of `steps` steps
+/// (16 px), ingested by the ingest library; returns it and its step count.
+async fn ingested(
+    dir: &std::path::Path,
+    tasks: usize,
+    demos: usize,
+    steps: (usize, usize),
+    seed: u64,
+) -> (Store, u64) {
+    let data = dir.join("synth");
     write_dataset(&SynthOptions {
         out: data.clone(),
-        tasks: 1,
-        demos: 3,
-        min_steps: 10,
-        max_steps: 12,
+        tasks,
+        demos,
+        min_steps: steps.0,
+        max_steps: steps.1,
         image_size: 16,
-        seed: 4,
+        seed,
     })
     .unwrap();
-    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+    let store = Store::open(dir.join("store").to_str().unwrap()).unwrap();
     ingest_paths(
         &store,
         Arc::new(LiberoReader),
@@ -40,6 +46,13 @@ async fn featurise_encodes_every_step_once_and_resumes_where_a_limit_stopped() {
     .await
     .unwrap();
     let steps = count(&store, "SELECT count(*) FROM steps").await as u64;
+    (store, steps)
+}
+
+#[tokio::test]
+async fn featurise_encodes_every_step_once_and_resumes_where_a_limit_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, steps) = ingested(dir.path(), 1, 3, (10, 12), 4).await;
 
     let opts = FeatureOptions {
         batch: 8,
@@ -76,27 +89,7 @@ async fn featurise_encodes_every_step_once_and_resumes_where_a_limit_stopped() {
 #[tokio::test]
 async fn three_shards_in_turn_encode_exactly_the_steps_of_one_run_each_once() {
     let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("synth");
-    write_dataset(&SynthOptions {
-        out: data.clone(),
-        tasks: 2,
-        demos: 4,
-        min_steps: 6,
-        max_steps: 9,
-        image_size: 16,
-        seed: 9,
-    })
-    .unwrap();
-    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
-    ingest_paths(
-        &store,
-        Arc::new(LiberoReader),
-        &[data],
-        &IngestOptions::default(),
-    )
-    .await
-    .unwrap();
-    let steps = count(&store, "SELECT count(*) FROM steps").await as u64;
+    let (store, steps) = ingested(dir.path(), 2, 4, (6, 9), 9).await;
     let mut encoded = Vec::new();
     for i in 0..3 {
         let opts = FeatureOptions {
