@@ -390,10 +390,6 @@ async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
     };
     let ctx = match &a.cluster {
         Some(url) => {
-            let opts = SessionOptions {
-                catalog: false,
-                ..opts
-            };
             raid_service::cluster::cluster_session(store, url, opts, limits)
                 .await?
                 .0

@@ -151,7 +151,7 @@ pub fn check_cluster_url(url: &str) -> Result<(), ServiceError> {
 
 /// A session whose queries the Ballista scheduler at `url` runs, over the store's
 /// tables at their current versions (returned) as Parquet listings, with the views
-/// of [`Store::session`].
+/// of [`Store::session`]; never the catalogs, whatever `opts.catalog` says.
 pub async fn cluster_session(
     store: &Store,
     url: &str,

@@ -66,15 +66,9 @@ impl LiveSession {
         };
         let (ctx, read) = match &self.cluster {
             None => self.store.session_with_limits(opts, self.limits).await?,
-            Some(url) => {
-                let opts = SessionOptions {
-                    catalog: false,
-                    ..opts
-                };
-                crate::cluster::cluster_session(&self.store, url, opts, self.limits)
-                    .await
-                    .map_err(|e| StoreError::Object(e.to_string()))?
-            }
+            Some(url) => crate::cluster::cluster_session(&self.store, url, opts, self.limits)
+                .await
+                .map_err(|e| StoreError::Object(e.to_string()))?,
         };
         tracing::debug!(?read, "new endpoint session");
         // The versions the session read: a commit that landed after them is found

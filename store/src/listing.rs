@@ -8,50 +8,43 @@
 
 use crate::error::StoreError;
 use crate::location::Store;
-use crate::session::{register_views, SessionOptions, RAW_SOURCES, RAW_STEPS};
+use crate::session::{register_views, served_tables, SessionOptions, RAW_SOURCES, RAW_STEPS};
 use deltalake::datafusion::datasource::file_format::parquet::ParquetFormat;
 use deltalake::datafusion::datasource::listing::{
     ListingOptions, ListingTable, ListingTableConfig, ListingTableUrl,
 };
 use deltalake::datafusion::prelude::SessionContext;
+use deltalake::table::state::DeltaTableState;
 use deltalake::DeltaTable;
-use raid_schemas::layout::{EPISODES, EPISODE_STATS, FEATURES, SOURCES, STEPS};
+use raid_schemas::layout::EPISODES;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-/// The Delta tables a session serves, and the names they are served under.
-const SERVED: [(&str, &str); 5] = [
-    (EPISODES, EPISODES),
-    (SOURCES, RAW_SOURCES),
-    (STEPS, RAW_STEPS),
-    (FEATURES, FEATURES),
-    (EPISODE_STATS, EPISODE_STATS),
-];
-
-/// Why `table`'s files at its loaded version are not its rows as they are, if so.
-pub fn listing_obstacle(table: &DeltaTable) -> Result<Option<String>, StoreError> {
-    let snapshot = table.snapshot().map_err(|e| StoreError::delta("?", e))?;
+/// Why the files of `snapshot` (a table at one version) are not its rows as they
+/// are, if so.
+pub fn listing_obstacle(snapshot: &DeltaTableState) -> Option<String> {
     let mode = snapshot
         .metadata()
         .configuration()
         .get("delta.columnMapping.mode")
         .cloned();
     if let Some(mode) = mode.filter(|m| m != "none") {
-        return Ok(Some(format!("column mapping is on (mode `{mode}`)")));
+        return Some(format!("column mapping is on (mode `{mode}`)"));
     }
     let with_dv = snapshot
         .log_data()
         .into_iter()
         .filter(|f| f.deletion_vector_descriptor().is_some())
         .count();
-    Ok((with_dv > 0).then(|| format!("{with_dv} file(s) carry deletion vectors")))
+    (with_dv > 0).then(|| format!("{with_dv} file(s) carry deletion vectors"))
 }
 
 /// `table` (loaded at the version to serve) as a listing of exactly its files;
 /// `None` when it has none.
 pub fn pinned_listing(name: &str, table: &DeltaTable) -> Result<Option<ListingTable>, StoreError> {
     let version = table.version().unwrap_or(0);
-    if let Some(reason) = listing_obstacle(table)? {
+    let snapshot = table.snapshot().map_err(|e| StoreError::delta(name, e))?;
+    if let Some(reason) = listing_obstacle(snapshot) {
         return Err(StoreError::NotListable {
             table: name.to_string(),
             version,
@@ -66,11 +59,7 @@ pub fn pinned_listing(name: &str, table: &DeltaTable) -> Result<Option<ListingTa
     if urls.is_empty() {
         return Ok(None);
     }
-    let schema = table
-        .snapshot()
-        .map_err(|e| StoreError::delta(name, e))?
-        .snapshot()
-        .arrow_schema();
+    let schema = snapshot.snapshot().arrow_schema();
     let options =
         ListingOptions::new(Arc::new(ParquetFormat::default())).with_file_extension(".parquet");
     let config = ListingTableConfig::new_with_multi_paths(urls)
@@ -91,7 +80,7 @@ impl Store {
         opts: &SessionOptions,
     ) -> Result<BTreeMap<String, Option<u64>>, StoreError> {
         let mut versions = BTreeMap::new();
-        for (table, as_name) in SERVED {
+        for (table, as_name, _) in served_tables() {
             let loaded = self.current_table(table).await?;
             let version = loaded.as_ref().and_then(|t| t.version());
             versions.insert(table.to_string(), version);

@@ -267,13 +267,7 @@ impl Store {
         let config = session_config(&opts, limits);
         let ctx = SessionContext::new_with_config_rt(config, limits.runtime()?);
         let mut versions = BTreeMap::new();
-        for (table, as_name, schema) in [
-            (EPISODES, EPISODES, episodes_schema()),
-            (SOURCES, RAW_SOURCES, sources_schema()),
-            (STEPS, RAW_STEPS, steps_schema()),
-            (FEATURES, FEATURES, features_read_schema()),
-            (EPISODE_STATS, EPISODE_STATS, episode_stats_schema()),
-        ] {
+        for (table, as_name, schema) in served_tables() {
             let v = self.register(&ctx, table, as_name, schema).await?;
             versions.insert(table.to_string(), v);
         }
@@ -492,6 +486,18 @@ pub async fn has_uncommitted_steps(ctx: &SessionContext) -> Result<bool, StoreEr
     let steps = crate::columns::i64s(batch, "steps")?.value(0);
     let committed = crate::columns::i64s(batch, "committed")?.value(0);
     Ok(steps != committed)
+}
+
+/// The Delta tables every session serves: each table, the name it is served under
+/// and its schema (what a table not written yet shows).
+pub(crate) fn served_tables() -> [(&'static str, &'static str, SchemaRef); 5] {
+    [
+        (EPISODES, EPISODES, episodes_schema()),
+        (SOURCES, RAW_SOURCES, sources_schema()),
+        (STEPS, RAW_STEPS, steps_schema()),
+        (FEATURES, FEATURES, features_read_schema()),
+        (EPISODE_STATS, EPISODE_STATS, episode_stats_schema()),
+    ]
 }
 
 /// The configuration of every raidstore session: tables in `raidstore.public`, the
