@@ -4,10 +4,9 @@
 //! the executors did the work (their shuffle folders hold the job).
 
 use crate::common::*;
-use std::io::BufRead;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A scheduler and its executors, killed when dropped.
 struct Cluster {
@@ -25,27 +24,10 @@ impl Drop for Cluster {
     }
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn raidstore() -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_raidstore"));
     cmd.env_remove("RAIDSTORE_STORE");
     cmd
-}
-
-/// Waits until `port` on loopback accepts connections.
-fn wait_for(port: u16, what: &str) {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(Instant::now() < deadline, "{what} did not start");
-        std::thread::sleep(Duration::from_millis(100));
-    }
 }
 
 impl Cluster {
@@ -58,15 +40,7 @@ impl Cluster {
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        let mut line = String::new();
-        std::io::BufReader::new(scheduler.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let url = line
-            .trim()
-            .strip_prefix("ballista scheduler listening on ")
-            .unwrap_or_else(|| panic!("the scheduler said `{line}`"))
-            .to_string();
+        let url = announced(&mut scheduler, "ballista scheduler listening on ");
         let scheduler_addr = url.strip_prefix("df://").unwrap().to_string();
         let mut cluster = Cluster {
             children: vec![scheduler],
@@ -92,8 +66,8 @@ impl Cluster {
                 .unwrap();
             cluster.children.push(child);
             cluster.work_dirs.push(work);
-            wait_for(flight, "an executor");
-            wait_for(grpc, "an executor");
+            wait_for_port(flight, "an executor", Duration::from_secs(60));
+            wait_for_port(grpc, "an executor", Duration::from_secs(60));
         }
         // Registration is the executor's first call to the scheduler, once it serves.
         std::thread::sleep(Duration::from_secs(1));
