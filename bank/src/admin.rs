@@ -166,8 +166,9 @@ async fn run_references(store: &Store) -> Result<HashSet<String>, BankError> {
     Ok(out)
 }
 
-/// Removes snapshots that no tag's history and no run manifest references,
-/// unpublished leftovers older than `orphan_age` (a build in progress has a
+/// Removes snapshots that no tag's history and no run manifest references and
+/// that were published more than `orphan_age` ago (a younger one may be a build's
+/// that has not moved its tag yet), unpublished leftovers older than `orphan_age` (a build in progress has a
 /// payload without a manifest for a moment; younger leftovers are left alone), and
 /// then the payload segments no remaining snapshot lists, older than `orphan_age`
 /// too (a build writes its segment before its manifest). The manifest goes first,
@@ -204,7 +205,9 @@ pub async fn gc(
                 .any(|f| f.path.ends_with(&format!("/{BANK_MANIFEST}")));
             let size: u64 = files.iter().map(|f| f.size).sum();
             let remove = if published {
-                let keep = tagged.contains(&dir) || runs.contains(&dir);
+                let keep = tagged.contains(&dir)
+                    || runs.contains(&dir)
+                    || published_within(&files, now - orphan_age);
                 if keep {
                     report.kept += 1;
                     listed.extend(listed_segments(store, &name, &dir).await?);
@@ -241,6 +244,15 @@ pub async fn gc(
         }
     }
     Ok(report)
+}
+
+/// Whether the manifest among `files` was written after `since`: a build publishes
+/// its manifest first and moves its tag after, so a snapshot this young may be one
+/// whose tag is about to point at it.
+fn published_within(files: &[ObjectInfo], since: chrono::DateTime<chrono::Utc>) -> bool {
+    files
+        .iter()
+        .any(|f| f.path.ends_with(&format!("/{BANK_MANIFEST}")) && f.modified > since)
 }
 
 /// The segment hashes snapshot `id` of bank `name` lists.

@@ -5,7 +5,8 @@
 //! records, so the lineage says exactly what the build saw.
 
 use crate::error::BankError;
-use crate::publish::{move_tag, publish, LATEST};
+use crate::load::verified_file;
+use crate::publish::{ensure_published, move_tag, publish, LATEST};
 use crate::segment::{plan, segments_digest, Row, Segment, SEGMENTS_FORMAT};
 use crate::selection::{select, Candidate, Request};
 use deltalake::datafusion::prelude::SessionContext;
@@ -123,6 +124,7 @@ pub async fn build_bank(
     let new_bytes = fresh.as_ref().map_or(0, |(_, b)| b.len() as u64);
     let (manifest, created) = publish(store, manifest, fresh).await?;
     let tag_moved = move_tag(store, name, LATEST, manifest.id.as_str(), "bank build").await?;
+    ensure_published(store, &manifest).await?;
     Ok(BuildReport {
         manifest,
         created,
@@ -327,11 +329,37 @@ async fn parent_segments(
     }
     let mut present = Vec::new();
     for s in parent.payload.segments {
-        if store.object_exists(&segment_path(name, &s.sha256)).await? {
+        let path = segment_path(name, &s.sha256);
+        if store.object_exists(&path).await? {
+            // A reused segment is read back and checked, so that a snapshot is never
+            // published on top of a file changed since it was written.
+            verified_file(
+                store,
+                (name, head.bank_id.as_str()),
+                &path,
+                s.bytes,
+                &s.sha256,
+            )
+            .await
+            .map_err(|e| refuse_reuse(&path, e))?;
             present.push(s);
         }
     }
     Ok(present)
+}
+
+/// The error for a parent's segment at `path` that fails verification.
+fn refuse_reuse(path: &str, e: BankError) -> BankError {
+    match e {
+        BankError::Corrupt { name, id, reason } => BankError::Corrupt {
+            name,
+            id,
+            reason: format!(
+                "{reason}; refusing to build on segment {path} (remove it and build again: a missing segment is rewritten from the tables)"
+            ),
+        },
+        e => e,
+    }
 }
 
 /// The transitions of `episodes` with the encoder's features, as one segment

@@ -58,7 +58,7 @@ pub async fn verified_manifest(
 
 /// The bytes of payload file `path` of snapshot `name@id`, checked against the
 /// `bytes` and `sha256` its manifest records.
-async fn verified_file(
+pub(crate) async fn verified_file(
     store: &Store,
     (name, id): (&str, &str),
     path: &str,

@@ -10,9 +10,9 @@
 
 use crate::error::BankError;
 use raid_schemas::bank::{check_tag_name, TagRecord};
-use raid_schemas::layout::{bank_dir, tag_record_path, BANK_MANIFEST};
+use raid_schemas::layout::{bank_dir, segment_path, tag_record_path, BANK_MANIFEST};
 use raid_schemas::{BankId, BankManifest};
-use raid_store::fault::{abort_at, BANK_AFTER_MANIFEST, BANK_AFTER_PAYLOAD};
+use raid_store::fault::{abort_at, pause_at, BANK_AFTER_MANIFEST, BANK_AFTER_PAYLOAD};
 use raid_store::Store;
 
 /// The tag every build moves.
@@ -45,6 +45,7 @@ pub async fn publish(
         .put_if_absent(&format!("{dir}/{BANK_MANIFEST}"), text)
         .await?;
     abort_at(BANK_AFTER_MANIFEST);
+    pause_at(BANK_AFTER_MANIFEST);
     if !created {
         // A concurrent build of the same content won the race: use its manifest.
         // Read back, it may be gone already: a gc that raced the two builds.
@@ -58,6 +59,30 @@ pub async fn publish(
         return Ok((existing, false));
     }
     Ok((manifest, true))
+}
+
+/// Checks, after a tag moved onto `manifest`'s snapshot, that the snapshot is still
+/// there: a build that found its content already published may have raced a `bank
+/// gc` removing that (old, then unreferenced) snapshot. A removed manifest is
+/// written again (its content is its id); a removed segment cannot be, and is an
+/// error that asks for another build, which rewrites it.
+pub async fn ensure_published(store: &Store, manifest: &BankManifest) -> Result<(), BankError> {
+    let (name, id) = (manifest.name.as_str(), manifest.id.as_str());
+    if store.bank_manifest(name, id).await?.is_none() {
+        let text = serde_json::to_vec_pretty(manifest).expect("manifest serialises");
+        store
+            .put_if_absent(&format!("{}/{BANK_MANIFEST}", bank_dir(name, id)), text)
+            .await?;
+    }
+    for s in &manifest.payload.segments {
+        if !store.object_exists(&segment_path(name, &s.sha256)).await? {
+            return Err(BankError::Vanished {
+                name: name.to_string(),
+                id: id.to_string(),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Points `tag` of bank `name` at `bank_id` by appending a history record, unless

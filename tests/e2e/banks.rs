@@ -645,3 +645,92 @@ fn a_renamed_snapshot_folder_is_named_in_full_and_listed_once() {
     let list = ok(&store, &["bank", "list", "b"]);
     assert_eq!(list.matches(&id[..12]).count(), 1, "{list}");
 }
+
+/// The manifests under `banks/<name>/`.
+fn manifest_count(store: &str, name: &str) -> usize {
+    banks_tree(store)
+        .keys()
+        .filter(|k| k.starts_with(&format!("{name}/")) && k.ends_with("/manifest.json"))
+        .count()
+}
+
+#[test]
+fn gc_beside_a_build_never_removes_the_snapshot_being_published() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = synth_store(dir.path(), "s", 2, 3, 9);
+    build(&store, "b", &[]);
+    add_demos(dir.path(), &store, "more", 2, 1, 10);
+    // The build pauses between writing its manifest and moving its tag; gc runs then.
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_raidstore"))
+        .args([
+            "--store",
+            &store,
+            "bank",
+            "build",
+            "b",
+            "--dataset",
+            DATASET,
+        ])
+        .env_remove("RAIDSTORE_STORE")
+        .env("RAIDSTORE_FAULT_PAUSE", "bank.after_manifest:5000")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while manifest_count(&store, "b") < 2 {
+        assert!(std::time::Instant::now() < deadline, "no second manifest");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let gc = ok(&store, &["bank", "gc"]);
+    assert!(gc.contains("removed 0 snapshot(s)"), "{gc}");
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    ok(&store, &["bank", "verify", "b"]);
+    // Once it is older than --orphan-age and tagged, gc keeps it for its tag.
+    let gc = ok(&store, &["bank", "gc", "--orphan-age", "0"]);
+    assert!(gc.contains("removed 0 snapshot(s)"), "{gc}");
+    ok(&store, &["bank", "verify", "b"]);
+    let out = run(&store, &["bank", "gc", "--orphan-age", "99999999999999999"]);
+    assert!(stderr(&out).contains("--orphan-age"), "{}", stderr(&out));
+}
+
+#[test]
+fn a_build_refuses_to_reuse_a_tampered_segment() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = synth_store(dir.path(), "s", 2, 3, 11);
+    build(&store, "b", &[]);
+    let id = id_of(&store, "b");
+    let path = payload_path(&store, "b", &id);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 1;
+    std::fs::write(&path, &bytes).unwrap();
+    let before = banks_tree(&store);
+    // Another split of the same episodes would reuse the segment whole.
+    let out = run(
+        &store,
+        &["bank", "build", "b", "--dataset", DATASET, "--seed", "1"],
+    );
+    assert!(
+        !out.status.success(),
+        "the build published on a tampered segment"
+    );
+    let err = stderr(&out);
+    let file = path.file_name().unwrap().to_string_lossy().to_string();
+    assert!(
+        err.contains(&file) && err.contains("refusing to build on segment"),
+        "{err}"
+    );
+    assert_eq!(
+        banks_tree(&store),
+        before,
+        "the failed build wrote something"
+    );
+    assert_eq!(id_of(&store, "b"), id);
+    // Removing the bad file lets the next build rewrite it from the tables.
+    std::fs::remove_file(&path).unwrap();
+    build(&store, "b", &["--seed", "1"]);
+    ok(&store, &["bank", "verify", "b"]);
+    ok(&store, &["bank", "verify", &format!("b@{id}")]);
+}
