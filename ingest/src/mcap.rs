@@ -113,6 +113,8 @@ struct Decoded {
     sizes: HashMap<Role, (usize, usize)>,
     /// Set when the log was damaged and salvaged.
     salvage: Option<Salvage>,
+    /// The action topic's message type and its first message's width.
+    action: Option<(String, usize)>,
 }
 
 impl Decoded {
@@ -126,6 +128,7 @@ impl Decoded {
             kept_bytes: 0,
             budget,
             sizes: HashMap::new(),
+            action: None,
             salvage: None,
         }
     }
@@ -466,6 +469,9 @@ impl McapReader {
                     }
                     role => {
                         let v = ros_types::vector(&ch.type_name, &value).map_err(bad)?;
+                        if role == Role::Action && out.action.is_none() {
+                            out.action = Some((ch.type_name.clone(), v.len()));
+                        }
                         out.vectors.entry(role).or_default().push((stamp, v, i));
                     }
                 }
@@ -565,6 +571,9 @@ impl McapReader {
             .or_else(|| m.dataset.clone())
             .unwrap_or_else(|| "mcap".into());
         let task_name = m.task_name.clone().unwrap_or_else(|| stem.to_string());
+        for w in self.warnings(d) {
+            tracing::warn!("{file}: {w}");
+        }
         let (mut episodes, mut plan) = (Vec::new(), Vec::new());
         for (k, (start, end)) in runs.into_iter().enumerate() {
             let tol = al.tolerance;
@@ -627,6 +636,28 @@ impl McapReader {
         Ok(())
     }
 
+    /// What the mapping asks that the log makes surprising: a `gripper_topic` that a
+    /// 7-value action leaves unused, and joint positions stored as the action.
+    fn warnings(&self, d: &Decoded) -> Vec<String> {
+        let m = &self.mapping;
+        let mut out = Vec::new();
+        let Some((type_name, width)) = &d.action else {
+            return out;
+        };
+        if let (Some(g), 7) = (&m.gripper_topic, width) {
+            out.push(format!(
+                "gripper_topic {g} is not used: the action topic's messages carry 7 values, the 7th is the gripper"
+            ));
+        }
+        if type_name.ends_with("JointState") {
+            out.push(format!(
+                "action_topic {} is a {type_name}: its joint positions are stored as the action, not a commanded end-effector delta",
+                m.action_topic.as_deref().unwrap_or_default()
+            ));
+        }
+        out
+    }
+
     /// The episode's `attrs`: the mapping, how topics were aligned, message counts.
     fn attrs(&self, al: &Alignment, dropped: u64, d: &Decoded, indexed: bool) -> serde_json::Value {
         let pairing = match al.how {
@@ -644,6 +675,7 @@ impl McapReader {
                 "dropped_steps": dropped,
             },
             "messages": d.counts,
+            "warnings": self.warnings(d),
             "indexed": indexed,
             "salvage": d.salvage.as_ref().map(|s| json!({
                 "salvaged": true,

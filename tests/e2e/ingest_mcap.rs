@@ -544,6 +544,41 @@ fn one_topic_can_feed_two_roles() {
     assert!(out.status.success(), "{}", stderr(&out));
     let e = sql_json(&store, "SELECT n_steps FROM episodes", &[]);
     assert_eq!(e[0]["n_steps"], 25);
+    // The action topic carries 7 values, so the gripper topic is unused: said, and
+    // recorded with the episode.
+    let unused = "gripper_topic /joint_states is not used";
+    assert!(stderr(&out).contains(unused), "{}", stderr(&out));
+    let (_, attrs) = steps_and_attrs(&store);
+    let warnings = attrs["warnings"].as_array().unwrap();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.as_str().unwrap().contains(unused)),
+        "{attrs}"
+    );
+}
+
+#[test]
+fn joint_states_as_the_action_are_warned_of_and_recorded() {
+    let d = tempfile::tempdir().unwrap();
+    let store = d.path().join("store").display().to_string();
+    let log = log_of(d.path(), "joints.mcap", "demo_0", &[]);
+    let f = log.display().to_string();
+    let args = [
+        "ingest",
+        "mcap",
+        &f,
+        "--image-topic",
+        "/agentview/image",
+        "--action-topic",
+        "/joint_states",
+    ];
+    let out = run(&store, &args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let said = "its joint positions are stored as the action";
+    assert!(stderr(&out).contains(said), "{}", stderr(&out));
+    let (_, attrs) = steps_and_attrs(&store);
+    assert!(attrs["warnings"].to_string().contains(said), "{attrs}");
 }
 
 /// Writes a log with the official Python writer whose image, joint and action topics
