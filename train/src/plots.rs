@@ -408,6 +408,17 @@ pub fn panels(file: &str, panels: &[Panel]) -> Result<Vec<u8>, TrainError> {
     png(file, w, h, buf)
 }
 
+/// Decimals that tell apart the labels of an axis spanning `span`: plotters puts at
+/// most ten ticks on it, at a round step of at least `span / 10`, so that step's
+/// first significant decimal is enough (similarities spanning 0.975-1.0 need three).
+fn tick_decimals(span: f64) -> usize {
+    let step = span / 10.0;
+    if !step.is_finite() || step <= 0.0 || step >= 1.0 {
+        return 0;
+    }
+    (-step.log10()).ceil() as usize
+}
+
 /// Draws one panel's lines with their error bars and legend into `area`.
 fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<(), DrawError> {
     let lines = &p.lines;
@@ -437,8 +448,7 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<(),
         1.4,
     ) + ymin;
     let mut chart = titled_chart(area, &p.title, (x0 - pad)..(x1 + pad), ymin * 1.1..ymax)?;
-    // Similarities span less than 1: label them with decimals.
-    let decimals = if x1 - x0 < 5.0 { 2 } else { 0 };
+    let decimals = tick_decimals(x1 - x0 + 2.0 * pad);
     chart
         .configure_mesh()
         .x_desc(p.desc.0.as_str())
@@ -530,6 +540,33 @@ pub fn retrieval(title: &str, d: &RetrievalDiagnostics) -> Result<Vec<u8>, Train
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tick_labels_differ_at_every_span() {
+        for (x0, span) in [
+            (0.975, 0.025 * 1.1),
+            (0.9, 0.3),
+            (0.0, 4.0),
+            (0.0, 60.0),
+            (0.99, 0.002),
+        ] {
+            let d = tick_decimals(span);
+            // The round steps plotters picks are at least span / 10.
+            let step = [1.0, 2.0, 5.0, 10.0]
+                .iter()
+                .map(|m| m * 10f64.powf((span / 10.0).log10().floor()))
+                .find(|s| *s >= span / 10.0)
+                .unwrap();
+            let labels: Vec<String> = (0..=10)
+                .map(|i| x0 + i as f64 * step)
+                .map(|x| format!("{x:.d$}"))
+                .collect();
+            let distinct: std::collections::HashSet<&String> = labels.iter().collect();
+            assert_eq!(distinct.len(), labels.len(), "span {span}: {labels:?}");
+        }
+        assert_eq!(tick_decimals(60.0), 0);
+        assert_eq!(tick_decimals(0.0275), 3);
+    }
 
     fn decode(png: &[u8]) -> image::RgbImage {
         image::load_from_memory(png).unwrap().to_rgb8()
