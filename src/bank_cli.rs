@@ -1,7 +1,7 @@
 //! Flags and wiring of `raidstore bank ...`.
 
 use crate::{note, out, outln};
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use raid_bank::admin;
 use raid_bank::query::neighbours_of;
@@ -60,8 +60,8 @@ pub enum BankCommand {
         /// Only list what would be removed.
         #[arg(long)]
         dry_run: bool,
-        /// Unpublished leftovers (payload, no manifest) younger than this many seconds
-        /// are kept: they may be a build in progress.
+        /// Unpublished leftovers (payload, no manifest), and untagged snapshots published,
+        /// younger than this many seconds are kept: they may be a build in progress.
         #[arg(long, default_value_t = 3600)]
         orphan_age: i64,
     },
@@ -321,11 +321,7 @@ async fn export(store: &Store, reference: &str, out: &std::path::Path) -> Result
     let r = raid_bank::resolve(store, reference).await?;
     let bank = load(store, &r.name, &r.id).await?;
     let bytes = bank.payload.to_ipc()?;
-    let dir = out.parent().filter(|d| !d.as_os_str().is_empty());
-    let tmp = tempfile::NamedTempFile::new_in(dir.unwrap_or(std::path::Path::new(".")))?;
-    std::fs::write(tmp.path(), &bytes)?;
-    tmp.persist(out)
-        .with_context(|| format!("writing {}", out.display()))?;
+    raid_store::user_file::write_user_file(store, out, &bytes)?;
     outln!(
         "{}@{}: {} rows, {:.1} MB -> {}",
         r.name,
@@ -339,7 +335,15 @@ async fn export(store: &Store, reference: &str, out: &std::path::Path) -> Result
 
 /// `bank gc`.
 async fn gc(store: &Store, dry_run: bool, orphan_age: i64) -> Result<()> {
-    let rep = admin::gc(store, dry_run, chrono::Duration::seconds(orphan_age)).await?;
+    let Some(age) =
+        chrono::Duration::try_seconds(orphan_age).filter(|a| *a >= chrono::Duration::zero())
+    else {
+        bail!(
+            "--orphan-age {orphan_age}: expected 0 to {} seconds",
+            chrono::Duration::MAX.num_seconds()
+        );
+    };
+    let rep = admin::gc(store, dry_run, age).await?;
     let verb = if dry_run { "would remove" } else { "removed" };
     for (n, id) in &rep.removed {
         outln!("{verb} {n}@{}", short_id(id))?;

@@ -15,8 +15,9 @@ use raid_ingest::{
     TopicMapping,
 };
 use raid_schemas::Alignment;
-use raid_store::output::{check_output_path, query_read_only, write_batches, OutputFormat};
+use raid_store::output::{query_read_only, write_batches, OutputFormat};
 use raid_store::session::QueryLimits;
+use raid_store::user_file::{check_output_path, UserFile};
 use raid_store::{SessionOptions, Store, StoreError};
 use std::io::Write;
 use std::path::PathBuf;
@@ -280,7 +281,7 @@ struct SynthArgs {
 /// Runs the command `cli` names.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Synth(a) => synth(a),
+        Command::Synth(a) => synth(&open_store(&cli.store.store)?, a),
         Command::Train(_)
         | Command::Runs(_)
         | Command::Sweep(_)
@@ -401,14 +402,18 @@ async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
         StoreError::Timeout(_) => anyhow::anyhow!("{e} (--timeout)"),
         e => e.into(),
     })?;
-    let mut out: Box<dyn Write> = match &a.output {
-        Some(path) => Box::new(std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-        )),
-        None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+    let Some(path) = &a.output else {
+        let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+        write_batches(&batches, a.format, &mut out)?;
+        return out.flush().context("writing output");
     };
-    write_batches(&batches, a.format, &mut out)?;
-    out.flush().context("writing output")?;
+    // Written beside the target and renamed into place: never truncated in place.
+    let mut file = std::io::BufWriter::new(UserFile::create(store, path)?);
+    write_batches(&batches, a.format, &mut file)?;
+    let file = file
+        .into_inner()
+        .map_err(|e| anyhow::anyhow!("writing {}: {}", path.display(), e.error()))?;
+    file.commit()?;
     Ok(())
 }
 
@@ -424,7 +429,8 @@ async fn tables(store: &Store) -> Result<()> {
     Ok(())
 }
 
-fn synth(a: SynthArgs) -> Result<()> {
+fn synth(store: &Store, a: SynthArgs) -> Result<()> {
+    check_output_path(store, &a.out)?;
     let opts = SynthOptions {
         out: a.out,
         tasks: a.tasks,

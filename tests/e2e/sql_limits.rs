@@ -79,6 +79,80 @@ fn output_inside_the_store_is_refused_and_the_store_unchanged() {
 }
 
 #[test]
+fn a_hard_link_into_the_store_is_refused_and_output_replaces_never_truncates() {
+    let d = tempfile::tempdir().unwrap();
+    let store = store_with_fixture(d.path());
+    let root = Path::new(&store);
+    let before = snapshot(root);
+    let log = root.join("tables/episodes/_delta_log/00000000000000000000.json");
+    let link = d.path().join("out.json");
+    std::fs::hard_link(&log, &link).unwrap();
+    let t = link.display().to_string();
+    let err = failure(
+        &store,
+        &["sql", "SELECT 1 AS one", "--format", "json", "--output", &t],
+    );
+    assert!(
+        err.contains(&t) && err.contains("inside the store"),
+        "{err}"
+    );
+    assert_eq!(snapshot(root), before, "the store changed");
+    ok(&store, &["tables"]);
+    // Output onto an existing file outside the store replaces it whole.
+    let out = d.path().join("replaced.json");
+    std::fs::write(&out, "a longer file than the result will be").unwrap();
+    let o = out.display().to_string();
+    ok(
+        &store,
+        &["sql", "SELECT 1 AS one", "--format", "json", "--output", &o],
+    );
+    assert_eq!(
+        std::fs::read_to_string(&out).unwrap().trim(),
+        r#"[{"one":1}]"#
+    );
+}
+
+#[test]
+fn bank_export_inside_the_store_is_refused_and_a_missing_folder_named() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("synth");
+    small_synth(&data, 2, 3, 7);
+    let store = d.path().join("store").display().to_string();
+    ok(&store, &["ingest", "libero", &data.display().to_string()]);
+    ok(&store, &["features"]);
+    ok(
+        &store,
+        &["bank", "build", "b1", "--dataset", "synthetic_libero"],
+    );
+    let root = Path::new(&store);
+    let before = snapshot(root);
+    let log = root.join("tables/episodes/_delta_log/00000000000000000000.json");
+    let link = d.path().join("linked.arrow");
+    std::fs::hard_link(&log, &link).unwrap();
+    for target in [log.clone(), root.join("b1.arrow"), link] {
+        let t = target.display().to_string();
+        let err = failure(&store, &["bank", "export", "b1", "--out", &t]);
+        assert!(
+            err.contains(&t) && err.contains("inside the store"),
+            "{err}"
+        );
+    }
+    assert_eq!(snapshot(root), before, "the store changed");
+    ok(&store, &["tables"]);
+    let missing = d.path().join("nonexistent/dir/x.arrow");
+    let m = missing.display().to_string();
+    let err = failure(&store, &["bank", "export", "b1", "--out", &m]);
+    assert!(err.contains(&m) && err.contains("does not exist"), "{err}");
+    assert!(!err.contains(".partial"), "{err}");
+    let good = d.path().join("b1.arrow");
+    ok(
+        &store,
+        &["bank", "export", "b1", "--out", &good.display().to_string()],
+    );
+    assert!(std::fs::metadata(&good).unwrap().len() > 0);
+}
+
+#[test]
 fn a_query_over_the_memory_limit_is_refused_naming_the_flag() {
     let d = tempfile::tempdir().unwrap();
     let store = store_with_fixture(d.path());

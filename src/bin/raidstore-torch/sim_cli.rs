@@ -237,6 +237,9 @@ pub async fn sim(store: &Store, cmd: SimCommand) -> Result<()> {
 }
 
 async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
+    if let Some(dir) = &a.hdf5_out {
+        raid_store::user_file::check_output_path(store, dir)?;
+    }
     let opts = CollectOptions {
         suite: a.sim.suite.clone(),
         tasks: a.sim.tasks()?,
