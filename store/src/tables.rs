@@ -4,20 +4,27 @@
 use crate::error::StoreError;
 use crate::location::Store;
 use crate::physical;
+use crate::session::sql_in_list;
+use deltalake::arrow::array::{AsArray, BooleanArray};
+use deltalake::arrow::compute::{cast, filter_record_batch};
+use deltalake::arrow::datatypes::DataType;
 use deltalake::arrow::datatypes::SchemaRef;
+use deltalake::arrow::error::ArrowError;
 use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::kernel::engine::arrow_conversion::TryIntoKernel as _;
 use deltalake::kernel::transaction::CommitBuilder;
 use deltalake::kernel::transaction::{CommitProperties, TransactionError};
 use deltalake::kernel::StructType;
 use deltalake::kernel::Transaction;
-use deltalake::kernel::{Action, Add};
+use deltalake::kernel::{Action, Add, LogicalFileView, Remove};
+use deltalake::parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use deltalake::parquet::basic::Compression;
 use deltalake::parquet::file::properties::{EnabledStatistics, WriterProperties};
 use deltalake::parquet::schema::types::ColumnPath;
 use deltalake::protocol::{DeltaOperation, SaveMode};
 use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use deltalake::{DeltaTable, DeltaTableBuilder, DeltaTableError};
+use object_store::ObjectStoreExt as _;
 use raid_schemas::columns::{features as f, steps as s};
 use raid_schemas::layout;
 use serde_json::Value;
@@ -63,6 +70,17 @@ pub enum Appended {
     /// Another writer committed under the claim since it was seen (its transaction
     /// version is now this); nothing was written. Re-read, then retry or give up.
     Stale(Option<i64>),
+}
+
+/// The rows of a table that one unit of an append replaces, removed in the very
+/// commit that adds the unit's rows: those whose string `column` holds one of
+/// `values` (none, when `values` is empty).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Replaced {
+    /// The string column that names the rows.
+    pub column: String,
+    /// Its values in the rows replaced.
+    pub values: Vec<String>,
 }
 
 /// Data files written into one table and not committed yet: no reader sees them
@@ -344,6 +362,28 @@ impl Store {
             .await
     }
 
+    /// [`Store::append_claimed_units`], where the commit that adds unit `i` also
+    /// removes the rows `replaced[i]` names (the files holding them are rewritten
+    /// without them), so a reader sees the old rows or the new ones, never both and
+    /// never neither. A stale unit adds and removes nothing. Each data file whose
+    /// statistics allow a replaced row is read whole: this is for small tables
+    /// (`episodes`), not for `steps`.
+    pub async fn append_claimed_units_replacing(
+        &self,
+        name: &str,
+        claims: &mut [Claim],
+        units: Vec<Vec<RecordBatch>>,
+        replaced: Vec<Replaced>,
+        metadata: HashMap<String, Value>,
+    ) -> Result<Vec<Appended>, StoreError> {
+        assert_eq!(claims.len(), units.len(), "one claim per unit");
+        assert_eq!(replaced.len(), units.len(), "one replacement per unit");
+        let staged = self.stage_units(name, units).await?;
+        let claims = claims.iter_mut().collect();
+        self.commit_staged(name, claims, staged, &replaced, metadata)
+            .await
+    }
+
     /// Every append: each unit's rows are written into data files once, then
     /// committed by [`Store::commit_staged_units`]. `claims` is empty (one
     /// unclaimed unit) or one per unit.
@@ -354,6 +394,17 @@ impl Store {
         units: Vec<Vec<RecordBatch>>,
         metadata: HashMap<String, Value>,
     ) -> Result<Vec<Appended>, StoreError> {
+        let staged = self.stage_units(name, units).await?;
+        self.commit_staged(name, claims, staged, &[], metadata)
+            .await
+    }
+
+    /// Writes each unit's rows into uncommitted data files of table `name`.
+    async fn stage_units(
+        &self,
+        name: &str,
+        units: Vec<Vec<RecordBatch>>,
+    ) -> Result<Vec<StagedFiles>, StoreError> {
         let mut staged = Vec::with_capacity(units.len());
         for unit in units {
             let mut writer = self.table_file_writer(name);
@@ -362,7 +413,7 @@ impl Store {
             }
             staged.push(writer.finish().await?);
         }
-        self.commit_staged(name, claims, staged, metadata).await
+        Ok(staged)
     }
 
     /// A writer of new, uncommitted data files of table `name` (which need not
@@ -422,7 +473,7 @@ impl Store {
         metadata: HashMap<String, Value>,
     ) -> Result<Vec<Appended>, StoreError> {
         assert_eq!(claims.len(), units.len(), "one claim per unit");
-        self.commit_staged(name, claims.iter_mut().collect(), units, metadata)
+        self.commit_staged(name, claims.iter_mut().collect(), units, &[], metadata)
             .await
     }
 
@@ -437,14 +488,16 @@ impl Store {
     }
 
     /// The commit loop: re-read the table, leave out the units whose claim moved,
-    /// commit the rest's files in one commit; on a lost race, start again from the
-    /// new version (the files stay as written). `claims` is empty (one unclaimed
-    /// unit) or one per unit.
+    /// commit the rest's files in one commit, with the rows they replace removed;
+    /// on a lost race, start again from the new version (the units' files stay as
+    /// written, the rewritten ones are written anew). `claims` is empty (one
+    /// unclaimed unit) or one per unit; `replaced` is empty or one per unit.
     async fn commit_staged(
         &self,
         name: &str,
         mut claims: Vec<&mut Claim>,
         mut units: Vec<StagedFiles>,
+        replaced: &[Replaced],
         metadata: HashMap<String, Value>,
     ) -> Result<Vec<Appended>, StoreError> {
         let err = |e| StoreError::delta(name, e);
@@ -483,23 +536,26 @@ impl Store {
                 self.discard_stale(name, &outcomes, &mut units).await;
                 return Ok(outcomes.into_iter().flatten().collect());
             }
-            let actions: Vec<Action> = live
+            let mut actions: Vec<Action> = live
                 .iter()
                 .flat_map(|&i| units[i].adds.iter().cloned().map(Action::Add))
                 .collect();
+            let removing: Vec<&Replaced> = live.iter().filter_map(|&i| replaced.get(i)).collect();
+            let rewrite = self.rewrite_without(name, &table, &removing).await?;
+            actions.extend(rewrite.actions());
             let props = CommitProperties::default()
                 .with_metadata(metadata.clone())
                 .with_application_transactions(txns.clone());
-            let operation = DeltaOperation::Write {
-                mode: SaveMode::Append,
-                partition_by: None,
-                predicate: None,
-            };
+            let operation = rewrite.operation();
             let snapshot = table.snapshot().map_err(err)?;
             let commit = CommitBuilder::from(props)
                 .with_actions(actions)
                 .build(Some(snapshot), table.log_store(), operation)
                 .await;
+            if commit.is_err() {
+                // Rewritten from this version: the next attempt rewrites from its own.
+                self.discard_staged(name, rewrite.kept).await;
+            }
             match commit {
                 Ok(done) => {
                     let version = done.version();
@@ -525,6 +581,62 @@ impl Store {
                 Err(e) => return Err(err(e)),
             }
         }
+    }
+
+    /// The files of `table` that hold rows `replaced` names, and what replaces them:
+    /// their other rows, written into new files. Nothing when no row matches.
+    async fn rewrite_without(
+        &self,
+        name: &str,
+        table: &DeltaTable,
+        replaced: &[&Replaced],
+    ) -> Result<Rewrite, StoreError> {
+        let mut rewrite = Rewrite::default();
+        let replaced: Vec<&Replaced> = replaced
+            .iter()
+            .copied()
+            .filter(|r| !r.values.is_empty())
+            .collect();
+        if replaced.is_empty() {
+            return Ok(rewrite);
+        }
+        let err = |e| StoreError::delta(name, e);
+        let mut writer = self.table_file_writer(name);
+        let files: Vec<LogicalFileView> = table
+            .snapshot()
+            .map_err(err)?
+            .log_data()
+            .into_iter()
+            .collect();
+        for file in files.iter().filter(|f| may_hold(f, &replaced)) {
+            if file.deletion_vector_descriptor().is_some() {
+                let why = format!(
+                    "{}: has a deletion vector, which raidstore does not rewrite",
+                    file.path()
+                );
+                return Err(err(DeltaTableError::Generic(why)));
+            }
+            let batches = read_data_file(table, file).await.map_err(err)?;
+            let mut kept = Vec::with_capacity(batches.len());
+            let mut hit = false;
+            for batch in batches {
+                let keep = keep_mask(&batch, &replaced).map_err(|e| err(e.into()))?;
+                hit |= keep.true_count() < batch.num_rows();
+                kept.push(filter_record_batch(&batch, &keep).map_err(|e| err(e.into()))?);
+            }
+            if hit {
+                rewrite.removes.push(file.remove_action(true));
+                for batch in kept.into_iter().filter(|b| b.num_rows() > 0) {
+                    writer.write(batch).await?;
+                }
+                rewrite
+                    .predicates
+                    .extend(replaced.iter().map(|r| sql_in_list(&r.column, &r.values)));
+            }
+        }
+        rewrite.kept = writer.finish().await?;
+        rewrite.predicates.dedup();
+        Ok(rewrite)
     }
 
     /// Removes the files of the units left out as stale.
@@ -639,6 +751,91 @@ impl Store {
         }
         Ok(out)
     }
+}
+
+/// The files an append removes in its commit, and the files of their rows it keeps.
+#[derive(Default)]
+struct Rewrite {
+    removes: Vec<Remove>,
+    kept: StagedFiles,
+    /// What the removed rows match, one predicate per replaced set.
+    predicates: Vec<String>,
+}
+
+impl Rewrite {
+    /// The actions the commit adds for it: the kept rows' files, the removals.
+    fn actions(&self) -> impl Iterator<Item = Action> + '_ {
+        let adds = self.kept.adds.iter().cloned().map(Action::Add);
+        adds.chain(self.removes.iter().cloned().map(Action::Remove))
+    }
+
+    /// The commit's operation: an append, or a write that replaces the rows its
+    /// predicate matches (Delta's `replaceWhere`).
+    fn operation(&self) -> DeltaOperation {
+        if self.removes.is_empty() {
+            return DeltaOperation::Write {
+                mode: SaveMode::Append,
+                partition_by: None,
+                predicate: None,
+            };
+        }
+        DeltaOperation::Write {
+            mode: SaveMode::Overwrite,
+            partition_by: None,
+            predicate: Some(self.predicates.join(" OR ")),
+        }
+    }
+}
+
+/// Whether `file` may hold a row `replaced` names: its statistics' range of the
+/// column covers one of the values (a file without statistics may).
+fn may_hold(file: &LogicalFileView, replaced: &[&Replaced]) -> bool {
+    let Some(stats) = file
+        .stats()
+        .and_then(|s| serde_json::from_str::<Value>(&s).ok())
+    else {
+        return true;
+    };
+    replaced.iter().any(|r| {
+        let bound = |side: &str| stats[side][r.column.as_str()].as_str().map(str::to_string);
+        match (bound("minValues"), bound("maxValues")) {
+            (Some(lo), Some(hi)) => r.values.iter().any(|v| lo <= *v && *v <= hi),
+            _ => true,
+        }
+    })
+}
+
+/// Every row of one data file of `table` (a file of raidstore's, so without
+/// deletion vectors).
+async fn read_data_file(
+    table: &DeltaTable,
+    file: &LogicalFileView,
+) -> Result<Vec<RecordBatch>, DeltaTableError> {
+    let objects = table.log_store().object_store(None);
+    let bytes = objects
+        .get(&file.object_store_path())
+        .await?
+        .bytes()
+        .await?;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(bytes)?.build()?;
+    Ok(reader.collect::<Result<Vec<_>, _>>()?)
+}
+
+/// Which rows of `batch` to keep: those whose column of every `replaced` holds
+/// none of its values.
+fn keep_mask(batch: &RecordBatch, replaced: &[&Replaced]) -> Result<BooleanArray, ArrowError> {
+    let mut keep = vec![true; batch.num_rows()];
+    for r in replaced {
+        let column = batch.column_by_name(&r.column).ok_or_else(|| {
+            ArrowError::SchemaError(format!("no column `{}` to replace rows by", r.column))
+        })?;
+        let column = cast(column, &DataType::Utf8)?;
+        let values: std::collections::HashSet<&str> = r.values.iter().map(String::as_str).collect();
+        for (k, v) in keep.iter_mut().zip(column.as_string::<i32>().iter()) {
+            *k &= !v.is_some_and(|v| values.contains(v));
+        }
+    }
+    Ok(BooleanArray::from(keep))
 }
 
 /// Row count from the Delta log's per-file statistics (no data file is read).
@@ -756,6 +953,75 @@ pub(crate) mod tests {
         let d = store.delete_unless_claimed(t, "episode_id = 'a'", Some(app));
         assert_eq!(d.await.unwrap(), None);
         assert_eq!(store.table_info().await.unwrap()[0].rows, 2);
+    }
+
+    /// The episode ids of table `episodes` at its latest version, sorted.
+    async fn episode_ids(store: &Store) -> Vec<String> {
+        let ctx = store
+            .session(crate::SessionOptions::default())
+            .await
+            .unwrap();
+        let q = "SELECT episode_id FROM episodes ORDER BY episode_id";
+        let batches = ctx.sql(q).await.unwrap().collect().await.unwrap();
+        let mut out = Vec::new();
+        for b in batches {
+            let col = crate::columns::strings(&b, "episode_id").unwrap();
+            out.extend(col.iter().flatten().map(str::to_string));
+        }
+        out
+    }
+
+    #[tokio::test]
+    async fn a_replacing_append_removes_the_rows_it_replaces_in_its_own_commit() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        let t = layout::EPISODES;
+        store
+            .append(t, vec![episodes(&["a", "b"])], HashMap::new())
+            .await
+            .unwrap();
+        let v = store
+            .append(t, vec![episodes(&["c"])], HashMap::new())
+            .await
+            .unwrap();
+        let replace = |ids: &[&str]| Replaced {
+            column: "episode_id".into(),
+            values: ids.iter().map(|s| s.to_string()).collect(),
+        };
+        let mut claims = [Claim::new("unit-d", None), Claim::new("unit-e", Some(7))];
+        let outcomes = store
+            .append_claimed_units_replacing(
+                t,
+                &mut claims,
+                vec![vec![episodes(&["d"])], vec![episodes(&["e"])]],
+                vec![replace(&["a", "c"]), replace(&["b"])],
+                HashMap::new(),
+            )
+            .await
+            .unwrap();
+        assert_eq!(
+            outcomes,
+            [Appended::Committed(v + 1), Appended::Stale(None)]
+        );
+        assert_eq!(
+            episode_ids(&store).await,
+            ["b", "d"],
+            "a stale unit removes nothing"
+        );
+        // Nothing to replace: a plain append.
+        let mut claims = [Claim::new("unit-f", None)];
+        let none = store
+            .append_claimed_units_replacing(
+                t,
+                &mut claims,
+                vec![vec![episodes(&["f"])]],
+                vec![replace(&["zzz"])],
+                HashMap::new(),
+            )
+            .await
+            .unwrap();
+        assert_eq!(none, [Appended::Committed(v + 2)]);
+        assert_eq!(episode_ids(&store).await, ["b", "d", "f"]);
     }
 
     #[tokio::test]
