@@ -476,7 +476,7 @@ impl Stager {
                     bytes: 0,
                     content: Err(IngestError::Unreadable {
                         file,
-                        message: e.to_string(),
+                        message: unreadable_reason(path, &e),
                     }),
                 }
             }
@@ -748,7 +748,8 @@ pub fn expand(paths: &[PathBuf], extensions: &[&str]) -> Result<Vec<PathBuf>, In
             })?;
             found.sort();
             out.extend(found);
-        } else if p.exists() {
+        } else if p.exists() || is_symlink(p) {
+            // A dangling link is a bad source of its own: it fails alone when read.
             out.push(p.clone());
         } else {
             return Err(IngestError::Unreadable {
@@ -776,14 +777,37 @@ fn walk(dir: &Path, extensions: &[&str], out: &mut Vec<PathBuf>) -> std::io::Res
             let path = entry?.path();
             if path.is_dir() {
                 pending.push(path);
-            } else if has_extension(&path, extensions)
-                && files_seen.insert(std::fs::canonicalize(&path)?)
-            {
-                out.push(path);
+            } else if has_extension(&path, extensions) {
+                // A link that leads nowhere has no canonical path: it is listed as
+                // itself, and fails alone when it is read.
+                let real = std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone());
+                if files_seen.insert(real) {
+                    out.push(path);
+                }
             }
         }
     }
     Ok(())
+}
+
+/// Whether `path` is a symbolic link (dangling or not).
+fn is_symlink(path: &Path) -> bool {
+    path.symlink_metadata()
+        .is_ok_and(|m| m.file_type().is_symlink())
+}
+
+/// Why the file at `path` could not be opened: `e`, or for a link that leads
+/// nowhere, where it leads.
+fn unreadable_reason(path: &Path, e: &std::io::Error) -> String {
+    match std::fs::read_link(path) {
+        Ok(target) if !path.exists() => {
+            format!(
+                "a symbolic link to `{}`, which does not exist",
+                target.display()
+            )
+        }
+        _ => e.to_string(),
+    }
 }
 
 /// Whether `path` ends in one of `extensions` (case-insensitive), as the readers'
@@ -1053,5 +1077,28 @@ mod tests {
         std::os::unix::fs::symlink("a.hdf5", dir.path().join("b.hdf5")).unwrap();
         let found = expand(&[dir.path().to_path_buf()], &["hdf5"]).unwrap();
         assert_eq!(found.len(), 1, "{found:?}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_dangling_symlink_is_listed_to_fail_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("a.hdf5"), "x").unwrap();
+        let link = dir.path().join("gone.hdf5");
+        std::os::unix::fs::symlink("moved-away.hdf5", &link).unwrap();
+        let found = expand(&[dir.path().to_path_buf()], &["hdf5"]).unwrap();
+        assert_eq!(found, [dir.path().join("a.hdf5"), link.clone()]);
+        let named = expand(std::slice::from_ref(&link), &["hdf5"]).unwrap();
+        assert_eq!(
+            named,
+            std::slice::from_ref(&link),
+            "named alone, it is listed too"
+        );
+        let e = hash_file(&link).unwrap_err();
+        let why = unreadable_reason(&link, &e);
+        assert!(
+            why.contains("moved-away.hdf5") && why.contains("does not exist"),
+            "{why}"
+        );
     }
 }

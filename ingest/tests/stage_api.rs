@@ -101,6 +101,37 @@ async fn a_bad_source_fails_alone_and_writes_nothing_of_itself() {
     assert_eq!(count(&store, "episodes").await, 4);
 }
 
+#[cfg(unix)]
+#[tokio::test]
+async fn a_dangling_symlink_fails_alone_and_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = small_dataset(dir.path());
+    let link = data.join("zz_gone_demo.hdf5");
+    std::os::unix::fs::symlink(dir.path().join("moved_away.hdf5"), &link).unwrap();
+    let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+    let report = ingest_paths(
+        &store,
+        Arc::new(LiberoReader),
+        &[data],
+        &IngestOptions::default(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(report.files.len(), 3);
+    assert_eq!(report.failed(), 1);
+    let (path, outcome) = report.files.last().unwrap();
+    assert_eq!(path, &link);
+    let FileOutcome::Failed(err) = outcome else {
+        panic!("{outcome:?}")
+    };
+    let err = err.to_string();
+    assert!(
+        err.contains("zz_gone_demo.hdf5") && err.contains("moved_away.hdf5"),
+        "{err}"
+    );
+    assert_eq!(count(&store, "episodes").await, 4, "the others landed");
+}
+
 #[tokio::test]
 async fn shards_ingest_disjoint_sources_by_sha256_and_together_all_of_them() {
     let dir = tempfile::tempdir().unwrap();
