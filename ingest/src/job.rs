@@ -5,6 +5,7 @@ use crate::batches::{episodes_batch, sources_batch, SourceInfo};
 use crate::error::IngestError;
 use crate::source::{SourceMeta, SourceReader};
 use crate::step_files::{PendingFiles, StepFiles};
+use crate::supersede::{self, Superseded};
 use deltalake::arrow::array::{AsArray, RecordBatch};
 use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::{episodes as e, steps as s};
@@ -76,6 +77,9 @@ pub enum FileOutcome {
         steps: usize,
         /// Version of `episodes` after the commit.
         version: u64,
+        /// sha256 of the salvaged sources at its URI that it superseded (their
+        /// rows removed).
+        superseded: Vec<String>,
     },
     /// Its bytes (same sha256) are already in the store; nothing was written.
     AlreadyIngested {
@@ -110,15 +114,19 @@ impl IngestReport {
 
     /// One-line summary: files, episodes, steps, throughput.
     pub fn summary(&self) -> String {
-        let (mut new, mut skipped, mut eps, mut steps) = (0, 0, 0, 0);
+        let (mut new, mut skipped, mut eps, mut steps, mut superseding) = (0, 0, 0, 0, 0);
         for (_, o) in &self.files {
             match o {
                 FileOutcome::Ingested {
-                    episodes, steps: s, ..
+                    episodes,
+                    steps: s,
+                    superseded,
+                    ..
                 } => {
                     new += 1;
                     eps += episodes;
                     steps += s;
+                    superseding += superseded.len();
                 }
                 FileOutcome::AlreadyIngested { .. } => skipped += 1,
                 FileOutcome::Failed(_) => {}
@@ -127,9 +135,13 @@ impl IngestReport {
         let secs = self.elapsed.as_secs_f64().max(1e-9);
         let mb = self.bytes as f64 / 1e6;
         format!(
-            "ingested {new} of {} files ({skipped} already in the store, {} failed{}): {eps} episodes, {steps} steps, {mb:.1} MB in {secs:.2} s ({:.1} MB/s)",
+            "ingested {new} of {} files ({skipped} already in the store, {} failed{}{}): {eps} episodes, {steps} steps, {mb:.1} MB in {secs:.2} s ({:.1} MB/s)",
             self.files.len(),
             self.failed(),
+            match superseding {
+                0 => String::new(),
+                n => format!("; {n} salvaged source(s) superseded by the finished file"),
+            },
             match self.other_shards {
                 0 => String::new(),
                 n => format!("; {n} left to other shards"),
@@ -195,6 +207,10 @@ pub async fn ingest_paths(
     let ctx = store.session(SessionOptions::default()).await?;
     let mut known = ingested_sources(&ctx).await?;
     let orphans_possible = has_uncommitted_steps(&ctx).await?;
+    if orphans_possible {
+        // Rows of uncommitted episodes: perhaps a supersession a run did not finish.
+        supersede::finish_unfinished(store, &ctx, &known).await?;
+    }
 
     let total: u64 = files
         .iter()
@@ -606,7 +622,9 @@ async fn commit_batch(
     }
 }
 
-/// The three commits of [`commit_batch`]; the outcome of each source, in order.
+/// The three commits of [`commit_batch`]; the outcome of each source, in order. A
+/// source at the URI of a salvaged source supersedes it: its `episodes` commit
+/// removes the salvaged source's episodes, and the rest of it goes right after.
 async fn commit_tables(
     store: &Store,
     staged: &[StagedSource],
@@ -614,15 +632,15 @@ async fn commit_tables(
 ) -> Result<Vec<FileOutcome>, IngestError> {
     let shas: Vec<&str> = staged.iter().map(|s| s.sha256.as_str()).collect();
     let uris: Vec<&str> = staged.iter().map(|s| s.batches.uri.as_str()).collect();
-    let meta: HashMap<String, Value> = HashMap::from([
-        ("raidstore.operation".to_string(), json!("ingest")),
-        ("raidstore.source_sha256".to_string(), json!(shas)),
-        ("raidstore.source_uri".to_string(), json!(uris)),
-        (
-            "raidstore.version".to_string(),
-            json!(env!("CARGO_PKG_VERSION")),
-        ),
-    ]);
+    let mut meta = commit_meta(&shas, &uris);
+    // Decided against the episodes committed now; the removal itself is decided
+    // again against the version the `episodes` commit lands on.
+    let salvaged = supersede::salvaged_at(store, &uris, &shas).await?;
+    let old: Vec<&[Superseded]> = staged
+        .iter()
+        .map(|s| salvaged.get(&s.batches.uri).map_or(&[][..], Vec::as_slice))
+        .collect();
+    let (sources, episodes) = lineage_rows(staged, &old)?;
     if orphans_possible {
         for s in staged {
             // Steps of this source left without a claim were written by a version
@@ -644,44 +662,94 @@ async fn commit_tables(
         .commit_staged_units(STEPS, &mut claims, files, meta.clone())
         .await?;
     fault::abort_at(fault::INGEST_BETWEEN_COMMITS);
-    append_per_source(store, SOURCES, staged, |b| vec![b.source.clone()], &meta).await?;
-    let landed =
-        append_per_source(store, EPISODES, staged, |b| vec![b.episodes.clone()], &meta).await?;
-    Ok(staged
+    let mut claims = source_claims(staged);
+    store
+        .append_claimed_units(SOURCES, &mut claims, sources, meta.clone())
+        .await?;
+    let superseding: Vec<&str> = old
         .iter()
-        .zip(landed)
-        .map(|(s, appended)| match appended {
-            Appended::Committed(version) => FileOutcome::Ingested {
-                episodes: s.batches.episode_ids.len(),
-                steps: s.batches.n_steps,
-                version,
-            },
+        .flat_map(|o| o.iter())
+        .map(|o| o.sha256.as_str())
+        .collect();
+    if !superseding.is_empty() {
+        meta.insert("raidstore.supersedes".to_string(), json!(superseding));
+    }
+    let mut claims = source_claims(staged);
+    let replaced = old.iter().map(|o| supersede::replaced(o)).collect();
+    let landed = store
+        .append_claimed_units_replacing(EPISODES, &mut claims, episodes, replaced, meta)
+        .await?;
+    let mut outcomes = Vec::with_capacity(staged.len());
+    for ((s, appended), old) in staged.iter().zip(landed).zip(old) {
+        outcomes.push(match appended {
+            Appended::Committed(version) => {
+                remove_superseded(store, old).await;
+                FileOutcome::Ingested {
+                    episodes: s.batches.episode_ids.len(),
+                    steps: s.batches.n_steps,
+                    version,
+                    superseded: old.iter().map(|o| o.sha256.clone()).collect(),
+                }
+            }
             Appended::Stale(_) => FileOutcome::AlreadyIngested {
                 sha256: s.sha256.clone(),
             },
-        })
-        .collect())
+        });
+    }
+    Ok(outcomes)
+}
+
+/// The commit info of a batch of sources.
+fn commit_meta(shas: &[&str], uris: &[&str]) -> HashMap<String, Value> {
+    HashMap::from([
+        ("raidstore.operation".to_string(), json!("ingest")),
+        ("raidstore.source_sha256".to_string(), json!(shas)),
+        ("raidstore.source_uri".to_string(), json!(uris)),
+        (
+            "raidstore.version".to_string(),
+            json!(env!("CARGO_PKG_VERSION")),
+        ),
+    ])
+}
+
+/// The rows of `sources` and of `episodes` each staged source commits, one unit
+/// per source, recording in `attrs` the salvaged sources `old[i]` it supersedes.
+#[allow(clippy::type_complexity)]
+fn lineage_rows(
+    staged: &[StagedSource],
+    old: &[&[Superseded]],
+) -> Result<(Vec<Vec<RecordBatch>>, Vec<Vec<RecordBatch>>), IngestError> {
+    let (mut sources, mut episodes) = (Vec::new(), Vec::new());
+    for (s, old) in staged.iter().zip(old) {
+        let err = |e| arrow_error(&s.path.display().to_string(), e);
+        sources.push(vec![
+            supersede::source_row(&s.batches.source, old).map_err(err)?
+        ]);
+        episodes.push(vec![
+            supersede::episode_rows(&s.batches.episodes, old).map_err(err)?
+        ]);
+    }
+    Ok((sources, episodes))
+}
+
+/// Removes the rest of each superseded source (its episodes went with the commit
+/// that superseded it). A failure leaves rows no committed episode owns, which
+/// the next ingest finds and removes: it is logged, not the source's failure.
+async fn remove_superseded(store: &Store, old: &[Superseded]) {
+    for o in old {
+        if let Err(e) = supersede::remove_rest(store, o).await {
+            tracing::warn!(
+                "superseded source {}: its rows are hidden but not yet removed ({e}); \
+                 the next ingest removes them",
+                o.sha256
+            );
+        }
+    }
 }
 
 /// The claim of each staged source, in order.
 fn source_claims(staged: &[StagedSource]) -> Vec<Claim> {
     staged.iter().map(|s| source_claim(&s.sha256)).collect()
-}
-
-/// Appends `rows` of every staged source to `table` in one commit, each source's
-/// under its own claim; the outcome of each source, in order.
-async fn append_per_source(
-    store: &Store,
-    table: &str,
-    staged: &[StagedSource],
-    rows: impl Fn(&Batches) -> Vec<RecordBatch>,
-    meta: &HashMap<String, Value>,
-) -> Result<Vec<Appended>, StoreError> {
-    let mut claims = source_claims(staged);
-    let units = staged.iter().map(|s| rows(&s.batches)).collect();
-    store
-        .append_claimed_units(table, &mut claims, units, meta.clone())
-        .await
 }
 
 /// sha256 of every source already in the store.
@@ -1046,6 +1114,268 @@ mod tests {
         );
         assert_eq!(count(&store, RAW_STEPS).await, 3, "no duplicate steps");
         assert_eq!(count(&store, STEPS).await, 3);
+    }
+
+    /// `n` steps of one episode, 2x2 frames.
+    fn steps_of(n: usize) -> StepData {
+        StepData {
+            len: n,
+            actions: (0..7 * n).map(|i| i as f32).collect(),
+            rewards: vec![0.0; n],
+            dones: (0..n).map(|i| i + 1 == n).collect(),
+            height: 2,
+            width: 2,
+            agentview: vec![7; 12 * n],
+            ..Default::default()
+        }
+    }
+
+    /// A recorder's log as a test reads it: the file says how many steps its one
+    /// episode has, and `salvaged` when the recorder had not finished it.
+    struct GrowingLog;
+
+    impl SourceReader for GrowingLog {
+        fn format(&self) -> &'static str {
+            "growing_log"
+        }
+
+        fn extensions(&self) -> &'static [&'static str] {
+            &["log"]
+        }
+
+        fn read_into(
+            &self,
+            path: &Path,
+            _dataset: Option<&str>,
+            sink: &mut dyn crate::source::StepSink,
+        ) -> Result<SourceMeta, IngestError> {
+            let text = std::fs::read_to_string(path).unwrap();
+            let n: usize = text.split_whitespace().next().unwrap().parse().unwrap();
+            let salvage = text
+                .contains("salvaged")
+                .then(|| json!({ "salvaged": true }));
+            let mut meta = episode("episode_0").meta;
+            meta.attrs = json!({ "salvage": salvage });
+            sink.push(StepChunk {
+                demo_key: "episode_0",
+                first: 0,
+                total: n,
+                steps: steps_of(n),
+            })?;
+            Ok(SourceMeta {
+                attrs: json!({ "recorder": "test" }),
+                episodes: vec![EpisodeSummary { meta, len: n }],
+            })
+        }
+    }
+
+    /// Writes `text` to `path` and ingests it; its outcome.
+    async fn ingest_log(store: &Store, path: &Path, text: &str) -> FileOutcome {
+        std::fs::write(path, text).unwrap();
+        let paths = [path.to_path_buf()];
+        let opts = IngestOptions::default();
+        let mut report = ingest_paths(store, Arc::new(GrowingLog), &paths, &opts)
+            .await
+            .unwrap();
+        report.files.remove(0).1
+    }
+
+    /// A `features` row and an `episode_stats` row of episode `id`.
+    async fn derived_rows(store: &Store, id: &str) {
+        use deltalake::arrow::array::{
+            Array, ArrayRef, FixedSizeListArray, Float64Array, Int32Array, Int64Array, ListArray,
+            StringArray,
+        };
+        use raid_schemas::schema::{episode_stats_schema, feature_type, features_schema};
+        let s = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v])) };
+        let feat = FixedSizeListArray::from_iter_primitive::<
+            deltalake::arrow::datatypes::Float32Type,
+            _,
+            _,
+        >([Some([Some(1.0f32), Some(2.0)])], 2);
+        assert_eq!(feat.data_type(), &feature_type(2));
+        let features = RecordBatch::try_new(
+            features_schema(2),
+            vec![
+                s(id),
+                Arc::new(Int64Array::from(vec![0])),
+                s("enc"),
+                s("agentview"),
+                Arc::new(feat),
+            ],
+        )
+        .unwrap();
+        store
+            .append(
+                raid_schemas::layout::FEATURES,
+                vec![features],
+                HashMap::new(),
+            )
+            .await
+            .unwrap();
+        let f64s = |v: f64| -> ArrayRef { Arc::new(Float64Array::from(vec![v])) };
+        let bins = ListArray::from_iter_primitive::<deltalake::arrow::datatypes::Int32Type, _, _>(
+            [Some([Some(1)])],
+        );
+        let counts = ListArray::from_iter_primitive::<deltalake::arrow::datatypes::Int64Type, _, _>(
+            [Some([Some(1)])],
+        );
+        let stats = RecordBatch::try_new(
+            episode_stats_schema(),
+            vec![
+                s(id),
+                s("action"),
+                Arc::new(Int32Array::from(vec![0])),
+                Arc::new(Int64Array::from(vec![1])),
+                f64s(0.0),
+                f64s(0.0),
+                f64s(0.0),
+                f64s(0.0),
+                s("fixed"),
+                Arc::new(bins),
+                Arc::new(counts),
+            ],
+        )
+        .unwrap();
+        store
+            .append(
+                raid_schemas::layout::EPISODE_STATS,
+                vec![stats],
+                HashMap::new(),
+            )
+            .await
+            .unwrap();
+    }
+
+    /// One string column of a query.
+    async fn strings_of(store: &Store, sql: &str) -> Vec<String> {
+        let ctx = store.session(SessionOptions::default()).await.unwrap();
+        string_column(&query_read_only(&ctx, sql).await.unwrap())
+    }
+
+    #[tokio::test]
+    async fn a_salvaged_source_is_superseded_by_the_finished_file_at_its_uri() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+        let log = dir.path().join("robot.log");
+        // Night 1: the recorder is still writing; its complete part is salvaged.
+        let first = ingest_log(&store, &log, "15 salvaged").await;
+        assert!(
+            matches!(first, FileOutcome::Ingested { steps: 15, .. }),
+            "{first:?}"
+        );
+        let old = strings_of(&store, "SELECT source_sha256 FROM episodes")
+            .await
+            .remove(0);
+        let old_id = EpisodeId::derive(&old, "episode_0").to_string();
+        derived_rows(&store, &old_id).await;
+        let before = store
+            .current_table(EPISODES)
+            .await
+            .unwrap()
+            .unwrap()
+            .version()
+            .unwrap();
+        // Night 2: the log is finished, 25 steps, at the same path.
+        let second = ingest_log(&store, &log, "25").await;
+        let FileOutcome::Ingested {
+            steps: 25,
+            version,
+            superseded,
+            ..
+        } = second
+        else {
+            panic!("{second:?}")
+        };
+        assert_eq!(superseded, std::slice::from_ref(&old));
+        assert_eq!(
+            version,
+            before + 1,
+            "the old episodes go in the commit that adds the new"
+        );
+        assert_eq!(count(&store, EPISODES).await, 1, "never both");
+        assert_eq!(
+            strings_of(&store, "SELECT CAST(n_steps AS VARCHAR) FROM episodes").await,
+            ["25"]
+        );
+        for (table, rows) in [
+            (RAW_STEPS, 25),
+            (RAW_SOURCES, 1),
+            ("features", 0),
+            ("episode_stats", 0),
+        ] {
+            assert_eq!(count(&store, table).await, rows, "{table}");
+        }
+        // Lineage: the new source and its episodes name what they superseded.
+        let attrs = strings_of(&store, "SELECT attrs FROM episodes").await;
+        let attrs: Value = serde_json::from_str(&attrs[0]).unwrap();
+        assert_eq!(attrs[supersede::SUPERSEDES], json!([old]));
+        let attrs = strings_of(&store, "SELECT attrs FROM sources").await;
+        let attrs: Value = serde_json::from_str(&attrs[0]).unwrap();
+        assert_eq!(attrs["recorder"], "test", "the file's own attrs are kept");
+        assert_eq!(attrs[supersede::SUPERSEDES][0]["source_sha256"], json!(old));
+        assert_eq!(
+            attrs[supersede::SUPERSEDES][0]["episode_ids"],
+            json!([old_id])
+        );
+    }
+
+    #[tokio::test]
+    async fn a_finished_source_is_never_superseded() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+        let log = dir.path().join("robot.log");
+        ingest_log(&store, &log, "15").await;
+        let second = ingest_log(&store, &log, "25").await;
+        assert!(
+            matches!(&second, FileOutcome::Ingested { superseded, .. } if superseded.is_empty()),
+            "{second:?}"
+        );
+        assert_eq!(
+            count(&store, EPISODES).await,
+            2,
+            "a rewritten file is a new source"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_supersession_cut_short_is_finished_by_the_next_ingest() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+        let log = dir.path().join("robot.log");
+        ingest_log(&store, &log, "15 salvaged").await;
+        let old = strings_of(&store, "SELECT source_sha256 FROM episodes")
+            .await
+            .remove(0);
+        let old_id = EpisodeId::derive(&old, "episode_0").to_string();
+        // A run that died after the superseding commit: the salvaged source's rows
+        // outside `episodes` are still there, hidden.
+        let src = SourceInfo {
+            uri: "x".into(),
+            sha256: old.clone(),
+            format: "growing_log",
+        };
+        let chunk = StepChunk {
+            demo_key: "episode_0",
+            first: 0,
+            total: 15,
+            steps: steps_of(15),
+        };
+        let old_steps = vec![steps_batch(&src, chunk).unwrap()];
+        ingest_log(&store, &log, "25").await;
+        store
+            .append(STEPS, old_steps, HashMap::new())
+            .await
+            .unwrap();
+        derived_rows(&store, &old_id).await;
+        assert_eq!(count(&store, RAW_STEPS).await, 40);
+        assert_eq!(count(&store, STEPS).await, 25, "hidden");
+        // The next ingest (of anything) removes them.
+        let other = ingest_log(&store, &dir.path().join("other.log"), "5").await;
+        assert!(matches!(other, FileOutcome::Ingested { .. }), "{other:?}");
+        for (table, rows) in [(RAW_STEPS, 30), ("features", 0), ("episode_stats", 0)] {
+            assert_eq!(count(&store, table).await, rows, "{table}");
+        }
     }
 
     #[test]

@@ -18,6 +18,7 @@ pub mod ros2msg;
 pub mod ros_types;
 pub mod source;
 mod step_files;
+mod supersede;
 pub mod synth;
 pub mod validate;
 
