@@ -176,6 +176,27 @@ pub struct LeaseSpec {
     pub wait_seconds: u64,
 }
 
+/// The longest lease a pipeline file may ask for: 30 days. A holder that crashes
+/// keeps every later rebuild out until its lease expires, so a longer one only
+/// locks the store for longer (and times that far out overflow the clock).
+pub const MAX_TTL_SECONDS: u64 = 30 * 24 * 3600;
+
+impl LeaseSpec {
+    /// The lease's ttl, checked to be between 1 s and [`MAX_TTL_SECONDS`]; the error
+    /// names the key.
+    pub fn ttl(&self) -> Result<chrono::Duration, String> {
+        let s = self.ttl_seconds;
+        if !(1..=MAX_TTL_SECONDS).contains(&s) {
+            return Err(format!(
+                "lease.ttl_seconds: {s} is out of range (1 to {MAX_TTL_SECONDS}, 30 days)"
+            ));
+        }
+        // In range, so it fits an i64 and a chrono duration.
+        chrono::Duration::try_seconds(s as i64)
+            .ok_or_else(|| format!("lease.ttl_seconds: {s} is out of range"))
+    }
+}
+
 impl Default for LeaseSpec {
     fn default() -> Self {
         LeaseSpec {
@@ -292,9 +313,7 @@ impl PipelineConfig {
                 self.tags.timezone
             ));
         }
-        if self.lease.ttl_seconds == 0 {
-            return Err("lease.ttl_seconds: must be at least 1".into());
-        }
+        self.lease.ttl()?;
         Ok(())
     }
 
@@ -417,12 +436,29 @@ mod tests {
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\ntasks = \"3-1\"\n", "bank[0].tasks"),
             ("[[bank]]\nname = \"b\"\ndataset = \"d\"\n[[bank]]\nname = \"b\"\ndataset = \"e\"\n", "twice"),
             ("[lease]\nttl_seconds = 0\n", "lease.ttl_seconds"),
+            ("[lease]\nttl_seconds = 100000000000000\n", "lease.ttl_seconds"),
+            ("[lease]\nttl_seconds = 9223372036854775807\n", "lease.ttl_seconds"),
+            ("[lease]\nttl_seconds = 2592001\n", "lease.ttl_seconds"),
             ("[tags]\ntimezone = \"Mars/Olympus\"\n", "tags.timezone"),
         ];
         for (text, needle) in cases {
             let err = load(text).unwrap_err().to_string();
             assert!(err.contains("pipeline.toml"), "{err}");
             assert!(err.contains(needle), "{needle}: {err}");
+        }
+    }
+
+    #[test]
+    fn a_lease_ttl_is_bounded_to_thirty_days() {
+        let ttl = |s: u64| load(&format!("[lease]\nttl_seconds = {s}\n"));
+        let month = ttl(MAX_TTL_SECONDS).unwrap().config.lease;
+        assert_eq!(month.ttl().unwrap(), chrono::Duration::days(30));
+        for huge in [MAX_TTL_SECONDS + 1, 100_000_000_000_000, i64::MAX as u64] {
+            let err = ttl(huge).unwrap_err().to_string();
+            assert!(
+                err.contains("lease.ttl_seconds") && err.contains("30 days"),
+                "{err}"
+            );
         }
     }
 

@@ -41,6 +41,16 @@ pub enum LeaseError {
         /// What is wrong.
         message: String,
     },
+    /// The ttl puts the lease's expiry past what the clock can hold.
+    #[error("lease `{name}`: a ttl of {seconds} s from {at} is out of range")]
+    TtlOutOfRange {
+        /// Lease name.
+        name: String,
+        /// The ttl asked for.
+        seconds: i64,
+        /// When it would have started.
+        at: String,
+    },
     /// The store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
@@ -93,6 +103,16 @@ pub async fn head(store: &Store, name: &str) -> Result<Option<LeaseRecord>, Leas
         .map_err(|e| corrupt(format!("{path}: {e}")))
 }
 
+/// When a lease `name` taken or renewed at `now` for `ttl` expires.
+fn expiry(name: &str, now: DateTime<Utc>, ttl: Duration) -> Result<DateTime<Utc>, LeaseError> {
+    now.checked_add_signed(ttl)
+        .ok_or_else(|| LeaseError::TtlOutOfRange {
+            name: name.to_string(),
+            seconds: ttl.num_seconds(),
+            at: stamp(now),
+        })
+}
+
 /// Whether `rec` still holds the lease at `now`.
 fn holds(rec: &LeaseRecord, now: DateTime<Utc>) -> bool {
     !rec.released
@@ -129,7 +149,7 @@ impl Lease {
                 owner: owner.to_string(),
                 ttl,
                 seq,
-                expires_at: now + ttl,
+                expires_at: expiry(name, now, ttl)?,
             };
             if lease.append(now, false).await? {
                 return Ok(lease);
@@ -179,8 +199,8 @@ impl Lease {
     /// Extends the lease by its ttl from `now`. Fails with [`LeaseError::Lost`]
     /// when someone else appended after our last record (ours had expired).
     pub async fn renew(&mut self, now: DateTime<Utc>) -> Result<(), LeaseError> {
+        self.expires_at = expiry(&self.name, now, self.ttl)?;
         self.seq += 1;
-        self.expires_at = now + self.ttl;
         if self.append(now, false).await? {
             return Ok(());
         }
@@ -267,6 +287,21 @@ mod tests {
         assert!(
             matches!(&err, LeaseError::Lost { owner, .. } if owner == "b"),
             "{err}"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_ttl_past_the_end_of_time_is_an_error_not_a_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().to_str().unwrap()).unwrap();
+        let ttl = Duration::seconds(100_000_000_000_000);
+        let err = Lease::acquire(&store, "rebuild", "a", ttl, Utc::now())
+            .await
+            .unwrap_err();
+        assert!(matches!(err, LeaseError::TtlOutOfRange { .. }), "{err}");
+        assert!(
+            head(&store, "rebuild").await.unwrap().is_none(),
+            "nothing written"
         );
     }
 
