@@ -198,9 +198,9 @@ async fn run_stages(
     for b in &c.banks {
         let change = rebuild_bank(store, b, &c.tags, &checked, start)
             .await
-            .map_err(|source| ServiceError::Bank {
+            .map_err(|error| ServiceError::Bank {
                 name: b.name.clone(),
-                source,
+                error,
             })?;
         record.banks.push(change);
         clock.lap(&mut record, &format!("bank {}", b.name));
