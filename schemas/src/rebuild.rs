@@ -23,8 +23,16 @@ pub struct RebuildRecord {
     /// Of those, the files not even opened: unchanged since the last rebuild.
     #[serde(default)]
     pub files_unchanged: usize,
+    /// Of those, the files read and found to hold bytes already in the store (an
+    /// `ingest` before the first rebuild, a copy of a known file, a file touched).
+    #[serde(default)]
+    pub files_already_ingested: usize,
     /// Source files ingested by this rebuild (new bytes).
     pub files_ingested: Vec<String>,
+    /// sha256 of each salvaged source that a file ingested by this rebuild, found
+    /// at its URI, superseded (its rows removed in favour of the new file's).
+    #[serde(default)]
+    pub sources_superseded: Vec<String>,
     /// Source files that failed, with why; nothing of them was written.
     pub files_failed: Vec<(String, String)>,
     /// Episodes added.

@@ -9,8 +9,8 @@
 use crate::config::{BankSpec, LoadedConfig};
 use crate::error::ServiceError;
 use crate::lease::{default_owner, Lease};
-use crate::sources::ingest_source;
-use chrono::{DateTime, Duration, SecondsFormat, Utc};
+use crate::sources::{ingest_planned, plan_source};
+use chrono::{DateTime, SecondsFormat, Utc};
 use raid_bank::{build_bank, move_tag};
 use raid_features::registry::{load_encoder, resolve_id};
 use raid_features::{featurise, Device, FeatureOptions};
@@ -31,7 +31,10 @@ pub const REBUILD_LEASE: &str = "rebuild";
 pub struct RebuildOptions {
     /// Lease owner (default: `host:pid:nonce`).
     pub owner: Option<String>,
-    /// The clock (default: the system's). The dated tag and the lease use it.
+    /// The night the rebuild is for (default: now): its dated tag, id and
+    /// `started_at`. The lease always runs on the wall clock, so a backfill of a
+    /// past or future night still keeps every other rebuild out while it runs, and
+    /// only while it runs.
     pub now: Option<DateTime<Utc>>,
     /// Draw progress bars.
     pub progress: bool,
@@ -65,15 +68,11 @@ async fn until_cancelled(opts: &RebuildOptions) {
 /// Renews the lease every third of its ttl for as long as it is polled, so a stage
 /// longer than the ttl never lets a second rebuild take over; returns only when a
 /// renewal fails (the lease was lost or the store is unreachable).
-async fn keep_alive(
-    lease: &mut Lease,
-    ttl: std::time::Duration,
-    opts: &RebuildOptions,
-) -> ServiceError {
+async fn keep_alive(lease: &mut Lease, ttl: std::time::Duration) -> ServiceError {
     let every = (ttl / 3).max(std::time::Duration::from_secs(1));
     loop {
         tokio::time::sleep(every).await;
-        if let Err(e) = lease.renew(opts.now()).await {
+        if let Err(e) = lease.renew(Utc::now()).await {
             return e.into();
         }
     }
@@ -90,16 +89,18 @@ pub async fn rebuild(
     let start = opts.now();
     let owner = opts.owner.clone().unwrap_or_else(default_owner);
     let c = &config.config;
-    let ttl = Duration::seconds(c.lease.ttl_seconds as i64);
+    let ttl = c.lease.ttl().map_err(ServiceError::Config)?;
+    let ttl_std = ttl
+        .to_std()
+        .map_err(|e| ServiceError::Config(format!("lease.ttl_seconds: {e}")))?;
     let wait = std::time::Duration::from_secs(c.lease.wait_seconds);
     let mut lease = tokio::select! {
-        lease = Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, || opts.now()) => lease?,
+        lease = Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, Utc::now) => lease?,
         () = until_cancelled(opts) => return Err(ServiceError::Cancelled),
     };
-    let ttl_std = ttl.to_std().expect("a lease ttl is positive");
     let stages = tokio::select! {
         r = run_stages(store, config, opts, start) => r,
-        e = keep_alive(&mut lease, ttl_std, opts) => Err(e),
+        e = keep_alive(&mut lease, ttl_std) => Err(e),
         () = until_cancelled(opts) => Err(ServiceError::Cancelled),
     };
     let result = match stages {
@@ -118,12 +119,12 @@ pub async fn rebuild(
     };
     match result {
         Ok(record) => {
-            lease.release(opts.now()).await?;
+            lease.release(Utc::now()).await?;
             Ok(record)
         }
         Err(e) => {
             // The stages commit whole units only; let the next rebuild in now.
-            let _ = lease.release(opts.now()).await;
+            let _ = lease.release(Utc::now()).await;
             Err(e)
         }
     }
@@ -154,7 +155,9 @@ async fn run_stages(
         config_sha256: config.sha256.clone(),
         files_seen: 0,
         files_unchanged: 0,
+        files_already_ingested: 0,
         files_ingested: Vec::new(),
+        sources_superseded: Vec::new(),
         files_failed: Vec::new(),
         episodes_added: 0,
         steps_added: 0,
@@ -171,8 +174,14 @@ async fn run_stages(
         .as_ref()
         .map(|p| p.files_known.iter().cloned().collect())
         .unwrap_or_default();
+    // Every source is listed before any is read, so one that names nothing stops
+    // the rebuild before it has ingested anything.
+    let mut planned = Vec::with_capacity(c.sources.len());
     for source in &c.sources {
-        ingest_source(store, source, opts.progress, &known, &mut record).await?;
+        planned.push(plan_source(source, &known, &mut record).await?);
+    }
+    for p in planned {
+        ingest_planned(store, p, opts.progress, &mut record).await?;
     }
     clock.lap(&mut record, "sources");
     for e in &c.encoders {
@@ -320,18 +329,31 @@ pub const NIGHTLY: &str = "nightly";
 pub fn summary(r: &RebuildRecord) -> String {
     let mut out = format!(
         "rebuild {} ({:.2} s): {} of {} source files ingested ({} failed, {} unchanged and not \
-         read), {} episodes, {} steps, {} features, statistics of {} episodes",
+         read, {} already in the store), {} episodes, {} steps, {} features, statistics of {} \
+         episodes",
         r.id,
         r.seconds,
         r.files_ingested.len(),
         r.files_seen,
         r.files_failed.len(),
         r.files_unchanged,
+        r.files_already_ingested,
         r.episodes_added,
         r.steps_added,
         r.features_added,
         r.stats_added
     );
+    if !r.sources_superseded.is_empty() {
+        let short: Vec<&str> = r
+            .sources_superseded
+            .iter()
+            .map(|s| raid_schemas::short_id(s))
+            .collect();
+        out.push_str(&format!(
+            "\n  superseded salvaged sources (replaced by the finished file at their URI): {}",
+            short.join(", ")
+        ));
+    }
     for (file, why) in &r.files_failed {
         out.push_str(&format!("\n  failed: {file}: {why}"));
     }
@@ -373,6 +395,7 @@ pub fn summary(r: &RebuildRecord) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use chrono::Duration;
 
     #[tokio::test]
     async fn a_stage_longer_than_the_ttl_keeps_the_lease() {
@@ -382,11 +405,10 @@ mod tests {
         let mut lease = Lease::acquire(&store, REBUILD_LEASE, "long", ttl, Utc::now())
             .await
             .unwrap();
-        let opts = RebuildOptions::default();
         let stage = tokio::time::sleep(std::time::Duration::from_millis(2500));
         tokio::select! {
             () = stage => {}
-            e = keep_alive(&mut lease, std::time::Duration::from_secs(1), &opts) => panic!("{e}"),
+            e = keep_alive(&mut lease, std::time::Duration::from_secs(1)) => panic!("{e}"),
         }
         let second = Lease::acquire(&store, REBUILD_LEASE, "other", ttl, Utc::now()).await;
         assert!(
@@ -394,5 +416,117 @@ mod tests {
             "2.5 s into a 1 s lease, it is still held: {second:?}"
         );
         lease.release(Utc::now()).await.unwrap();
+    }
+
+    /// The pipeline file `text`, loaded from `dir`.
+    fn config(dir: &std::path::Path, text: &str) -> LoadedConfig {
+        let path = dir.join("pipeline.toml");
+        std::fs::write(&path, text).unwrap();
+        crate::PipelineConfig::load(&path).unwrap()
+    }
+
+    /// Options of a rebuild for the night `as_of`.
+    fn as_of(as_of: DateTime<Utc>) -> RebuildOptions {
+        RebuildOptions {
+            now: Some(as_of),
+            ..Default::default()
+        }
+    }
+
+    #[tokio::test]
+    async fn as_of_names_the_night_and_the_lease_keeps_the_wall_clock() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+        let config = config(dir.path(), "[lease]\nttl_seconds = 600\n");
+        let ttl = Duration::minutes(10);
+        let held = Lease::acquire(&store, REBUILD_LEASE, "holder", ttl, Utc::now())
+            .await
+            .unwrap();
+        for night in [
+            Utc::now() - Duration::days(30),
+            Utc::now() + Duration::days(30),
+        ] {
+            let refused = rebuild(&store, &config, &as_of(night)).await;
+            assert!(
+                matches!(&refused, Err(ServiceError::Lease(crate::LeaseError::Held { owner, .. })) if owner == "holder"),
+                "a rebuild as of {night} runs beside the holder: {refused:?}"
+            );
+        }
+        held.release(Utc::now()).await.unwrap();
+        let night = DateTime::parse_from_rfc3339("2026-01-01T03:00:00Z")
+            .unwrap()
+            .with_timezone(&Utc);
+        let record = rebuild(&store, &config, &as_of(night)).await.unwrap();
+        assert!(record.id.starts_with("20260101T030000Z"), "{}", record.id);
+        let head = crate::lease::head(&store, REBUILD_LEASE)
+            .await
+            .unwrap()
+            .unwrap();
+        let at = DateTime::parse_from_rfc3339(&head.at).unwrap();
+        let off = (Utc::now() - at.with_timezone(&Utc)).num_seconds().abs();
+        assert!(
+            off < 60,
+            "the lease was written {off} s off the wall clock: {head:?}"
+        );
+    }
+
+    #[tokio::test]
+    async fn the_summary_counts_files_already_in_the_store() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+        let data = dir.path().join("incoming");
+        raid_ingest::synth::write_dataset(&raid_ingest::synth::SynthOptions {
+            out: data.clone(),
+            tasks: 2,
+            demos: 1,
+            min_steps: 4,
+            max_steps: 5,
+            image_size: 8,
+            seed: 1,
+        })
+        .unwrap();
+        let reader = Arc::new(raid_ingest::LiberoReader);
+        let opts = raid_ingest::IngestOptions::default();
+        raid_ingest::ingest_paths(&store, reader, std::slice::from_ref(&data), &opts)
+            .await
+            .unwrap();
+        let text = "[[source]]\nformat = \"libero\"\npaths = [\"incoming\"]\n";
+        let record = rebuild(
+            &store,
+            &config(dir.path(), text),
+            &RebuildOptions::default(),
+        )
+        .await
+        .unwrap();
+        let line = summary(&record);
+        assert_eq!(record.files_seen, 2);
+        assert!(
+            line.contains("0 of 2 source files ingested (0 failed, 0 unchanged and not read, 2 already in the store)"),
+            "{line}"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_source_that_names_nothing_stops_the_rebuild_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
+        std::fs::create_dir(dir.path().join("empty")).unwrap();
+        let ok = "[[source]]\nformat = \"libero\"\npaths = [\"empty\"]\n";
+        let record = rebuild(&store, &config(dir.path(), ok), &RebuildOptions::default())
+            .await
+            .unwrap();
+        assert_eq!(record.files_seen, 0, "an empty folder is fine");
+        for missing in ["missing", "empty/*.hdf5"] {
+            let text = format!("{ok}[[source]]\nformat = \"libero\"\npaths = [\"{missing}\"]\n");
+            let err = rebuild(
+                &store,
+                &config(dir.path(), &text),
+                &RebuildOptions::default(),
+            )
+            .await
+            .unwrap_err()
+            .to_string();
+            assert!(err.contains(missing), "{err}");
+        }
     }
 }

@@ -26,40 +26,72 @@ pub(crate) fn is_url(path: &str) -> bool {
     path.contains("://")
 }
 
-/// Ingests one source's new files: local files, folders and globs, then bucket
-/// prefixes and key globs. Bad files are recorded, not fatal.
-pub(crate) async fn ingest_source(
-    store: &Store,
-    source: &SourceSpec,
-    progress: bool,
+/// One source's files as a rebuild found them: the known ones are recorded as
+/// unchanged, the new ones wait for [`ingest_planned`].
+pub(crate) struct Planned<'a> {
+    source: &'a SourceSpec,
+    reader: Arc<dyn SourceReader>,
+    local: Vec<NewFile>,
+    remote: Vec<(RemoteObject, KnownFile)>,
+}
+
+/// Lists one source's files (local files, folders and globs, then bucket prefixes
+/// and key globs) and records those still as `known` as unchanged. A path that
+/// names nothing (a missing file or folder, a glob or URL that matches nothing) is
+/// an error naming it; an empty folder is not.
+pub(crate) async fn plan_source<'a>(
+    source: &'a SourceSpec,
     known: &HashSet<KnownFile>,
     record: &mut RebuildRecord,
-) -> Result<(), ServiceError> {
+) -> Result<Planned<'a>, ServiceError> {
     let reader = reader_of(source)?;
-    let (remote, local): (Vec<&String>, Vec<&String>) =
-        source.paths.iter().partition(|p| is_url(p));
-    let mut new = Vec::new();
-    for file in raid_ingest::job::expand(&expand_globs(&local)?, reader.extensions())? {
+    let (urls, paths): (Vec<&String>, Vec<&String>) = source.paths.iter().partition(|p| is_url(p));
+    let mut local = Vec::new();
+    for file in raid_ingest::job::expand(&expand_globs(&paths)?, reader.extensions())? {
         match known_file(&file) {
             Some(k) if known.contains(&k) => record_unchanged(record, k),
-            k => new.push(NewFile {
+            k => local.push(NewFile {
                 local: file,
                 uri: None,
                 known: k,
             }),
         }
     }
+    let mut remote = Vec::new();
+    for pattern in urls {
+        for object in matching_objects(pattern, reader.extensions()).await? {
+            let k = known_object(&object);
+            if known.contains(&k) {
+                record_unchanged(record, k);
+            } else {
+                remote.push((object, k));
+            }
+        }
+    }
+    Ok(Planned {
+        source,
+        reader,
+        local,
+        remote,
+    })
+}
+
+/// Ingests a planned source's new files: local ones at once, objects fetched a
+/// batch at a time. Bad files are recorded, not fatal.
+pub(crate) async fn ingest_planned(
+    store: &Store,
+    planned: Planned<'_>,
+    progress: bool,
+    record: &mut RebuildRecord,
+) -> Result<(), ServiceError> {
     let ingest = Ingest {
         store,
-        reader: &reader,
-        dataset: source.dataset.as_deref(),
+        reader: &planned.reader,
+        dataset: planned.source.dataset.as_deref(),
         progress,
     };
-    ingest.files(new, record).await?;
-    for pattern in remote {
-        ingest.objects(pattern, known, record).await?;
-    }
-    Ok(())
+    ingest.files(planned.local, record).await?;
+    ingest.objects(planned.remote, record).await
 }
 
 /// The reader of a source's format (an MCAP source's with its mapping).
@@ -142,14 +174,21 @@ impl Ingest<'_> {
             });
             match outcome {
                 FileOutcome::Ingested {
-                    episodes, steps, ..
+                    episodes,
+                    steps,
+                    superseded,
+                    ..
                 } => {
+                    record.sources_superseded.extend(superseded);
                     record.files_ingested.push(file.name());
                     record.episodes_added += episodes;
                     record.steps_added += steps;
                     record.files_known.extend(file.known);
                 }
-                FileOutcome::AlreadyIngested { .. } => record.files_known.extend(file.known),
+                FileOutcome::AlreadyIngested { .. } => {
+                    record.files_already_ingested += 1;
+                    record.files_known.extend(file.known);
+                }
                 FileOutcome::Failed(e) => {
                     // A fetched copy's errors name the object, not the temporary file.
                     let why = e
@@ -162,22 +201,12 @@ impl Ingest<'_> {
         Ok(())
     }
 
-    /// Ingests the new objects a bucket pattern names, fetched a batch at a time.
+    /// Ingests new objects, fetched a batch at a time.
     async fn objects(
         &self,
-        pattern: &str,
-        known: &HashSet<KnownFile>,
+        new: Vec<(RemoteObject, KnownFile)>,
         record: &mut RebuildRecord,
     ) -> Result<(), ServiceError> {
-        let mut new = Vec::new();
-        for object in matching_objects(pattern, self.reader.extensions()).await? {
-            let k = known_object(&object);
-            if known.contains(&k) {
-                record_unchanged(record, k);
-            } else {
-                new.push((object, k));
-            }
-        }
         for batch in new.chunks(FETCH_BATCH) {
             let dir = tempfile::tempdir().map_err(|e| {
                 ServiceError::Config(format!("cannot make a folder for fetched sources: {e}"))
@@ -232,7 +261,13 @@ async fn matching_objects(
             let parent = url.join(".").map_err(|e| bad(e.to_string()))?;
             let mut one = list_remote(&parent).await?;
             one.retain(|o| o.key() == key);
+            if one.is_empty() {
+                return Err(bad("no such object, and no object under it".into()));
+            }
             return Ok(one);
+        }
+        if listed.is_empty() {
+            return Err(bad("no object under this prefix".into()));
         }
         return Ok(listed
             .into_iter()
@@ -248,11 +283,15 @@ async fn matching_objects(
         require_literal_separator: true,
         ..Default::default()
     };
-    Ok(list_remote(&prefix)
+    let matched: Vec<RemoteObject> = list_remote(&prefix)
         .await?
         .into_iter()
         .filter(|o| glob.matches_with(o.key(), options))
-        .collect())
+        .collect();
+    if matched.is_empty() {
+        return Err(bad("matches no object".into()));
+    }
+    Ok(matched)
 }
 
 /// Whether `key` ends in one of `extensions`, as ingest's folder search decides.
@@ -319,20 +358,26 @@ fn status_change(_: &std::fs::Metadata) -> (i128, u64) {
 }
 
 /// The paths a local source names: globs expanded (sorted), folders and plain
-/// paths kept as they are (ingest searches folders and lists each file once).
+/// paths kept as they are (ingest searches folders and lists each file once). A
+/// path that does not exist, or a glob that matches nothing, is an error naming
+/// it, as `ingest` refuses it; a dangling link is kept, to fail alone when read.
 fn expand_globs(paths: &[&String]) -> Result<Vec<PathBuf>, ServiceError> {
+    let bad = |p: &str, why: String| ServiceError::Config(format!("source path `{p}`: {why}"));
     let mut out: Vec<PathBuf> = Vec::new();
     for p in paths {
         if glob_start(p).is_some() {
-            let matches = glob::glob(p)
-                .map_err(|e| ServiceError::Config(format!("source path `{p}`: {e}")))?;
+            let matches = glob::glob(p).map_err(|e| bad(p, e.to_string()))?;
             let mut found: Vec<PathBuf> = matches.filter_map(Result::ok).collect();
+            if found.is_empty() {
+                return Err(bad(p, "matches no file".into()));
+            }
             found.sort();
             out.extend(found);
-        } else if Path::new(p.as_str()).exists() {
+        } else if Path::new(p.as_str()).symlink_metadata().is_ok() {
             out.push(PathBuf::from(p.as_str()));
+        } else {
+            return Err(bad(p, "no such file or folder".into()));
         }
-        // A folder that does not exist yet holds no new demos.
     }
     Ok(out)
 }
@@ -387,6 +432,23 @@ mod tests {
             known_object(&object("\"1\"")),
             known_object(&object("\"2\""))
         );
+    }
+
+    #[test]
+    fn a_source_path_that_names_nothing_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = |p: &str| dir.path().join(p).display().to_string();
+        std::fs::create_dir(dir.path().join("empty")).unwrap();
+        let empty = path("empty");
+        assert_eq!(
+            expand_globs(&[&empty]).unwrap(),
+            [PathBuf::from(&empty)],
+            "an empty folder is fine"
+        );
+        for missing in [path("nope"), path("nope/*.hdf5"), path("empty/*.hdf5")] {
+            let err = expand_globs(&[&missing]).unwrap_err().to_string();
+            assert!(err.contains(&missing), "{err}");
+        }
     }
 
     #[test]

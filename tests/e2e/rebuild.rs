@@ -130,6 +130,23 @@ fn nightly_rebuilds_are_incremental_idempotent_and_pinnable() {
     assert_eq!(summary, [(2, 8, 1), (1, 4, 1), (0, 0, 0)]);
 }
 
+/// Writes record `seq` of the rebuild lease's history in `store`: held by `owner`
+/// from `at` until `expires_at`.
+fn lease_record(store: &str, seq: u64, owner: &str, at: &str, expires_at: &str) {
+    let lease = Path::new(store).join("leases/rebuild");
+    std::fs::create_dir_all(&lease).unwrap();
+    let record = serde_json::json!({
+        "seq": seq, "owner": owner, "at": at, "expires_at": expires_at, "released": false,
+    });
+    std::fs::write(lease.join(format!("{seq:012}.json")), record.to_string()).unwrap();
+}
+
+/// The wall clock `minutes` from now, as lease records write it.
+fn minutes_from_now(minutes: i64) -> String {
+    (chrono::Utc::now() + chrono::Duration::minutes(minutes))
+        .to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+}
+
 #[test]
 fn a_second_rebuild_while_one_holds_the_lease_exits_naming_the_holder() {
     let dir = tempfile::tempdir().unwrap();
@@ -137,29 +154,38 @@ fn a_second_rebuild_while_one_holds_the_lease_exits_naming_the_holder() {
     let config = dir.path().join("pipeline.toml");
     std::fs::write(&config, "[lease]\nttl_seconds = 600\n").unwrap();
     // A holder that crashed two minutes ago, with eight minutes left on its lease.
-    let lease = Path::new(&store).join("leases/rebuild");
-    std::fs::create_dir_all(&lease).unwrap();
-    std::fs::write(
-        lease.join("000000000001.json"),
-        r#"{"seq":1,"owner":"nightly-host:4242:deadbeef","at":"2026-12-16T02:58:00.000Z",
-            "expires_at":"2026-12-16T03:08:00.000Z","released":false}"#,
-    )
-    .unwrap();
+    let (holder, until) = ("nightly-host:4242:deadbeef", minutes_from_now(8));
+    lease_record(&store, 1, holder, &minutes_from_now(-2), &until);
     let c = config.display().to_string();
-    let args = |at: &'static str| ["rebuild", "--config", &c, "--as-of", at];
-    let out = run(&store, &args("2026-12-16T03:00:00Z"));
-    assert!(!out.status.success());
-    let err = stderr(&out);
-    assert!(
-        err.contains("held by nightly-host:4242:deadbeef until 2026-12-16T03:08:00"),
-        "{err}"
-    );
+    // Whatever night it is for: `--as-of` does not move the lease's clock.
+    for as_of in [
+        None,
+        Some("2020-01-01T03:00:00Z"),
+        Some("2100-01-01T03:00:00Z"),
+    ] {
+        let mut args = vec!["rebuild", "--config", &c];
+        args.extend(as_of.iter().flat_map(|t| ["--as-of", *t]));
+        let out = run(&store, &args);
+        assert!(!out.status.success(), "as of {as_of:?}");
+        let err = stderr(&out);
+        assert!(
+            err.contains(&format!("held by {holder} until {until}")),
+            "{err}"
+        );
+    }
     assert!(
         !Path::new(&store).join("rebuilds").exists(),
         "nothing written"
     );
     // After its expiry, the lease is taken over and the rebuild runs.
-    let out = ok(&store, &args("2026-12-16T03:09:00Z"));
+    lease_record(
+        &store,
+        2,
+        holder,
+        &minutes_from_now(-12),
+        &minutes_from_now(-1),
+    );
+    let out = ok(&store, &["rebuild", "--config", &c]);
     assert!(out.contains("nothing changed"), "{out}");
 }
 
@@ -324,4 +350,73 @@ fn sources_in_a_bucket_are_fetched_only_when_new() {
     assert_eq!(r3["banks"][0]["new_id"], v2.as_str());
     assert_eq!(r3["banks"][0]["tags_moved"], serde_json::json!([]));
     assert_eq!(tables(&store), before, "no new Delta commits");
+
+    // A prefix or key glob that matches no object is an error naming it, as a
+    // missing folder is; nothing is read.
+    for missing in ["s3://demos/incomng", "s3://demos/incoming/*.h5"] {
+        let config = dir.path().join("missing.toml");
+        std::fs::write(&config, PIPELINE.replace("incoming/*.hdf5", missing)).unwrap();
+        let c = config.display().to_string();
+        let out = moto.run(&store, &["rebuild", "--config", &c]);
+        assert!(!out.status.success(), "{missing}");
+        assert!(stderr(&out).contains(missing), "{}", stderr(&out));
+    }
+    assert_eq!(tables(&store), before, "no new Delta commits");
+}
+
+/// Writes the MCAP log of the LIBERO fixture's `demo_0` (25 steps) with the Python
+/// writers; the whole log and its first two thirds, as a crashed recorder leaves it.
+fn growing_log(dir: &Path) -> (Vec<u8>, Vec<u8>) {
+    let full = dir.join("full.mcap");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/libero_to_mcap.py");
+    let status = std::process::Command::new(python())
+        .arg(&script)
+        .arg(fixture())
+        .arg("demo_0")
+        .arg(&full)
+        .status()
+        .unwrap();
+    assert!(status.success(), "libero_to_mcap.py failed");
+    let bytes = std::fs::read(&full).unwrap();
+    let cut = bytes[..bytes.len() * 2 / 3].to_vec();
+    (bytes, cut)
+}
+
+#[test]
+fn a_growing_recording_is_superseded_by_the_finished_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let (full, cut) = growing_log(dir.path());
+    let logs = dir.path().join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+    std::fs::write(
+        dir.path().join("mapping.toml"),
+        "image_topic = \"/agentview/image\"\naction_topic = \"/action\"\n",
+    )
+    .unwrap();
+    let config = dir.path().join("pipeline.toml");
+    std::fs::write(
+        &config,
+        "[[source]]\nformat = \"mcap\"\npaths = [\"logs\"]\nmapping = \"mapping.toml\"\nsalvage = true\n",
+    )
+    .unwrap();
+    let steps = || sql_json(&store, "SELECT source_sha256, n_steps FROM episodes", &[]);
+    // Night 1: the recorder is still writing; the complete part is salvaged.
+    std::fs::write(logs.join("robot.mcap"), &cut).unwrap();
+    let r1 = rebuild(&store, &config, "2026-12-14T03:00:00Z");
+    assert_eq!(r1["episodes_added"], 1, "{r1}");
+    let salvaged = steps();
+    let some = salvaged[0]["n_steps"].as_i64().unwrap();
+    assert!(some > 0 && some < 25, "{salvaged:?}");
+    // Night 2: the log is finished. It supersedes the salvaged one, never beside it.
+    std::fs::write(logs.join("robot.mcap"), &full).unwrap();
+    let r2 = rebuild(&store, &config, "2026-12-15T03:00:00Z");
+    let old = salvaged[0]["source_sha256"].as_str().unwrap();
+    assert_eq!(r2["sources_superseded"], serde_json::json!([old]), "{r2}");
+    let now = steps();
+    assert_eq!(now.len(), 1, "{now:?}");
+    assert_eq!(now[0]["n_steps"], 25);
+    assert_ne!(now[0]["source_sha256"].as_str(), Some(old));
+    let n = sql_json(&store, "SELECT count(*) AS n FROM steps", &[]);
+    assert_eq!(n[0]["n"], 25);
 }
