@@ -27,10 +27,14 @@ impl BearerToken {
             .map_err(|e| ServiceError::Config(format!("{}: {e}", path.display())))?;
         let token = text.lines().next().unwrap_or("").trim();
         if token.is_empty() {
-            return Err(ServiceError::Config(format!(
-                "{}: the token file is empty",
-                path.display()
-            )));
+            // A blank first line before the token is refused rather than skipped:
+            // every other reader of the file (a proxy, a client script) takes line one.
+            let why = if text.trim().is_empty() {
+                "the token file is empty"
+            } else {
+                "the first line is blank; the token must be on the first line"
+            };
+            return Err(ServiceError::Config(format!("{}: {why}", path.display())));
         }
         Ok(BearerToken::new(token))
     }
@@ -59,16 +63,23 @@ impl BearerToken {
         let value = header
             .to_str()
             .map_err(|_| Status::unauthenticated("unreadable authorization header"))?;
-        let token = value
-            .strip_prefix("Bearer ")
-            .or_else(|| value.strip_prefix("bearer "))
+        let token = bearer_credentials(value)
             .ok_or_else(|| Status::unauthenticated("authorization header is not `Bearer …`"))?;
-        if self.matches(token.trim()) {
+        if self.matches(token) {
             Ok(())
         } else {
             Err(Status::unauthenticated("wrong bearer token"))
         }
     }
+}
+
+/// The credentials of an `authorization` value whose scheme is `Bearer`, in any case
+/// (RFC 9110: auth schemes are case-insensitive), surrounding whitespace removed.
+fn bearer_credentials(value: &str) -> Option<&str> {
+    let (scheme, credentials) = value.trim_start().split_once(' ')?;
+    scheme
+        .eq_ignore_ascii_case("bearer")
+        .then(|| credentials.trim())
 }
 
 #[cfg(test)]
@@ -111,6 +122,33 @@ mod tests {
             e.contains("token") && e.contains(&p.display().to_string()),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_bearer_scheme_is_case_insensitive() {
+        let t = BearerToken::new("s3cret");
+        for ok in ["BEARER s3cret", "bearer s3cret", "bEaReR  s3cret "] {
+            assert!(t.check(&request_with(Some(ok))).is_ok(), "{ok}");
+        }
+        for bad in ["Bearers3cret", "Bearer", "BEARER s3cre", "Bear s3cret"] {
+            assert!(t.check(&request_with(Some(bad))).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_token_file_with_a_blank_first_line_says_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("token");
+        std::fs::write(&p, "\n  \ns3cret\n").unwrap();
+        let e = BearerToken::from_file(&p).unwrap_err().to_string();
+        assert!(e.contains(&p.display().to_string()), "{e}");
+        assert!(
+            e.contains("the first line is blank; the token must be on the first line"),
+            "{e}"
+        );
+        std::fs::write(&p, " \n\n").unwrap();
+        let e = BearerToken::from_file(&p).unwrap_err().to_string();
+        assert!(e.ends_with("the token file is empty"), "{e}");
     }
 
     #[test]
