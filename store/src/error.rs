@@ -59,6 +59,22 @@ pub enum StoreError {
     /// A duration that is not more than zero.
     #[error("invalid duration `{0}`: must be more than zero")]
     DurationNotPositive(String),
+    /// A size above the largest one accepted.
+    #[error("invalid size `{given}`: too large (at most {max})")]
+    SizeTooLarge {
+        /// What the user passed.
+        given: String,
+        /// The largest size accepted.
+        max: ByteSize,
+    },
+    /// A duration above the longest one accepted.
+    #[error("invalid duration `{given}`: too long (at most {max})")]
+    DurationTooLong {
+        /// What the user passed.
+        given: String,
+        /// The longest duration accepted, as it would be written (`1000000h`).
+        max: String,
+    },
     /// An output format other than table, csv, json and parquet.
     #[error("unknown format `{0}` (expected table, csv, json, parquet)")]
     UnknownFormat(String),

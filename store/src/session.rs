@@ -148,6 +148,17 @@ const DECIMAL_UNITS: [(&str, u64); 4] = [
     ("KB", 1_000),
 ];
 
+impl ByteSize {
+    /// The size in bytes as a `usize` (saturated; sizes are at most [`ByteSize::MAX`]).
+    pub fn bytes(self) -> usize {
+        usize::try_from(self.0).unwrap_or(usize::MAX)
+    }
+
+    /// The largest size accepted: 1 EiB, far beyond any machine's memory or disk,
+    /// and exact in every integer type a limit is converted to.
+    pub const MAX: ByteSize = ByteSize(1 << 60);
+}
+
 impl FromStr for ByteSize {
     type Err = StoreError;
     fn from_str(s: &str) -> Result<Self, StoreError> {
@@ -172,7 +183,13 @@ impl FromStr for ByteSize {
             _ => return Err(bad()),
         };
         let bytes = (num * scale as f64).round();
-        if !(bytes >= 1.0 && bytes < u64::MAX as f64) {
+        if bytes > ByteSize::MAX.0 as f64 {
+            return Err(StoreError::SizeTooLarge {
+                given: s.to_string(),
+                max: ByteSize::MAX,
+            });
+        }
+        if bytes < 1.0 {
             return Err(StoreError::SizeTooSmall(s.to_string()));
         }
         Ok(ByteSize(bytes as u64))
@@ -202,6 +219,9 @@ impl fmt::Display for ByteSize {
         }
     }
 }
+
+/// The longest duration [`parse_duration`] accepts, in hours (over a century).
+pub const MAX_DURATION_HOURS: f64 = 1_000_000.0;
 
 /// Reads a duration: plain seconds (`300`, `1.5`) or amounts with units, as in
 /// `500ms`, `30s`, `5m`, `1h`, `1m30s`.
@@ -234,7 +254,13 @@ pub fn parse_duration(s: &str) -> Result<Duration, StoreError> {
         rest = tail.trim_start();
         first = false;
     }
-    if !(total > 0.0 && total < 1e12) {
+    if total > MAX_DURATION_HOURS * 3600.0 {
+        return Err(StoreError::DurationTooLong {
+            given: s.to_string(),
+            max: format!("{MAX_DURATION_HOURS}h"),
+        });
+    }
+    if total <= 0.0 {
         return Err(StoreError::DurationNotPositive(s.to_string()));
     }
     Ok(Duration::from_secs_f64(total))
@@ -668,6 +694,24 @@ mod tests {
             "invalid size `4 parsecs` (expected e.g. 4GiB, 512MB, 1048576)"
         );
         assert_eq!(e("0"), "invalid size `0`: must be at least one byte");
+    }
+
+    #[test]
+    fn oversized_sizes_and_durations_are_too_large_not_too_small() {
+        let e = "99999999999999999999GiB".parse::<ByteSize>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "invalid size `99999999999999999999GiB`: too large (at most 1048576 TiB)"
+        );
+        assert_eq!("1048576TiB".parse::<ByteSize>().ok(), Some(ByteSize::MAX));
+        assert!("1048577TiB".parse::<ByteSize>().is_err());
+        let e = parse_duration("99999999999999h").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "invalid duration `99999999999999h`: too long (at most 1000000h)"
+        );
+        assert!(parse_duration("1000000h").is_ok());
+        assert!(parse_duration("1000001h").is_err());
     }
 
     #[test]
