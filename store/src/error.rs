@@ -99,6 +99,13 @@ pub enum StoreError {
         /// Whether the spill files reached the same bound after memory did.
         spilled: bool,
     },
+    /// A query's memory reservation was refused because the queries running
+    /// together hold the whole memory shared by all of them.
+    #[error("the running queries together reached the total memory of {limit}; this query was stopped (retry it when fewer run)")]
+    TotalMemory {
+        /// The memory all queries share.
+        limit: ByteSize,
+    },
     /// A query ran longer than its session allows.
     #[error("query timed out after {}", seconds(.0))]
     Timeout(Duration),

@@ -9,6 +9,7 @@ pub mod error;
 pub mod fault;
 pub mod listing;
 pub mod location;
+mod memory;
 pub mod objects;
 pub mod output;
 pub mod physical;

@@ -2,7 +2,8 @@
 
 use crate::error::StoreError;
 use crate::location::Store;
-use crate::session::QueryLimits;
+use crate::memory::SHARED_EXHAUSTED;
+use crate::session::{QueryLimits, SharedMemory};
 use deltalake::arrow::array::{Array, ArrayData, ArrayRef, StringArray};
 use deltalake::arrow::datatypes::{DataType, Field, Schema};
 use deltalake::arrow::error::ArrowError;
@@ -10,7 +11,7 @@ use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::arrow::util::display::{ArrayFormatter, FormatOptions};
 use deltalake::datafusion::error::DataFusionError;
 use deltalake::datafusion::execution::context::SQLOptions;
-use deltalake::datafusion::execution::memory_pool::MemoryConsumer;
+use deltalake::datafusion::execution::memory_pool::{MemoryConsumer, MemoryReservation};
 use deltalake::datafusion::prelude::{DataFrame, SessionContext};
 use deltalake::parquet::arrow::ArrowWriter;
 use futures::StreamExt;
@@ -58,11 +59,12 @@ pub async fn query_read_only(
     ctx: &SessionContext,
     query: &str,
 ) -> Result<Vec<RecordBatch>, StoreError> {
-    within_limits(ctx, async {
+    let held = within_limits(ctx, async {
         let df = plan_read_only(ctx, query).await?;
         collect_bounded(ctx, df).await
     })
-    .await
+    .await?;
+    Ok(held.batches)
 }
 
 /// Runs a plan from [`plan_read_only`] and collects its result, within the session's
@@ -72,15 +74,35 @@ pub async fn collect_read_only(
     ctx: &SessionContext,
     df: DataFrame,
 ) -> Result<Vec<RecordBatch>, StoreError> {
+    Ok(collect_read_only_held(ctx, df).await?.batches)
+}
+
+/// A collected result, still counted in the memory pool of the session that
+/// collected it (and in its [`SharedMemory`]) until it is dropped.
+#[derive(Debug)]
+pub struct HeldResult {
+    /// The batches; a result with no rows is one empty batch that carries the schema.
+    pub batches: Vec<RecordBatch>,
+    /// The result's memory in the pool, freed when this is dropped.
+    pub reservation: MemoryReservation,
+}
+
+/// [`collect_read_only`], the result kept counted against the session's memory
+/// until the caller drops it: a server that streams the result on holds it that
+/// long.
+pub async fn collect_read_only_held(
+    ctx: &SessionContext,
+    df: DataFrame,
+) -> Result<HeldResult, StoreError> {
     within_limits(ctx, collect_bounded(ctx, df)).await
 }
 
 /// Runs `run` under the session's timeout, and names a refused memory reservation
 /// as the memory limit it hit.
-async fn within_limits(
+async fn within_limits<T>(
     ctx: &SessionContext,
-    run: impl std::future::Future<Output = Result<Vec<RecordBatch>, StoreError>>,
-) -> Result<Vec<RecordBatch>, StoreError> {
+    run: impl std::future::Future<Output = Result<T, StoreError>>,
+) -> Result<T, StoreError> {
     let limits = QueryLimits::of(ctx);
     let result = match limits.timeout {
         Some(t) => tokio::time::timeout(t, run)
@@ -88,16 +110,36 @@ async fn within_limits(
             .map_err(|_| StoreError::Timeout(t))?,
         None => run.await,
     };
-    result.map_err(|e| match (e, limits.memory) {
-        (StoreError::Sql(df), Some(limit)) => match limit_reached(&df) {
-            Some(spilled) => {
-                tracing::debug!(detail = %df, "query stopped at the memory limit");
-                StoreError::MemoryLimit { limit, spilled }
+    let shared = SharedMemory::of(ctx);
+    result.map_err(|e| match e {
+        StoreError::Sql(df) => match memory_error(&df, limits, shared.as_ref()) {
+            Some(e) => {
+                tracing::debug!(detail = %df, "query stopped at a memory limit");
+                e
             }
             None => StoreError::Sql(df),
         },
-        (other, _) => other,
+        other => other,
     })
+}
+
+/// The limit `e` is the refusal of, if it is one: the memory all queries share,
+/// or the query's own (its memory, or its spill files).
+fn memory_error(
+    e: &DataFusionError,
+    limits: QueryLimits,
+    shared: Option<&SharedMemory>,
+) -> Option<StoreError> {
+    if let Some(shared) = shared {
+        if e.to_string().contains(SHARED_EXHAUSTED) {
+            return Some(StoreError::TotalMemory {
+                limit: shared.limit(),
+            });
+        }
+    }
+    let limit = limits.memory?;
+    let spilled = limit_reached(e)?;
+    Some(StoreError::MemoryLimit { limit, spilled })
 }
 
 /// Whether `e` is the memory pool refusing a reservation (`Some(false)`) or the spill
@@ -137,10 +179,7 @@ pub async fn plan_read_only(ctx: &SessionContext, query: &str) -> Result<DataFra
 
 /// Runs `df`, reserving the memory of each batch it yields in the session's pool, so
 /// that a huge result stops at the limit instead of exhausting the machine.
-async fn collect_bounded(
-    ctx: &SessionContext,
-    df: DataFrame,
-) -> Result<Vec<RecordBatch>, StoreError> {
+async fn collect_bounded(ctx: &SessionContext, df: DataFrame) -> Result<HeldResult, StoreError> {
     let reservation = MemoryConsumer::new("query result").register(&ctx.runtime_env().memory_pool);
     let mut stream = df.execute_stream().await?;
     let mut seen = HashSet::new();
@@ -153,7 +192,10 @@ async fn collect_bounded(
     if batches.is_empty() {
         batches.push(RecordBatch::new_empty(stream.schema()));
     }
-    Ok(batches)
+    Ok(HeldResult {
+        batches,
+        reservation,
+    })
 }
 
 /// Bytes of the buffers `batch` holds that no earlier batch of the result (recorded

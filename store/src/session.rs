@@ -4,6 +4,7 @@ use crate::catalog::CatalogEntry;
 use crate::catalog_table::{Catalog, CatalogTable};
 use crate::error::StoreError;
 use crate::location::Store;
+use crate::memory;
 use deltalake::arrow::array::{
     ArrayRef, BooleanArray, Float64Array, Float64Builder, Int64Array, ListBuilder, StringArray,
     StringBuilder,
@@ -12,9 +13,11 @@ use deltalake::arrow::datatypes::SchemaRef;
 use deltalake::arrow::record_batch::RecordBatch;
 use deltalake::datafusion::catalog::MemTable;
 use deltalake::datafusion::datasource::TableProvider;
-use deltalake::datafusion::execution::memory_pool::{GreedyMemoryPool, TrackConsumersPool};
+use deltalake::datafusion::execution::disk_manager::DiskManagerBuilder;
+use deltalake::datafusion::execution::memory_pool::MemoryPool;
 use deltalake::datafusion::execution::runtime_env::{RuntimeEnv, RuntimeEnvBuilder};
-use deltalake::datafusion::prelude::{SessionConfig, SessionContext};
+use deltalake::datafusion::execution::session_state::SessionStateBuilder;
+use deltalake::datafusion::prelude::{DataFrame, SessionConfig, SessionContext};
 use raid_schemas::eval::EvalEpisode;
 use raid_schemas::layout::{
     BANKS, EPISODES, EPISODE_STATS, EVALS, FEATURES, REBUILDS, RUNS, SOURCES, STEPS, TRANSITIONS,
@@ -27,7 +30,6 @@ use raid_schemas::Alignment;
 use raid_schemas::{EvalManifest, RebuildRecord, RunManifest};
 use std::collections::BTreeMap;
 use std::fmt;
-use std::num::NonZeroUsize;
 use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
@@ -117,16 +119,102 @@ impl QueryLimits {
     fn runtime(&self) -> Result<Arc<RuntimeEnv>, StoreError> {
         let mut b = RuntimeEnvBuilder::new();
         if let Some(limit) = self.memory {
-            let pool = TrackConsumersPool::new(
-                GreedyMemoryPool::new(usize::try_from(limit.0).unwrap_or(usize::MAX)),
-                NonZeroUsize::new(3).expect("3 is not zero"),
-            );
             b = b
-                .with_memory_pool(Arc::new(pool))
+                .with_memory_pool(memory::query_pool(Some(limit.bytes()), None))
                 .with_max_temp_directory_size(limit.0);
         }
         Ok(b.build_arc()?)
     }
+
+    /// `base` (its object stores and caches) with a memory pool and a spill
+    /// directory of one query's own, the pool also drawing from `shared`.
+    fn query_runtime(
+        &self,
+        base: &RuntimeEnv,
+        shared: Option<&SharedMemory>,
+    ) -> Result<Arc<RuntimeEnv>, StoreError> {
+        let mut runtime = base.clone();
+        let limit = self.memory.map(ByteSize::bytes);
+        runtime.memory_pool = memory::query_pool(limit, shared.map(|s| s.pool.clone()));
+        let mut disk = DiskManagerBuilder::default();
+        if let Some(limit) = self.memory {
+            disk = disk.with_max_temp_directory_size(limit.0);
+        }
+        runtime.disk_manager = Arc::new(disk.build()?);
+        Ok(Arc::new(runtime))
+    }
+}
+
+/// Memory that all the queries of a process draw from together, each within its
+/// own [`QueryLimits::memory`] too (`serve --total-memory`). A query whose
+/// reservation would pass it stops with [`StoreError::TotalMemory`].
+#[derive(Debug, Clone)]
+pub struct SharedMemory {
+    limit: ByteSize,
+    pool: Arc<dyn MemoryPool>,
+}
+
+impl SharedMemory {
+    /// `limit` bytes to share.
+    pub fn new(limit: ByteSize) -> SharedMemory {
+        SharedMemory {
+            limit,
+            pool: memory::shared_pool(limit.bytes()),
+        }
+    }
+
+    /// The bytes shared.
+    pub fn limit(&self) -> ByteSize {
+        self.limit
+    }
+
+    /// The bytes the running queries hold now.
+    pub fn reserved(&self) -> usize {
+        self.pool.reserved()
+    }
+
+    /// The shared memory `ctx` draws from (`None` for a session not made by
+    /// [`one_query`] with one).
+    pub fn of(ctx: &SessionContext) -> Option<SharedMemory> {
+        ctx.state()
+            .config()
+            .get_extension::<SharedMemory>()
+            .map(|s| (*s).clone())
+    }
+}
+
+/// `df`, planned on a session of the store, bound to a session of its own for one
+/// run: the same tables, views and settings, with a memory pool and a spill
+/// directory of its own, each bounded by the session's [`QueryLimits`], so that
+/// queries running at once do not share one budget. With `shared`, every byte the
+/// query reserves is also drawn from it.
+pub fn one_query(
+    df: DataFrame,
+    shared: Option<&SharedMemory>,
+) -> Result<(SessionContext, DataFrame), StoreError> {
+    let (state, plan) = df.into_parts();
+    let limits = state
+        .config()
+        .get_extension::<QueryLimits>()
+        .map_or(QueryLimits::UNBOUNDED, |l| *l);
+    let runtime = limits.query_runtime(state.runtime_env(), shared)?;
+    // The catalogs are the session's own: a default one made anew would replace
+    // the one that holds the tables, in the catalog list both sessions share.
+    let mut config = state
+        .config()
+        .clone()
+        .with_create_default_catalog_and_schema(false);
+    if let Some(shared) = shared {
+        config = config.with_extension(Arc::new(shared.clone()));
+    }
+    let state = SessionStateBuilder::new_from_existing(state)
+        .with_config(config)
+        .with_runtime_env(runtime)
+        .build();
+    Ok((
+        SessionContext::new_with_state(state.clone()),
+        DataFrame::new(state, plan),
+    ))
 }
 
 /// A number of bytes, read as `4GiB`, `512MB`, `2G` or `1048576` and shown as `4 GiB`.
