@@ -85,10 +85,16 @@ pub struct ServeArgs {
     /// file's first line.
     #[arg(long)]
     token_file: Option<PathBuf>,
-    /// Most memory the endpoint's queries may hold together (their operators and
-    /// results); a query that would pass it fails with RESOURCE_EXHAUSTED.
+    /// Most memory one query may hold (its operators and its result until sent),
+    /// and separately the most it may spill to disk; a query that would pass it
+    /// fails with RESOURCE_EXHAUSTED. Each query has its own.
     #[arg(long, default_value = "4GiB")]
     memory_limit: raid_store::session::ByteSize,
+    /// Most memory all running queries may hold together (default: no bound beyond
+    /// each query's own); the query whose reservation would pass it fails with
+    /// RESOURCE_EXHAUSTED.
+    #[arg(long)]
+    total_memory: Option<raid_store::session::ByteSize>,
     /// Longest one query may run.
     #[arg(long, default_value = "300s", value_parser = raid_store::session::parse_duration)]
     timeout: std::time::Duration,
@@ -142,6 +148,7 @@ pub async fn serve_cmd(store: &Store, a: ServeArgs) -> Result<()> {
             memory: Some(a.memory_limit),
             timeout: Some(a.timeout),
         },
+        total_memory: a.total_memory,
         rebuilds,
         cluster: a.cluster,
     };

@@ -8,7 +8,9 @@
 
 use crate::health::Health;
 use crate::live::LiveSession;
+use crate::messages::{pieces, MAX_MESSAGE_DATA};
 use arrow_flight::encode::FlightDataEncoderBuilder;
+use arrow_flight::error::FlightError;
 use arrow_flight::flight_service_server::FlightService;
 use arrow_flight::sql::metadata::{SqlInfoData, SqlInfoDataBuilder};
 use arrow_flight::sql::server::{FlightSqlService, PeekableFlightDataStream};
@@ -27,13 +29,14 @@ use arrow_flight::{
 use futures::{stream, TryStreamExt};
 use prost::Message;
 use raid_store::datafusion::common::ParamValues;
+use raid_store::datafusion::execution::memory_pool::MemoryReservation;
 use raid_store::datafusion::prelude::{DataFrame, SessionContext};
 use raid_store::datafusion::scalar::ScalarValue;
 use raid_store::deltalake::arrow::datatypes::{Schema, SchemaRef};
 use raid_store::deltalake::arrow::ipc::writer::IpcWriteOptions;
 use raid_store::deltalake::arrow::record_batch::{RecordBatch, RecordBatchOptions};
-use raid_store::output::{collect_read_only, plan_read_only};
-use raid_store::session::QueryLimits;
+use raid_store::output::{collect_read_only_held, plan_read_only, HeldResult};
+use raid_store::session::{one_query, QueryLimits, SharedMemory};
 use raid_store::{Store, StoreError};
 use std::pin::Pin;
 use std::sync::{Arc, OnceLock};
@@ -51,6 +54,8 @@ pub struct SqlEndpoint {
     sessions: LiveSession,
     plans: std::sync::Mutex<PlanCache>,
     health: Arc<Health>,
+    /// Memory all running queries draw from together (`None`: each only its own).
+    shared: Option<SharedMemory>,
 }
 
 /// Most plans kept for one session (the cache is emptied when it is full).
@@ -101,7 +106,14 @@ impl SqlEndpoint {
             sessions: LiveSession::new(store, limits).on_cluster(cluster),
             plans: Default::default(),
             health,
+            shared: None,
         }
+    }
+
+    /// The endpoint with every query also drawing from `shared`, so that the
+    /// queries running at once hold at most its size together.
+    pub fn with_shared_memory(self, shared: Option<SharedMemory>) -> SqlEndpoint {
+        SqlEndpoint { shared, ..self }
     }
 
     /// A session on the latest committed version of every table.
@@ -160,16 +172,24 @@ impl SqlEndpoint {
     }
 
     /// Runs a statement and streams its rows. Each batch carries exactly the plan's
-    /// schema, nullability included, which is what the FlightInfo announced.
+    /// schema, nullability included, which is what the FlightInfo announced. The
+    /// statement runs with a memory pool of its own (within the shared memory, if
+    /// any), and its result stays counted there until it is sent.
     async fn execute(&self, s: &Statement) -> Result<Response<DoGetStream>, Status> {
-        let (ctx, df) = self.plan(s).await?;
+        let (_, df) = self.plan(s).await?;
         let schema: SchemaRef = df.schema().inner().clone();
-        let batches = collect_read_only(&ctx, df).await.map_err(store_status)?;
+        let (ctx, df) = one_query(df, self.shared.as_ref()).map_err(store_status)?;
+        let HeldResult {
+            batches,
+            reservation,
+        } = collect_read_only_held(&ctx, df)
+            .await
+            .map_err(store_status)?;
         let batches = batches
             .into_iter()
             .map(|b| with_schema(&schema, b))
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(encode(schema, batches))
+        Ok(encode(schema, batches, Some(reservation)))
     }
 
     /// Every table and view of the session, with its type and schema.
@@ -291,13 +311,43 @@ fn with_schema(schema: &SchemaRef, batch: RecordBatch) -> Result<RecordBatch, St
         .map_err(|e| Status::internal(format!("result does not match its plan's schema: {e}")))
 }
 
-/// `batches` as a Flight data stream that starts with `schema`.
-fn encode(schema: SchemaRef, batches: Vec<RecordBatch>) -> Response<DoGetStream> {
+/// `batches` as a Flight data stream that starts with `schema`: messages of at
+/// most [`MAX_MESSAGE_DATA`] of buffers each (or one row), every one compacted to
+/// the bytes its rows reference, made one at a time as the client reads. `held`
+/// (the result's memory) is released when the stream ends or is dropped.
+fn encode(
+    schema: SchemaRef,
+    batches: Vec<RecordBatch>,
+    held: Option<MemoryReservation>,
+) -> Response<DoGetStream> {
+    let cut = batches
+        .into_iter()
+        .flat_map(|b| pieces(b, MAX_MESSAGE_DATA))
+        .map(|p| p.map_err(FlightError::from));
     let stream = FlightDataEncoderBuilder::new()
+        // The pieces are cut to size already; the encoder's own split would slice
+        // them again, and a slice of a view array carries all of its buffers.
+        .with_max_flight_data_size(usize::MAX)
         .with_schema(schema)
-        .build(stream::iter(batches.into_iter().map(Ok)))
+        .build(stream::iter(Holding {
+            items: cut,
+            _held: held,
+        }))
         .map_err(Status::from);
     Response::new(Box::pin(stream))
+}
+
+/// An iterator that keeps a memory reservation for as long as it lives.
+struct Holding<I> {
+    items: I,
+    _held: Option<MemoryReservation>,
+}
+
+impl<I: Iterator> Iterator for Holding<I> {
+    type Item = I::Item;
+    fn next(&mut self) -> Option<I::Item> {
+        self.items.next()
+    }
 }
 
 /// The gRPC status of a store error: a refused write is PERMISSION_DENIED, a bad
@@ -308,7 +358,9 @@ fn store_status(e: StoreError) -> Status {
             "the raidstore endpoint is read-only, statement refused ({m})"
         )),
         e @ StoreError::Sql(_) => Status::invalid_argument(e.to_string()),
-        e @ StoreError::MemoryLimit { .. } => Status::resource_exhausted(e.to_string()),
+        e @ (StoreError::MemoryLimit { .. } | StoreError::TotalMemory { .. }) => {
+            Status::resource_exhausted(e.to_string())
+        }
         e @ StoreError::Timeout(_) => Status::deadline_exceeded(e.to_string()),
         e => Status::internal(e.to_string()),
     }
@@ -351,7 +403,7 @@ fn one_batch(
     batch: Result<RecordBatch, impl std::fmt::Display>,
 ) -> Result<Response<DoGetStream>, Status> {
     let batch = batch.map_err(|e| Status::internal(e.to_string()))?;
-    Ok(encode(batch.schema(), vec![batch]))
+    Ok(encode(batch.schema(), vec![batch], None))
 }
 
 /// The FlightInfo of a metadata command: its schema, and a ticket that is the command.
@@ -622,6 +674,159 @@ impl FlightSqlService for SqlEndpoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use arrow_flight::FlightData;
+    use raid_store::datafusion::execution::memory_pool::MemoryConsumer;
+    use raid_store::deltalake::arrow::array::{ArrayRef, BinaryViewArray, Int64Array};
+    use raid_store::deltalake::arrow::compute::concat_batches;
+    use raid_store::session::ByteSize;
+
+    /// `rows` frames of `size` bytes in one batch of view arrays, and that batch cut
+    /// into zero-copy slices of `per` rows, as a scan hands them over: every slice
+    /// shares all the frames' buffers.
+    fn frame_slices(rows: usize, size: usize, per: usize) -> (RecordBatch, Vec<RecordBatch>) {
+        let frames = BinaryViewArray::from_iter_values((0..rows).map(|i| vec![i as u8; size]));
+        let steps = Int64Array::from_iter_values(0..rows as i64);
+        let batch = RecordBatch::try_from_iter([
+            ("step", Arc::new(steps) as ArrayRef),
+            ("frame", Arc::new(frames) as ArrayRef),
+        ])
+        .unwrap();
+        let slices = (0..rows)
+            .step_by(per)
+            .map(|at| batch.slice(at, per.min(rows - at)))
+            .collect();
+        (batch, slices)
+    }
+
+    /// The messages `encode` sends for `batches`, and the batches they decode to.
+    async fn sent(schema: SchemaRef, batches: Vec<RecordBatch>) -> (Vec<usize>, RecordBatch) {
+        let messages: Vec<FlightData> = encode(schema.clone(), batches, None)
+            .into_inner()
+            .try_collect()
+            .await
+            .unwrap();
+        let sizes = messages
+            .iter()
+            .map(|m| m.data_header.len() + m.data_body.len())
+            .collect();
+        let data = stream::iter(messages.into_iter().map(Ok));
+        let decoded: Vec<RecordBatch> =
+            arrow_flight::decode::FlightRecordBatchStream::new_from_flight_data(data)
+                .try_collect()
+                .await
+                .unwrap();
+        (sizes, concat_batches(&schema, &decoded).unwrap())
+    }
+
+    #[tokio::test]
+    async fn slices_of_frames_are_sent_compacted_in_bounded_messages() {
+        // 64 frames of 200 kB, handed over as 8 slices of the batch that holds them.
+        let (batch, slices) = frame_slices(64, 200_000, 8);
+        let (sizes, decoded) = sent(batch.schema(), slices).await;
+        assert_eq!(decoded, batch, "every row arrives as it was");
+        let total: usize = sizes.iter().sum();
+        let data = 64 * (200_000 + 8);
+        assert!(
+            total < data * 11 / 10,
+            "{total} bytes sent for {data} bytes of rows: {sizes:?}"
+        );
+        assert!(
+            sizes.iter().all(|s| *s <= MAX_MESSAGE_DATA + (64 << 10)),
+            "a message over {MAX_MESSAGE_DATA} bytes: {sizes:?}"
+        );
+        assert!(
+            sizes.len() > 3,
+            "the 12.8 MB is cut into messages: {sizes:?}"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_row_larger_than_a_message_goes_alone() {
+        let (batch, slices) = frame_slices(3, MAX_MESSAGE_DATA + 1, 3);
+        let (sizes, decoded) = sent(batch.schema(), slices).await;
+        assert_eq!(decoded, batch);
+        let batches: Vec<usize> = sizes.into_iter().filter(|s| *s > 1000).collect();
+        assert_eq!(batches.len(), 3, "one message per row: {batches:?}");
+        assert!(batches.iter().all(|s| *s < MAX_MESSAGE_DATA + (64 << 10)));
+    }
+
+    /// An endpoint over an empty store, each query bounded by `memory`.
+    fn endpoint(memory: ByteSize) -> (tempfile::TempDir, SqlEndpoint) {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&dir.path().display().to_string()).unwrap();
+        let limits = QueryLimits {
+            memory: Some(memory),
+            timeout: Some(std::time::Duration::from_secs(300)),
+        };
+        let health = Arc::new(Health::new(None));
+        (dir, SqlEndpoint::new(store, limits, health, None))
+    }
+
+    /// A query whose result holds about 12 MB (12,000 strings of about 1 kB).
+    const TWELVE_MB: &str =
+        "SELECT repeat('x', 1000) || CAST(value AS VARCHAR) AS s FROM generate_series(1, 12000)";
+
+    async fn rows(response: Response<DoGetStream>) -> usize {
+        let data = response.into_inner().map_err(FlightError::from);
+        let batches: Vec<RecordBatch> =
+            arrow_flight::decode::FlightRecordBatchStream::new_from_flight_data(data)
+                .try_collect()
+                .await
+                .unwrap();
+        batches.iter().map(|b| b.num_rows()).sum()
+    }
+
+    #[tokio::test]
+    async fn the_memory_limit_bounds_each_query_not_all_together() {
+        let (_dir, endpoint) = endpoint(ByteSize(32 << 20));
+        let q = |sql: &str| Statement::new(sql.to_string());
+        // What other running queries hold in the session's pool (which every query
+        // of a session drew from, before each had its own) leaves this one its limit.
+        let ctx = endpoint.session().await.unwrap();
+        let others = MemoryConsumer::new("other queries").register(&ctx.runtime_env().memory_pool);
+        others.try_grow(24 << 20).unwrap();
+        assert_eq!(
+            rows(endpoint.execute(&q(TWELVE_MB)).await.unwrap()).await,
+            12_000
+        );
+        drop(others);
+        // Three results being sent at once hold 36 MB together, each 12 MB of its own;
+        // a sort that fits the limit alone runs beside them.
+        let mut held = Vec::new();
+        for _ in 0..3 {
+            held.push(endpoint.execute(&q(TWELVE_MB)).await.unwrap());
+        }
+        let sort = "SELECT repeat('x', 1000) || CAST(value AS VARCHAR) AS s \
+                    FROM generate_series(1, 6000) ORDER BY s DESC";
+        held.push(endpoint.execute(&q(sort)).await.unwrap());
+        for (response, n) in held.into_iter().zip([12_000, 12_000, 12_000, 6_000]) {
+            assert_eq!(rows(response).await, n);
+        }
+        // Alone, one query is still held to the limit.
+        let over =
+            "SELECT repeat('x', 1000) || CAST(value AS VARCHAR) FROM generate_series(1, 40000)";
+        let e = endpoint.execute(&q(over)).await.err().unwrap();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        assert!(e.message().contains("memory limit of 32 MiB"), "{e}");
+    }
+
+    #[tokio::test]
+    async fn total_memory_bounds_the_running_queries_together() {
+        let (_dir, endpoint) = endpoint(ByteSize(32 << 20));
+        let shared = SharedMemory::new(ByteSize(30 << 20));
+        let endpoint = endpoint.with_shared_memory(Some(shared.clone()));
+        let q = Statement::new(TWELVE_MB.to_string());
+        let first = endpoint.execute(&q).await.unwrap();
+        let second = endpoint.execute(&q).await.unwrap();
+        let e = endpoint.execute(&q).await.err().unwrap();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        assert!(e.message().contains("total memory of 30 MiB"), "{e}");
+        // A result's memory returns once it is sent (or its client goes away).
+        assert_eq!(rows(first).await, 12_000);
+        drop(second);
+        assert_eq!(shared.reserved(), 0);
+        assert_eq!(rows(endpoint.execute(&q).await.unwrap()).await, 12_000);
+    }
 
     #[tokio::test]
     async fn plans_are_kept_per_session_only() {

@@ -12,6 +12,7 @@ pub mod flight;
 pub mod health;
 pub mod lease;
 pub mod live;
+mod messages;
 pub mod rebuild;
 pub mod schedule;
 pub mod serve;

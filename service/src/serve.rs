@@ -10,7 +10,7 @@ use crate::rebuild::{rebuild, summary, RebuildOptions};
 use crate::schedule::{run_schedule, Clock, Schedule, ScheduleEvent};
 use arrow_flight::flight_service_server::FlightServiceServer;
 use chrono::{DateTime, Utc};
-use raid_store::session::QueryLimits;
+use raid_store::session::{ByteSize, QueryLimits, SharedMemory};
 use raid_store::Store;
 use std::future::Future;
 use std::sync::atomic::AtomicBool;
@@ -41,6 +41,9 @@ pub struct ServeOptions {
     pub token: Option<BearerToken>,
     /// Bounds on each query.
     pub limits: QueryLimits,
+    /// Memory all running queries may hold together (`None`: only each query's own
+    /// bound applies).
+    pub total_memory: Option<ByteSize>,
     /// Scheduled rebuilds, if any.
     pub rebuilds: Option<ScheduledRebuild>,
     /// A Ballista scheduler (df://HOST:PORT) that runs the queries (`None`: in process).
@@ -92,7 +95,8 @@ pub fn serve(
         }
         tracing::info!("no rebuild running; the endpoint stops after the calls in flight");
     };
-    let endpoint = SqlEndpoint::new(store, opts.limits, health, opts.cluster);
+    let endpoint = SqlEndpoint::new(store, opts.limits, health, opts.cluster)
+        .with_shared_memory(opts.total_memory.map(SharedMemory::new));
     let token = opts.token;
     serve_endpoint(endpoint, token, listener, stopping)
 }
@@ -265,6 +269,7 @@ mod tests {
         let opts = ServeOptions {
             token: None,
             limits: QueryLimits::default(),
+            total_memory: None,
             rebuilds: Some(ScheduledRebuild {
                 schedule: Schedule::parse("0 3 * * *", "Europe/Berlin").unwrap(),
                 config: crate::PipelineConfig::load(&config).unwrap(),

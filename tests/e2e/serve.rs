@@ -36,6 +36,40 @@ except Exception as e:
 print(json.dumps(out, default=str))
 "#;
 
+/// Runs each query of argv[2] (a JSON list) through ADBC with the driver's
+/// defaults and prints, per query, its rows, the bytes of its values, and the
+/// bytes of the buffers that arrived (what the server sent), or the error.
+const ADBC_SIZES_CLIENT: &str = r#"
+import json, sys
+import adbc_driver_flightsql.dbapi as flight_sql
+import pyarrow as pa, pyarrow.compute as pc
+def value_bytes(table):
+    n = 0
+    for col in table.columns:
+        t = col.type
+        if pa.types.is_binary_view(t) or pa.types.is_binary(t) or pa.types.is_large_binary(t):
+            n += pc.sum(pc.binary_length(col.cast(pa.large_binary()))).as_py() or 0
+        elif pa.types.is_string_view(t) or pa.types.is_string(t) or pa.types.is_large_string(t):
+            n += pc.sum(pc.binary_length(col.cast(pa.large_string()))).as_py() or 0
+        else:
+            n += col.nbytes
+    return n
+uri, queries = sys.argv[1], json.loads(sys.argv[2])
+out = []
+conn = flight_sql.connect(uri)
+with conn.cursor() as cur:
+    for q in queries:
+        try:
+            cur.execute(q)
+            t = cur.fetch_arrow_table()
+            out.append({"rows": t.num_rows, "values": value_bytes(t),
+                        "received": sum(b.get_total_buffer_size() for b in t.to_batches())})
+        except Exception as e:
+            out.append({"error": f"{type(e).__name__}: {e}"})
+conn.close()
+print(json.dumps(out))
+"#;
+
 /// `healthz` through pyarrow's Flight client.
 const HEALTHZ_CLIENT: &str = r#"
 import sys
@@ -276,4 +310,42 @@ fn serve_rebuilds_on_its_schedule_and_reports_it_in_healthz() {
         &store,
         &["rebuild", "--config", &config.display().to_string()],
     );
+}
+
+#[test]
+fn adbc_fetches_frames_with_its_defaults_and_the_bytes_sent_are_the_results() {
+    // One file of 320 steps with two 128 px frames each, about 31 MB: the store on
+    // which a message passed the 16 MiB ADBC accepts (17 MB, slices carrying all
+    // the frames of their batch).
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store").display().to_string();
+    let demos = dir.path().join("demos").display().to_string();
+    #[rustfmt::skip]
+    let synth = ["synth", "--out", &demos, "--tasks", "1", "--demos", "20", "--seed", "7",
+                 "--min-steps", "16", "--max-steps", "16", "--image-size", "128"];
+    ok("unused", &synth);
+    ok(&store, &["ingest", "libero", &demos]);
+    let server = Server::start(&store, &["--memory-limit", "128MiB"]);
+    let queries = serde_json::json!([
+        "SELECT * FROM steps",
+        // Every output batch of a cross join shares the frames of its build side.
+        "SELECT s.*, k.n FROM steps s CROSS JOIN (VALUES (1), (2), (3)) AS k(n)",
+    ]);
+    let out = py(ADBC_SIZES_CLIENT, &[&server.uri, &queries.to_string()]);
+    let results: Vec<Value> = serde_json::from_str(&out).unwrap();
+    for (r, rows) in results.iter().zip([320, 960]) {
+        assert!(r.get("error").is_none(), "{r}");
+        assert_eq!(r["rows"], rows, "{r}");
+        let (values, received) = (
+            r["values"].as_f64().unwrap(),
+            r["received"].as_f64().unwrap(),
+        );
+        assert!(values > 30e6 * (rows / 320) as f64, "{r}");
+        assert!(
+            received <= 1.5 * values,
+            "{received} bytes sent for {values} bytes of values: {r}"
+        );
+    }
+    let (status, stderr) = server.terminate();
+    assert!(status.success(), "{stderr}");
 }
