@@ -117,6 +117,14 @@ pub enum StoreError {
         /// The store root.
         store: String,
     },
+    /// A user-named output file could not be written (nothing was replaced).
+    #[error("writing {}: {source}", path.display())]
+    OutputFile {
+        /// The output path as given.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
     /// A statement that would write was refused.
     #[error("`raidstore sql` is read-only, statement refused ({0}); use the raidstore subcommands to change the store")]
     ReadOnly(String),

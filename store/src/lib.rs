@@ -16,6 +16,7 @@ pub mod physical;
 pub mod remote;
 pub mod session;
 pub mod tables;
+pub mod user_file;
 
 pub use error::StoreError;
 pub use location::Store;

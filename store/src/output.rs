@@ -1,7 +1,6 @@
 //! Read-only SQL over the store and the formats its results are written in.
 
 use crate::error::StoreError;
-use crate::location::Store;
 use crate::memory::SHARED_EXHAUSTED;
 use crate::session::{QueryLimits, SharedMemory};
 use deltalake::arrow::array::{Array, ArrayData, ArrayRef, StringArray};
@@ -18,7 +17,6 @@ use futures::StreamExt;
 use std::collections::HashSet;
 use std::fmt;
 use std::io::Write;
-use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Arc;
 
@@ -223,55 +221,6 @@ fn new_bytes(batch: &RecordBatch, seen: &mut HashSet<(usize, usize)>) -> usize {
         .iter()
         .map(|c| walk(&c.to_data(), seen))
         .sum()
-}
-
-/// Refuses `path` as a place to write query output when it lies inside the store
-/// root: `--output <store>/tables/episodes/_delta_log/…json` would overwrite a
-/// table. Paths are compared resolved (symbolic links, `..`); a file that does not
-/// exist yet is resolved through its nearest existing ancestor. A store with no
-/// local root (`s3://`, `memory://`) has nothing to protect.
-pub fn check_output_path(store: &Store, path: &Path) -> Result<(), StoreError> {
-    let root = store.root();
-    if root.scheme() != "file" {
-        return Ok(());
-    }
-    let Ok(root_path) = root.to_file_path() else {
-        return Ok(());
-    };
-    let root_path = std::fs::canonicalize(&root_path).unwrap_or(root_path);
-    if resolve(path).starts_with(&root_path) {
-        return Err(StoreError::OutputInStore {
-            path: path.to_path_buf(),
-            store: root_path.display().to_string(),
-        });
-    }
-    Ok(())
-}
-
-/// `path` made absolute with every existing part canonicalised: the nearest
-/// ancestor that exists (after following a dangling link, which `File::create`
-/// would follow too) plus the components below it.
-fn resolve(path: &Path) -> PathBuf {
-    let absolute = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
-    let mut here = absolute.clone();
-    let mut below = Vec::new();
-    for _ in 0..64 {
-        if let Ok(c) = std::fs::canonicalize(&here) {
-            return below.iter().rev().fold(c, |p, name| p.join(name));
-        }
-        if let Ok(target) = std::fs::read_link(&here) {
-            here = here.parent().map_or(target.clone(), |p| p.join(&target));
-            continue;
-        }
-        match (here.parent(), here.file_name()) {
-            (Some(parent), Some(name)) => {
-                below.push(name.to_os_string());
-                here = parent.to_path_buf();
-            }
-            _ => break,
-        }
-    }
-    absolute
 }
 
 /// Writes `batches` in `format` to `out`. A failure to write to `out` is
@@ -545,6 +494,7 @@ fn binary_len(col: &dyn Array, i: usize) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::location::Store;
     use deltalake::arrow::array::{BinaryArray, Int64Array};
 
     fn batch() -> RecordBatch {
@@ -746,47 +696,5 @@ mod tests {
             .unwrap();
         assert_eq!(b.len(), 1);
         assert_eq!(b[0].schema().field(0).name(), "one");
-    }
-
-    #[test]
-    fn output_inside_the_store_is_refused() {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().join("store");
-        let store = Store::open(&root.display().to_string()).unwrap();
-        std::fs::create_dir_all(root.join("tables/episodes/_delta_log")).unwrap();
-        let log = root.join("tables/episodes/_delta_log/00000000000000000000.json");
-        std::fs::write(&log, "{}").unwrap();
-        let inside = [
-            log.clone(),
-            root.join("tables/new.parquet"),
-            root.join("tables/missing_dir/x.json"),
-            dir.path().join("elsewhere/../store/x.csv"),
-            root.clone(),
-        ];
-        std::fs::create_dir(dir.path().join("elsewhere")).unwrap();
-        for p in &inside {
-            let e = check_output_path(&store, p).unwrap_err();
-            let msg = e.to_string();
-            assert!(msg.contains(&p.display().to_string()), "{msg}");
-            assert!(msg.contains("inside the store"), "{msg}");
-        }
-        // A link outside the store that points into it is inside too, dangling or not.
-        let link = dir.path().join("link.json");
-        std::os::unix::fs::symlink(&log, &link).unwrap();
-        assert!(check_output_path(&store, &link).is_err());
-        let dangling = dir.path().join("dangling.json");
-        std::os::unix::fs::symlink(root.join("tables/not_yet.json"), &dangling).unwrap();
-        assert!(check_output_path(&store, &dangling).is_err());
-        // Beside the store is fine, even with a name that starts like it.
-        for p in [dir.path().join("out.csv"), dir.path().join("store2/x.csv")] {
-            check_output_path(&store, &p).unwrap();
-        }
-        assert_eq!(std::fs::read_to_string(&log).unwrap(), "{}");
-    }
-
-    #[test]
-    fn an_s3_store_has_no_local_root_to_protect() {
-        let store = Store::open("s3://bucket/prefix").unwrap();
-        check_output_path(&store, Path::new("/tmp/out.json")).unwrap();
     }
 }
