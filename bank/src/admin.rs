@@ -200,14 +200,16 @@ pub async fn gc(
             }
             let path = bank_dir(&name, &dir);
             let files = store.list_tree(&path).await?;
-            let published = files
+            let manifest = files
                 .iter()
-                .any(|f| f.path.ends_with(&format!("/{BANK_MANIFEST}")));
+                .find(|f| f.path.ends_with(&format!("/{BANK_MANIFEST}")));
+            // A build publishes its manifest first and moves its tag after, so a
+            // snapshot this young may be one whose tag is about to point at it.
+            let young = manifest.is_some_and(|m| m.modified > now - orphan_age);
+            let published = manifest.is_some();
             let size: u64 = files.iter().map(|f| f.size).sum();
             let remove = if published {
-                let keep = tagged.contains(&dir)
-                    || runs.contains(&dir)
-                    || published_within(&files, now - orphan_age);
+                let keep = tagged.contains(&dir) || runs.contains(&dir) || young;
                 if keep {
                     report.kept += 1;
                     listed.extend(listed_segments(store, &name, &dir).await?);
@@ -244,15 +246,6 @@ pub async fn gc(
         }
     }
     Ok(report)
-}
-
-/// Whether the manifest among `files` was written after `since`: a build publishes
-/// its manifest first and moves its tag after, so a snapshot this young may be one
-/// whose tag is about to point at it.
-fn published_within(files: &[ObjectInfo], since: chrono::DateTime<chrono::Utc>) -> bool {
-    files
-        .iter()
-        .any(|f| f.path.ends_with(&format!("/{BANK_MANIFEST}")) && f.modified > since)
 }
 
 /// The segment hashes snapshot `id` of bank `name` lists.

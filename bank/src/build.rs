@@ -5,7 +5,7 @@
 //! records, so the lineage says exactly what the build saw.
 
 use crate::error::BankError;
-use crate::load::verified_file;
+use crate::load::verified_bytes;
 use crate::publish::{ensure_published, move_tag, publish, LATEST};
 use crate::segment::{plan, segments_digest, Row, Segment, SEGMENTS_FORMAT};
 use crate::selection::{select, Candidate, Request};
@@ -330,17 +330,16 @@ async fn parent_segments(
     let mut present = Vec::new();
     for s in parent.payload.segments {
         let path = segment_path(name, &s.sha256);
-        if store.object_exists(&path).await? {
-            // A reused segment is read back and checked, so that a snapshot is never
-            // published on top of a file changed since it was written.
-            verified_file(
-                store,
+        // A reused segment is read back and checked, so that a snapshot is never
+        // published on top of a file changed since it was written.
+        if let Some(data) = store.get_object(&path).await? {
+            verified_bytes(
                 (name, head.bank_id.as_str()),
                 &path,
+                data,
                 s.bytes,
                 &s.sha256,
             )
-            .await
             .map_err(|e| refuse_reuse(&path, e))?;
             present.push(s);
         }

@@ -58,7 +58,7 @@ pub async fn verified_manifest(
 
 /// The bytes of payload file `path` of snapshot `name@id`, checked against the
 /// `bytes` and `sha256` its manifest records.
-pub(crate) async fn verified_file(
+async fn verified_file(
     store: &Store,
     (name, id): (&str, &str),
     path: &str,
@@ -69,6 +69,18 @@ pub(crate) async fn verified_file(
         .get_object(path)
         .await?
         .ok_or_else(|| corrupt(name, id, format!("{path} is missing")))?;
+    verified_bytes((name, id), path, data, bytes, sha256)
+}
+
+/// `data`, the bytes read from payload file `path` of snapshot `name@id`, checked
+/// against the `bytes` and `sha256` its manifest records.
+pub(crate) fn verified_bytes(
+    (name, id): (&str, &str),
+    path: &str,
+    data: Vec<u8>,
+    bytes: u64,
+    sha256: &str,
+) -> Result<Vec<u8>, BankError> {
     if data.len() as u64 != bytes {
         return Err(corrupt(
             name,

@@ -629,13 +629,15 @@ impl Store {
                 for batch in kept.into_iter().filter(|b| b.num_rows() > 0) {
                     writer.write(batch).await?;
                 }
-                rewrite
-                    .predicates
-                    .extend(replaced.iter().map(|r| sql_in_list(&r.column, &r.values)));
             }
         }
         rewrite.kept = writer.finish().await?;
-        rewrite.predicates.dedup();
+        if !rewrite.removes.is_empty() {
+            rewrite.predicates = replaced
+                .iter()
+                .map(|r| sql_in_list(&r.column, &r.values))
+                .collect();
+        }
         Ok(rewrite)
     }
 
