@@ -7,6 +7,7 @@ pub mod batches;
 pub mod cdr;
 pub mod error;
 pub mod hdf5_attrs;
+pub mod init_states;
 pub mod job;
 pub mod libero;
 pub mod mapping;

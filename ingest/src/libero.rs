@@ -3,6 +3,7 @@
 
 use crate::error::IngestError;
 use crate::hdf5_attrs::attrs_to_json;
+use crate::init_states::{self, InitStateRef};
 use crate::source::{
     EpisodeMeta, EpisodeSummary, Matrix, SourceMeta, SourceReader, StepChunk, StepData, StepSink,
 };
@@ -78,6 +79,8 @@ impl SourceReader for LiberoReader {
             validate_steps(&steps, &file, &|f| format!("data/{key}/{f}"))?;
             let demo_attrs =
                 attrs_to_json(&g).map_err(|e| h5err(&format!("data/{key} (attributes)"), e))?;
+            let started =
+                init_states::demo_matches(info.suite.as_deref(), info.task_index, &demo_attrs);
             let len = steps.len;
             sink.push(StepChunk {
                 demo_key: &key,
@@ -94,7 +97,7 @@ impl SourceReader for LiberoReader {
                     language: info.language.clone(),
                     fps: info.fps,
                     image_convention: info.image_convention.clone(),
-                    attrs: episode_attrs(demo_attrs, &skipped),
+                    attrs: episode_attrs(demo_attrs, &skipped, &started),
                 },
                 len,
             });
@@ -106,14 +109,26 @@ impl SourceReader for LiberoReader {
     }
 }
 
-/// An episode's attributes: the demo's, and the members of `data` that were
-/// skipped as not demos (only when there were any). The file's are the source's.
-fn episode_attrs(demo: Map<String, Value>, skipped: &[String]) -> Value {
+/// An episode's attributes: the demo's, the members of `data` that were skipped
+/// as not demos, and the benchmark init states the demo started from (each only
+/// when there were any). The file's are the source's.
+fn episode_attrs(demo: Map<String, Value>, skipped: &[String], started: &[InitStateRef]) -> Value {
     let mut attrs = json!({ "demo": Value::Object(demo) });
     if !skipped.is_empty() {
         attrs["skipped_keys"] = json!(skipped);
     }
+    if !started.is_empty() {
+        attrs[init_states::ATTR] = json!(started);
+    }
     attrs
+}
+
+/// The suite a LIBERO file's attributes name: the folder of its bddl file
+/// (`.../bddl_files/libero_spatial/x.bddl`).
+pub fn suite_of(file_attrs: &Map<String, Value>) -> Option<String> {
+    let bddl = file_attrs.get("bddl_file_name")?.as_str()?;
+    let folder = Path::new(bddl).parent()?.file_name()?.to_str()?;
+    Some(folder.to_string())
 }
 
 /// Demo group names in numeric order (`demo_2` before `demo_10`), and the other
@@ -189,6 +204,8 @@ impl SourceReader for SimRolloutReader {
 /// Episode facts shared by every demo of one file.
 struct FileInfo {
     dataset: String,
+    /// The suite of the bddl file, when the attributes name one.
+    suite: Option<String>,
     task_index: Option<i32>,
     task_name: String,
     language: String,
@@ -201,13 +218,10 @@ impl FileInfo {
         let text = |k: &str| attrs.get(k).and_then(Value::as_str).map(str::to_string);
         let json_attr = |k: &str| text(k).and_then(|s| serde_json::from_str::<Value>(&s).ok());
         let bddl = text("bddl_file_name").map(|b| Path::new(&b).to_path_buf());
-        // The suite is the bddl file's folder (`.../bddl_files/libero_spatial/x.bddl`).
-        let suite = bddl
-            .as_ref()
-            .and_then(|b| b.parent()?.file_name()?.to_str().map(str::to_string));
+        let suite = suite_of(attrs);
         let dataset = dataset
             .map(str::to_string)
-            .or(suite)
+            .or_else(|| suite.clone())
             .or_else(|| path.parent()?.file_name()?.to_str().map(str::to_string))
             .unwrap_or_else(|| "libero".into());
         let file_stem = path
@@ -234,6 +248,7 @@ impl FileInfo {
         let image_convention = text("macros_image_convention").unwrap_or_else(|| "opengl".into());
         FileInfo {
             dataset,
+            suite,
             task_index,
             task_name,
             language,
