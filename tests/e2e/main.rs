@@ -18,6 +18,7 @@ mod ingest_mcap;
 mod previous_store;
 mod rebuild;
 mod s3_store;
+mod seen_init_states;
 mod serve;
 mod shards;
 mod sim;
