@@ -5,12 +5,14 @@ goal it succeeds at within 2 cm. Stdlib only.
 
 Faults (`RAIDSIM_WORKER_FAULT`): `crash_at_step:N`, `hang_at_step:N`,
 `bad_frame_at_step:N` (a frame of the wrong size), `garbage_at_step:N` (bytes that
-are not a message).
+are not a message), `raise_at_step:N` (a Python exception, replied as an
+`internal` refusal the way the LIBERO worker replies one).
 """
 
 import os
 import sys
 import time
+import traceback
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import raidsim_protocol as proto  # noqa: E402
@@ -72,6 +74,8 @@ class PointMass:
                 os._exit(3)
             if fault_now and FAULT == "hang_at_step":
                 time.sleep(3600)
+            if fault_now and FAULT == "raise_at_step":
+                raise RuntimeError(f"raise_at_step:{self.steps}")
             if fault_now and FAULT == "garbage_at_step":
                 PROTO_OUT.write(b"\xff\xff\xff\x7fnot a message")
                 PROTO_OUT.flush()
@@ -91,7 +95,11 @@ def main():
         if req.get("op") == "close":
             proto.write_message(PROTO_OUT, {"ok": True})
             return
-        reply, blobs = sim.handle(req)
+        try:
+            reply, blobs = sim.handle(req)
+        except Exception as e:  # noqa: BLE001 - as libero_worker.py: a refusal
+            traceback.print_exc(file=sys.stderr)
+            reply, blobs = proto.error("internal", f"{type(e).__name__}: {e}"), []
         proto.write_message(PROTO_OUT, reply, blobs)
 
 

@@ -1,6 +1,7 @@
 //! A simulator worker process: spawned with its protocol on stdin/stdout, read by a
-//! thread of its own so every call has a timeout, and killed when it overruns, dies
-//! or answers nonsense. A dead worker is replaced on the next call.
+//! thread of its own so every call has a timeout, and killed when it overruns, dies,
+//! raises an exception or answers nonsense. A dead worker is replaced on the next
+//! call.
 
 use crate::protocol::{FrameError, Message};
 use serde_json::Value;
@@ -65,6 +66,17 @@ pub enum WorkerError {
         op: String,
         /// What was wrong.
         reason: String,
+    },
+    /// The worker raised an exception serving the request (its `internal`
+    /// refusal); it was killed, since its simulator state cannot be trusted.
+    #[error("the {label} worker raised an exception during `{op}`: {message} (killed)")]
+    Exception {
+        /// Worker label.
+        label: String,
+        /// The request.
+        op: String,
+        /// The exception, as the worker reported it.
+        message: String,
     },
     /// The worker refused the request (it lives on).
     #[error("{message}")]
@@ -151,8 +163,9 @@ impl Worker {
     }
 
     /// Sends `request` and waits up to `timeout` for the reply. A refusal
-    /// (`ok: false`) is [`WorkerError::Refused`]; a timeout, a death or a malformed
-    /// reply kills the process, and the next call starts a fresh one.
+    /// (`ok: false`) is [`WorkerError::Refused`]; an exception in the worker
+    /// ([`WorkerError::Exception`]), a timeout, a death or a malformed reply kills
+    /// the process, and the next call starts a fresh one.
     pub fn call(&mut self, request: &Message, timeout: Duration) -> Result<Message, WorkerError> {
         let op = request
             .header
@@ -171,7 +184,14 @@ impl Worker {
             self.failures += 1;
         }
         match reply {
-            Ok(Ok(msg)) => refusal(msg),
+            Ok(Ok(msg)) => {
+                let answer = answer(msg, &label, &op);
+                if matches!(&answer, Err(e) if e.is_fatal()) {
+                    self.failures += 1;
+                    self.kill();
+                }
+                answer
+            }
             Ok(Err(FrameError::Malformed(reason))) => {
                 self.kill();
                 Err(WorkerError::Malformed { label, op, reason })
@@ -231,6 +251,25 @@ impl Drop for Worker {
     }
 }
 
+/// The `kind` of a refusal that reports an exception raised in the worker.
+pub const INTERNAL_KIND: &str = "internal";
+
+/// A well-framed reply to `op` as a result: `ok: true` is the message; an
+/// `internal` refusal is [`WorkerError::Exception`] (the caller kills the
+/// worker); any other refusal is [`WorkerError::Refused`].
+fn answer(msg: Message, label: &str, op: &str) -> Result<Message, WorkerError> {
+    match refusal(msg) {
+        Err(WorkerError::Refused { kind, message }) if kind == INTERNAL_KIND => {
+            Err(WorkerError::Exception {
+                label: label.into(),
+                op: op.into(),
+                message,
+            })
+        }
+        other => other,
+    }
+}
+
 fn refusal(msg: Message) -> Result<Message, WorkerError> {
     if msg.header.get("ok").and_then(Value::as_bool) == Some(true) {
         return Ok(msg);
@@ -246,4 +285,41 @@ fn refusal(msg: Message) -> Result<Message, WorkerError> {
         kind: text("kind"),
         message: text("error"),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn refused(kind: &str) -> Message {
+        Message::new(
+            json!({"ok": false, "kind": kind, "error": "ZeroDivisionError: division by zero"}),
+        )
+    }
+
+    #[test]
+    fn an_exception_in_the_worker_is_fatal_and_names_the_request() {
+        let err = answer(refused("internal"), "pointmass", "step").unwrap_err();
+        assert!(matches!(err, WorkerError::Exception { .. }), "{err:?}");
+        assert!(err.is_fatal());
+        assert_eq!(
+            err.to_string(),
+            "the pointmass worker raised an exception during `step`: ZeroDivisionError: division by zero (killed)"
+        );
+    }
+
+    #[test]
+    fn other_refusals_leave_the_worker_alive() {
+        for kind in ["unknown_task", "init_state_out_of_range", "bad_request", ""] {
+            let err = answer(refused(kind), "pointmass", "reset").unwrap_err();
+            assert!(
+                matches!(&err, WorkerError::Refused { kind: k, .. } if k == kind),
+                "{err:?}"
+            );
+            assert!(!err.is_fatal(), "{kind}");
+        }
+        let ok = Message::new(json!({"ok": true}));
+        assert!(answer(ok, "pointmass", "step").is_ok());
+    }
 }

@@ -6,3 +6,4 @@ mod bridge;
 mod eval;
 mod grpo;
 mod libero_expert;
+mod worker_exception;
