@@ -155,6 +155,7 @@ impl PolicySource {
 }
 
 /// Reads a finished run's manifest and checkpoint, checking the checkpoint's hash.
+/// A GRPO run's checkpoint is the one of the generation its manifest lists.
 async fn load_run(
     store: &Store,
     run_id: &str,
@@ -167,17 +168,18 @@ async fn load_run(
         run: run_id.into(),
         reason,
     };
-    let path = format!("{}/{CHECKPOINT}", run_dir(run_id));
+    let key = crate::grpo::files::current_file(&run, CHECKPOINT).map_err(corrupt)?;
+    let path = format!("{}/{key}", run_dir(run_id));
     let bytes = store
         .get_object(&path)
         .await?
         .ok_or_else(|| corrupt(format!("{path} is missing")))?;
     let sha = sha256_hex(&bytes);
-    if run.files.get(CHECKPOINT) != Some(&sha) {
+    if run.files.get(&key) != Some(&sha) {
         return Err(corrupt(format!(
             "{path} has sha256 {}, the manifest lists {}",
             short_id(&sha),
-            run.files.get(CHECKPOINT).map_or("nothing", |s| short_id(s))
+            run.files.get(&key).map_or("nothing", |s| short_id(s))
         )));
     }
     let checkpoint = Checkpoint::from_bytes(&bytes, &path)?;

@@ -27,6 +27,9 @@ pub const STATS_BEFORE_COMMIT: &str = "stats.before_commit";
 pub const BANK_AFTER_PAYLOAD: &str = "bank.after_payload";
 /// Bank build: after the manifest is written, before the `latest` tag moves.
 pub const BANK_AFTER_MANIFEST: &str = "bank.after_manifest";
+/// GRPO checkpoint: after a generation's files are written, before the manifest
+/// that makes it current (the commit point).
+pub const GRPO_BEFORE_MANIFEST: &str = "grpo.before_manifest";
 
 /// Aborts the process if `RAIDSTORE_FAULT` names `point`.
 #[cfg(feature = "fault-injection")]

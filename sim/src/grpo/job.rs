@@ -1,7 +1,8 @@
 //! `raidstore grpo`: the update loop. Each update runs G rollouts from one init
 //! state (cycling through the range) on the workers, scores them, takes one
 //! learner step, and logs it; every `checkpoint_every` updates (and at the end)
-//! the run folder is rewritten with the manifest last.
+//! a new checkpoint generation is written, then the manifest that makes it current
+//! (see [`crate::grpo::files`]).
 
 use crate::bddl::place_goals;
 use crate::env::{Observation, ResetRequest, Timeouts, WorkerEnv, ACTION_DIM};
@@ -30,8 +31,13 @@ use std::time::Instant;
 pub const GRPO_KIND: &str = "grpo";
 /// How actions reach the simulator (recorded in the manifest).
 pub const ACTION_CLIPPING: &str = "a ~ N(head mean, exp(log_std)^2) in z-scored action space; log-probabilities are of a before clipping; the simulator receives clip(a * action_std + action_mean, -1, 1)";
+/// libtorch intra-op threads of every rollout thread and of the learner step:
+/// fixed, so the sums do not depend on the machine's core count (the rollouts run
+/// side by side, one per worker, as in `raidstore eval`).
+pub const TORCH_THREADS: i32 = 1;
 
-/// File names of a GRPO run folder.
+/// File names of a GRPO checkpoint generation (each in the run folder's
+/// `gen-<n>/`, the one the manifest lists: see [`crate::grpo::files::current_file`]).
 pub mod files {
     /// Weights of the best mean reward (what `raidstore eval` loads).
     pub const BEST_REWARD: &str = "model.safetensors";
@@ -95,7 +101,8 @@ pub struct UpdateRecord {
     pub log_std: Vec<f64>,
     /// Wall time of the update in seconds (not compared across runs).
     pub seconds: f64,
-    /// Why the update was skipped (a rollout failed twice), if it was.
+    /// Why the update was skipped (a rollout failed: twice after a worker fault,
+    /// else once), if it was.
     pub skipped: Option<String>,
 }
 
@@ -121,7 +128,8 @@ struct Seat<'a> {
     policy: DeployPolicy<'a>,
 }
 
-/// The best weights so far by one score.
+/// The best weights so far by one score: the weights the rollouts that earned it
+/// acted with.
 #[derive(Clone)]
 struct Best {
     score: f64,
@@ -158,20 +166,25 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
     let mut written = None;
     while state.log.len() < c.updates {
         let u = state.log.len();
-        let started = Instant::now();
-        let init_state = c.init_states[u % c.init_states.len()];
-        let weights = learner.weights();
+        let acting = Acting {
+            u,
+            init_state: c.init_states[u % c.init_states.len()],
+            weights: learner.weights(),
+            started: Instant::now(),
+        };
         let log_std = learner.log_std();
         let runs = tokio::task::block_in_place(|| {
-            group_rollouts(&mut seats, c, u, init_state, &weights, &log_std)
+            group_rollouts(
+                &mut seats,
+                c,
+                u,
+                acting.init_state,
+                &acting.weights,
+                &log_std,
+            )
         })?;
-        let record = match runs {
-            Err(reason) => skipped(u, init_state, reason, &learner, started),
-            Ok(runs) => update(&mut learner, c, u, init_state, runs, started),
-        };
-        state.observe(&record, &learner);
+        let record = state.advance(&mut learner, c, acting, runs);
         bar.update(record.mean_reward);
-        state.log.push(record);
         let n = state.log.len();
         if n % c.checkpoint_every.max(1) == 0 || n == c.updates {
             written = Some(state.write(store, &source, c, &learner).await?);
@@ -188,8 +201,27 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
     })
 }
 
+/// What an update acts with: its index (from 0), its init state, the weights its
+/// rollouts run with (the learner's before its step), and when it began.
+struct Acting {
+    u: usize,
+    init_state: usize,
+    weights: Tensors,
+    started: Instant,
+}
+
+/// Pins this thread's libtorch intra-op threads to [`TORCH_THREADS`]. libtorch
+/// sets a thread's count at the thread's first parallel operation, to whatever
+/// count any thread set last; reading the count first makes that happen now, so
+/// the count set here stays.
+fn pin_torch_threads() {
+    let _ = tch::get_num_threads();
+    tch::set_num_threads(TORCH_THREADS);
+}
+
 /// The group's G rollouts on the seats. `Err(reason)` when a rollout failed
-/// twice (the update is skipped); a request the simulator refuses stops the job.
+/// (twice after a worker fault, else once; the update is skipped); a request the
+/// simulator refuses stops the job.
 fn group_rollouts(
     seats: &mut [Seat<'_>],
     c: &GrpoConfig,
@@ -199,12 +231,13 @@ fn group_rollouts(
     log_std: &[f64],
 ) -> Result<Result<Vec<RolloutRun>, String>, GrpoError> {
     let w = seats.len();
-    let results: Vec<(usize, Result<RolloutRun, GrpoError>)> = std::thread::scope(|s| {
+    let results: Vec<(usize, Result<RolloutRun, Failed>)> = std::thread::scope(|s| {
         let handles: Vec<_> = seats
             .iter_mut()
             .enumerate()
             .map(|(i, seat)| {
                 s.spawn(move || {
+                    pin_torch_threads();
                     seat.policy.set_head_weights(weights);
                     (i..c.group)
                         .step_by(w)
@@ -236,10 +269,11 @@ fn group_rollouts(
     for (j, r) in results {
         match r {
             Ok(run) => ordered[j] = Some(run),
-            Err(GrpoError::Env(e)) if !e.is_request_error() => {
-                return Ok(Err(format!("rollout {j} failed twice: {e}")))
-            }
-            Err(e) => return Err(e),
+            Err(Failed {
+                error: GrpoError::Env(e),
+                attempts,
+            }) if !e.is_request_error() => return Ok(Err(skip_reason(j, attempts, &e))),
+            Err(f) => return Err(f.error),
         }
     }
     Ok(Ok(ordered
@@ -259,18 +293,39 @@ struct Draw<'a> {
     log_std: &'a [f64],
 }
 
+/// A rollout that failed, and how many attempts failed.
+struct Failed {
+    error: GrpoError,
+    attempts: usize,
+}
+
 /// A rollout, retried once after a worker fault.
-fn rollout_with_retry(seat: &mut Seat<'_>, d: Draw<'_>) -> Result<RolloutRun, GrpoError> {
-    match rollout(seat, d) {
+fn rollout_with_retry(seat: &mut Seat<'_>, d: Draw<'_>) -> Result<RolloutRun, Failed> {
+    retry_once(d.update, d.j, || rollout(seat, d))
+}
+
+/// `attempt` (rollout `j` of update `update`, from 0), and once more if it failed
+/// by a worker fault.
+fn retry_once<T>(
+    update: usize,
+    j: usize,
+    mut attempt: impl FnMut() -> Result<T, GrpoError>,
+) -> Result<T, Failed> {
+    match attempt() {
         Err(GrpoError::Env(e)) if e.is_worker_fault() => {
-            tracing::warn!(
-                "update {}, rollout {}: {e}; retrying once",
-                d.update + 1,
-                d.j
-            );
-            rollout(seat, d)
+            tracing::warn!("update {}, rollout {j}: {e}; retrying once", update + 1);
+            attempt().map_err(|error| Failed { error, attempts: 2 })
         }
-        other => other,
+        other => other.map_err(|error| Failed { error, attempts: 1 }),
+    }
+}
+
+/// Why an update is skipped: rollout `j` failed with `e` after `attempts` attempts.
+fn skip_reason(j: usize, attempts: usize, e: &crate::env::EnvError) -> String {
+    match attempts {
+        1 => format!("rollout {j} failed once (not a worker fault, so not retried): {e}"),
+        2 => format!("rollout {j} failed twice (retried once after a worker fault): {e}"),
+        n => format!("rollout {j} failed {n} times: {e}"),
     }
 }
 
@@ -366,6 +421,7 @@ fn update(
     let adv = advantages(&returns);
     let successes = runs.iter().filter(|r| r.success).count();
     let group: Vec<(Trajectory, f64)> = runs.into_iter().map(|r| r.traj).zip(adv).collect();
+    pin_torch_threads();
     let stats = learner.step(&group, c.beta, c.lr, c.grad_clip);
     UpdateRecord {
         update: u + 1,
@@ -414,6 +470,10 @@ pub(crate) struct RunState {
     best_reward: Option<Best>,
     best_success: Option<Best>,
     started: Instant,
+    /// The checkpoint generation the run folder's manifest lists (0: none yet).
+    generation: u64,
+    /// The files that manifest lists (removed once the next one is in).
+    files: BTreeMap<String, String>,
 }
 
 impl RunState {
@@ -437,11 +497,39 @@ impl RunState {
             best_reward: None,
             best_success: None,
             started: Instant::now(),
+            generation: 0,
+            files: BTreeMap::new(),
         }
     }
 
-    /// Keeps the weights after `record` if they beat the best so far.
-    fn observe(&mut self, record: &UpdateRecord, learner: &Learner) {
+    /// Scores the group (or records the skip), takes the learner step, keeps the
+    /// weights the group acted with if they beat the best so far, and logs the
+    /// update.
+    fn advance(
+        &mut self,
+        learner: &mut Learner,
+        c: &GrpoConfig,
+        acting: Acting,
+        runs: Result<Vec<RolloutRun>, String>,
+    ) -> &UpdateRecord {
+        let Acting {
+            u,
+            init_state,
+            weights,
+            started,
+        } = acting;
+        let record = match runs {
+            Err(reason) => skipped(u, init_state, reason, learner, started),
+            Ok(runs) => update(learner, c, u, init_state, runs, started),
+        };
+        self.observe(&record, &weights);
+        self.log.push(record);
+        self.log.last().expect("just logged")
+    }
+
+    /// Keeps `weights` (those `record`'s rollouts acted with, which earned its
+    /// scores) if they beat the best so far.
+    fn observe(&mut self, record: &UpdateRecord, weights: &Tensors) {
         if record.skipped.is_some() {
             return;
         }
@@ -453,7 +541,7 @@ impl RunState {
                 *best = Some(Best {
                     score,
                     update: record.update,
-                    weights: learner.weights(),
+                    weights: weights.clone(),
                 });
             }
         }
@@ -482,7 +570,7 @@ impl RunState {
             retrieval: RunRetrieval::default(),
             wall_seconds: self.started.elapsed().as_secs_f64(),
             timing: RunTiming {
-                torch_threads: tch::get_num_threads() as i64,
+                torch_threads: i64::from(TORCH_THREADS),
                 ..Default::default()
             },
             files: BTreeMap::new(),
@@ -500,10 +588,12 @@ impl RunState {
         }
     }
 
-    /// Rewrites the run folder: weights, optimizer state, log and curves, then the
-    /// manifest last (each object replaced atomically).
+    /// Writes the next checkpoint generation: weights, optimizer state, log and
+    /// curves under new names, then the manifest that lists them (the commit
+    /// point), then removes the previous generation. A crash anywhere leaves the
+    /// folder at one whole generation.
     async fn write(
-        &self,
+        &mut self,
         store: &Store,
         source: &PolicySource,
         c: &GrpoConfig,
@@ -512,10 +602,13 @@ impl RunState {
         let out = crate::grpo::files::run_files(self, source, learner)?;
         let mut manifest = self.manifest(source, c);
         let dir = raid_schemas::layout::run_dir(self.id.as_str());
+        let generation = self.generation + 1;
         for (name, bytes) in out {
-            manifest.files.insert(name.to_string(), sha256_hex(&bytes));
-            store.put_object(&format!("{dir}/{name}"), bytes).await?;
+            let key = crate::grpo::files::generation_file(generation, name);
+            manifest.files.insert(key.clone(), sha256_hex(&bytes));
+            store.put_object(&format!("{dir}/{key}"), bytes).await?;
         }
+        raid_store::fault::abort_at(raid_store::fault::GRPO_BEFORE_MANIFEST);
         let bytes = serde_json::to_vec_pretty(&manifest).expect("manifest serialises");
         store
             .put_object(
@@ -523,6 +616,10 @@ impl RunState {
                 bytes,
             )
             .await?;
+        let previous = std::mem::replace(&mut self.files, manifest.files.clone());
+        self.generation = generation;
+        crate::grpo::files::remove_previous(store, &dir, &previous, &manifest.files, generation)
+            .await;
         Ok(manifest)
     }
 }
@@ -559,19 +656,28 @@ async fn resume(
     let st = crate::grpo::files::read_state(store, id, &m).await?;
     learner.restore(&st.last, &st.optimizer)?;
     let summary = m.grpo.as_ref();
-    let best = |weights: Tensors, score, update| Best {
-        score,
-        update,
-        weights,
-    };
     Ok(RunState {
         id: m.id.clone(),
         best_reward: summary
-            .map(|s| best(st.best_reward, s.best_mean_reward, s.best_reward_update)),
-        best_success: summary
-            .map(|s| best(st.best_success, s.best_success_rate, s.best_success_update)),
+            .and_then(|s| restored_best(st.best_reward, s.best_mean_reward, s.best_reward_update)),
+        best_success: summary.and_then(|s| {
+            restored_best(st.best_success, s.best_success_rate, s.best_success_update)
+        }),
         log: st.log,
         started: Instant::now(),
+        generation: st.generation,
+        files: m.files,
+    })
+}
+
+/// The best a manifest's summary records (`score` at `update`, with the saved
+/// `weights`), or none when no update ran (update 0: every one so far was
+/// skipped), as in the run had it not been interrupted.
+fn restored_best(weights: Tensors, score: f64, update: usize) -> Option<Best> {
+    (update > 0).then_some(Best {
+        score,
+        update,
+        weights,
     })
 }
 
@@ -598,6 +704,215 @@ impl RunState {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::EnvError;
+    use crate::grpo::config::RewardKind;
+    use crate::worker::WorkerError;
+    use raid_train::checkpoint::{Checkpoint, CheckpointMeta, CHECKPOINT_FORMAT};
+    use raid_train::model::{Policy, Standardisation};
+    use raid_train::{ModelKind, TrainConfig};
+
+    const FEAT: usize = 3;
+    const K: usize = 2;
+
+    /// A learner over a tiny, freshly initialised RAID head.
+    fn tiny_learner() -> Learner {
+        let config = TrainConfig {
+            model: ModelKind::Raid,
+            hidden: 8,
+            attn_dim: 4,
+            k: K,
+            ..Default::default()
+        };
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let in_dim = 2 * FEAT;
+        let _head = Policy::new(
+            &vs.root(),
+            in_dim,
+            &config,
+            &Standardisation::identity(in_dim),
+        );
+        let meta = CheckpointMeta {
+            format: CHECKPOINT_FORMAT,
+            config,
+            feat_dim: FEAT,
+            bank_id: "bank".into(),
+            encoder_id: "encoder".into(),
+            protocol: "protocol".into(),
+            alignment: "alignment".into(),
+            best_epoch: 0,
+        };
+        Learner::new(&Checkpoint::capture(meta, &vs, &[0.0; 7], &[1.0; 7])).unwrap()
+    }
+
+    fn config() -> GrpoConfig {
+        GrpoConfig {
+            run: "r".into(),
+            suite: "libero_spatial".into(),
+            task: 0,
+            group: 2,
+            updates: 4,
+            horizon: 3,
+            beta: 0.08,
+            lr: 1e-2,
+            grad_clip: 0.5,
+            reward: RewardKind::Shaped,
+            init_states: vec![0],
+            seed: 0,
+            image_size: 64,
+            checkpoint_every: 10,
+        }
+    }
+
+    fn bare_state() -> RunState {
+        RunState {
+            id: RunId::new("test-grpo".to_string()),
+            log: Vec::new(),
+            best_reward: None,
+            best_success: None,
+            started: Instant::now(),
+            generation: 0,
+            files: BTreeMap::new(),
+        }
+    }
+
+    /// A 3-step rollout whose sampled actions are all `z`, with return `ret`.
+    fn run(z: f32, ret: f64) -> RolloutRun {
+        let steps = 3;
+        RolloutRun {
+            traj: Trajectory {
+                steps,
+                x: (0..steps * 2 * FEAT)
+                    .map(|i| (i as f32 * 0.37).sin())
+                    .collect(),
+                nb_actions: (0..steps * K * 7)
+                    .map(|i| (i as f32 * 0.11).cos())
+                    .collect(),
+                nb_sims: vec![0.5; steps * K],
+                nb_valid: vec![true; steps * K],
+                z: vec![z; steps * 7],
+            },
+            ret,
+            success: false,
+        }
+    }
+
+    fn acting(u: usize, weights: Tensors) -> Acting {
+        Acting {
+            u,
+            init_state: 0,
+            weights,
+            started: Instant::now(),
+        }
+    }
+
+    #[test]
+    fn the_best_weights_are_those_the_group_acted_with_not_the_stepped_ones() {
+        let mut learner = tiny_learner();
+        let mut state = bare_state();
+        let acted = learner.weights();
+        let group = vec![run(-1.0, -3.0), run(1.0, -1.0)];
+        let record = state.advance(&mut learner, &config(), acting(0, acted.clone()), Ok(group));
+        assert!(record.skipped.is_none() && record.grad_norm > 0.0);
+        assert_ne!(learner.weights(), acted, "the step moved the weights");
+        let (best_reward, best_success) = state.bests();
+        assert!(
+            best_reward == Some(&acted),
+            "best reward: the stepped weights"
+        );
+        assert!(
+            best_success == Some(&acted),
+            "best success: the stepped weights"
+        );
+    }
+
+    #[test]
+    fn the_learner_step_runs_on_the_fixed_thread_count() {
+        std::thread::spawn(|| {
+            let _ = tch::get_num_threads();
+            tch::set_num_threads(3);
+            let mut learner = tiny_learner();
+            let acted = learner.weights();
+            let group = vec![run(-1.0, 0.0), run(1.0, 1.0)];
+            bare_state().advance(&mut learner, &config(), acting(0, acted), Ok(group));
+            assert_eq!(tch::get_num_threads(), TORCH_THREADS);
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn a_resume_after_only_skipped_updates_has_no_best_until_an_update_runs() {
+        assert!(restored_best(Tensors::new(), 0.0, 0).is_none());
+        let b = restored_best(Tensors::new(), -2.5, 3).expect("update 3 ran");
+        assert_eq!((b.score, b.update), (-2.5, 3));
+        // Resumed after one skipped update, the first real one is best however
+        // low its mean reward, as it is in a run that was never interrupted.
+        let mut learner = tiny_learner();
+        let mut state = bare_state();
+        state
+            .log
+            .push(skipped(0, 0, "a fault".into(), &learner, Instant::now()));
+        state.best_reward = restored_best(learner.weights(), 0.0, 0);
+        state.best_success = restored_best(learner.weights(), 0.0, 0);
+        let group = vec![run(-1.0, -3.0), run(1.0, -1.0)];
+        let acted = learner.weights();
+        state.advance(&mut learner, &config(), acting(1, acted), Ok(group));
+        let b = state.best_reward.as_ref().expect("a best");
+        assert_eq!((b.update, b.score), (2, -2.0));
+        assert_eq!(state.best_success.as_ref().map(|b| b.update), Some(2));
+    }
+
+    fn exception() -> GrpoError {
+        GrpoError::Env(EnvError::Worker(WorkerError::Exception {
+            label: "libero".into(),
+            op: "step".into(),
+            message: "ValueError: bad".into(),
+        }))
+    }
+
+    #[test]
+    fn a_worker_exception_is_retried_once_and_the_skip_says_so() {
+        let mut calls = 0;
+        let failed = retry_once::<()>(0, 1, || {
+            calls += 1;
+            Err(exception())
+        })
+        .expect_err("failed");
+        assert_eq!((calls, failed.attempts), (2, 2));
+        let GrpoError::Env(e) = &failed.error else {
+            panic!("{}", failed.error)
+        };
+        let reason = skip_reason(1, failed.attempts, e);
+        assert!(reason.starts_with("rollout 1 failed twice"), "{reason}");
+        assert!(reason.contains("raised an exception"), "{reason}");
+        let mut calls = 0;
+        let ok = retry_once(0, 1, || {
+            calls += 1;
+            if calls == 1 {
+                Err(exception())
+            } else {
+                Ok(calls)
+            }
+        });
+        assert_eq!(ok.ok(), Some(2), "the retry succeeds");
+    }
+
+    #[test]
+    fn a_failure_that_is_no_worker_fault_is_not_retried_and_the_skip_says_once() {
+        let mut calls = 0;
+        let failed = retry_once::<()>(0, 0, || {
+            calls += 1;
+            Err(GrpoError::Env(EnvError::Refused("busy".into())))
+        })
+        .expect_err("failed");
+        assert_eq!((calls, failed.attempts), (1, 1));
+        let GrpoError::Env(e) = &failed.error else {
+            panic!("{}", failed.error)
+        };
+        let reason = skip_reason(0, failed.attempts, e);
+        assert!(reason.starts_with("rollout 0 failed once"), "{reason}");
+        assert!(!reason.contains("twice"), "{reason}");
+    }
 
     #[test]
     fn advantages_are_group_relative_and_zero_for_a_flat_group() {
