@@ -40,6 +40,8 @@ pub struct DemoRecord {
     pub init_state: Vec<f64>,
     /// Further integer attributes of the demo group.
     pub ints: Vec<(String, i64)>,
+    /// Further text attributes of the demo group.
+    pub text: Vec<(String, String)>,
     /// `len x 7` actions.
     pub actions: Vec<f64>,
     /// `len x S` simulator state before each step.
@@ -106,6 +108,9 @@ fn write_demo(g: &Group, d: &DemoRecord) -> hdf5::Result<()> {
         .write_raw(&d.init_state)?;
     for (k, v) in &d.ints {
         scalar_attr(g, k, *v)?;
+    }
+    for (k, v) in &d.text {
+        str_attr(g, k, v)?;
     }
     let width = |v: &[f64]| v.len() / len.max(1);
     dataset(g, "actions", &[len, 7], &d.actions)?;
@@ -184,6 +189,7 @@ mod tests {
             model_file: "<mujoco/>".into(),
             init_state: vec![0.5; 4],
             ints: vec![("init_state_index".into(), 3)],
+            text: vec![("render_mode".into(), "fast".into())],
             actions: n(7).iter().map(|v| v.min(1.0)).collect(),
             states: n(4),
             robot_states: n(9),
@@ -223,6 +229,8 @@ mod tests {
         assert_eq!(eps[0].meta.language, "pick it up");
         assert_eq!(eps[0].steps.dones, [false, false, true]);
         assert_eq!(eps[0].steps.eye_in_hand.as_deref(), Some(&[9u8; 144][..]));
+        assert_eq!(eps[0].meta.attrs["demo"]["render_mode"], "fast");
+        assert_eq!(eps[0].meta.attrs["demo"]["init_state_index"], 3);
     }
 
     #[test]

@@ -392,6 +392,7 @@ fn demo_record(d: &Demo, len: usize, size: usize) -> DemoRecord {
         model_file: "<mujoco model=\"raidstore_synthetic\"/>".into(),
         init_state: state_vector(&d.init),
         ints: Vec::new(),
+        text: Vec::new(),
         actions: d.actions.clone(),
         states: before.iter().flat_map(state_vector).collect(),
         robot_states: rows(&|p| {
