@@ -1,11 +1,14 @@
 """raidstore's LIBERO worker: one simulator environment behind the framing of
 raidsim_protocol, driven by the `raid-sim` crate.
 
-Requests: hello; reset(suite, task, init_state, cameras, size); step(action); close.
-Every observation carries the robot state, the pose of every object, the MuJoCo
-state and the frames of the requested cameras as raw uint8 (bottom-up, as LIBERO
-renders them). All policy sampling happens on the Rust side: `env.seed()` here only
-fixes what LIBERO itself draws.
+Requests: hello; reset(suite, task, init_state, cameras, size, render, frames);
+step(action, frames); close. Every observation carries the robot state, the pose
+of every object, the MuJoCo state and the frames of the requested cameras as raw
+uint8 (bottom-up, as LIBERO renders them), unless `frames` is false (a reset or a
+settle step whose frames nothing reads: then none are drawn or sent). `render` is
+`faithful` (LIBERO's defaults) or `fast` (see raidsim_render). Every reply says
+how long the step spent drawing and in physics (`timing`). All policy sampling
+happens on the Rust side: `env.seed()` here only fixes what LIBERO itself draws.
 """
 
 import os
@@ -24,6 +27,7 @@ try:
     import libero
     from libero.libero import benchmark, get_libero_path
     from libero.libero.envs.env_wrapper import ControlEnv
+    import raidsim_render as render
 except Exception as e:  # noqa: BLE001 - reported to the Rust side as one refusal
     IMPORT_ERROR = f"{type(e).__name__}: {e}"
 else:
@@ -41,6 +45,8 @@ class Worker:
         self.env = None
         self.objects = []
         self.steps = 0
+        self.clock = None
+        self.mode = "faithful"
 
     def hello(self, _req):
         if IMPORT_ERROR is not None:
@@ -61,10 +67,12 @@ class Worker:
             },
         }, []
 
-    def _env_for(self, suite, task, cameras, size):
-        key = (suite, task, tuple(cameras), size)
+    def _env_for(self, suite, task, cameras, size, mode):
+        key = (suite, task, tuple(cameras), size, mode)
         if self.key == key:
             return None
+        if mode not in render.MODES:
+            return proto.error("bad_request", f"unknown render mode `{mode}` (known: {', '.join(render.MODES)})")
         suites = benchmark.get_benchmark_dict()
         if suite not in suites:
             return proto.error("unknown_suite", f"unknown suite `{suite}` (known: {', '.join(sorted(suites))})")
@@ -88,6 +96,9 @@ class Worker:
             hard_reset=False,
         )
         self.env.seed(0)
+        render.apply(self.env, mode, size)
+        self.clock = render.FrameClock(self.env, cameras)
+        self.mode = mode
         self.key = key
         self.objects = None
         return None
@@ -96,9 +107,13 @@ class Worker:
         if IMPORT_ERROR is not None:
             return proto.error("missing_libero", IMPORT_ERROR), []
         cameras = req.get("cameras", ["agentview", "robot0_eye_in_hand"])
-        refusal = self._env_for(req["suite"], int(req["task"]), cameras, int(req.get("size", 128)))
+        mode = req.get("render", "faithful")
+        refusal = self._env_for(req["suite"], int(req["task"]), cameras, int(req.get("size", 128)), mode)
         if refusal is not None:
             return refusal, []
+        started = time.perf_counter()
+        self.clock.take()
+        self.clock.skip = self._skips_frames(req)
         i = int(req["init_state"])
         n = len(self.init_states)
         if not 0 <= i < n:
@@ -118,7 +133,8 @@ class Worker:
             self.objects = sorted(k[: -len("_pos")] for k in obs if k.endswith("_pos") and not k.startswith("robot0"))
             self.objects = [o for o in self.objects if not o.endswith("_to_robot0_eef")]
         self.steps = 0
-        reply, blobs = self._observation(obs, cameras)
+        reply, blobs = self._observation(obs, cameras if req.get("frames", True) else [])
+        reply["timing"] = self._timing(started)
         with open(self.bddl_path, "r", encoding="utf-8") as f:
             bddl = f.read()
         reply.update(
@@ -141,11 +157,30 @@ class Worker:
             return proto.error("bad_request", f"action has {len(action)} values, expected 7"), []
         self.steps += 1
         self._fault()
+        started = time.perf_counter()
+        self.clock.take()
+        self.clock.skip = self._skips_frames(req)
         obs, reward, done, _info = self.env.step(np.asarray(action, dtype=np.float64))
-        success = bool(self.env.check_success())
-        reply, blobs = self._observation(obs, self.key[2])
-        reply.update(reward=float(reward), done=bool(done), success=success)
+        # LIBERO's step already evaluated the goal on this state (`done`); fast
+        # mode reads it there instead of evaluating it a third time.
+        success = bool(done) if self.mode == "fast" else bool(self.env.check_success())
+        timing = self._timing(started)
+        reply, blobs = self._observation(obs, self.key[2] if req.get("frames", True) else [])
+        reply.update(reward=float(reward), done=bool(done), success=success, timing=timing)
         return reply, blobs
+
+    def _skips_frames(self, req):
+        """Whether to leave the frames undrawn: only fast mode leaves out the
+        frames a request says nothing reads (faithful draws them, as LIBERO
+        does, but neither mode sends them)."""
+        return self.mode == "fast" and req.get("frames", True) is False
+
+    def _timing(self, started):
+        """Milliseconds since `started`, split into drawing frames and the rest
+        (physics, the controller, LIBERO's bookkeeping)."""
+        total = time.perf_counter() - started
+        drawn = self.clock.take()
+        return {"render_ms": 1e3 * drawn, "physics_ms": 1e3 * max(total - drawn, 0.0)}
 
     def _extents(self):
         """Per object, its collision geometry's world-aligned box as offsets from its

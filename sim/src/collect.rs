@@ -7,6 +7,7 @@ use crate::install::{WorkerKind, WorkerScripts};
 use crate::pool::{run_parallel, threads_for};
 use crate::progress::EpisodeBar;
 use crate::record::{recording_cameras, write_task_file, RecordError};
+use crate::render::RenderMode;
 use crate::rollout::{expert_episode, Rollout, RolloutError, EXPERT_STEP_LIMIT};
 use crate::ResetRequest;
 use raid_schemas::Shard;
@@ -26,6 +27,8 @@ pub struct CollectOptions {
     pub episodes: usize,
     /// Frame size of both cameras.
     pub image_size: u32,
+    /// How the frames are drawn (recorded in every episode's attrs).
+    pub render: RenderMode,
     /// Worker processes side by side.
     pub workers: usize,
     /// Step limit of one episode.
@@ -147,7 +150,7 @@ pub fn collect(opts: &CollectOptions) -> Result<Collection, CollectError> {
         workers,
         |_| -> Result<WorkerEnv, CollectError> {
             let spec = scripts.spec(WorkerKind::Libero, &opts.python, vec![], workers);
-            let mut env = WorkerEnv::new(spec, Timeouts::default());
+            let mut env = WorkerEnv::new(spec, Timeouts::default()).with_render(opts.render);
             env.hello()?;
             Ok(env)
         },

@@ -5,11 +5,13 @@
 //! and the next reset starts a fresh one.
 
 use crate::protocol::Message;
+use crate::render::RenderMode;
+use crate::timing::StepTimes;
 use crate::worker::{Worker, WorkerError, WorkerSpec};
 use serde::Deserialize;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Dimensions of an action: Δposition (3), Δrotation (3), gripper (−1 open, +1 closed).
 pub const ACTION_DIM: usize = 7;
@@ -160,6 +162,21 @@ pub trait Env {
     fn reset(&mut self, request: &ResetRequest) -> Result<(TaskInfo, Observation), EnvError>;
     /// Applies one action.
     fn step(&mut self, action: &[f64; ACTION_DIM]) -> Result<Observation, EnvError>;
+    /// A reset whose frames nothing reads: the observation may have none.
+    fn reset_unseen(
+        &mut self,
+        request: &ResetRequest,
+    ) -> Result<(TaskInfo, Observation), EnvError> {
+        self.reset(request)
+    }
+    /// A step whose frames nothing reads (a settle step): the observation may have none.
+    fn step_unseen(&mut self, action: &[f64; ACTION_DIM]) -> Result<Observation, EnvError> {
+        self.step(action)
+    }
+    /// How the frames are drawn.
+    fn render_mode(&self) -> RenderMode {
+        RenderMode::Faithful
+    }
 }
 
 /// Time limits of the calls to a worker.
@@ -186,6 +203,8 @@ pub struct WorkerEnv {
     python: String,
     timeouts: Timeouts,
     request: Option<ResetRequest>,
+    render: RenderMode,
+    times: StepTimes,
 }
 
 impl WorkerEnv {
@@ -196,7 +215,20 @@ impl WorkerEnv {
             worker: Worker::new(spec),
             timeouts,
             request: None,
+            render: RenderMode::Faithful,
+            times: StepTimes::default(),
         }
+    }
+
+    /// The same environment drawing its frames in `mode` (default `faithful`).
+    pub fn with_render(mut self, mode: RenderMode) -> Self {
+        self.render = mode;
+        self
+    }
+
+    /// Where the calls' time went since the last call of this.
+    pub fn take_times(&mut self) -> StepTimes {
+        std::mem::take(&mut self.times)
     }
 
     /// The worker's versions (`hello`), starting it if needed.
@@ -233,10 +265,62 @@ impl WorkerEnv {
             })
     }
 
-    fn observation(&mut self, reply: &Message) -> Result<Observation, EnvError> {
+    /// A call that counts toward [`WorkerEnv::take_times`].
+    fn timed_call(&mut self, header: Value, timeout: Duration) -> Result<Message, EnvError> {
+        let started = Instant::now();
+        let reply = self.call(header, timeout)?;
+        let round_trip = started.elapsed().as_secs_f64() * 1e3;
+        let timing = reply.header.get("timing");
+        let ms = |k: &str| {
+            timing
+                .and_then(|t| t.get(k))
+                .and_then(Value::as_f64)
+                .unwrap_or(0.0)
+        };
+        self.times
+            .record(ms("render_ms"), ms("physics_ms"), round_trip);
+        Ok(reply)
+    }
+
+    fn reset_with(
+        &mut self,
+        request: &ResetRequest,
+        frames: bool,
+    ) -> Result<(TaskInfo, Observation), EnvError> {
+        let reply = self.timed_call(
+            json!({
+                "op": "reset",
+                "suite": request.suite,
+                "task": request.task,
+                "init_state": request.init_state,
+                "cameras": request.cameras,
+                "size": request.size,
+                "render": self.render.as_str(),
+                "frames": frames,
+            }),
+            self.timeouts.reset,
+        )?;
+        self.request = Some(request.clone());
+        let info: TaskInfo = field(&reply, "task info", Value::Object(reply.header.clone()))?;
+        Ok((info, self.observation(&reply, frames)?))
+    }
+
+    fn step_with(
+        &mut self,
+        action: &[f64; ACTION_DIM],
+        frames: bool,
+    ) -> Result<Observation, EnvError> {
+        let reply = self.timed_call(
+            json!({"op": "step", "action": action, "frames": frames}),
+            self.timeouts.step,
+        )?;
+        self.observation(&reply, frames)
+    }
+
+    fn observation(&mut self, reply: &Message, frames: bool) -> Result<Observation, EnvError> {
         let (cameras, size) = match &self.request {
-            Some(r) => (r.cameras.as_slice(), r.size as usize),
-            None => (&[][..], 0),
+            Some(r) if frames => (r.cameras.as_slice(), r.size as usize),
+            _ => (&[][..], 0),
         };
         let parsed = parse_observation(reply, cameras, size);
         if parsed.is_err() {
@@ -249,25 +333,26 @@ impl WorkerEnv {
 
 impl Env for WorkerEnv {
     fn reset(&mut self, request: &ResetRequest) -> Result<(TaskInfo, Observation), EnvError> {
-        let reply = self.call(
-            json!({
-                "op": "reset",
-                "suite": request.suite,
-                "task": request.task,
-                "init_state": request.init_state,
-                "cameras": request.cameras,
-                "size": request.size,
-            }),
-            self.timeouts.reset,
-        )?;
-        self.request = Some(request.clone());
-        let info: TaskInfo = field(&reply, "task info", Value::Object(reply.header.clone()))?;
-        Ok((info, self.observation(&reply)?))
+        self.reset_with(request, true)
     }
 
     fn step(&mut self, action: &[f64; ACTION_DIM]) -> Result<Observation, EnvError> {
-        let reply = self.call(json!({"op": "step", "action": action}), self.timeouts.step)?;
-        self.observation(&reply)
+        self.step_with(action, true)
+    }
+
+    fn reset_unseen(
+        &mut self,
+        request: &ResetRequest,
+    ) -> Result<(TaskInfo, Observation), EnvError> {
+        self.reset_with(request, false)
+    }
+
+    fn step_unseen(&mut self, action: &[f64; ACTION_DIM]) -> Result<Observation, EnvError> {
+        self.step_with(action, false)
+    }
+
+    fn render_mode(&self) -> RenderMode {
+        self.render
     }
 }
 

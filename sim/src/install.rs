@@ -13,6 +13,7 @@ pub const PYTHON_ENV: &str = "RAIDSTORE_SIM_PYTHON";
 pub const DEFAULT_VENV_PYTHON: &str = ".venv-sim/bin/python";
 
 const PROTOCOL_PY: &str = include_str!("../python/raidsim_protocol.py");
+const RENDER_PY: &str = include_str!("../python/raidsim_render.py");
 const LIBERO_PY: &str = include_str!("../python/libero_worker.py");
 const POINTMASS_PY: &str = include_str!("../python/pointmass_worker.py");
 
@@ -54,6 +55,7 @@ impl WorkerScripts {
             .prefix("raidstore-sim-")
             .tempdir()?;
         std::fs::write(dir.path().join("raidsim_protocol.py"), PROTOCOL_PY)?;
+        std::fs::write(dir.path().join("raidsim_render.py"), RENDER_PY)?;
         for kind in [WorkerKind::Libero, WorkerKind::PointMass] {
             let (name, text) = kind.script();
             std::fs::write(dir.path().join(name), text)?;

@@ -3,6 +3,7 @@
 //! makes real simulator demonstrations on any machine.
 #![warn(missing_docs)]
 
+pub mod bank_episodes;
 pub mod bddl;
 pub mod collect;
 pub mod env;
@@ -17,7 +18,10 @@ pub mod pool;
 pub mod progress;
 pub mod protocol;
 pub mod record;
+pub mod render;
 pub mod rollout;
+pub mod seen;
+pub mod timing;
 pub mod worker;
 pub mod world;
 

@@ -5,6 +5,11 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
 
+/// The default number of simulator workers: one per core.
+pub fn default_workers() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
+}
+
 /// Threads that `run_parallel` starts for `jobs` jobs when asked for `workers`:
 /// at least one, never more than there are jobs. Callers that size anything per
 /// worker (render threads) use the same count.

@@ -6,6 +6,7 @@
 //! ingesting them again is a no-op.
 
 use crate::env::{Observation, ACTION_DIM};
+use crate::render::RENDER_MODE_ATTR;
 use crate::rollout::Rollout;
 use raid_ingest::libero::TASK_INDEX_ATTR;
 use raid_ingest::robomimic::{quat_to_axis_angle, write_file, DemoRecord, FileAttrs};
@@ -130,6 +131,7 @@ fn demo_record(r: &Rollout) -> Result<DemoRecord, RecordError> {
             ("init_state_index".into(), r.request.init_state as i64),
             ("success".into(), i64::from(r.success)),
         ],
+        text: vec![(RENDER_MODE_ATTR.into(), r.render.to_string())],
         image_size: size,
         ..Default::default()
     };
@@ -231,6 +233,7 @@ mod tests {
             actions: (0..steps).map(|t| [t as f64 / 10.0; ACTION_DIM]).collect(),
             observations,
             success: true,
+            render: crate::render::RenderMode::Fast,
         }
     }
 
@@ -248,6 +251,8 @@ mod tests {
         let (meta, s) = (&eps[0].meta, &eps[0].steps);
         assert_eq!(meta.dataset, "scripted");
         assert_eq!(meta.task_index, Some(3), "from the task index attribute");
+        assert_eq!(meta.attrs["demo"][RENDER_MODE_ATTR], "fast");
+        assert_eq!(meta.attrs["demo"]["init_state_index"], 7);
         assert_eq!(meta.image_convention, "opengl");
         assert_eq!(s.len, 4);
         // states[t] is the state before actions[t]: the initial one, then obs[t-1]'s.

@@ -5,6 +5,7 @@
 use crate::bddl::{place_goals, BddlError};
 use crate::env::{Env, EnvError, Observation, ResetRequest, TaskInfo, ACTION_DIM};
 use crate::expert::{ExpertError, Extent, PickPlace};
+use crate::render::RenderMode;
 use std::collections::BTreeMap;
 
 /// The no-op action of the warm-up: no motion, gripper open.
@@ -42,6 +43,8 @@ pub struct Rollout {
     pub observations: Vec<Observation>,
     /// Whether the goal was reached.
     pub success: bool,
+    /// How its frames were drawn.
+    pub render: RenderMode,
 }
 
 /// Why an expert episode could not be run.
@@ -65,15 +68,18 @@ pub enum RolloutError {
     Expert(#[from] ExpertError),
 }
 
-/// Resets to `request` and runs the warm-up; returns the task and the last observation.
+/// Resets to `request` and runs the warm-up; returns the task and the last
+/// observation. Only that observation's frames are read, so the reset and the
+/// settle steps before it ask for none.
 pub fn start(
     env: &mut dyn Env,
     request: &ResetRequest,
 ) -> Result<(TaskInfo, Observation), EnvError> {
-    let (task, mut obs) = env.reset(request)?;
-    for _ in 0..WARMUP_STEPS {
-        obs = env.step(&NOOP)?;
+    let (task, _) = env.reset_unseen(request)?;
+    for _ in 1..WARMUP_STEPS {
+        env.step_unseen(&NOOP)?;
     }
+    let obs = env.step(&NOOP)?;
     Ok((task, obs))
 }
 
@@ -105,6 +111,7 @@ pub fn expert_episode(
         actions: Vec::new(),
         observations: Vec::new(),
         success: false,
+        render: env.render_mode(),
     };
     // Goals are reached one after another; the last expert keeps the arm still.
     let mut current = 0;

@@ -6,4 +6,5 @@ mod bridge;
 mod eval;
 mod grpo;
 mod libero_expert;
+mod render_modes;
 mod worker_exception;
