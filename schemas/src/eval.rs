@@ -30,6 +30,10 @@ pub struct EvalEpisode {
     pub failure: Option<String>,
     /// sha256 of the episode's actions (f64 little-endian, step by step).
     pub actions_sha256: String,
+    /// Times the episode was run again on a fresh worker after a worker fault
+    /// (at most once); an episode still faulted after it is left out of the rate.
+    #[serde(default)]
+    pub reruns: usize,
 }
 
 /// One task's tally.
@@ -39,10 +43,13 @@ pub struct EvalTask {
     pub task: usize,
     /// Task name.
     pub task_name: String,
-    /// Episodes run.
+    /// Episodes in the rate (run to success or the step limit).
     pub episodes: usize,
     /// Episodes solved.
     pub successes: usize,
+    /// Episodes lost to worker faults twice, left out of the rate.
+    #[serde(default)]
+    pub faulted: usize,
     /// successes / episodes.
     pub success_rate: f64,
     /// Wilson 95% interval, low end.
@@ -85,6 +92,53 @@ pub struct EvalTiming {
     pub policy_ms_p50: f64,
     /// 95th percentile policy latency, ms.
     pub policy_ms_p95: f64,
+    /// Where a step's time goes.
+    #[serde(default)]
+    pub per_step: StepTiming,
+}
+
+/// A step's time, split so that the next bottleneck is visible: means per
+/// environment step in milliseconds. `render` and `physics` are measured inside
+/// the worker; `ipc` is the rest of each call's round trip (framing, pipes,
+/// observation packing); `policy` is the policy's act (encoder, world model,
+/// retrieval, head), over the policy's steps.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepTiming {
+    /// Environment steps measured (resets and settle steps included).
+    pub env_steps: usize,
+    /// Drawing frames, ms per step.
+    pub render_ms: f64,
+    /// Physics, the controller and LIBERO's bookkeeping, ms per step.
+    pub physics_ms: f64,
+    /// The policy, ms per policy step.
+    pub policy_ms: f64,
+    /// The rest of the round trip to the worker, ms per step.
+    pub ipc_ms: f64,
+}
+
+/// How the simulator drew its frames, and whether that matches the bank's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RenderRecord {
+    /// The mode the simulator ran in: `fast` or `faithful`.
+    pub mode: String,
+    /// What was asked for: `fast`, `faithful` or `auto`.
+    pub requested: String,
+    /// The render modes of the bank's episodes.
+    pub bank_modes: Vec<String>,
+    /// Why the bank's frames and the deployed frames differ, when they do.
+    pub warning: Option<String>,
+}
+
+impl Default for RenderRecord {
+    /// What manifests from before render modes ran in: LIBERO's defaults.
+    fn default() -> Self {
+        RenderRecord {
+            mode: "faithful".into(),
+            requested: "faithful".into(),
+            bank_modes: Vec::new(),
+            warning: None,
+        }
+    }
 }
 
 /// The manifest of an evaluation, written last.
@@ -114,6 +168,9 @@ pub struct EvalManifest {
     pub workers: usize,
     /// The simulator's versions (from the worker's `hello`).
     pub simulator: BTreeMap<String, String>,
+    /// How the frames were drawn.
+    #[serde(default)]
+    pub render: RenderRecord,
     /// Per task.
     pub tasks: Vec<EvalTask>,
     /// Every episode, task by task.
@@ -122,8 +179,27 @@ pub struct EvalManifest {
     pub timing: EvalTiming,
     /// Dataset the rollouts were recorded into (`--record`).
     pub recorded_dataset: Option<String>,
+    /// Whether init states the policy had seen were allowed
+    /// (`--allow-seen-init-states`; false in manifests from before the check).
+    #[serde(default)]
+    pub allow_seen_init_states: bool,
+    /// The init states run that the policy had seen (only when allowed).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seen_init_states: Vec<EvalSeenInitState>,
     /// Files of the folder, with their sha256.
     pub files: BTreeMap<String, String>,
+}
+
+/// An init state the policy had seen: the bank's demos started from it, or a GRPO
+/// run's updates trained on it. Evaluated from it, the kNN world model replays them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSeenInitState {
+    /// Task index.
+    pub task: usize,
+    /// Init state index.
+    pub init_state: usize,
+    /// Where it was seen (a bank's episode, a GRPO run's updates), for humans.
+    pub seen_in: Vec<String>,
 }
 
 /// The Wilson score interval of `successes` in `n` trials at 95% (z = 1.96).

@@ -216,4 +216,10 @@ pub struct GrpoSummary {
     pub best_success_update: usize,
     /// How actions reach the simulator.
     pub action_clipping: String,
+    /// How the simulator drew its frames.
+    #[serde(default)]
+    pub render: crate::eval::RenderRecord,
+    /// Where a rollout step's time went (this process's updates).
+    #[serde(default)]
+    pub per_step: crate::eval::StepTiming,
 }

@@ -4,6 +4,7 @@
 //! `runs/<eval id>/` — episodes, per-task Wilson intervals, frame strips, an
 //! optional GIF — with the manifest last.
 
+use crate::bank_episodes::bank_render_modes;
 use crate::env::{EnvError, Frame, Observation, ResetRequest, Timeouts, WorkerEnv, ACTION_DIM};
 use crate::figures::{episode_gif, strip_png};
 use crate::install::{WorkerKind, WorkerScripts};
@@ -11,9 +12,12 @@ use crate::policy::{DeployPolicy, PolicyError, PolicySource};
 use crate::pool::{run_parallel, threads_for};
 use crate::progress::EpisodeBar;
 use crate::record::recording_cameras;
+use crate::render::{decide, RenderChoice, RenderDecision, RenderMode};
 use crate::rollout::{start, Rollout};
+use crate::timing::StepTimes;
 use crate::world::WorldModel;
 use crate::Env;
+use raid_schemas::eval::EvalSeenInitState;
 use raid_schemas::eval::{
     wilson_interval, EvalEpisode, EvalSubject, EvalTask, EvalTiming, EVAL_FORMAT, EVAL_KIND,
 };
@@ -49,6 +53,8 @@ pub struct EvalOptions {
     pub seed: u64,
     /// Frame size the simulator renders.
     pub image_size: u32,
+    /// How the simulator draws its frames (`auto`: as the bank's were drawn).
+    pub render: RenderChoice,
     /// Keep every rollout (both cameras) for recording.
     pub record: bool,
     /// Also write a GIF of the first episode.
@@ -61,29 +67,35 @@ pub struct EvalOptions {
     pub timeouts: Timeouts,
     /// Draw a progress bar.
     pub progress: bool,
+    /// Run init states the policy has seen (the bank's demos or the GRPO run's
+    /// updates started from them) instead of refusing them.
+    pub allow_seen_init_states: bool,
 }
 
 impl EvalOptions {
-    /// The LIBERO-Spatial defaults for `run`: tasks 0–9, init states 0–9, the
-    /// 220-step limit, the kNN world model, 2 workers, 128 px, seed 0.
+    /// The LIBERO-Spatial defaults for `run`: tasks 0–9, init states 40–49 (not
+    /// `sim collect`'s 0–9), the 220-step limit, the kNN world model, a worker
+    /// per core, 128 px, seed 0, frames drawn as the bank's were.
     pub fn for_run(run: &str, python: PathBuf) -> EvalOptions {
         EvalOptions {
             run: run.into(),
             bank: None,
             suite: "libero_spatial".into(),
             tasks: (0..10).collect(),
-            init_states: (0..10).collect(),
+            init_states: (40..50).collect(),
             max_steps: crate::rollout::max_steps("libero_spatial"),
             world_model: WorldModel::Knn,
-            workers: 2,
+            workers: crate::pool::default_workers(),
             seed: 0,
             image_size: 128,
+            render: RenderChoice::Auto,
             record: false,
             video: false,
             python,
             worker_env: Vec::new(),
             timeouts: Timeouts::default(),
             progress: false,
+            allow_seen_init_states: false,
         }
     }
 }
@@ -109,6 +121,9 @@ pub enum EvalError {
     /// Another writer owns the folder.
     #[error("{0} already exists: another evaluation owns this id")]
     Exists(String),
+    /// Init states the policy has seen were asked for, or could not be checked.
+    #[error(transparent)]
+    Seen(#[from] crate::seen::SeenError),
 }
 
 /// A finished evaluation.
@@ -151,21 +166,40 @@ impl EvalReport {
             .iter()
             .fold((0, 0), |(s, n), t| (s + t.successes, n + t.episodes));
         let (lo, hi) = wilson_interval(s, n);
-        let failed = m.episodes.iter().filter(|e| e.failure.is_some()).count();
+        let faulted: usize = m.tasks.iter().map(|t| t.faulted).sum();
+        let reruns: usize = m.episodes.iter().map(|e| e.reruns).sum();
         out.push_str(&format!(
-            "  all: {s}/{n} ({:.0}%, 95% CI {:.0}–{:.0}%); {failed} episodes lost to worker faults\n",
+            "  all: {s}/{n} ({:.0}%, 95% CI {:.0}–{:.0}%); {reruns} episodes rerun after a worker fault, {faulted} faulted twice and left out of the rate\n",
             100.0 * s as f64 / n.max(1) as f64,
             100.0 * lo,
             100.0 * hi
         ));
+        let r = &m.render;
         out.push_str(&format!(
-            "  {} env steps in {:.1} s ({:.1} steps/s, {} workers); policy {:.2} ms/step mean, p95 {:.2} ms\n  files: {}/",
+            "  frames: {} (asked {}; bank's: {})\n",
+            r.mode,
+            r.requested,
+            if r.bank_modes.is_empty() {
+                "unknown".into()
+            } else {
+                r.bank_modes.join(", ")
+            }
+        ));
+        if let Some(w) = &r.warning {
+            out.push_str(&format!("  warning: {w}\n"));
+        }
+        let p = &m.timing.per_step;
+        out.push_str(&format!(
+            "  {} env steps in {:.1} s ({:.1} steps/s, {} workers); per step: render {:.1} ms, physics {:.1} ms, policy {:.2} ms (p95 {:.2}), ipc {:.1} ms\n  files: {}/",
             m.timing.env_steps,
             m.timing.seconds,
             m.timing.env_steps_per_second,
             m.workers,
+            p.render_ms,
+            p.physics_ms,
             m.timing.policy_ms_mean,
             m.timing.policy_ms_p95,
+            p.ipc_ms,
             run_dir(m.id.as_str())
         ));
         out
@@ -179,6 +213,8 @@ struct EpisodeRun {
     task_name: String,
     env_steps: usize,
     latencies_ms: Vec<f64>,
+    /// Where the simulator's time went.
+    times: StepTimes,
     /// The policy camera's frames (first episode of each task only).
     frames: Vec<Frame>,
     rollout: Option<Rollout>,
@@ -197,16 +233,40 @@ pub async fn evaluate(store: &Store, opts: &EvalOptions) -> Result<EvalReport, E
     }
     let source =
         PolicySource::load(store, &opts.run, opts.bank.as_deref(), &opts.world_model).await?;
+    let (suite, allow) = (opts.suite.as_str(), opts.allow_seen_init_states);
+    let seen =
+        crate::seen::check(store, &source, suite, &opts.tasks, &opts.init_states, allow).await?;
+    let render = decide(opts.render, &bank_render_modes(store, &source.bank).await?);
+    if let Some(w) = &render.warning {
+        tracing::warn!("{w}");
+    }
     let started = Instant::now();
-    let (runs, simulator) = tokio::task::block_in_place(|| run_episodes(&source, opts))?;
+    let (runs, simulator) =
+        tokio::task::block_in_place(|| run_episodes(&source, opts, render.mode))?;
     let seconds = started.elapsed().as_secs_f64();
-    publish(store, &source, opts, runs, simulator, seconds).await
+    let ran = Ran {
+        runs,
+        simulator,
+        seconds,
+        render,
+    };
+    publish(store, &source, opts, ran, seen).await
 }
 
-/// Runs every (task, init state) episode on `opts.workers` threads.
+/// What the episodes came to, before they are published.
+struct Ran {
+    runs: Vec<EpisodeRun>,
+    simulator: BTreeMap<String, String>,
+    seconds: f64,
+    render: RenderDecision,
+}
+
+/// Runs every (task, init state) episode on `opts.workers` threads, drawing
+/// frames in `render` mode.
 fn run_episodes(
     source: &PolicySource,
     opts: &EvalOptions,
+    render: RenderMode,
 ) -> Result<(Vec<EpisodeRun>, BTreeMap<String, String>), EvalError> {
     let scripts = WorkerScripts::unpack().map_err(EvalError::Unpack)?;
     let cameras = if opts.record {
@@ -243,7 +303,7 @@ fn run_episodes(
                 opts.worker_env.clone(),
                 workers,
             );
-            let mut env = WorkerEnv::new(spec, opts.timeouts);
+            let mut env = WorkerEnv::new(spec, opts.timeouts).with_render(render);
             let hello = env.hello()?;
             versions.get_or_init(|| hello);
             Ok(Seat {
@@ -253,7 +313,7 @@ fn run_episodes(
         },
         |seat, req| {
             let keep_frames = req.init_state == first_init;
-            run_episode(seat, req, opts, keep_frames)
+            run_episode_with_rerun(seat, req, opts, keep_frames)
         },
         |_, r| {
             if let Ok(r) = r {
@@ -279,6 +339,31 @@ impl From<EnvError> for StepError {
     fn from(e: EnvError) -> Self {
         StepError::Env(e)
     }
+}
+
+/// One episode, run once more on a fresh worker (a fault has killed the old one)
+/// when a worker fault cut it short. If it is cut short again it keeps its
+/// failure, and the tally leaves it out of the rate.
+fn run_episode_with_rerun(
+    seat: &mut Seat<'_>,
+    req: &ResetRequest,
+    opts: &EvalOptions,
+    keep_frames: bool,
+) -> Result<EpisodeRun, EvalError> {
+    let first = run_episode(seat, req, opts, keep_frames)?;
+    let Some(reason) = &first.episode.failure else {
+        return Ok(first);
+    };
+    tracing::warn!(
+        "task {}, init state {}: {reason}; running it again on a fresh worker",
+        req.task,
+        req.init_state
+    );
+    let mut again = run_episode(seat, req, opts, keep_frames)?;
+    again.episode.reruns = 1;
+    again.env_steps += first.env_steps;
+    again.times += first.times;
+    Ok(again)
 }
 
 /// One episode by the LIBERO protocol. A worker fault fails the episode (with its
@@ -346,6 +431,7 @@ fn run_episode(
             actions: actions.clone(),
             observations,
             success,
+            render: seat.env.render_mode(),
         }),
         _ => None,
     };
@@ -359,11 +445,13 @@ fn run_episode(
             episode_return,
             failure,
             actions_sha256: sha256_hex(&action_bytes),
+            reruns: 0,
         },
         actions,
         task_name,
         env_steps,
         latencies_ms: seat.policy.latencies_ms()[before..].to_vec(),
+        times: seat.env.take_times(),
         frames,
         rollout,
     })
@@ -373,27 +461,33 @@ fn seat_camera<'s>(seat: &'s Seat<'_>) -> &'s str {
     seat.policy.camera()
 }
 
-/// Per-task tallies with Wilson intervals, in task order.
+/// Per-task tallies with Wilson intervals, in task order. Episodes a worker
+/// fault cut short (twice) are counted apart, not as failures.
 fn tally(runs: &[EpisodeRun]) -> Vec<EvalTask> {
-    let mut by_task: BTreeMap<usize, (String, usize, usize)> = BTreeMap::new();
+    let mut by_task: BTreeMap<usize, (String, usize, usize, usize)> = BTreeMap::new();
     for r in runs {
         let e = by_task.entry(r.episode.task).or_default();
         if e.0.is_empty() {
             e.0.clone_from(&r.task_name);
+        }
+        if r.episode.failure.is_some() {
+            e.3 += 1;
+            continue;
         }
         e.1 += 1;
         e.2 += usize::from(r.episode.success);
     }
     by_task
         .into_iter()
-        .map(|(task, (task_name, n, s))| {
+        .map(|(task, (task_name, n, s, faulted))| {
             let (wilson_low, wilson_high) = wilson_interval(s, n);
             EvalTask {
                 task,
                 task_name,
                 episodes: n,
                 successes: s,
-                success_rate: s as f64 / n as f64,
+                faulted,
+                success_rate: s as f64 / n.max(1) as f64,
                 wilson_low,
                 wilson_high,
             }
@@ -436,10 +530,15 @@ async fn publish(
     store: &Store,
     source: &PolicySource,
     opts: &EvalOptions,
-    mut runs: Vec<EpisodeRun>,
-    simulator: BTreeMap<String, String>,
-    seconds: f64,
+    ran: Ran,
+    seen: Vec<EvalSeenInitState>,
 ) -> Result<EvalReport, EvalError> {
+    let Ran {
+        mut runs,
+        simulator,
+        seconds,
+        render,
+    } = ran;
     let id = eval_id(source, opts);
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let actions: Vec<serde_json::Value> = runs
@@ -475,7 +574,13 @@ async fn publish(
         .map(|(n, b)| (n.clone(), sha256_hex(b)))
         .collect();
     let latencies: Vec<f64> = runs.iter().flat_map(|r| r.latencies_ms.clone()).collect();
+    let policy_total: f64 = latencies.iter().sum();
+    let policy_steps = latencies.len();
     let (mean, p50, p95) = latency_stats(latencies);
+    let mut times = StepTimes::default();
+    for r in &runs {
+        times += r.times;
+    }
     let env_steps: usize = runs.iter().map(|r| r.env_steps).sum();
     let m = &source.bank.manifest;
     let manifest = EvalManifest {
@@ -499,6 +604,7 @@ async fn publish(
         init_states: opts.init_states.clone(),
         workers: opts.workers,
         simulator,
+        render: render.record(),
         tasks: tally(&runs),
         episodes: runs.iter().map(|r| r.episode.clone()).collect(),
         timing: EvalTiming {
@@ -508,8 +614,11 @@ async fn publish(
             policy_ms_mean: mean,
             policy_ms_p50: p50,
             policy_ms_p95: p95,
+            per_step: times.per_step(policy_total, policy_steps),
         },
         recorded_dataset: opts.record.then(|| format!("sim/{id}")),
+        allow_seen_init_states: opts.allow_seen_init_states,
+        seen_init_states: seen,
         files: hashes,
     };
     let mut written = None;

@@ -46,6 +46,8 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
             "2",
             "--image-size",
             "64",
+            "--render",
+            "fast",
         ];
         args.extend_from_slice(extra);
         ok_sim_output(&store, &args)
@@ -63,6 +65,13 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
     assert_eq!(rows[0]["source_format"], "sim");
     assert_eq!(rows[0]["task_index"], 0);
     assert_eq!(rows[0]["n"], 2);
+    // Every episode's attrs say how its frames were drawn.
+    let modes = sql_json(
+        &store,
+        "SELECT count(*) AS n FROM episodes WHERE attrs LIKE '%\"render_mode\":\"fast\"%'",
+        &[],
+    );
+    assert_eq!(modes[0]["n"], 2, "{modes:?}");
     // Collecting the same rollouts again writes the same bytes: an ingest no-op.
     let (again, err) = collect(&[]);
     assert!(again.contains("1 already in the store"), "{again}\n{err}");
@@ -108,6 +117,57 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
     ))
     .unwrap();
     let run_id = run["id"].as_str().unwrap();
+    // The demos started from init states 0 and 1: an eval from them is refused.
+    let python = sim_python();
+    let refused = |run: &str, init_states: &str| {
+        let args = [
+            "eval",
+            "--run",
+            run,
+            "--tasks",
+            "0",
+            "--init-states",
+            init_states,
+            "--episodes",
+            "1",
+        ];
+        let out = run_env(&store, &args, &[("RAIDSTORE_SIM_PYTHON", python.as_str())]);
+        assert!(!out.status.success());
+        stderr(&out)
+    };
+    let err = refused(run_id, "1");
+    assert!(
+        err.contains("libero_spatial task 0, init state 1: bank scripted@")
+            && err.contains("dataset libero_spatial_scripted"),
+        "{err}"
+    );
+    // Allowed, it runs, and the manifest says so.
+    let out = ok_sim(
+        &store,
+        &[
+            "eval",
+            "--run",
+            run_id,
+            "--tasks",
+            "0",
+            "--init-states",
+            "1",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "2",
+            "--image-size",
+            "64",
+            "--workers",
+            "1",
+            "--json",
+            "--allow-seen-init-states",
+        ],
+    );
+    let json_end = out.rfind("\n}").map(|i| i + 2).unwrap_or(out.len());
+    let allowed: serde_json::Value = serde_json::from_str(&out[..json_end]).unwrap();
+    assert_eq!(allowed["allow_seen_init_states"], true);
+    assert_eq!(allowed["seen_init_states"][0]["init_state"], 1, "{allowed}");
     let out = ok_sim(
         &store,
         &[
@@ -132,6 +192,23 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
     let eval: serde_json::Value = serde_json::from_str(&out[..json_end]).unwrap();
     assert_eq!(eval["kind"], "eval");
     assert_eq!(eval["subject"]["run_id"], run_id);
+    // `--render auto` deployed the policy in the mode of its bank's frames, and
+    // the manifest splits a step's time.
+    let render = &eval["render"];
+    assert_eq!(render["mode"], "fast", "{render}");
+    assert_eq!(render["requested"], "auto");
+    assert_eq!(render["bank_modes"], serde_json::json!(["fast"]));
+    assert!(render["warning"].is_null(), "{render}");
+    let per_step = &eval["timing"]["per_step"];
+    for part in ["render_ms", "physics_ms", "policy_ms", "ipc_ms"] {
+        assert!(
+            per_step[part].as_f64().unwrap() >= 0.0,
+            "{part}: {per_step}"
+        );
+    }
+    assert!(per_step["physics_ms"].as_f64().unwrap() > 0.0, "{per_step}");
+    assert!(per_step["render_ms"].as_f64().unwrap() > 0.0, "{per_step}");
+
     let episodes = eval["episodes"].as_array().unwrap();
     assert_eq!(episodes.len(), 1);
     assert!(episodes[0]["failure"].is_null(), "{eval}");
@@ -140,15 +217,45 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
     let folder = dir.path().join("store/runs").join(eval_id);
     assert!(folder.join("manifest.json").is_file());
     assert!(folder.join("strip_task_0.png").is_file());
-    let rows = sql_json(&store, "SELECT eval_id, task, steps FROM evals", &[]);
-    assert_eq!(rows.len(), 1);
-    assert_eq!(rows[0]["eval_id"], eval_id);
+    let rows = sql_json(
+        &store,
+        "SELECT eval_id, task, steps FROM evals ORDER BY created_at",
+        &[],
+    );
+    assert_eq!(rows.len(), 2, "the allowed one, then this one");
+    assert_eq!(rows[1]["eval_id"], eval_id);
     let recorded = sql_json(
         &store,
         &format!("SELECT count(*) AS n FROM episodes WHERE dataset = 'sim/{eval_id}' AND source_format = 'sim'"),
         &[],
     );
     assert_eq!(recorded[0]["n"], 1);
+    // Asking for other frames than the bank's is allowed, and said.
+    let out = ok_sim(
+        &store,
+        &[
+            "eval",
+            "--run",
+            run_id,
+            "--tasks",
+            "0",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "1",
+            "--image-size",
+            "64",
+            "--workers",
+            "1",
+            "--render",
+            "faithful",
+        ],
+    );
+    assert!(
+        out.contains("frames: faithful (asked faithful; bank's: fast)")
+            && out.contains("--render faithful contradicts the bank, whose frames are fast"),
+        "{out}"
+    );
 
     // GRPO from the run: 2 updates of 2 rollouts, 15 steps each.
     let out = ok_sim(
@@ -170,24 +277,40 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
         ],
     );
     assert!(out.contains("2 updates (0 skipped)"), "{out}");
+    assert!(out.contains("frames: fast (asked auto)"), "GRPO follows the bank: {out}");
     let rows = sql_json(
         &store,
         "SELECT run_id, kind FROM runs WHERE kind = 'grpo'",
         &[],
     );
     assert_eq!(rows.len(), 1, "{rows:?}");
+    // Its 2 updates trained on init states 0 and 1 (the first of its default 0-39).
+    let grpo_id = rows[0]["run_id"].as_str().unwrap();
+    let err = refused(grpo_id, "1");
+    assert!(
+        err.contains("init state 1: bank scripted@")
+            && err.contains(&format!("; GRPO run {grpo_id}, update 2")),
+        "{err}"
+    );
     let folder = dir
         .path()
         .join("store/runs")
         .join(rows[0]["run_id"].as_str().unwrap());
+    // The manifest lists the current checkpoint generation's files by path.
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(folder.join("manifest.json")).unwrap()).unwrap();
+    let listed: Vec<&String> = manifest["files"].as_object().unwrap().keys().collect();
     for name in [
-        "manifest.json",
         "reward.png",
         "success.png",
         "kl.png",
         "updates.json",
         "model.safetensors",
     ] {
-        assert!(folder.join(name).is_file(), "{name}");
+        let path = listed
+            .iter()
+            .find(|p| p.ends_with(&format!("/{name}")))
+            .unwrap_or_else(|| panic!("{name} not in {listed:?}"));
+        assert!(folder.join(path).is_file(), "{path}");
     }
 }

@@ -55,6 +55,9 @@ pub struct GrpoConfig {
     pub image_size: u32,
     /// Checkpoint every this many updates (and at the end).
     pub checkpoint_every: usize,
+    /// How the simulator draws its frames (`auto`: as the bank's were drawn).
+    #[serde(default)]
+    pub render: crate::render::RenderChoice,
 }
 
 impl GrpoConfig {
@@ -119,6 +122,7 @@ mod tests {
             seed: 0,
             image_size: 128,
             checkpoint_every: 10,
+            render: crate::render::RenderChoice::Auto,
         }
     }
 

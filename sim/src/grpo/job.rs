@@ -4,6 +4,7 @@
 //! a new checkpoint generation is written, then the manifest that makes it current
 //! (see [`crate::grpo::files`]).
 
+use crate::bank_episodes::bank_render_modes;
 use crate::bddl::place_goals;
 use crate::env::{Observation, ResetRequest, Timeouts, WorkerEnv, ACTION_DIM};
 use crate::grpo::config::GrpoConfig;
@@ -12,9 +13,12 @@ use crate::grpo::reward::Reward;
 use crate::grpo::GrpoError;
 use crate::install::{WorkerKind, WorkerScripts};
 use crate::policy::{DeployPolicy, PolicySource};
+use crate::render::decide;
 use crate::rollout::start;
+use crate::timing::StepTimes;
 use crate::world::WorldModel;
 use crate::Env;
+use raid_schemas::eval::RenderRecord;
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::run::{GrpoSummary, RunBank, RunMetrics, RunRetrieval, RunTiming, RUN_FORMAT};
 use raid_schemas::{RunId, RunManifest};
@@ -120,6 +124,8 @@ struct RolloutRun {
     traj: Trajectory,
     ret: f64,
     success: bool,
+    /// Time in the policy (head input and mean), ms.
+    policy_ms: f64,
 }
 
 /// A thread's simulator and policy copy.
@@ -142,11 +148,16 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
     let c = &opts.config;
     c.validate().map_err(GrpoError::Config)?;
     let source = PolicySource::load(store, &c.run, None, &WorldModel::Knn).await?;
+    let render = decide(c.render, &bank_render_modes(store, &source.bank).await?);
+    if let Some(w) = &render.warning {
+        tracing::warn!("{w}");
+    }
     let mut learner = Learner::new(&source.checkpoint)?;
     let mut state = match &opts.resume {
         Some(id) => resume(store, id, c, &source, &mut learner).await?,
         None => RunState::fresh(&source, c),
     };
+    state.clock.render = render.record();
     let scripts = WorkerScripts::unpack().map_err(GrpoError::Unpack)?;
     let mut seats = Vec::new();
     let workers = crate::pool::threads_for(opts.workers, c.group);
@@ -158,7 +169,7 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
             workers,
         );
         seats.push(Seat {
-            env: WorkerEnv::new(spec, opts.timeouts),
+            env: WorkerEnv::new(spec, opts.timeouts).with_render(render.mode),
             policy: source.instantiate()?,
         });
     }
@@ -183,6 +194,7 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
                 &log_std,
             )
         })?;
+        state.clock.observe(&mut seats, &runs);
         let record = state.advance(&mut learner, c, acting, runs);
         bar.update(record.mean_reward);
         let n = state.log.len();
@@ -368,10 +380,13 @@ fn rollout(seat: &mut Seat<'_>, d: Draw<'_>) -> Result<RolloutRun, GrpoError> {
         traj: Trajectory::default(),
         ret: 0.0,
         success: false,
+        policy_ms: 0.0,
     };
     while run.traj.steps < c.horizon && !finished(&obs) {
+        let acting = Instant::now();
         let input = seat.policy.head_input(&obs)?;
         let mu = seat.policy.mean_z(&input);
+        run.policy_ms += acting.elapsed().as_secs_f64() * 1e3;
         let mut action = [0f64; ACTION_DIM];
         for d in 0..ACTION_DIM {
             let eps: f64 = StandardNormal.sample(&mut rng);
@@ -474,6 +489,32 @@ pub(crate) struct RunState {
     generation: u64,
     /// The files that manifest lists (removed once the next one is in).
     files: BTreeMap<String, String>,
+    /// How frames are drawn, and where this process's steps spent their time.
+    clock: RolloutClock,
+}
+
+/// How a GRPO run's frames are drawn and where its rollout steps' time goes.
+#[derive(Default)]
+struct RolloutClock {
+    render: RenderRecord,
+    times: StepTimes,
+    policy_ms: f64,
+    policy_steps: usize,
+}
+
+impl RolloutClock {
+    /// Adds an update's worker calls and, when it ran, its rollouts' policy time.
+    fn observe(&mut self, seats: &mut [Seat<'_>], runs: &Result<Vec<RolloutRun>, String>) {
+        for seat in seats {
+            self.times += seat.env.take_times();
+        }
+        if let Ok(runs) = runs {
+            for r in runs {
+                self.policy_ms += r.policy_ms;
+                self.policy_steps += r.traj.steps;
+            }
+        }
+    }
 }
 
 impl RunState {
@@ -499,6 +540,7 @@ impl RunState {
             started: Instant::now(),
             generation: 0,
             files: BTreeMap::new(),
+            clock: RolloutClock::default(),
         }
     }
 
@@ -584,6 +626,11 @@ impl RunState {
                 best_success_rate: bs.map_or(0.0, |b| b.score),
                 best_success_update: bs.map_or(0, |b| b.update),
                 action_clipping: ACTION_CLIPPING.into(),
+                render: self.clock.render.clone(),
+                per_step: self
+                    .clock
+                    .times
+                    .per_step(self.clock.policy_ms, self.clock.policy_steps),
             }),
         }
     }
@@ -667,6 +714,7 @@ async fn resume(
         started: Instant::now(),
         generation: st.generation,
         files: m.files,
+        clock: RolloutClock::default(),
     })
 }
 
@@ -760,6 +808,7 @@ mod tests {
             seed: 0,
             image_size: 64,
             checkpoint_every: 10,
+            render: crate::render::RenderChoice::Auto,
         }
     }
 
@@ -772,6 +821,7 @@ mod tests {
             started: Instant::now(),
             generation: 0,
             files: BTreeMap::new(),
+            clock: RolloutClock::default(),
         }
     }
 
@@ -793,6 +843,7 @@ mod tests {
             },
             ret,
             success: false,
+            policy_ms: 0.0,
         }
     }
 

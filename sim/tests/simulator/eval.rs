@@ -151,7 +151,7 @@ fn kill_worker_after(after: Duration) -> std::thread::JoinHandle<bool> {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_worker_killed_mid_episode_fails_that_episode_and_the_eval_finishes() {
+async fn a_worker_killed_mid_episode_reruns_that_episode_on_a_fresh_worker() {
     let dir = tempfile::tempdir().unwrap();
     let (store, run) = store_with_run(dir.path(), "agentview", "fx").await;
     // Env creation takes ~10 s, then warm-up and steps at ~0.1 s each: killed
@@ -162,15 +162,27 @@ async fn a_worker_killed_mid_episode_fails_that_episode_and_the_eval_finishes() 
     assert!(killer.join().unwrap(), "no worker was found to kill");
     let eps = &report.manifest.episodes;
     assert_eq!(eps.len(), 2);
-    let reason = eps[0].failure.as_deref().expect("episode 0 failed");
-    assert!(reason.contains("died"), "{reason}");
-    assert!(!eps[0].success);
-    assert!(eps[1].failure.is_none(), "{:?}", eps[1]);
+    assert_eq!(eps[0].reruns, 1, "{:?}", eps[0]);
+    assert!(
+        eps[0].failure.is_none(),
+        "the rerun ran to an answer: {:?}",
+        eps[0]
+    );
+    assert_eq!((eps[1].reruns, eps[1].failure.as_deref()), (0, None));
     assert_eq!(report.manifest.tasks[0].episodes, 2);
+    assert_eq!(report.manifest.tasks[0].faulted, 0);
+    // The rerun is the episode as an uninterrupted eval runs it.
+    let calm = evaluate(&store, &options(&run, vec![0], 200))
+        .await
+        .unwrap();
+    assert_eq!(
+        calm.manifest.episodes[0].actions_sha256,
+        eps[0].actions_sha256
+    );
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_worker_that_crashes_every_episode_fails_each_and_the_eval_finishes() {
+async fn a_worker_that_crashes_every_episode_is_rerun_once_and_left_out_of_the_rate() {
     let dir = tempfile::tempdir().unwrap();
     let (store, run) = store_with_run(dir.path(), "agentview", "fx").await;
     // With the latent forward model as the world model this time.
@@ -194,7 +206,14 @@ async fn a_worker_that_crashes_every_episode_fails_each_and_the_eval_finishes() 
             e.failure.as_deref().is_some_and(|r| r.contains("died")),
             "{e:?}"
         );
+        assert_eq!(e.reruns, 1, "each was run again once: {e:?}");
     }
+    // Faulted twice: left out of the rate, counted apart, not failures.
+    let task = &report.manifest.tasks[0];
+    assert_eq!((task.episodes, task.faulted, task.successes), (0, 2, 0));
+    assert!(report
+        .summary()
+        .contains("2 faulted twice and left out of the rate"));
     let listed = store.eval_manifests().await.unwrap();
     assert_eq!(listed.len(), 1);
     assert_eq!(

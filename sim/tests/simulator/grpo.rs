@@ -55,6 +55,7 @@ fn options(run: &str, updates: usize) -> GrpoOptions {
             seed: 7,
             image_size: 64,
             checkpoint_every: 10,
+            render: raid_sim::render::RenderChoice::Auto,
         },
         workers: 2,
         python: raid_testkit::sim_python(),

@@ -8,6 +8,8 @@ use raid_sim::eval::{evaluate, EvalOptions};
 use raid_sim::grpo::{GrpoConfig, GrpoOptions};
 use raid_sim::indices::parse_indices;
 use raid_sim::install::python;
+use raid_sim::pool::default_workers;
+use raid_sim::render::{RenderChoice, RenderMode};
 use raid_sim::rollout::max_steps;
 use raid_sim::world::WorldModel;
 use raid_sim::{Rollout, Timeouts};
@@ -20,6 +22,9 @@ use std::sync::Arc;
 
 /// Dataset of scripted-expert demonstrations.
 pub const SCRIPTED_DATASET: &str = "libero_spatial_scripted";
+
+/// The default `--init-states`: every init state of a LIBERO task.
+const ALL_INIT_STATES: &str = "0-49";
 
 /// `raidstore sim ...`.
 #[derive(Subcommand)]
@@ -40,15 +45,22 @@ pub struct SimArgs {
     /// Episodes per task: the first N of --init-states.
     #[arg(long, default_value_t = 10)]
     episodes: usize,
-    /// Init states to draw the episodes from, in order.
-    #[arg(long, default_value = "0-49")]
-    init_states: String,
-    /// Simulator workers side by side.
-    #[arg(long, default_value_t = 2)]
+    /// Init states to draw the episodes from, in order [default: 0-49; `eval`
+    /// without it takes the last --episodes of 0-49, not the first ones that
+    /// `sim collect` records demos from].
+    #[arg(long)]
+    init_states: Option<String>,
+    /// Simulator workers side by side (default: one per core).
+    #[arg(long, default_value_t = default_workers())]
     workers: usize,
     /// Camera frame size in pixels.
     #[arg(long, default_value_t = 128)]
     image_size: u32,
+    /// How frames are drawn: `faithful` (LIBERO's defaults, the official datasets'
+    /// frames), `fast` (the same physics, cheaper frames) or `auto` (eval: as the
+    /// bank's frames were drawn; collect: faithful).
+    #[arg(long, default_value = "auto")]
+    render: RenderChoice,
     /// Python of the simulator worker (default: $RAIDSTORE_SIM_PYTHON, .venv-sim, python3).
     #[arg(long)]
     python: Option<PathBuf>,
@@ -59,18 +71,38 @@ impl SimArgs {
         parse_indices(&self.tasks).map_err(anyhow::Error::msg)
     }
 
-    /// The first `episodes` init states.
-    fn init_states(&self) -> Result<Vec<usize>> {
-        let all = parse_indices(&self.init_states).map_err(anyhow::Error::msg)?;
+    /// `--init-states` as given, or its default.
+    fn init_states_text(&self) -> &str {
+        self.init_states.as_deref().unwrap_or(ALL_INIT_STATES)
+    }
+
+    /// All of `--init-states`, checked to hold `episodes` of them.
+    fn all_init_states(&self) -> Result<Vec<usize>> {
+        let all = parse_indices(self.init_states_text()).map_err(anyhow::Error::msg)?;
         if all.len() < self.episodes {
             bail!(
                 "--episodes {} needs as many init states, --init-states {} has {}",
                 self.episodes,
-                self.init_states,
+                self.init_states_text(),
                 all.len()
             );
         }
-        Ok(all[..self.episodes].to_vec())
+        Ok(all)
+    }
+
+    /// The first `episodes` init states.
+    fn init_states(&self) -> Result<Vec<usize>> {
+        Ok(self.all_init_states()?[..self.episodes].to_vec())
+    }
+
+    /// An evaluation's: the first `episodes` of `--init-states` when given, else
+    /// the last of the default range (not those a collection starts from).
+    fn eval_init_states(&self) -> Result<Vec<usize>> {
+        if self.init_states.is_some() {
+            return self.init_states();
+        }
+        let all = self.all_init_states()?;
+        Ok(all[all.len() - self.episodes..].to_vec())
     }
 }
 
@@ -124,6 +156,10 @@ pub struct EvalArgs {
     /// Print the eval manifest as JSON instead of the summary.
     #[arg(long)]
     json: bool,
+    /// Run init states the policy has seen (its bank's demos or its GRPO updates
+    /// started from them) instead of refusing them; recorded in the manifest.
+    #[arg(long)]
+    allow_seen_init_states: bool,
 }
 
 /// `raidstore grpo`.
@@ -159,11 +195,11 @@ pub struct GrpoArgs {
     /// `shaped` (from the BDDL goal) or `sparse` (success only).
     #[arg(long, default_value = "shaped")]
     reward: raid_sim::grpo::RewardKind,
-    /// Init states, one per update, cycled.
-    #[arg(long, default_value = "0-49")]
+    /// Init states, one per update, cycled (by default not eval's 40-49).
+    #[arg(long, default_value = "0-39")]
     init_states: String,
-    /// Simulator workers side by side.
-    #[arg(long, default_value_t = 2)]
+    /// Simulator workers side by side (default: one per core).
+    #[arg(long, default_value_t = default_workers())]
     workers: usize,
     /// Seed of the action noise.
     #[arg(long, default_value_t = 0)]
@@ -174,6 +210,9 @@ pub struct GrpoArgs {
     /// Rewrite the run folder every this many updates (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: usize,
+    /// How frames are drawn: `fast`, `faithful` or `auto` (as the bank's frames were).
+    #[arg(long, default_value = "auto")]
+    render: RenderChoice,
     /// Continue this GRPO run (same bank and configuration) to --updates.
     #[arg(long)]
     resume: Option<String>,
@@ -200,6 +239,7 @@ pub async fn grpo(store: &Store, a: GrpoArgs) -> Result<()> {
             seed: a.seed,
             image_size: a.image_size,
             checkpoint_every: a.checkpoint_every,
+            render: a.render,
         },
         workers: a.workers,
         python: python(a.python.as_deref()),
@@ -213,6 +253,19 @@ pub async fn grpo(store: &Store, a: GrpoArgs) -> Result<()> {
         .with_context(|| format!("GRPO on run {}", a.run))?;
     let m = &report.manifest;
     let g = m.grpo.as_ref().expect("a GRPO manifest");
+    if let Some(w) = &g.render.warning {
+        note!("{w}");
+    }
+    let p = &g.per_step;
+    outln!(
+        "frames: {} (asked {}); per rollout step: render {:.1} ms, physics {:.1} ms, policy {:.2} ms, ipc {:.1} ms",
+        g.render.mode,
+        g.render.requested,
+        p.render_ms,
+        p.physics_ms,
+        p.policy_ms,
+        p.ipc_ms
+    )?;
     outln!(
         "grpo {}: {} updates ({} skipped) of run {} on task {}; best mean reward {:.3} at update {}, best group success {:.2} at update {}\nfiles: {}/",
         m.id,
@@ -246,6 +299,10 @@ async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
         init_states: a.sim.init_states()?,
         episodes: a.sim.episodes,
         image_size: a.sim.image_size,
+        render: match a.sim.render {
+            RenderChoice::Fast => RenderMode::Fast,
+            RenderChoice::Faithful | RenderChoice::Auto => RenderMode::Faithful,
+        },
         workers: a.sim.workers,
         step_limit: a.step_limit,
         keep_failures: a.keep_failures,
@@ -261,7 +318,7 @@ async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
     outln!(
         "scripted expert on {} (init states {}):",
         opts.suite,
-        a.sim.init_states
+        a.sim.init_states_text()
     )?;
     for t in collection.tallies() {
         outln!(
@@ -317,18 +374,20 @@ pub async fn eval(store: &Store, a: EvalArgs) -> Result<()> {
         bank: a.bank.clone(),
         suite: a.sim.suite.clone(),
         tasks: a.sim.tasks()?,
-        init_states: a.sim.init_states()?,
+        init_states: a.sim.eval_init_states()?,
         max_steps: a.max_steps.unwrap_or_else(|| max_steps(&a.sim.suite)),
         world_model: a.world_model.clone(),
         workers: a.sim.workers,
         seed: a.seed,
         image_size: a.sim.image_size,
+        render: a.sim.render,
         record: a.record,
         video: a.video,
         python: python(a.sim.python.as_deref()),
         worker_env: Vec::new(),
         timeouts: Timeouts::default(),
         progress: true,
+        allow_seen_init_states: a.allow_seen_init_states,
     };
     let report = evaluate(store, &opts)
         .await
