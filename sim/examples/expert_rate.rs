@@ -1,6 +1,8 @@
 //! The scripted expert's success rate per LIBERO-Spatial task, without cameras:
-//! `cargo run --release -p raid-sim --example expert_rate -- TASKS INIT_STATES`
-//! (e.g. `0-9 10`). `RUST_LOG=debug` prints every phase change.
+//! `cargo run --release -p raid-sim --example expert_rate -- TASKS N [LIMIT] [FIRST]`
+//! runs init states FIRST..FIRST+N of each task (default 0) with a step limit of
+//! LIMIT (default the expert's 400; the eval's is 220), e.g. `0-9 10 220 40`.
+//! `RUST_LOG=debug` prints every phase change.
 
 use raid_sim::env::{ResetRequest, Timeouts, WorkerEnv};
 use raid_sim::install::{python, WorkerKind, WorkerScripts};
@@ -21,6 +23,11 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let tasks = range(args.get(1).map(String::as_str).unwrap_or("0-9"));
     let inits: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(10);
+    let limit: usize = args
+        .get(3)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(EXPERT_STEP_LIMIT);
+    let first: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0);
     let scripts = WorkerScripts::unpack().expect("unpack the worker");
     let spec = scripts.spec(WorkerKind::Libero, &python(None), vec![], 1);
     let mut env = WorkerEnv::new(spec, Timeouts::default());
@@ -28,7 +35,7 @@ fn main() {
     for &task in &tasks {
         let mut wins = 0;
         let mut steps = Vec::new();
-        for init_state in 0..inits {
+        for init_state in first..first + inits {
             let req = ResetRequest {
                 suite: "libero_spatial".into(),
                 task,
@@ -36,7 +43,7 @@ fn main() {
                 cameras: vec![],
                 size: 128,
             };
-            let r = expert_episode(&mut env, &req, EXPERT_STEP_LIMIT).expect("episode");
+            let r = expert_episode(&mut env, &req, limit).expect("episode");
             wins += r.success as usize;
             steps.push(if r.success {
                 r.actions.len() as i64
@@ -47,5 +54,9 @@ fn main() {
         total += wins;
         println!("task {task}: {wins}/{inits} solved; steps {steps:?}");
     }
-    println!("all: {total}/{}", tasks.len() * inits);
+    println!(
+        "all: {total}/{} (init states {first}-{}, step limit {limit})",
+        tasks.len() * inits,
+        first + inits - 1
+    );
 }
