@@ -12,7 +12,7 @@
 # RENDER mode; the evals start from EVAL_INITS, which no demo started from (eval
 # refuses seen init states). Resumable: the demos are collected once
 # (collect.txt), the runs trained once (runs.env), and each finished eval is kept.
-# RAIDSTORE_BIN picks the binary (default: a release build); STORE the store
+# TRAIN_ONLY=1 stops after training. RAIDSTORE_BIN picks the binary (default: a release build); STORE the store
 # (default bench-data/closed-loop-$RENDER).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -44,6 +44,8 @@ if [ ! -s "$OUT/runs.env" ]; then
 fi
 . "$OUT/runs.env"
 echo "runs: raid $RAID, raid-sa $RAID_SA, direct $DIRECT, knn $KNN" | tee "$OUT/runs.txt"
+# TRAIN_ONLY=1 stops here (the runs are what the GRPO and speed benchmarks start from).
+[ "${TRAIN_ONLY:-0}" = 1 ] && exit 0
 
 N=$(python3 -c "a,b='$EVAL_INITS'.split('-'); print(int(b)-int(a)+1)")
 evaluate() { # NAME RUN

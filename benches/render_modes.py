@@ -32,10 +32,10 @@ from libero.libero.envs.env_wrapper import ControlEnv  # noqa: E402
 SETTINGS = [
     ("LIBERO defaults (faithful)", "faithful", set()),
     ("no MSAA", "fast", {"msaa"}),
-    ("+ buffer the frame's size", "fast", {"msaa", "buffer"}),
-    ("+ no reflections", "fast", {"msaa", "buffer", "reflection"}),
-    ("+ no skybox", "fast", {"msaa", "buffer", "reflection", "skybox"}),
-    ("+ low-polygon visual meshes (= fast)", "fast", {"msaa", "buffer", "reflection", "skybox", "lowpoly"}),
+    ("+ no reflections", "fast", {"msaa", "reflection"}),
+    ("+ low-polygon visual meshes (= fast)", "fast", {"msaa", "reflection", "lowpoly"}),
+    ("fast + buffer the frame's size (not kept)", "fast", {"msaa", "reflection", "lowpoly", "buffer"}),
+    ("fast + no skybox (not kept)", "fast", {"msaa", "reflection", "lowpoly", "skybox"}),
 ]
 CAMERA = "agentview"
 

@@ -9,8 +9,7 @@ substep or state is touched). Each change below was measured on its own
 (benches/render_modes.py) and is kept because it pays:
   - no MSAA (`vis.quality.offsamples = 0`): `mjr_readPixels` stops resolving the
     multisampled buffer;
-  - an offscreen buffer the size of the frame, not 640x480;
-  - no reflections, no skybox;
+  - no reflections;
   - lower-polygon copies of the heaviest visual meshes (over MAX_FACES faces:
     the bowls, the pedestal, the arm's links), made by vertex clustering. Only
     meshes that no colliding geom uses are touched, and only their faces, which
@@ -18,6 +17,8 @@ substep or state is touched). Each change below was measured on its own
     when the model was compiled);
   - no frames drawn that nothing reads: the reset and the settle steps ask for
     none, so the camera sensor returns a blank frame without drawing.
+Measured and not kept (no gain): an offscreen buffer the size of the frame
+instead of 640x480 (`buffer`), and no skybox (`skybox`: none is in view).
 The render context keeps its `vopt` and `scn` (geom groups and flags): only the
 MuJoCo GPU context (`MjrContext`) is rebuilt after the quality change, so no
 collision geometry appears in the frames.
@@ -31,7 +32,7 @@ import numpy as np
 MODES = ("fast", "faithful")
 # A visual mesh with more faces than this is drawn from a vertex-clustered copy.
 MAX_FACES = 3000
-ALL_CHANGES = ("msaa", "buffer", "reflection", "skybox", "lowpoly")
+FAST = ("msaa", "reflection", "lowpoly")
 
 
 class FrameClock:
@@ -75,13 +76,13 @@ class FrameClock:
 
 def apply(env, mode, size, changes=None):
     """Puts the environment's renderer in `mode`. `changes` (a set of names) picks
-    a subset of fast mode's changes for measurement: `msaa`, `buffer`,
-    `reflection`, `skybox`, `lowpoly`; None applies all of them."""
+    subset of the candidate changes for measurement: `msaa`, `buffer`,
+    `reflection`, `skybox`, `lowpoly`; None applies fast mode's (FAST)."""
     if mode == "faithful":
         return
     if mode != "fast":
         raise ValueError(f"unknown render mode `{mode}` (known: {', '.join(MODES)})")
-    changes = set(ALL_CHANGES) if changes is None else set(changes)
+    changes = set(FAST) if changes is None else set(changes)
     sim = env.env.sim
     ctx = sim._render_context_offscreen
     if ctx is None:
