@@ -114,6 +114,10 @@ pub struct StepTiming {
     pub policy_ms: f64,
     /// The rest of the round trip to the worker, ms per step.
     pub ipc_ms: f64,
+    /// Seconds spent building environments (a task's first reset in each
+    /// worker), in all; not part of any step's time.
+    #[serde(default)]
+    pub setup_s: f64,
 }
 
 /// How the simulator drew its frames, and whether that matches the bank's.

@@ -108,10 +108,12 @@ class Worker:
             return proto.error("missing_libero", IMPORT_ERROR), []
         cameras = req.get("cameras", ["agentview", "robot0_eye_in_hand"])
         mode = req.get("render", "faithful")
+        setup = time.perf_counter()
         refusal = self._env_for(req["suite"], int(req["task"]), cameras, int(req.get("size", 128)), mode)
         if refusal is not None:
             return refusal, []
         started = time.perf_counter()
+        setup_ms = 1e3 * (started - setup)
         self.clock.take()
         self.clock.skip = self._skips_frames(req)
         i = int(req["init_state"])
@@ -134,7 +136,7 @@ class Worker:
             self.objects = [o for o in self.objects if not o.endswith("_to_robot0_eef")]
         self.steps = 0
         reply, blobs = self._observation(obs, cameras if req.get("frames", True) else [])
-        reply["timing"] = self._timing(started)
+        reply["timing"] = dict(self._timing(started), setup_ms=setup_ms)
         with open(self.bddl_path, "r", encoding="utf-8") as f:
             bddl = f.read()
         reply.update(

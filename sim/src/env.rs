@@ -277,8 +277,12 @@ impl WorkerEnv {
                 .and_then(Value::as_f64)
                 .unwrap_or(0.0)
         };
-        self.times
-            .record(ms("render_ms"), ms("physics_ms"), round_trip);
+        self.times.record(
+            ms("render_ms"),
+            ms("physics_ms"),
+            ms("setup_ms"),
+            round_trip,
+        );
         Ok(reply)
     }
 
