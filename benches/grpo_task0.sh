@@ -48,13 +48,18 @@ if [ -z "$ID" ]; then
   $R grpo --run "$RUN" "${GRPO[@]}" | tee "$OUT/grpo.txt"
   ID=$(latest)
 fi
-done_updates=$(python3 -c "import json; print(len(json.load(open('$STORE/runs/$ID/updates.json'))))")
+# The run's files are in its current checkpoint generation, which the manifest lists.
+run_file() {
+  python3 -c "import json, sys; m = json.load(open('$STORE/runs/$ID/manifest.json')); \
+print(next(p for p in m['files'] if p.split('/')[-1] == sys.argv[1]))" "$1"
+}
+done_updates=$(python3 -c "import json; print(len(json.load(open('$STORE/runs/$ID/$(run_file updates.json)'))))")
 if [ "$done_updates" -lt "$UPDATES" ]; then
   $R grpo --run "$RUN" "${GRPO[@]}" --resume "$ID" | tee -a "$OUT/grpo.txt"
 fi
 evaluate after "$ID"
 
-python3 - "$OUT" "$STORE/runs/$ID/updates.json" <<'PY'
+python3 - "$OUT" "$STORE/runs/$ID/$(run_file updates.json)" <<'PY'
 import json, sys, pathlib
 out, log = pathlib.Path(sys.argv[1]), json.loads(pathlib.Path(sys.argv[2]).read_text())
 for name in ("before", "after"):
