@@ -236,7 +236,10 @@ pub async fn evaluate(store: &Store, opts: &EvalOptions) -> Result<EvalReport, E
     let (suite, allow) = (opts.suite.as_str(), opts.allow_seen_init_states);
     let seen =
         crate::seen::check(store, &source, suite, &opts.tasks, &opts.init_states, allow).await?;
-    let render = decide(opts.render, &bank_render_modes(store, &source.bank).await?);
+    let render = decide(
+        opts.render,
+        &bank_render_modes(store, &source.bank.manifest).await?,
+    );
     if let Some(w) = &render.warning {
         tracing::warn!("{w}");
     }

@@ -5,18 +5,13 @@
 //! of those, the kNN world model replays the demo: `eval` refuses them, naming
 //! where each was seen, unless told to run them anyway.
 
+use crate::bank_episodes::bank_episodes;
 use crate::policy::PolicySource;
 use raid_ingest::init_states::{benchmark_fingerprint, demo_matches, recorded};
 use raid_ingest::libero::suite_of;
-use raid_schemas::arrow::array::Array;
-use raid_schemas::columns::{episodes as e, sources as src};
 use raid_schemas::eval::EvalSeenInitState;
-use raid_schemas::layout::{EPISODES, SOURCES};
 use raid_schemas::{short_id, BankManifest, RunManifest};
-use raid_store::columns::{i64s, strings};
-use raid_store::output::query_read_only;
-use raid_store::session::sql_in_list;
-use raid_store::{SessionOptions, Store, StoreError};
+use raid_store::{Store, StoreError};
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
@@ -112,68 +107,24 @@ async fn policy_starts(store: &Store, source: &PolicySource) -> Result<Vec<Start
 
 /// The init states the episodes of `bank` (both splits) started from.
 async fn bank_starts(store: &Store, bank: &BankManifest) -> Result<Vec<Start>, SeenError> {
-    let ids: Vec<&str> = bank
-        .splits
-        .train
-        .iter()
-        .chain(&bank.splits.val)
-        .map(|id| id.as_str())
-        .collect();
-    if ids.is_empty() {
-        return Ok(Vec::new());
-    }
-    let ctx = store.session(SessionOptions::default()).await?;
-    let q = format!(
-        "SELECT e.{id}, e.{ds}, e.{demo}, e.{uri}, e.{task}, e.{attrs}, s.{sattrs} AS file_attrs \
-         FROM {EPISODES} e LEFT JOIN {SOURCES} s ON e.{sha} = s.{ssha} WHERE {within}",
-        id = e::EPISODE_ID,
-        ds = e::DATASET,
-        demo = e::DEMO_KEY,
-        uri = e::SOURCE_URI,
-        task = e::TASK_INDEX,
-        attrs = e::ATTRS,
-        sattrs = src::ATTRS,
-        sha = e::SOURCE_SHA256,
-        ssha = src::SOURCE_SHA256,
-        within = sql_in_list(&format!("e.{}", e::EPISODE_ID), &ids),
-    );
-    let mut done = BTreeSet::new();
     let mut out = Vec::new();
-    for b in query_read_only(&ctx, &q).await? {
-        let (id, ds, demo, uri) = (
-            strings(&b, e::EPISODE_ID)?,
-            strings(&b, e::DATASET)?,
-            strings(&b, e::DEMO_KEY)?,
-            strings(&b, e::SOURCE_URI)?,
+    for ep in bank_episodes(store, bank).await?.values() {
+        let seen_in = format!(
+            "bank {}@{}: dataset {}, episode {} ({} of {})",
+            bank.name,
+            short_id(bank.id.as_str()),
+            ep.dataset,
+            short_id(&ep.id),
+            ep.demo_key,
+            ep.source_uri
         );
-        let (task, attrs, file) = (
-            i64s(&b, e::TASK_INDEX)?,
-            strings(&b, e::ATTRS)?,
-            strings(&b, "file_attrs")?,
-        );
-        for r in 0..b.num_rows() {
-            if !done.insert(id.value(r).to_string()) {
-                continue;
-            }
-            let task = (!task.is_null(r)).then(|| task.value(r));
-            let file = (!file.is_null(r)).then(|| file.value(r));
-            let seen_in = format!(
-                "bank {}@{}: dataset {}, episode {} ({} of {})",
-                bank.name,
-                short_id(bank.id.as_str()),
-                ds.value(r),
-                short_id(id.value(r)),
-                demo.value(r),
-                uri.value(r)
-            );
-            for m in episode_starts(attrs.value(r), file, task) {
-                out.push(Start {
-                    suite: m.0,
-                    task: m.1,
-                    index: m.2,
-                    seen_in: seen_in.clone(),
-                });
-            }
+        for m in episode_starts(&ep.attrs, ep.file_attrs.as_deref(), ep.task_index) {
+            out.push(Start {
+                suite: m.0,
+                task: m.1,
+                index: m.2,
+                seen_in: seen_in.clone(),
+            });
         }
     }
     Ok(out)

@@ -148,7 +148,10 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
     let c = &opts.config;
     c.validate().map_err(GrpoError::Config)?;
     let source = PolicySource::load(store, &c.run, None, &WorldModel::Knn).await?;
-    let render = decide(c.render, &bank_render_modes(store, &source.bank).await?);
+    let render = decide(
+        c.render,
+        &bank_render_modes(store, &source.bank.manifest).await?,
+    );
     if let Some(w) = &render.warning {
         tracing::warn!("{w}");
     }
