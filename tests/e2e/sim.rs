@@ -277,7 +277,10 @@ fn collect_train_and_evaluate_in_the_real_simulator() {
         ],
     );
     assert!(out.contains("2 updates (0 skipped)"), "{out}");
-    assert!(out.contains("frames: fast (asked auto)"), "GRPO follows the bank: {out}");
+    assert!(
+        out.contains("frames: fast (asked auto)"),
+        "GRPO follows the bank: {out}"
+    );
     let rows = sql_json(
         &store,
         "SELECT run_id, kind FROM runs WHERE kind = 'grpo'",
