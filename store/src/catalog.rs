@@ -53,7 +53,7 @@ impl Store {
             None => Ok(None),
             Some(bytes) => serde_json::from_slice(&bytes)
                 .map(Some)
-                .map_err(|e| StoreError::Object(format!("{path}: {e}"))),
+                .map_err(|error| StoreError::StoredJson { path, error }),
         }
     }
 
@@ -71,9 +71,9 @@ impl Store {
             let bytes = self
                 .get_object(&path)
                 .await?
-                .ok_or_else(|| StoreError::Object(format!("{path}: vanished while listing")))?;
+                .ok_or_else(|| StoreError::Vanished { path: path.clone() })?;
             let rec: TagRecord = serde_json::from_slice(&bytes)
-                .map_err(|e| StoreError::Object(format!("{path}: {e}")))?;
+                .map_err(|error| StoreError::StoredJson { path, error })?;
             out.push(rec);
         }
         out.sort_by_key(|r| r.seq);
@@ -146,14 +146,17 @@ impl Store {
         let Some(bytes) = self.get_object(&path).await? else {
             return Ok(None);
         };
-        let value: serde_json::Value = serde_json::from_slice(&bytes)
-            .map_err(|e| StoreError::Object(format!("{path}: {e}")))?;
+        let value: serde_json::Value =
+            serde_json::from_slice(&bytes).map_err(|error| StoreError::StoredJson {
+                path: path.clone(),
+                error,
+            })?;
         if (value.get("kind").and_then(|k| k.as_str()) == Some(EVAL_KIND)) != eval {
             return Ok(None);
         }
         serde_json::from_value(value)
             .map(Some)
-            .map_err(|e| StoreError::Object(format!("{path}: {e}")))
+            .map_err(|error| StoreError::StoredJson { path, error })
     }
 
     /// Every finished training run (folders under `runs/` with a manifest), oldest first.
@@ -216,7 +219,7 @@ impl Store {
             None => Ok(None),
             Some(bytes) => serde_json::from_slice(&bytes)
                 .map(Some)
-                .map_err(|e| StoreError::Object(format!("{path}: {e}"))),
+                .map_err(|error| StoreError::StoredJson { path, error }),
         }
     }
 }

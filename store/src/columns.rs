@@ -10,11 +10,17 @@ use deltalake::arrow::datatypes::{DataType, Field, Float64Type, Int64Type};
 use deltalake::arrow::record_batch::RecordBatch;
 use std::sync::Arc;
 
+/// Column `name` of `batch` cast to `ty`.
 fn column_as(batch: &RecordBatch, name: &str, ty: &DataType) -> Result<ArrayRef, StoreError> {
     let col = batch
         .column_by_name(name)
-        .ok_or_else(|| StoreError::Column(format!("query result has no column `{name}`")))?;
-    cast(col, ty).map_err(|e| StoreError::Column(format!("column `{name}`: {e}")))
+        .ok_or_else(|| StoreError::NoColumn {
+            column: name.to_string(),
+        })?;
+    cast(col, ty).map_err(|error| StoreError::ColumnType {
+        column: name.to_string(),
+        error: Box::new(error),
+    })
 }
 
 /// Column `name` as UTF-8 strings.
@@ -76,10 +82,12 @@ pub fn f32_matrix(
         }
         let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
         if b - a != width {
-            return Err(StoreError::Column(format!(
-                "column `{name}`, row {i}: {} values, expected {width}",
-                b - a
-            )));
+            return Err(StoreError::ColumnWidth {
+                column: name.to_string(),
+                row: i,
+                found: b - a,
+                expected: width,
+            });
         }
         out[i * width..(i + 1) * width].copy_from_slice(&values.values()[a..b]);
         present[i] = true;

@@ -1,11 +1,16 @@
 //! Errors of the store layer.
 
-use crate::session::ByteSize;
+use crate::units::ByteSize;
+use deltalake::arrow::error::ArrowError;
 use std::path::PathBuf;
 use std::time::Duration;
 use thiserror::Error;
 
 /// Errors opening, reading or committing to the store.
+///
+/// A variant that wraps another error shows its message and keeps it typed in a
+/// field named `error`, which is not the variant's `source()`: the CLI prints an
+/// error's chain, and would print that message twice.
 #[derive(Debug, Error)]
 pub enum StoreError {
     /// The store URL could not be understood.
@@ -15,6 +20,22 @@ pub enum StoreError {
         location: String,
         /// Why it is not usable.
         reason: String,
+    },
+    /// A store or object URL that does not parse.
+    #[error("invalid store location `{location}`: {error}")]
+    LocationUrl {
+        /// What the user passed (or the bucket URL made from it).
+        location: String,
+        /// Why it does not parse.
+        error: url::ParseError,
+    },
+    /// A local store folder that cannot be made absolute, created or resolved.
+    #[error("invalid store location `{location}`: {error}")]
+    LocationPath {
+        /// What the user passed.
+        location: String,
+        /// Why the folder is not usable.
+        error: std::io::Error,
     },
     /// A local store path that is not UTF-8 (the table layer addresses it by URL).
     #[error("invalid store location `{location}`: the path is not valid UTF-8")]
@@ -28,7 +49,7 @@ pub enum StoreError {
         "table `{table}` at version {version} cannot be read as plain Parquet files: {reason}"
     )]
     NotListable {
-        /// The table.
+        /// The table refused.
         table: String,
         /// Its Delta version.
         version: u64,
@@ -46,34 +67,6 @@ pub enum StoreError {
         location: String,
         /// The absolute path that holds the `%`.
         path: String,
-    },
-    /// A size (`--memory-limit`) that does not parse.
-    #[error("invalid size `{0}` (expected e.g. 4GiB, 512MB, 1048576)")]
-    InvalidSize(String),
-    /// A size below one byte.
-    #[error("invalid size `{0}`: must be at least one byte")]
-    SizeTooSmall(String),
-    /// A duration (`--timeout`) that does not parse.
-    #[error("invalid duration `{0}` (expected e.g. 300, 30s, 5m, 1h30m)")]
-    InvalidDuration(String),
-    /// A duration that is not more than zero.
-    #[error("invalid duration `{0}`: must be more than zero")]
-    DurationNotPositive(String),
-    /// A size above the largest one accepted.
-    #[error("invalid size `{given}`: too large (at most {max})")]
-    SizeTooLarge {
-        /// What the user passed.
-        given: String,
-        /// The largest size accepted.
-        max: ByteSize,
-    },
-    /// A duration above the longest one accepted.
-    #[error("invalid duration `{given}`: too long (at most {max})")]
-    DurationTooLong {
-        /// What the user passed.
-        given: String,
-        /// The longest duration accepted, as it would be written (`1000000h`).
-        max: String,
     },
     /// An output format other than table, csv, json and parquet.
     #[error("unknown format `{0}` (expected table, csv, json, parquet)")]
@@ -128,15 +121,110 @@ pub enum StoreError {
     /// A statement that would write was refused.
     #[error("`raidstore sql` is read-only, statement refused ({0}); use the raidstore subcommands to change the store")]
     ReadOnly(String),
-    /// Reading or writing a named object failed.
+    /// Reading or writing a named object failed, as a caller outside the store
+    /// words it (the store's own failures are the variants below).
     #[error("object store: {0}")]
     Object(String),
-    /// A query result lacks a column or holds one of an unusable type.
-    #[error("{0}")]
-    Column(String),
-    /// Writing query output failed.
+    /// The object store refused or failed an operation on an object of the store.
+    #[error("object store: {0}")]
+    ObjectStore(Box<object_store::Error>),
+    /// A stored JSON object (a manifest, a tag, a report) that does not parse.
+    #[error("object store: {path}: {error}")]
+    StoredJson {
+        /// The object's path relative to the store root.
+        path: String,
+        /// Why it does not parse.
+        error: serde_json::Error,
+    },
+    /// An object listed a moment ago that was gone when read.
+    #[error("object store: {path}: vanished while listing")]
+    Vanished {
+        /// The object's path relative to the store root.
+        path: String,
+    },
+    /// Listing the objects under a remote prefix failed.
+    #[error("object store: listing {url}: {error}")]
+    RemoteList {
+        /// The prefix listed.
+        url: String,
+        /// Why the listing failed.
+        error: Box<object_store::Error>,
+    },
+    /// Reading a remote object failed.
+    #[error("object store: fetching {url}: {error}")]
+    RemoteFetch {
+        /// The object read.
+        url: String,
+        /// Why the read failed.
+        error: Box<object_store::Error>,
+    },
+    /// Writing a fetched remote object to its local file failed.
+    #[error("object store: fetching {url}: {}: {error}", path.display())]
+    RemoteFile {
+        /// The object read.
+        url: String,
+        /// The local file written.
+        path: PathBuf,
+        /// Why the write failed.
+        error: std::io::Error,
+    },
+    /// A remote object that arrived shorter or longer than it was listed.
+    #[error("object store: fetching {url}: {written} bytes arrived of the {listed} listed")]
+    RemoteSize {
+        /// The object read.
+        url: String,
+        /// Bytes that arrived.
+        written: u64,
+        /// Bytes the listing announced.
+        listed: u64,
+    },
+    /// A query result lacks a column the caller reads.
+    #[error("query result has no column `{column}`")]
+    NoColumn {
+        /// The column asked for.
+        column: String,
+    },
+    /// A query result's column that does not cast to the type the caller reads.
+    #[error("column `{column}`: {error}")]
+    ColumnType {
+        /// The column read.
+        column: String,
+        /// Why the cast failed.
+        error: Box<ArrowError>,
+    },
+    /// A row of a list column read as a fixed-width matrix with another length.
+    #[error("column `{column}`, row {row}: {found} values, expected {expected}")]
+    ColumnWidth {
+        /// The column read.
+        column: String,
+        /// The row (0-based, within its batch).
+        row: usize,
+        /// Values the row holds.
+        found: usize,
+        /// The width asked for.
+        expected: usize,
+    },
+    /// The rows of a catalog table (`banks`, `runs`, ...) do not make a batch of its
+    /// schema.
+    #[error("{table} table: {error}")]
+    CatalogBatch {
+        /// The catalog table.
+        table: &'static str,
+        /// Why the batch was refused.
+        error: Box<ArrowError>,
+    },
+    /// A query that always returns one row returned none.
+    #[error("{what}: no row")]
+    NoRow {
+        /// What the query asked for (`step counts`).
+        what: &'static str,
+    },
+    /// Encoding query output (CSV, JSON, the table format) failed.
     #[error("writing output: {0}")]
-    Output(String),
+    Output(ArrowError),
+    /// Encoding query output as Parquet failed.
+    #[error("writing output: {0}")]
+    OutputParquet(deltalake::parquet::errors::ParquetError),
     /// Writing query output to its file or stream failed.
     #[error("writing output: {0}")]
     Write(std::io::Error),
@@ -188,6 +276,12 @@ fn seconds(d: &Duration) -> String {
     format!("{} s", s.trim_end_matches('0').trim_end_matches('.'))
 }
 
+impl From<object_store::Error> for StoreError {
+    fn from(e: object_store::Error) -> Self {
+        StoreError::ObjectStore(Box::new(e))
+    }
+}
+
 impl From<deltalake::datafusion::error::DataFusionError> for StoreError {
     fn from(e: deltalake::datafusion::error::DataFusionError) -> Self {
         tracing::debug!(error = ?e, "DataFusion error in full");
@@ -195,12 +289,25 @@ impl From<deltalake::datafusion::error::DataFusionError> for StoreError {
     }
 }
 
-impl From<deltalake::arrow::error::ArrowError> for StoreError {
-    fn from(e: deltalake::arrow::error::ArrowError) -> Self {
+impl From<ArrowError> for StoreError {
+    fn from(e: ArrowError) -> Self {
         // As DataFusion reports it, so the message is the same whichever layer failed.
         StoreError::from(deltalake::datafusion::error::DataFusionError::ArrowError(
             Box::new(e),
             None,
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_store_error_stays_small_enough_to_return_unboxed() {
+        // Large errors are boxed, so that every `Result` of the store (and of the
+        // stages' errors that wrap it) stays cheap to return.
+        let size = std::mem::size_of::<StoreError>();
+        assert!(size <= 64, "StoreError is {size} bytes");
     }
 }

@@ -8,7 +8,8 @@
 
 use crate::error::StoreError;
 use crate::location::Store;
-use crate::session::{register_views, served_tables, SessionOptions, RAW_SOURCES, RAW_STEPS};
+use crate::session::{served_tables, SessionOptions};
+use crate::views::{register_views, RAW_SOURCES, RAW_STEPS};
 use deltalake::datafusion::datasource::file_format::parquet::ParquetFormat;
 use deltalake::datafusion::datasource::listing::{
     ListingOptions, ListingTable, ListingTableConfig, ListingTableUrl,
@@ -95,7 +96,7 @@ impl Store {
         }
         let present = |name: &str| ctx.table_exist(name).unwrap_or(false);
         if present(RAW_STEPS) && present(EPISODES) && present(RAW_SOURCES) {
-            register_views(ctx, opts).await?;
+            register_views(ctx, opts.alignment, opts.features()).await?;
         }
         Ok(versions)
     }

@@ -36,7 +36,10 @@ impl Store {
             reason,
         };
         let root = if location.contains("://") {
-            let mut url = Url::parse(location).map_err(|e| bad(e.to_string()))?;
+            let mut url = Url::parse(location).map_err(|error| StoreError::LocationUrl {
+                location: location.to_string(),
+                error,
+            })?;
             match url.scheme() {
                 "s3" | "s3a" => register_s3(),
                 "file" | "memory" => {}
@@ -52,10 +55,14 @@ impl Store {
             }
             url
         } else {
-            let given = std::path::absolute(location).map_err(|e| bad(e.to_string()))?;
+            let path_err = |error| StoreError::LocationPath {
+                location: location.to_string(),
+                error,
+            };
+            let given = std::path::absolute(location).map_err(path_err)?;
             check_local_path(location, &given)?;
-            std::fs::create_dir_all(location).map_err(|e| bad(e.to_string()))?;
-            let abs = std::fs::canonicalize(location).map_err(|e| bad(e.to_string()))?;
+            std::fs::create_dir_all(location).map_err(path_err)?;
+            let abs = std::fs::canonicalize(location).map_err(path_err)?;
             check_local_path(location, &abs)?;
             Url::from_directory_path(&abs).map_err(|_| bad("not an absolute path".into()))?
         };

@@ -42,12 +42,12 @@ impl Store {
             Err(object_store::Error::NotImplemented { .. }) => match store.head(&path).await {
                 Ok(_) => Ok(false),
                 Err(object_store::Error::NotFound { .. }) => {
-                    store.put(&path, payload).await.map_err(obj_err)?;
+                    store.put(&path, payload).await.map_err(StoreError::from)?;
                     Ok(true)
                 }
-                Err(e) => Err(obj_err(e)),
+                Err(e) => Err(StoreError::from(e)),
             },
-            Err(e) => Err(obj_err(e)),
+            Err(e) => Err(StoreError::from(e)),
         }
     }
 
@@ -58,7 +58,7 @@ impl Store {
         store
             .put(&Self::object_path(rel), PutPayload::from(bytes))
             .await
-            .map_err(obj_err)?;
+            .map_err(StoreError::from)?;
         Ok(())
     }
 
@@ -67,9 +67,9 @@ impl Store {
         let store = self.objects()?;
         let path = Self::object_path(rel);
         match store.get(&path).await {
-            Ok(r) => Ok(Some(r.bytes().await.map_err(obj_err)?.to_vec())),
+            Ok(r) => Ok(Some(r.bytes().await.map_err(StoreError::from)?.to_vec())),
             Err(object_store::Error::NotFound { .. }) => Ok(None),
-            Err(e) => Err(obj_err(e)),
+            Err(e) => Err(StoreError::from(e)),
         }
     }
 
@@ -78,7 +78,7 @@ impl Store {
         match self.objects()?.head(&Self::object_path(rel)).await {
             Ok(_) => Ok(true),
             Err(object_store::Error::NotFound { .. }) => Ok(false),
-            Err(e) => Err(obj_err(e)),
+            Err(e) => Err(StoreError::from(e)),
         }
     }
 
@@ -156,7 +156,7 @@ impl Store {
         self.objects()?
             .list_with_delimiter(Some(&Self::object_path(dir)))
             .await
-            .map_err(obj_err)
+            .map_err(StoreError::from)
     }
 
     /// Names of the folders directly under `dir`, sorted.
@@ -187,7 +187,7 @@ impl Store {
             })
             .try_collect()
             .await
-            .map_err(obj_err)?;
+            .map_err(StoreError::from)?;
         out.sort_by(|a, b| a.path.cmp(&b.path));
         Ok(out)
     }
@@ -197,7 +197,7 @@ impl Store {
         let store = self.objects()?;
         match store.delete(&Self::object_path(rel)).await {
             Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
-            Err(e) => Err(obj_err(e)),
+            Err(e) => Err(StoreError::from(e)),
         }
     }
 }
@@ -211,10 +211,6 @@ pub struct ObjectInfo {
     pub size: u64,
     /// Last modification time.
     pub modified: chrono::DateTime<chrono::Utc>,
-}
-
-fn obj_err(e: impl std::fmt::Display) -> StoreError {
-    StoreError::Object(e.to_string())
 }
 
 #[cfg(test)]

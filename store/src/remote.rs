@@ -47,8 +47,11 @@ fn bucket_of(url: &Url) -> Result<(Arc<dyn ObjectStore>, ObjectPath), StoreError
         other => return Err(bad(&format!("unsupported scheme `{other}` (use s3://)"))),
     }
     let bucket = url.host_str().ok_or_else(|| bad("no bucket"))?;
-    let root =
-        Url::parse(&format!("{}://{bucket}/", url.scheme())).map_err(|e| bad(&e.to_string()))?;
+    let root = format!("{}://{bucket}/", url.scheme());
+    let root = Url::parse(&root).map_err(|error| StoreError::LocationUrl {
+        location: root.clone(),
+        error,
+    })?;
     let store = store_for(&root, HashMap::<String, String>::new())
         .map_err(|e| StoreError::delta("remote objects", e))?;
     Ok((store, Store::object_path(url.path())))
@@ -75,7 +78,10 @@ pub async fn list_remote(url: &Url) -> Result<Vec<RemoteObject>, StoreError> {
         })
         .try_collect()
         .await
-        .map_err(|e: object_store::Error| StoreError::Object(format!("listing {url}: {e}")))?;
+        .map_err(|error: object_store::Error| StoreError::RemoteList {
+            url: url.to_string(),
+            error: Box::new(error),
+        })?;
     out.sort_by(|a, b| a.url.as_str().cmp(b.url.as_str()));
     Ok(out)
 }
@@ -85,7 +91,15 @@ pub async fn list_remote(url: &Url) -> Result<Vec<RemoteObject>, StoreError> {
 /// object rewritten since is an error, and the next listing sees the new version.
 pub async fn fetch_remote(object: &RemoteObject, to: &std::path::Path) -> Result<(), StoreError> {
     let url = &object.url;
-    let err = |what: String| StoreError::Object(format!("fetching {url}: {what}"));
+    let fetch = |error| StoreError::RemoteFetch {
+        url: url.to_string(),
+        error: Box::new(error),
+    };
+    let file_err = |error| StoreError::RemoteFile {
+        url: url.to_string(),
+        path: to.to_path_buf(),
+        error,
+    };
     let (store, key) = bucket_of(url)?;
     let opts = GetOptions {
         if_match: object.e_tag.clone(),
@@ -94,22 +108,21 @@ pub async fn fetch_remote(object: &RemoteObject, to: &std::path::Path) -> Result
     let mut stream = store
         .get_opts(&key, opts)
         .await
-        .map_err(|e| err(e.to_string()))?
+        .map_err(fetch)?
         .into_stream();
-    let mut file = std::fs::File::create(to).map_err(|e| err(format!("{}: {e}", to.display())))?;
+    let mut file = std::fs::File::create(to).map_err(file_err)?;
     let mut written = 0u64;
     while let Some(chunk) = stream.next().await {
-        let chunk = chunk.map_err(|e| err(e.to_string()))?;
-        file.write_all(&chunk)
-            .map_err(|e| err(format!("{}: {e}", to.display())))?;
+        let chunk = chunk.map_err(fetch)?;
+        file.write_all(&chunk).map_err(file_err)?;
         written += chunk.len() as u64;
     }
     if written != object.size {
-        return Err(err(format!(
-            "{written} bytes arrived of the {} listed",
-            object.size
-        )));
+        return Err(StoreError::RemoteSize {
+            url: url.to_string(),
+            written,
+            listed: object.size,
+        });
     }
-    file.sync_all()
-        .map_err(|e| err(format!("{}: {e}", to.display())))
+    file.sync_all().map_err(file_err)
 }
