@@ -3,6 +3,7 @@
 
 use crate::alignment::Alignment;
 use crate::error::SchemaError;
+pub use crate::ids::{looks_like_id, MIN_ID_PREFIX};
 use crate::ids::{BankId, EncoderId, EpisodeId};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -226,9 +227,9 @@ pub struct BankManifest {
     pub splits: Splits,
     /// Action normalisation (train split under `honest`).
     pub action_stats: ActionStats,
-    /// Row counts.
+    /// Episodes and transitions of each split, and those served.
     pub counts: Counts,
-    /// The payload file.
+    /// Where the rows are: the segments, their digest, sizes and widths.
     pub payload: PayloadInfo,
     /// Provenance (not hashed).
     pub lineage: Lineage,
@@ -283,15 +284,6 @@ pub fn check_name(kind: &str, name: &str) -> Result<(), SchemaError> {
         });
     }
     Ok(())
-}
-
-/// Shortest selector taken as a snapshot-id prefix.
-pub const MIN_ID_PREFIX: usize = 4;
-
-/// Whether `selector` reads as a snapshot id or id prefix: hex, at least
-/// [`MIN_ID_PREFIX`] long. Such a selector always means an id, never a tag.
-pub fn looks_like_id(selector: &str) -> bool {
-    selector.len() >= MIN_ID_PREFIX && selector.chars().all(|c| c.is_ascii_hexdigit())
 }
 
 /// Checks a tag name: a valid name that cannot be mistaken for an id prefix.

@@ -149,9 +149,9 @@ pub mod episode_stats {
     pub const FIELD: &str = "field";
     /// Dimension index within the field.
     pub const DIM: &str = "dim";
-    /// Number of values.
+    /// Values summarised: the episode's steps that hold the field.
     pub const COUNT: &str = "count";
-    /// Mean of the values.
+    /// Their arithmetic mean, merged with the count by Chan's formula.
     pub const MEAN: &str = "mean";
     /// Sum of squared deviations from the mean (Welford's M2).
     pub const M2: &str = "m2";
@@ -230,7 +230,7 @@ pub mod banks {
 
 /// Columns of the `runs` table (one row per finished run, from the run manifests).
 pub mod runs {
-    /// Run id.
+    /// The run's folder under `runs/`, e.g. `20261216T063415Z-raid-4cb56988`.
     pub const RUN_ID: &str = "run_id";
     /// When it finished.
     pub const CREATED_AT: &str = "created_at";
@@ -238,7 +238,7 @@ pub mod runs {
     pub const KIND: &str = "kind";
     /// `raid`, `direct` or `knn`.
     pub const MODEL: &str = "model";
-    /// Bank name.
+    /// Name of the bank the run trained against (its snapshot is `bank_id`).
     pub const BANK_NAME: &str = "bank_name";
     /// Bank snapshot id the run pinned.
     pub const BANK_ID: &str = "bank_id";
@@ -246,11 +246,11 @@ pub mod runs {
     pub const PROTOCOL: &str = "protocol";
     /// Encoder of the features.
     pub const ENCODER_ID: &str = "encoder_id";
-    /// Seed.
+    /// Seed of initialisation, shuffling, dropout and jitter.
     pub const SEED: &str = "seed";
     /// Epochs run.
     pub const EPOCHS: &str = "epochs";
-    /// Best epoch.
+    /// Epoch (from 1) whose validation MSE was lowest: the checkpoint kept.
     pub const BEST_EPOCH: &str = "best_epoch";
     /// Validation MSE at the best epoch.
     pub const BEST_VAL_MSE: &str = "best_val_mse";
@@ -258,7 +258,7 @@ pub mod runs {
     pub const VAL_MSE_PER_DIM: &str = "val_mse_per_dim";
     /// Training loss of the last epoch.
     pub const FINAL_TRAIN_MSE: &str = "final_train_mse";
-    /// Device.
+    /// Where it trained: `cpu` or `cuda`.
     pub const DEVICE: &str = "device";
     /// Wall time in seconds.
     pub const WALL_SECONDS: &str = "wall_seconds";
@@ -266,25 +266,25 @@ pub mod runs {
 
 /// Columns of the `evals` catalog table (one row per evaluated episode).
 pub mod evals {
-    /// Eval id.
+    /// The evaluation's folder under `runs/` (its manifest's `kind` is `eval`).
     pub const EVAL_ID: &str = "eval_id";
     /// When the eval finished.
     pub const CREATED_AT: &str = "created_at";
     /// The evaluated run.
     pub const RUN_ID: &str = "run_id";
-    /// Its model.
+    /// Model of the evaluated run: `raid`, `raid-sa`, `direct` or `knn`.
     pub const MODEL: &str = "model";
     /// Bank snapshot retrieved from.
     pub const BANK_ID: &str = "bank_id";
-    /// World model.
+    /// Where f_{t+1} came from: `knn`, `forward:RUN` or `onnx:SPEC`.
     pub const WORLD_MODEL: &str = "world_model";
-    /// Suite.
+    /// LIBERO suite evaluated, e.g. `libero_spatial`.
     pub const SUITE: &str = "suite";
     /// Task index.
     pub const TASK: &str = "task";
     /// Init state index.
     pub const INIT_STATE: &str = "init_state";
-    /// Seed.
+    /// Seed the evaluation recorded (the deployed policy acts with its mean).
     pub const SEED: &str = "seed";
     /// Whether the episode succeeded.
     pub const SUCCESS: &str = "success";
@@ -298,7 +298,7 @@ pub mod evals {
 
 /// Columns of the `rebuilds` catalog table (one row per finished rebuild).
 pub mod rebuilds {
-    /// Rebuild id.
+    /// The report's name under `rebuilds/`: `<UTC time>-rebuild-<8 hex>`.
     pub const REBUILD_ID: &str = "rebuild_id";
     /// When it started.
     pub const STARTED_AT: &str = "started_at";
@@ -312,9 +312,9 @@ pub mod rebuilds {
     pub const FILES_INGESTED: &str = "files_ingested";
     /// Source files that failed.
     pub const FILES_FAILED: &str = "files_failed";
-    /// Episodes added.
+    /// Episodes the rebuild's ingest committed (new source bytes only).
     pub const EPISODES_ADDED: &str = "episodes_added";
-    /// Steps added.
+    /// Steps of those episodes, over all of them.
     pub const STEPS_ADDED: &str = "steps_added";
     /// Feature vectors added.
     pub const FEATURES_ADDED: &str = "features_added";

@@ -10,7 +10,7 @@ pub enum SchemaError {
     Unknown {
         /// What kind of value it was.
         what: &'static str,
-        /// The value found.
+        /// The value as given, not one of `expected`.
         found: String,
         /// The accepted values.
         expected: String,
@@ -23,7 +23,7 @@ pub enum SchemaError {
     BadName {
         /// What the name names (`bank`, `tag`).
         kind: String,
-        /// The name given.
+        /// The name as given, refused.
         name: String,
     },
     /// The reserved name `tags`.
@@ -35,10 +35,10 @@ pub enum SchemaError {
     /// A tag name that reads as a snapshot id or id prefix and would shadow it.
     #[error(
         "tag name `{tag}` looks like a snapshot id or id prefix (hex, {min}+ characters) and would shadow it; choose another",
-        min = crate::bank::MIN_ID_PREFIX
+        min = crate::ids::MIN_ID_PREFIX
     )]
     TagLooksLikeId {
-        /// The tag name given.
+        /// The tag name as given, refused.
         tag: String,
     },
 }

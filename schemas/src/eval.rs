@@ -41,7 +41,7 @@ pub struct EvalEpisode {
 pub struct EvalTask {
     /// Task index.
     pub task: usize,
-    /// Task name.
+    /// The suite's name of the task, as its demo files are named (`<name>_demo.hdf5`).
     pub task_name: String,
     /// Episodes in the rate (run to success or the step limit).
     pub episodes: usize,
@@ -84,7 +84,7 @@ pub struct EvalTiming {
     pub seconds: f64,
     /// Environment steps, warm-up included.
     pub env_steps: usize,
-    /// env_steps / seconds.
+    /// Environment steps per wall second (`env_steps / seconds`).
     pub env_steps_per_second: f64,
     /// Mean policy latency per step (encoder + world model + retrieval + head), ms.
     pub policy_ms_mean: f64,
@@ -164,7 +164,7 @@ pub struct EvalManifest {
     pub suite: String,
     /// Step limit after the warm-up.
     pub max_steps: usize,
-    /// Seed.
+    /// Seed recorded for the run (the deployed policy acts with its mean).
     pub seed: u64,
     /// Init states run on every task.
     pub init_states: Vec<usize>,
@@ -175,7 +175,7 @@ pub struct EvalManifest {
     /// How the frames were drawn.
     #[serde(default)]
     pub render: RenderRecord,
-    /// Per task.
+    /// Success tally of each task, in task order.
     pub tasks: Vec<EvalTask>,
     /// Every episode, task by task.
     pub episodes: Vec<EvalEpisode>,

@@ -84,6 +84,15 @@ impl AsRef<str> for EncoderId {
     }
 }
 
+/// Shortest selector taken as a snapshot-id prefix.
+pub const MIN_ID_PREFIX: usize = 4;
+
+/// Whether `selector` reads as a snapshot id or id prefix: hex, at least
+/// [`MIN_ID_PREFIX`] long. Such a selector always means an id, never a tag.
+pub fn looks_like_id(selector: &str) -> bool {
+    selector.len() >= MIN_ID_PREFIX && selector.chars().all(|c| c.is_ascii_hexdigit())
+}
+
 /// Id of a bank snapshot: the 64-hex sha256 of its manifest's canonical content
 /// (see [`crate::BankManifest::content_id`]).
 #[derive(

@@ -35,9 +35,9 @@ pub struct RebuildRecord {
     pub sources_superseded: Vec<String>,
     /// Source files that failed, with why; nothing of them was written.
     pub files_failed: Vec<(String, String)>,
-    /// Episodes added.
+    /// Episodes committed by this rebuild's ingest (of the new source files).
     pub episodes_added: usize,
-    /// Steps added.
+    /// Steps of those episodes, over all of them.
     pub steps_added: usize,
     /// Feature vectors added, over every encoder.
     pub features_added: u64,

@@ -68,7 +68,7 @@ pub struct RunMetrics {
 /// indices: the leakage audit every run records.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RetrievalAudit {
-    /// Queries.
+    /// Transitions of the split whose neighbours were retrieved.
     pub queries: usize,
     /// Valid neighbours returned.
     pub neighbours: usize,
@@ -101,9 +101,9 @@ pub struct RunRetrieval {
 /// with no neighbour).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SimilarityDistribution {
-    /// Queries.
+    /// Queries of the split, those without a neighbour included.
     pub queries: usize,
-    /// Mean.
+    /// Mean top-1 cosine similarity (in [-1, 1]).
     pub mean: f64,
     /// Quantiles 0, 0.05, 0.25, 0.5, 0.75, 0.95 and 1.
     pub quantiles: Vec<f64>,
@@ -116,7 +116,7 @@ pub struct SimilarityDistribution {
 pub struct SimilarityDecile {
     /// Decile, 1 (least similar) to 10.
     pub decile: usize,
-    /// Queries in it.
+    /// Validation queries whose top-1 similarity falls in this decile.
     pub queries: usize,
     /// Lowest top-1 similarity in it.
     pub min_similarity: f64,
@@ -178,7 +178,7 @@ pub struct RunManifest {
     pub bank: RunBank,
     /// The full training configuration.
     pub config: serde_json::Value,
-    /// Results.
+    /// Losses and validation errors of the run (best epoch, per dimension).
     pub metrics: RunMetrics,
     /// What the neighbours came from.
     #[serde(default)]
@@ -200,7 +200,7 @@ pub struct RunManifest {
 pub struct GrpoSummary {
     /// The run fine-tuned.
     pub initial_run: RunId,
-    /// sha256 of its checkpoint.
+    /// sha256 (hex) of the checkpoint file the fine-tuning started from.
     pub initial_checkpoint_sha256: String,
     /// Updates done so far (including skipped ones).
     pub updates_done: usize,

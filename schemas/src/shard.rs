@@ -29,9 +29,9 @@ pub enum ShardError {
     /// N is zero, or I is not below N.
     #[error("shard {index}/{count} does not exist: need N > 0 and 0 <= I < N")]
     OutOfRange {
-        /// I.
+        /// The shard asked for (I, from 0).
         index: u64,
-        /// N.
+        /// The number of shards (N).
         count: u64,
     },
     /// `--shards N` without a completion index in the environment.
