@@ -6,9 +6,19 @@ use thiserror::Error;
 /// Errors computing, reading or merging normalisation statistics.
 #[derive(Debug, Error)]
 pub enum StatsError {
-    /// Stored statistics or a user-supplied selection are unusable.
-    #[error("{0}")]
-    Invalid(String),
+    /// Stored statistics whose histogram uses other bin edges than this version's
+    /// (written by an older raidstore): they cannot merge with the others.
+    #[error(
+        "episode {episode}: histogram scheme `{found}` is not `{expected}`; run `raidstore stats --recompute`"
+    )]
+    OtherScheme {
+        /// The episode whose statistics are stale.
+        episode: String,
+        /// The scheme they were written with.
+        found: String,
+        /// The scheme this version merges.
+        expected: &'static str,
+    },
     /// A row read from `episode_stats` lacks a column the statistics need.
     #[error("{table}: the rows read have no column `{column}`")]
     MissingColumn {

@@ -6,7 +6,7 @@ use serde::Serialize;
 /// variance formula), so per-episode moments combine into any selection's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Moments {
-    /// Number of values.
+    /// Values summarised (0: empty, and then `mean` and `m2` are 0).
     pub count: u64,
     /// Their mean.
     pub mean: f64,

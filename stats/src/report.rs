@@ -149,9 +149,11 @@ impl StatsRows {
     fn row(&self, i: usize) -> Result<(&str, &str, usize, DimStats), StatsError> {
         let (episode, scheme) = (self.episode.value(i), self.scheme.value(i));
         if scheme != SCHEME {
-            return Err(StatsError::Invalid(format!(
-                "episode {episode}: histogram scheme `{scheme}` is not `{SCHEME}`; run `raidstore stats --recompute`"
-            )));
+            return Err(StatsError::OtherScheme {
+                episode: episode.to_string(),
+                found: scheme.to_string(),
+                expected: SCHEME,
+            });
         }
         let hist = Histogram::from_pairs(
             self.bins.value(i).as_primitive::<Int32Type>().values(),

@@ -62,9 +62,9 @@ impl DimStats {
 /// What a consumer of the statistics needs for one dimension.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DimSummary {
-    /// Number of values.
+    /// Values merged over the selected episodes.
     pub count: u64,
-    /// Mean.
+    /// Their mean: what normalising subtracts.
     pub mean: f64,
     /// Population std.
     pub std: f64,
