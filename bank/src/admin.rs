@@ -159,7 +159,7 @@ async fn run_references(store: &Store) -> Result<HashSet<String>, BankError> {
         let path = format!("{RUNS_DIR}/{run}/manifest.json");
         if let Some(bytes) = store.get_object(&path).await? {
             let v: serde_json::Value = serde_json::from_slice(&bytes)
-                .map_err(|e| BankError::Invalid(format!("{path}: {e}")))?;
+                .map_err(|error| BankError::RunManifestJson { path, error })?;
             strings(&v, &mut out);
         }
     }

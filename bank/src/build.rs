@@ -4,7 +4,7 @@
 //! Every read goes through one session pinned at the table versions the manifest
 //! records, so the lineage says exactly what the build saw.
 
-use crate::error::BankError;
+use crate::error::{BankError, MissingFeature};
 use crate::load::verified_bytes;
 use crate::publish::{ensure_published, move_tag, publish, LATEST};
 use crate::segment::{plan, segments_digest, Row, Segment, SEGMENTS_FORMAT};
@@ -81,18 +81,20 @@ impl BuildReport {
 /// Feature width of a registered encoder (`encoders/<id>.json`, field `dim`).
 async fn encoder_dim(store: &Store, encoder_id: &str) -> Result<usize, BankError> {
     let path = encoder_path(encoder_id);
-    let bytes = store.get_object(&path).await?.ok_or_else(|| {
-        BankError::Features(format!(
-            "encoder `{encoder_id}` has no features in this store (no {path}); run `raidstore features` with it first, \
-             `raidstore encoders` lists those that have"
-        ))
-    })?;
-    let v: serde_json::Value =
-        serde_json::from_slice(&bytes).map_err(|e| BankError::Features(format!("{path}: {e}")))?;
+    let Some(bytes) = store.get_object(&path).await? else {
+        return Err(BankError::NoEncoder {
+            encoder_id: encoder_id.to_string(),
+            path,
+        });
+    };
+    let v: serde_json::Value = match serde_json::from_slice(&bytes) {
+        Ok(v) => v,
+        Err(error) => return Err(BankError::EncoderJson { path, error }),
+    };
     v.get("dim")
         .and_then(|d| d.as_u64())
         .map(|d| d as usize)
-        .ok_or_else(|| BankError::Features(format!("{path}: no `dim`")))
+        .ok_or(BankError::EncoderNoDim { path })
 }
 
 /// Builds bank `name` from `sel` and publishes it (see the crate docs).
@@ -102,7 +104,7 @@ pub async fn build_bank(
     sel: Selection,
 ) -> Result<BuildReport, BankError> {
     let started = Instant::now();
-    raid_schemas::bank::check_name("bank", name).map_err(|e| BankError::Invalid(e.to_string()))?;
+    raid_schemas::bank::check_name("bank", name)?;
     let dim = encoder_dim(store, sel.encoder_id.as_str()).await?;
     let (ctx, versions) = pinned_session(store, &sel).await?;
     let candidates = load_candidates(&ctx, &sel.dataset).await?;
@@ -191,19 +193,15 @@ async fn no_candidates(ctx: &SessionContext, dataset: &str) -> Result<BankError,
         "SELECT DISTINCT {} AS d FROM {EPISODES} ORDER BY 1",
         e::DATASET
     );
-    let mut known = Vec::new();
+    let mut datasets = Vec::new();
     for b in query_read_only(ctx, &q).await? {
         let d = strings(&b, "d")?;
-        known.extend((0..b.num_rows()).map(|i| d.value(i).to_string()));
+        datasets.extend((0..b.num_rows()).map(|i| d.value(i).to_string()));
     }
-    Ok(BankError::Selection(format!(
-        "no episodes with a task index in dataset `{dataset}` (datasets: {})",
-        if known.is_empty() {
-            "none".into()
-        } else {
-            known.join(", ")
-        }
-    )))
+    Ok(BankError::NoCandidates {
+        dataset: dataset.to_string(),
+        datasets,
+    })
 }
 
 /// Selects the bank's episodes from `candidates` and splits them (see [`select`]).
@@ -241,18 +239,15 @@ async fn action_stats(
     );
     let (merged_n, merged) = merged_stats(ctx, &selection).await?;
     if merged_n != stat_eps.len() {
-        return Err(BankError::Selection(format!(
-            "{} of {} episodes have no statistics; run `raidstore stats` first",
-            stat_eps.len() - merged_n,
-            stat_eps.len()
-        )));
+        return Err(BankError::MissingStats {
+            missing: stat_eps.len() - merged_n,
+            selected: stat_eps.len(),
+        });
     }
     let action = merged
         .get(t::ACTION)
         .filter(|d| d.len() == A)
-        .ok_or_else(|| {
-            BankError::Selection("episode statistics hold no 7-dim `action` field".into())
-        })?;
+        .ok_or(BankError::NoActionStats)?;
     let dims = action
         .iter()
         .map(|d| {
@@ -394,10 +389,12 @@ async fn read_transitions(
         for i in 0..b.num_rows() {
             if !ft_ok[i] || !fn_ok[i] {
                 let missing = if ft_ok[i] { nx.value(i) } else { st.value(i) };
-                return Err(BankError::Features(format!(
-                    "encoder {} has no {} feature for episode {} step {missing}; run `raidstore features --encoder {} --camera {}`",
-                    sel.encoder_id, sel.camera, ep.value(i), sel.encoder_id, sel.camera
-                )));
+                return Err(BankError::MissingFeature(Box::new(MissingFeature {
+                    encoder_id: sel.encoder_id.to_string(),
+                    camera: sel.camera.clone(),
+                    episode: ep.value(i).to_string(),
+                    step: missing,
+                })));
             }
             segment.push(Row {
                 episode_id: ep.value(i),
@@ -430,9 +427,7 @@ fn counts(
     let val: usize = splits.val.iter().map(rows).sum();
     let served = train + if protocol == Protocol::Paper { val } else { 0 };
     if served == 0 {
-        return Err(BankError::Selection(
-            "the selection has no training transitions to serve".into(),
-        ));
+        return Err(BankError::NothingToServe);
     }
     Ok(Counts {
         train_episodes: splits.train.len(),

@@ -7,6 +7,7 @@
 
 pub mod admin;
 pub mod build;
+mod columns;
 pub mod error;
 pub mod kernels;
 pub mod load;

@@ -14,9 +14,9 @@ use raid_store::Store;
 /// A verified snapshot in memory.
 #[derive(Debug, Clone)]
 pub struct Bank {
-    /// Its manifest.
+    /// The snapshot's manifest, verified against its id.
     pub manifest: BankManifest,
-    /// Its payload.
+    /// Its rows, assembled from its segments and checked against their digests.
     pub payload: Payload,
 }
 

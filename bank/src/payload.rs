@@ -2,14 +2,11 @@
 //! snapshot's segments when it loads; as an uncompressed Arrow IPC file (readable
 //! by pyarrow as it is) it is `bank export`'s output and a format-1 snapshot.
 
+use crate::columns::{bool_values, fsl, fsl_values, i64_values, string_values};
 use crate::error::BankError;
 use crate::retrieval::{normalise, Index};
 use crate::segment::{Row, Segment};
-use deltalake::arrow::array::{
-    Array, ArrayRef, AsArray, BooleanArray, FixedSizeListArray, Float32Array, Int64Array,
-    StringArray,
-};
-use deltalake::arrow::datatypes::{Field, Float32Type, Int64Type};
+use deltalake::arrow::array::{ArrayRef, BooleanArray, Int64Array, StringArray};
 use deltalake::arrow::ipc::reader::FileReader;
 use deltalake::arrow::ipc::writer::FileWriter;
 use deltalake::arrow::record_batch::RecordBatch;
@@ -55,70 +52,6 @@ pub struct Payload {
     pub action: Vec<f32>,
     /// rows x 7, z-scored.
     pub action_norm: Vec<f32>,
-}
-
-/// `values` as a fixed-size list column of `width` f32.
-pub(crate) fn fsl(values: &[f32], width: usize) -> Result<ArrayRef, BankError> {
-    let item = Arc::new(Field::new(
-        "item",
-        deltalake::arrow::datatypes::DataType::Float32,
-        true,
-    ));
-    Ok(Arc::new(FixedSizeListArray::try_new(
-        item,
-        width as i32,
-        Arc::new(Float32Array::from(values.to_vec())),
-        None,
-    )?))
-}
-
-/// The values of fixed-size list column `name` of `width` f32.
-pub(crate) fn fsl_values(
-    batch: &RecordBatch,
-    name: &str,
-    width: usize,
-) -> Result<Vec<f32>, BankError> {
-    let col = batch
-        .column_by_name(name)
-        .ok_or_else(|| BankError::Invalid(format!("payload has no column `{name}`")))?;
-    let list = col
-        .as_fixed_size_list_opt()
-        .filter(|l| l.value_length() as usize == width)
-        .ok_or_else(|| {
-            BankError::Invalid(format!(
-                "payload column `{name}` is not a list of {width} f32"
-            ))
-        })?;
-    let start = if list.is_empty() {
-        0
-    } else {
-        list.value_offset(0) as usize
-    };
-    let v = list
-        .values()
-        .as_primitive_opt::<Float32Type>()
-        .ok_or_else(|| BankError::Invalid(format!("payload column `{name}` is not f32")))?;
-    Ok(v.values()[start..start + list.len() * width].to_vec())
-}
-
-/// The values of text column `name`.
-pub(crate) fn string_values(batch: &RecordBatch, name: &str) -> Result<Vec<String>, BankError> {
-    let a = batch
-        .column_by_name(name)
-        .and_then(|a| a.as_string_opt::<i32>())
-        .ok_or_else(|| BankError::Invalid(format!("payload column `{name}` is not text")))?;
-    Ok(a.iter()
-        .map(|v| v.unwrap_or_default().to_string())
-        .collect())
-}
-
-/// The values of int64 column `name`.
-pub(crate) fn i64_values(batch: &RecordBatch, name: &str) -> Result<Vec<i64>, BankError> {
-    let a = batch
-        .column_by_name(name)
-        .and_then(|a| a.as_primitive_opt::<Int64Type>())
-        .ok_or_else(|| BankError::Invalid(format!("payload column `{name}` is not int64")))?;
-    Ok(a.values().to_vec())
 }
 
 impl Payload {
@@ -178,13 +111,7 @@ impl Payload {
             p.task.extend(i64_values(&b, c::TASK)?);
             p.train
                 .extend(string_values(&b, c::SPLIT)?.iter().map(|s| s == TRAIN));
-            let served = b
-                .column_by_name(c::SERVED)
-                .and_then(|a| a.as_boolean_opt().cloned())
-                .ok_or_else(|| {
-                    BankError::Invalid("payload column `served` is not boolean".into())
-                })?;
-            p.served.extend(served.iter().map(|v| v.unwrap_or(false)));
+            p.served.extend(bool_values(&b, c::SERVED)?);
             p.feat_t.extend(fsl_values(&b, c::FEAT_T, d)?);
             p.feat_next.extend(fsl_values(&b, c::FEAT_NEXT, d)?);
             p.key.extend(fsl_values(&b, c::KEY, 2 * d)?);

@@ -85,6 +85,9 @@ pub async fn ensure_published(store: &Store, manifest: &BankManifest) -> Result<
     Ok(())
 }
 
+/// Moves of one tag tried before [`move_tag`] gives up on a tag others keep moving.
+const TAG_MOVE_ATTEMPTS: usize = 64;
+
 /// Points `tag` of bank `name` at `bank_id` by appending a history record, unless
 /// it already points there. Returns whether it moved.
 pub async fn move_tag(
@@ -94,8 +97,8 @@ pub async fn move_tag(
     bank_id: &str,
     by: &str,
 ) -> Result<bool, BankError> {
-    check_tag_name(tag).map_err(|e| BankError::Invalid(e.to_string()))?;
-    for _ in 0..64 {
+    check_tag_name(tag)?;
+    for _ in 0..TAG_MOVE_ATTEMPTS {
         let head = store.tag_head(name, tag).await?;
         if head.as_ref().is_some_and(|h| h.bank_id.as_str() == bank_id) {
             return Ok(false);
@@ -116,7 +119,9 @@ pub async fn move_tag(
         }
         // Another move took seq: read the history again and go after it.
     }
-    Err(BankError::Invalid(format!(
-        "tag {name}@{tag}: gave up after 64 concurrent moves"
-    )))
+    Err(BankError::TagContended {
+        name: name.to_string(),
+        tag: tag.to_string(),
+        attempts: TAG_MOVE_ATTEMPTS,
+    })
 }

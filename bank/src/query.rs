@@ -13,19 +13,19 @@ const A: usize = ACTION_DIM as usize;
 pub struct Neighbour {
     /// Rank, from 1.
     pub rank: usize,
-    /// Cosine similarity.
+    /// Cosine similarity of its key to the query's, in [-1, 1].
     pub score: f32,
     /// Episode of the neighbour.
     pub episode_id: String,
-    /// Its step t.
+    /// Its step t (the transition is t → t+1).
     pub step: i64,
-    /// Its task.
+    /// Task index of its episode.
     pub task: i64,
-    /// Its split.
+    /// `train` or `val`: the split of its episode.
     pub split: String,
-    /// Its raw action.
+    /// Its action as recorded (7 values).
     pub action: Vec<f32>,
-    /// Its normalised action.
+    /// Its action z-scored with the bank's statistics.
     pub action_norm: Vec<f32>,
 }
 
@@ -41,12 +41,14 @@ pub fn neighbours_of(
     let p = &bank.payload;
     let row = (0..p.len())
         .find(|r| p.episode_id[*r] == episode && p.step[*r] == step)
-        .ok_or_else(|| {
-            BankError::Invalid(format!(
-                "bank {}@{} has no transition ({episode}, step {step})",
+        .ok_or_else(|| BankError::NoTransition {
+            snapshot: format!(
+                "{}@{}",
                 bank.manifest.name,
                 short_id(bank.manifest.id.as_str())
-            ))
+            ),
+            episode: episode.to_string(),
+            step,
         })?;
     let (index, rows, codes) = p.index()?;
     let ex = Exclude {

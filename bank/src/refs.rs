@@ -3,7 +3,7 @@
 
 use crate::error::{BankError, PrefixError};
 use crate::publish::LATEST;
-use raid_schemas::bank::looks_like_id;
+use raid_schemas::ids::looks_like_id;
 use raid_schemas::short_id;
 use raid_store::Store;
 

@@ -9,8 +9,8 @@
 //! hash the source bytes, and a step's feature is written once), so a segment
 //! written for one snapshot is right for every later one that selects its episodes.
 
+use crate::columns::{fsl, fsl_values, i64_values, string_values};
 use crate::error::BankError;
-use crate::payload::{fsl, fsl_values, i64_values, string_values};
 use deltalake::arrow::array::{ArrayRef, Int64Array, StringArray};
 use deltalake::arrow::ipc::reader::FileReader;
 use deltalake::arrow::ipc::writer::FileWriter;
@@ -55,7 +55,7 @@ pub struct Segment {
 
 /// One transition, borrowed from where it was read.
 pub struct Row<'a> {
-    /// Episode.
+    /// Episode the transition belongs to.
     pub episode_id: &'a str,
     /// Step t.
     pub step: i64,
@@ -67,7 +67,7 @@ pub struct Row<'a> {
     pub feat_t: &'a [f32],
     /// Feature of frame t+1.
     pub feat_next: &'a [f32],
-    /// Raw action.
+    /// The action as recorded under the bank's alignment (7 values).
     pub action: &'a [f32],
 }
 
@@ -80,7 +80,7 @@ impl Segment {
         }
     }
 
-    /// Rows.
+    /// Transitions held (one row each).
     pub fn len(&self) -> usize {
         self.episode_id.len()
     }

@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 /// An episode that may be selected.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Candidate {
-    /// Episode id.
+    /// Its id in the `episodes` table (32 hex, derived from source and demo key).
     pub episode_id: String,
     /// Task index.
     pub task: i64,
@@ -44,7 +44,7 @@ pub struct Request {
     pub val_fraction: f64,
     /// Seed of the seeded order.
     pub seed: u64,
-    /// Protocol.
+    /// `honest` (seeded selection) or `paper` (the reference's first K per task).
     pub protocol: Protocol,
 }
 

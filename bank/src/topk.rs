@@ -24,7 +24,7 @@ impl TopK {
         }
     }
 
-    /// List length.
+    /// Neighbours kept per query (the `k` of top-k).
     pub fn k(&self) -> usize {
         self.k
     }
