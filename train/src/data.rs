@@ -11,14 +11,10 @@ use crate::error::TrainError;
 use raid_bank::payload::EpisodeCodes;
 use raid_bank::{Exclude, Index, Payload};
 use raid_schemas::run::RetrievalAudit;
-use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::Protocol;
 
-pub use crate::model::MISSING_SIMILARITY;
 use crate::model::{similarities, NeighbourSlices};
-
-/// Action dimensions.
-pub const A: usize = ACTION_DIM as usize;
+pub use crate::model::{A, MISSING_SIMILARITY};
 
 /// One split, row-major: n inputs of `in_dim`, n targets of 7, n x k neighbours.
 #[derive(Debug, Clone, Default)]

@@ -60,9 +60,9 @@ pub enum TrainError {
          similarities and {flags} flags do not describe {n} transitions (feat_dim {feat_dim}, k {k})"
     )]
     PredictShape {
-        /// Values of `f_t`.
+        /// Length of the flat `f_t` given (n × feat_dim when whole).
         f_t: usize,
-        /// Values of `f_next`.
+        /// Length of the flat `f_next` given (same as `f_t` when whole).
         f_next: usize,
         /// Values of the neighbours' actions.
         actions: usize,
@@ -88,15 +88,58 @@ pub enum TrainError {
         /// What is wrong with it.
         reason: String,
     },
-    /// A plot could not be drawn.
-    #[error("plot {file}: {reason}")]
-    Plot {
+    /// A checkpoint whose safetensors header does not parse.
+    #[error("checkpoint {path}: not a safetensors file: {error:?}")]
+    CheckpointHeader {
+        /// Where it was read from.
+        path: String,
+        /// Why the header does not parse.
+        error: Box<safetensors::SafeTensorError>,
+    },
+    /// A checkpoint whose tensors cannot be read past its header.
+    #[error("checkpoint {path}: {error:?}")]
+    CheckpointTensors {
+        /// Where it was read from.
+        path: String,
+        /// Why the tensors cannot be read.
+        error: Box<safetensors::SafeTensorError>,
+    },
+    /// A checkpoint whose metadata entry is not the JSON its kind writes.
+    #[error("checkpoint {path}: {error}")]
+    CheckpointMeta {
+        /// Where it was read from.
+        path: String,
+        /// Why the metadata does not parse.
+        error: serde_json::Error,
+    },
+    /// A plot could not be drawn on its bitmap.
+    #[error("plot {file}: {error:?}")]
+    PlotDraw {
         /// The PNG being drawn.
         file: String,
-        /// Why it failed.
-        reason: String,
+        /// What the drawing backend refused.
+        error: Box<DrawError>,
+    },
+    /// A drawn bitmap that does not have the size it was drawn at.
+    #[error("plot {file}: buffer size")]
+    PlotBuffer {
+        /// The PNG being drawn.
+        file: String,
+    },
+    /// A drawn plot could not be encoded as PNG.
+    #[error("plot {file}: {error}")]
+    PlotEncode {
+        /// The PNG being drawn.
+        file: String,
+        /// Why encoding failed.
+        error: Box<image::ImageError>,
     },
 }
+
+/// Why drawing on a bitmap failed (plotters' error of its bitmap backend).
+pub type DrawError = plotters::drawing::DrawingAreaErrorKind<
+    <plotters::backend::BitMapBackend<'static> as plotters::backend::DrawingBackend>::ErrorType,
+>;
 
 /// A training configuration (or a model name) that cannot be trained with.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -124,7 +167,7 @@ pub enum ConfigError {
     Dropout {
         /// Which dropout (`trunk dropout`, `prior dropout`).
         name: &'static str,
-        /// The value given.
+        /// The probability given, outside [0, 1).
         value: f64,
     },
     /// A device other than `cpu` and `cuda`.

@@ -153,15 +153,26 @@ impl ForwardModel {
             path: path.into(),
             reason,
         };
-        let (_, header) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| bad(format!("not a safetensors file: {e:?}")))?;
+        let (_, header) =
+            SafeTensors::read_metadata(bytes).map_err(|e| TrainError::CheckpointHeader {
+                path: path.into(),
+                error: Box::new(e),
+            })?;
         let meta: ForwardMeta = header
             .metadata()
             .as_ref()
             .and_then(|m| m.get(META_KEY))
             .ok_or_else(|| bad("not a forward-model checkpoint".into()))
-            .and_then(|j| serde_json::from_str(j).map_err(|e| bad(e.to_string())))?;
-        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(format!("{e:?}")))?;
+            .and_then(|j| {
+                serde_json::from_str(j).map_err(|error| TrainError::CheckpointMeta {
+                    path: path.into(),
+                    error,
+                })
+            })?;
+        let st = SafeTensors::deserialize(bytes).map_err(|e| TrainError::CheckpointTensors {
+            path: path.into(),
+            error: Box::new(e),
+        })?;
         let vs = VarStore::new(Device::Cpu);
         let net = Net::new(&vs.root(), meta.feat_dim, meta.config.hidden);
         let tensor = |name: &str| -> Result<Tensor, TrainError> {

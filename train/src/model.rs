@@ -7,9 +7,13 @@
 //! mean and std of the training split's neighbour similarities.
 
 use crate::config::{ModelKind, TrainConfig};
-use crate::data::A;
+use raid_schemas::schema::ACTION_DIM;
 use tch::nn::{self, Module};
 use tch::{Device, Tensor};
+
+/// Action dimensions the heads predict (7: Δposition, Δrotation, gripper); also
+/// what [`crate::data`] re-exports for the splits' targets.
+pub const A: usize = ACTION_DIM as usize;
 
 /// Logit given to masked neighbours: finite, so an all-masked row gives no NaN.
 const MASKED_LOGIT: f64 = -1e9;

@@ -3,7 +3,7 @@
 //! figures look the same on every machine.
 
 use crate::data::A;
-use crate::error::TrainError;
+use crate::error::{DrawError, TrainError};
 use crate::trainer::EpochRecord;
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
@@ -55,15 +55,13 @@ pub struct SweepLine {
     pub dashed: bool,
 }
 
-fn err(file: &str) -> impl Fn(String) -> TrainError + '_ {
-    move |reason| TrainError::Plot {
+/// The error for drawing `file` failing (reported by [`canvas`]).
+fn draw_err(file: &str) -> impl Fn(DrawError) -> TrainError + '_ {
+    move |e| TrainError::PlotDraw {
         file: file.into(),
-        reason,
+        error: Box::new(e),
     }
 }
-
-/// Why drawing on the bitmap failed (reported by [`canvas`] as a [`TrainError::Plot`]).
-type DrawError = DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>;
 
 /// Draws into a `w` x `h` white canvas and returns the RGB buffer.
 fn canvas(
@@ -78,19 +76,22 @@ fn canvas(
     let mut buf = vec![255u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        draw(&root).map_err(|e| err(file)(format!("{e:?}")))?;
-        root.present().map_err(|e| err(file)(format!("{e:?}")))?;
+        draw(&root).map_err(draw_err(file))?;
+        root.present().map_err(draw_err(file))?;
     }
     Ok(buf)
 }
 
 fn png(file: &str, w: u32, h: u32, rgb: Vec<u8>) -> Result<Vec<u8>, TrainError> {
-    let img =
-        image::RgbImage::from_raw(w, h, rgb).ok_or_else(|| err(file)("buffer size".into()))?;
+    let img = image::RgbImage::from_raw(w, h, rgb)
+        .ok_or_else(|| TrainError::PlotBuffer { file: file.into() })?;
     let mut out = Vec::new();
     image::DynamicImage::ImageRgb8(img)
         .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
-        .map_err(|e| err(file)(e.to_string()))?;
+        .map_err(|e| TrainError::PlotEncode {
+            file: file.into(),
+            error: Box::new(e),
+        })?;
     Ok(out)
 }
 

@@ -28,7 +28,7 @@ use std::time::Instant;
 
 /// File names of a run folder.
 pub mod files {
-    /// The checkpoint.
+    /// The best-validation weights and standardisation, as safetensors.
     pub const CHECKPOINT: &str = "model.safetensors";
     /// Per-epoch numbers.
     pub const CURVES: &str = "curves.json";
