@@ -1,5 +1,7 @@
 //! Errors of the ingest stage. Every message names the file, the demo (or topic)
-//! and the field, and says what was expected and what was found.
+//! and the field, and says what was expected and what was found. A variant that
+//! wraps another error keeps it typed in a field named `error` and prints it in
+//! its own message (not as `source()`), so a printed chain says it once.
 
 use raid_store::StoreError;
 use thiserror::Error;
@@ -25,14 +27,30 @@ pub enum IngestError {
         /// Expected vs found.
         message: String,
     },
+    /// A directory or file could not be listed or read.
+    #[error("{file}: {error}")]
+    Io {
+        /// The path.
+        file: String,
+        /// The operating system's error.
+        error: std::io::Error,
+    },
+    /// Arrow refused to build the source's rows into batches.
+    #[error("{file}: cannot build Arrow batches: {error}")]
+    Arrow {
+        /// The source file.
+        file: String,
+        /// Arrow's error.
+        error: deltalake::arrow::error::ArrowError,
+    },
     /// The commit of the batch the source was staged in failed; nothing of the
     /// batch is visible, and the next run commits it anew.
-    #[error("{file}: commit failed: {message}")]
+    #[error("{file}: commit failed: {error}")]
     Commit {
         /// The source file.
         file: String,
-        /// The store's error.
-        message: String,
+        /// The batch's error, shared by every source of the batch.
+        error: std::sync::Arc<IngestError>,
     },
     /// The store refused a read or a commit.
     #[error(transparent)]
@@ -47,5 +65,13 @@ impl IngestError {
             location: location.into(),
             message: message.into(),
         }
+    }
+}
+
+/// The error of a batch that Arrow refused to build from `file`'s rows.
+pub(crate) fn arrow_error(file: &str, e: deltalake::arrow::error::ArrowError) -> IngestError {
+    IngestError::Arrow {
+        file: file.to_string(),
+        error: e,
     }
 }

@@ -13,6 +13,7 @@ pub mod libero;
 pub mod mapping;
 pub mod mcap;
 pub mod mcap_steps;
+pub mod registry;
 pub mod resample;
 pub mod robomimic;
 pub mod ros2msg;

@@ -32,7 +32,7 @@ pub struct PlannedStep {
     pub agent: FrameKey,
     /// The wrist frame, when the mapping has a wrist camera.
     pub wrist: Option<FrameKey>,
-    /// The action.
+    /// The 7-D action (6 end-effector deltas, then the gripper), from the action topic.
     pub action: [f32; 7],
     /// Joint positions, when mapped.
     pub joints: Option<Vec<f64>>,

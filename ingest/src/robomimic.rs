@@ -13,13 +13,13 @@ use std::str::FromStr;
 /// The file-level attributes of `data`.
 #[derive(Debug, Clone, Default)]
 pub struct FileAttrs {
-    /// `env_name`.
+    /// `env_name`: the robosuite environment the demos were recorded in.
     pub env_name: String,
     /// `problem_info` (JSON text).
     pub problem_info: String,
     /// `bddl_file_name` (its folder is the suite).
     pub bddl_file_name: String,
-    /// `bddl_file_content`.
+    /// `bddl_file_content`: the task's whole BDDL text (its goal, objects, regions).
     pub bddl_file_content: String,
     /// `env_args` (JSON text).
     pub env_args: String,

@@ -44,7 +44,7 @@ pub enum MsgDefError {
     Undefined {
         /// The definition holding the field.
         owner: String,
-        /// The field.
+        /// The field that names the undefined type.
         field: String,
         /// The missing type.
         ty: String,
@@ -85,7 +85,7 @@ pub enum FieldType {
 /// Array-ness of a field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Arity {
-    /// A single value.
+    /// One value, not an array.
     Single,
     /// `T[N]`: exactly N values, no length prefix.
     Fixed(usize),

@@ -14,7 +14,7 @@ pub struct Matrix {
 }
 
 impl Matrix {
-    /// Number of rows.
+    /// Rows of the matrix (one per step).
     pub fn rows(&self) -> usize {
         self.values.len().checked_div(self.width).unwrap_or(0)
     }
@@ -30,11 +30,11 @@ impl Matrix {
 pub struct EpisodeMeta {
     /// Key of the demo inside its source, e.g. `demo_3`.
     pub demo_key: String,
-    /// Dataset name.
+    /// Dataset the episode belongs to (`libero_spatial`; a run's `--dataset` overrides).
     pub dataset: String,
     /// Task index in the benchmark's order, when known.
     pub task_index: Option<i32>,
-    /// Task name.
+    /// Task name as the source gives it (LIBERO: the BDDL file's stem).
     pub task_name: String,
     /// Language instruction.
     pub language: String,
@@ -82,7 +82,7 @@ pub struct StepData {
 }
 
 impl StepData {
-    /// Bytes of one frame.
+    /// Bytes of one RGB frame: height x width x 3.
     pub fn frame_bytes(&self) -> usize {
         self.height * self.width * 3
     }
@@ -122,7 +122,7 @@ impl StepData {
 pub struct EpisodeData {
     /// Episode-level facts.
     pub meta: EpisodeMeta,
-    /// The steps.
+    /// Every step of the episode, in order.
     pub steps: StepData,
 }
 
@@ -131,7 +131,7 @@ pub struct EpisodeData {
 pub struct SourceData {
     /// File-level attributes as JSON, kept once per file (the `sources` table).
     pub attrs: serde_json::Value,
-    /// Its episodes.
+    /// Every episode of the file, in the file's order.
     pub episodes: Vec<EpisodeData>,
 }
 
@@ -162,7 +162,7 @@ pub struct StepChunk<'a> {
     pub first: usize,
     /// Steps of the whole episode.
     pub total: usize,
-    /// The steps.
+    /// The chunk's steps: `first..first + steps.len` of the episode.
     pub steps: StepData,
 }
 

@@ -3,8 +3,8 @@
 //! the reader decodes the next chunk.
 
 use crate::batches::{steps_batch, SourceInfo};
+use crate::error::arrow_error;
 use crate::error::IngestError;
-use crate::job::arrow_error;
 use crate::source::{StepChunk, StepSink};
 use deltalake::arrow::array::RecordBatch;
 use raid_schemas::layout::STEPS;
@@ -155,7 +155,7 @@ impl PendingFiles {
                 self.store.discard_staged(STEPS, staged).await;
                 Err(IngestError::Commit {
                     file: self.file,
-                    message: e.to_string(),
+                    error: std::sync::Arc::new(IngestError::Store(e)),
                 })
             }
         }

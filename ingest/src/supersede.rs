@@ -33,7 +33,7 @@ pub const SUPERSEDES: &str = "supersedes";
 pub struct Superseded {
     /// sha256 of its bytes.
     pub sha256: String,
-    /// Its episodes.
+    /// Ids of the salvaged source's episodes, hidden by the superseding commit.
     pub episode_ids: Vec<String>,
 }
 
