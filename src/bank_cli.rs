@@ -20,14 +20,14 @@ pub enum BankCommand {
     Build(Box<BuildArgs>),
     /// Print the snapshot id a reference (NAME, NAME@TAG, NAME@ID-PREFIX) resolves to.
     Resolve {
-        /// The reference.
+        /// NAME, NAME@TAG or NAME@ID-PREFIX.
         reference: String,
     },
     /// Point TAG of a bank at the snapshot REF resolves to (appends to the tag's history).
     Tag {
         /// The snapshot.
         reference: String,
-        /// Tag name.
+        /// The tag to point at the snapshot (moved if it exists).
         tag: String,
     },
     /// List snapshots (of one bank, or all).

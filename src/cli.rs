@@ -3,25 +3,19 @@
 //! `raidstore-torch` (see [`crate::forward`]).
 
 use crate::forward::{to_torch_binary, Forwarded};
+use crate::limits_cli::QueryLimitArgs;
+use crate::outln;
 use crate::process::block_on;
-use crate::shard_cli::ShardArgs;
-use crate::{bank_cli, cluster_cli, features_cli, service_cli};
-use crate::{note, outln};
+use crate::{bank_cli, cluster_cli, features_cli, ingest_cli, service_cli};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use raid_ingest::synth::{write_dataset, SynthOptions};
-use raid_ingest::{
-    ingest_paths, CommitLimits, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader,
-    TopicMapping,
-};
 use raid_schemas::Alignment;
 use raid_store::output::{query_read_only, write_batches, OutputFormat};
-use raid_store::session::QueryLimits;
 use raid_store::user_file::{check_output_path, UserFile};
 use raid_store::{SessionOptions, Store, StoreError};
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 /// Data pipeline and feature store for retrieval-augmented inverse dynamics.
 #[derive(Parser)]
@@ -44,8 +38,7 @@ pub struct StoreArg {
 #[derive(Subcommand)]
 enum Command {
     /// Ingest demonstrations into the `episodes` and `steps` tables.
-    #[command(subcommand)]
-    Ingest(IngestSource),
+    Ingest(ingest_cli::IngestArgs),
     /// Add feature columns: encode every step's frame that has no feature for the encoder yet.
     Features(features_cli::FeaturesArgs),
     /// Print normalisation statistics (computing those of new episodes first).
@@ -91,136 +84,9 @@ enum Command {
     Cluster(cluster_cli::ClusterCommand),
 }
 
-#[derive(Subcommand)]
-enum IngestSource {
-    /// LIBERO / robomimic HDF5 demo files (files or directories).
-    Libero {
-        /// Files or directories to ingest.
-        #[arg(required = true)]
-        paths: Vec<PathBuf>,
-        /// Dataset name (default: the LIBERO suite named by each file's bddl path).
-        #[arg(long)]
-        dataset: Option<String>,
-        #[command(flatten)]
-        batch: CommitArgs,
-    },
-    /// ROS 2 MCAP logs (files or directories); one episode per file unless --split-on-gap.
-    Mcap(Box<McapArgs>),
-}
-
-/// How many sources one batch of commits carries (each source stays all-or-nothing),
-/// and which shard of the sources this process ingests.
-#[derive(Args)]
-struct CommitArgs {
-    /// Commit staged sources once their staged data (step files as written, and rows) holds this many bytes (e.g. 256MiB).
-    #[arg(long, default_value = "64MiB")]
-    commit_bytes: raid_store::session::ByteSize,
-    /// Commit staged sources once this many are staged.
-    #[arg(long, default_value_t = raid_ingest::DEFAULT_COMMIT_FILES)]
-    commit_files: usize,
-    #[command(flatten)]
-    shard: ShardArgs,
-}
-
-impl CommitArgs {
-    /// The ingest options these flags ask for.
-    fn options(&self, dataset: Option<String>) -> Result<IngestOptions> {
-        let limits = CommitLimits {
-            bytes: self.commit_bytes.0,
-            files: self.commit_files,
-        };
-        Ok(IngestOptions {
-            shard: self.shard.resolve()?,
-            ..ingest_options(dataset, limits)
-        })
-    }
-}
-
-#[derive(Args)]
-struct McapArgs {
-    /// Files or directories to ingest.
-    #[arg(required = true)]
-    paths: Vec<PathBuf>,
-    #[command(flatten)]
-    batch: CommitArgs,
-    /// TOML file with the same settings (flags override it).
-    #[arg(long)]
-    mapping: Option<PathBuf>,
-    /// Third-person camera topic (sensor_msgs/Image or CompressedImage); its stamps are the clock.
-    #[arg(long)]
-    image_topic: Option<String>,
-    /// Wrist camera topic.
-    #[arg(long)]
-    wrist_image_topic: Option<String>,
-    /// Action topic: 7-D Float32/64MultiArray, or Twist(Stamped) with --gripper-topic.
-    #[arg(long)]
-    action_topic: Option<String>,
-    /// Joint state topic.
-    #[arg(long)]
-    joint_topic: Option<String>,
-    /// Gripper topic (first value is the 7th action dim for Twist actions).
-    #[arg(long)]
-    gripper_topic: Option<String>,
-    /// Resample at a fixed rate (Hz) instead of the image clock.
-    #[arg(long)]
-    rate: Option<f64>,
-    /// How a step picks each topic's sample: `nearest` in time, either side (default),
-    /// or `latest` at or before the step time (causal, for state that holds).
-    #[arg(long = "match", value_name = "nearest|latest")]
-    matching: Option<raid_ingest::resample::Matching>,
-    /// How far a sample may be from the step time, in seconds (default: half a period
-    /// with `--match nearest`, one period with `--match latest`).
-    #[arg(long)]
-    tolerance: Option<f64>,
-    /// Split into episodes where the action stream pauses longer than this (seconds).
-    #[arg(long)]
-    split_on_gap: Option<f64>,
-    /// Dataset name (default `mcap`).
-    #[arg(long)]
-    dataset: Option<String>,
-    /// Task name (default: the file stem).
-    #[arg(long)]
-    task_name: Option<String>,
-    /// Language instruction.
-    #[arg(long)]
-    language: Option<String>,
-    /// Read a truncated or damaged log (a recorder that crashed) up to its first
-    /// damaged record instead of refusing it; its episodes' attrs record the salvage.
-    #[arg(long)]
-    salvage: bool,
-    /// Most memory a log's decoded frames may take at once: a log with more is read
-    /// in two passes, its frames decoded again chunk by chunk (e.g. 256MiB; 1 reads every
-    /// log in two passes).
-    #[arg(long, default_value = "256MiB")]
-    frame_memory: raid_store::session::ByteSize,
-}
-
-impl McapArgs {
-    fn mapping(&self) -> Result<TopicMapping> {
-        let base = match &self.mapping {
-            Some(p) => TopicMapping::from_toml_file(p).map_err(anyhow::Error::msg)?,
-            None => TopicMapping::default(),
-        };
-        Ok(base.overlay(TopicMapping {
-            image_topic: self.image_topic.clone(),
-            wrist_image_topic: self.wrist_image_topic.clone(),
-            action_topic: self.action_topic.clone(),
-            joint_topic: self.joint_topic.clone(),
-            gripper_topic: self.gripper_topic.clone(),
-            rate: self.rate,
-            matching: self.matching,
-            tolerance: self.tolerance,
-            split_on_gap: self.split_on_gap,
-            dataset: self.dataset.clone(),
-            task_name: self.task_name.clone(),
-            language: self.language.clone(),
-        }))
-    }
-}
-
 #[derive(Args)]
 struct SqlArgs {
-    /// The query.
+    /// A read-only SQL query (DataFusion's dialect) over the tables and views.
     query: String,
     /// Which action a transition carries: `next` (actions[t+1], correct for LIBERO) or `same` (actions[t]).
     #[arg(long, default_value = "next")]
@@ -239,13 +105,8 @@ struct SqlArgs {
     /// inside the store.
     #[arg(long)]
     output: Option<PathBuf>,
-    /// Most memory the query may hold (its operators and the collected result; also
-    /// the most it may spill to disk): e.g. 512MB, 2GiB.
-    #[arg(long, default_value = "4GiB")]
-    memory_limit: raid_store::session::ByteSize,
-    /// Longest the query may run: seconds, or e.g. 30s, 5m, 1h.
-    #[arg(long, default_value = "300s", value_parser = raid_store::session::parse_duration)]
-    timeout: std::time::Duration,
+    #[command(flatten)]
+    limits: QueryLimitArgs,
     /// Run the query on a Ballista cluster (df://HOST:PORT: its scheduler) over the
     /// Parquet files of each table's current version; the catalogs (banks, runs, ...)
     /// are not served there.
@@ -292,21 +153,7 @@ pub fn run(cli: Cli) -> Result<()> {
         command => block_on(async move {
             let store = open_store(&cli.store.store)?;
             match command {
-                Command::Ingest(IngestSource::Libero {
-                    paths,
-                    dataset,
-                    batch,
-                }) => {
-                    let opts = batch.options(dataset)?;
-                    ingest(&store, Arc::new(LiberoReader), paths, opts).await
-                }
-                Command::Ingest(IngestSource::Mcap(a)) => {
-                    let reader = McapReader::new(a.mapping()?)?
-                        .with_salvage(a.salvage)
-                        .with_frame_memory(a.frame_memory.0 as usize);
-                    let opts = a.batch.options(None)?;
-                    ingest(&store, Arc::new(reader), a.paths, opts).await
-                }
+                Command::Ingest(a) => ingest_cli::ingest(&store, a).await,
                 Command::Features(a) => features_cli::features(&store, a).await,
                 Command::Stats(a) => features_cli::stats(&store, a).await,
                 Command::Encoders => features_cli::encoders(&store).await,
@@ -326,62 +173,13 @@ pub fn open_store(url: &str) -> Result<Store> {
     Store::open(url).with_context(|| format!("opening store {url}"))
 }
 
-/// The options of an ingest command, with a progress bar.
-pub fn ingest_options(dataset: Option<String>, batch: CommitLimits) -> IngestOptions {
-    IngestOptions {
-        dataset,
-        progress: true,
-        batch,
-        ..Default::default()
-    }
-}
-
-/// Ingests `paths` with `reader`, prints what happened, fills in statistics.
-pub async fn ingest(
-    store: &Store,
-    reader: Arc<dyn SourceReader>,
-    paths: Vec<PathBuf>,
-    opts: IngestOptions,
-) -> Result<()> {
-    let report = ingest_paths(store, reader, &paths, &opts).await?;
-    for (path, outcome) in &report.files {
-        match outcome {
-            FileOutcome::AlreadyIngested { sha256 } => outln!(
-                "{}: already ingested (sha256 {}), nothing added",
-                path.display(),
-                raid_schemas::short_id(sha256)
-            )?,
-            FileOutcome::Failed(err) => note!("error: {err}"),
-            FileOutcome::Ingested { .. } => {}
-        }
-    }
-    outln!("{}", report.summary())?;
-    // Normalisation statistics of the new episodes (a crash here is repaired by the
-    // next ingest or `raidstore stats`: episodes without statistics get them then).
-    let added = raid_stats::fill_missing(store).await?;
-    if added > 0 {
-        outln!("episode_stats: statistics of {added} new episode(s)")?;
-    }
-    if report.failed() > 0 {
-        bail!(
-            "{} of {} files failed; nothing of them was written",
-            report.failed(),
-            report.files.len()
-        );
-    }
-    Ok(())
-}
-
 async fn sql(store: &Store, a: SqlArgs) -> Result<()> {
     match &a.output {
         Some(path) => check_output_path(store, path)?,
         None if a.format == OutputFormat::Parquet => bail!("--format parquet needs --output FILE"),
         None => {}
     }
-    let limits = QueryLimits {
-        memory: Some(a.memory_limit),
-        timeout: Some(a.timeout),
-    };
+    let limits = a.limits.limits();
     let opts = SessionOptions {
         alignment: a.alignment,
         encoder: features_cli::session_encoder(store, a.encoder.as_deref(), &a.camera).await?,

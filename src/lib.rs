@@ -8,6 +8,8 @@ pub mod cli;
 pub mod cluster_cli;
 pub mod features_cli;
 pub mod forward;
+pub mod ingest_cli;
+pub mod limits_cli;
 pub mod out;
 pub mod process;
 pub mod service_cli;

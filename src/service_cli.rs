@@ -1,5 +1,6 @@
 //! Flags and wiring of `raidstore rebuild` and `raidstore serve`.
 
+use crate::limits_cli::QueryLimitArgs;
 use crate::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -8,7 +9,6 @@ use raid_service::{
     rebuild, serve, summary, terminated, PipelineConfig, RebuildOptions, Schedule,
     ScheduledRebuild, ServeOptions, SystemClock,
 };
-use raid_store::session::QueryLimits;
 use raid_store::Store;
 use std::path::PathBuf;
 
@@ -85,19 +85,13 @@ pub struct ServeArgs {
     /// file's first line.
     #[arg(long)]
     token_file: Option<PathBuf>,
-    /// Most memory one query may hold (its operators and its result until sent),
-    /// and separately the most it may spill to disk; a query that would pass it
-    /// fails with RESOURCE_EXHAUSTED. Each query has its own.
-    #[arg(long, default_value = "4GiB")]
-    memory_limit: raid_store::session::ByteSize,
+    #[command(flatten)]
+    limits: QueryLimitArgs,
     /// Most memory all running queries may hold together (default: no bound beyond
     /// each query's own); the query whose reservation would pass it fails with
     /// RESOURCE_EXHAUSTED.
     #[arg(long)]
     total_memory: Option<raid_store::session::ByteSize>,
-    /// Longest one query may run.
-    #[arg(long, default_value = "300s", value_parser = raid_store::session::parse_duration)]
-    timeout: std::time::Duration,
     /// Run the queries on a Ballista cluster (df://HOST:PORT: its scheduler) over the
     /// Parquet files of each table's current version; the catalogs are not served there.
     #[arg(long, value_name = "df://HOST:PORT")]
@@ -144,10 +138,7 @@ pub async fn serve_cmd(store: &Store, a: ServeArgs) -> Result<()> {
     crate::out::flush().context("writing output")?;
     let opts = ServeOptions {
         token,
-        limits: QueryLimits {
-            memory: Some(a.memory_limit),
-            timeout: Some(a.timeout),
-        },
+        limits: a.limits.limits(),
         total_memory: a.total_memory,
         rebuilds,
         cluster: a.cluster,

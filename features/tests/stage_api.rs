@@ -2,8 +2,7 @@
 //! built-in encoder over a store that the ingest library filled.
 
 use raid_features::{featurise, BuiltinEncoder, FeatureOptions};
-use raid_ingest::synth::{write_dataset, SynthOptions};
-use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
+use raid_ingest::synth::SynthOptions;
 use raid_store::datafusion::arrow::array::AsArray;
 use raid_store::datafusion::arrow::datatypes::Int64Type;
 use raid_store::output::query_read_only;
@@ -25,26 +24,16 @@ async fn ingested(
     steps: (usize, usize),
     seed: u64,
 ) -> (Store, u64) {
-    let data = dir.join("synth");
-    write_dataset(&SynthOptions {
-        out: data.clone(),
+    let synth = SynthOptions {
+        out: Default::default(),
         tasks,
         demos,
         min_steps: steps.0,
         max_steps: steps.1,
         image_size: 16,
         seed,
-    })
-    .unwrap();
-    let store = Store::open(dir.join("store").to_str().unwrap()).unwrap();
-    ingest_paths(
-        &store,
-        Arc::new(LiberoReader),
-        &[data],
-        &IngestOptions::default(),
-    )
-    .await
-    .unwrap();
+    };
+    let store = raid_testkit::ingested_store(dir, synth).await;
     let steps = count(&store, "SELECT count(*) FROM steps").await as u64;
     (store, steps)
 }

@@ -1,6 +1,6 @@
 //! Bearer-token authentication of the Flight SQL endpoint.
 
-use crate::error::ServiceError;
+use crate::error::{FieldError, ServiceError};
 use sha2::{Digest, Sha256};
 use std::path::Path;
 use subtle::ConstantTimeEq;
@@ -23,8 +23,10 @@ impl std::fmt::Debug for BearerToken {
 impl BearerToken {
     /// The token in `path`: its first line, surrounding whitespace removed.
     pub fn from_file(path: &Path) -> Result<BearerToken, ServiceError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ServiceError::Config(format!("{}: {e}", path.display())))?;
+        let text = std::fs::read_to_string(path).map_err(|error| ServiceError::Io {
+            what: path.display().to_string(),
+            error,
+        })?;
         let token = text.lines().next().unwrap_or("").trim();
         if token.is_empty() {
             // A blank first line before the token is refused rather than skipped:
@@ -34,7 +36,7 @@ impl BearerToken {
             } else {
                 "the first line is blank; the token must be on the first line"
             };
-            return Err(ServiceError::Config(format!("{}: {why}", path.display())));
+            return Err(FieldError::new(path.display().to_string(), why).into());
         }
         Ok(BearerToken::new(token))
     }

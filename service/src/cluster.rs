@@ -10,7 +10,7 @@
 //! rows as they are). Scheduler and executors reach an `s3://` store with the AWS
 //! environment variables every raidstore process reads.
 
-use crate::error::ServiceError;
+use crate::error::{FieldError, ServeStep, ServiceError};
 use ballista::prelude::SessionContextExt;
 use ballista_core::object_store::{
     runtime_env_with_s3_support, session_config_with_s3_support, session_state_with_s3_support,
@@ -69,14 +69,15 @@ pub async fn run_scheduler(
     opts: SchedulerOptions,
     bound: impl FnOnce(SocketAddr),
 ) -> Result<(), ServiceError> {
-    let cluster_err = |e: ballista_core::error::BallistaError| ServiceError::Serve(e.to_string());
+    let cluster_err =
+        |e: ballista_core::error::BallistaError| ServiceError::serve(ServeStep::Serving, e);
     // Bound first: the scheduler tells executors its port, so port 0 must be resolved.
     let listener = tokio::net::TcpListener::bind(opts.bind)
         .await
-        .map_err(|e| ServiceError::Serve(format!("binding {}: {e}", opts.bind)))?;
+        .map_err(|e| ServiceError::serve(ServeStep::Bind(opts.bind.to_string()), e))?;
     let addr = listener
         .local_addr()
-        .map_err(|e| ServiceError::Serve(e.to_string()))?;
+        .map_err(|e| ServiceError::serve(ServeStep::Serving, e))?;
     let config = SchedulerConfig {
         bind_host: addr.ip().to_string(),
         bind_port: addr.port(),
@@ -119,7 +120,7 @@ pub async fn run_executor(opts: ExecutorOptions) -> Result<(), ServiceError> {
     };
     start_executor_process(Arc::new(config))
         .await
-        .map_err(|e| ServiceError::Serve(e.to_string()))
+        .map_err(|e| ServiceError::serve(ServeStep::Serving, e))
 }
 
 /// Every function a raidstore session plans with. Ballista's default executor
@@ -132,8 +133,9 @@ fn every_function() -> BallistaFunctionRegistry {
 /// Checks that `url` names a Ballista scheduler: `df://HOST:PORT`.
 pub fn check_cluster_url(url: &str) -> Result<(), ServiceError> {
     let bad = |why: &str| {
-        ServiceError::Config(format!(
-            "--cluster `{url}`: {why} (expected df://HOST:PORT)"
+        ServiceError::from(FieldError::new(
+            format!("--cluster `{url}`"),
+            format!("{why} (expected df://HOST:PORT)"),
         ))
     };
     let parsed = url::Url::parse(url).map_err(|e| bad(&e.to_string()))?;
@@ -165,7 +167,7 @@ pub async fn cluster_session(
         .build();
     let ctx = SessionContext::remote_with_state(url, state)
         .await
-        .map_err(|e| ServiceError::Serve(format!("cluster {url}: {e}")))?;
+        .map_err(|e| ServiceError::serve(ServeStep::Cluster(url.to_string()), e))?;
     let versions = store.register_listings(&ctx, &opts).await?;
     Ok((ctx, versions))
 }

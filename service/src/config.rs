@@ -4,7 +4,8 @@
 //!
 //! ```toml
 //! [[source]]
-//! format = "libero"                 # or "mcap" (then `mapping` is required)
+//! format = "libero"                 # a format of ingest's registry: libero, mcap
+//!                                   # (mcap needs `mapping`, a topic mapping file)
 //! paths = ["demos/*.hdf5"]          # files, folders or globs, or s3:// prefixes
 //!                                   # and key globs ("s3://bucket/demos/**/*.hdf5")
 //! dataset = "libero_spatial"        # optional: else each file's own
@@ -24,7 +25,8 @@
 //! timezone = "UTC"                  # whose calendar date the dated tag takes
 //! ```
 
-use crate::error::ServiceError;
+use crate::error::{ConfigError, FieldError, ServiceError};
+use raid_ingest::registry::{self, Setting};
 use raid_schemas::bank::Selection;
 use raid_schemas::ids::EncoderId;
 use raid_schemas::{Alignment, Protocol};
@@ -53,22 +55,20 @@ pub struct PipelineConfig {
     pub lease: LeaseSpec,
 }
 
-/// The format of a source's files.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SourceFormat {
-    /// LIBERO / robomimic HDF5.
-    Libero,
-    /// ROS 2 MCAP logs (with a topic mapping).
-    Mcap,
+/// The tag a rebuild moves (and the stem of its dated tags).
+pub const NIGHTLY: &str = "nightly";
+
+/// What a source path names: a local path or glob, or an object-store URL.
+pub(crate) fn is_url(path: &str) -> bool {
+    path.contains("://")
 }
 
 /// One source of demos.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SourceSpec {
-    /// File format.
-    pub format: SourceFormat,
+    /// The name of a format of ingest's registry (`raid_ingest::registry`).
+    pub format: String,
     /// Files, folders or glob patterns.
     pub paths: Vec<String>,
     /// Dataset name for every file (default: what each file says).
@@ -150,7 +150,7 @@ impl TagSpec {
     pub fn dated_tag(&self, start: chrono::DateTime<chrono::Utc>) -> String {
         let tz: chrono_tz::Tz = self.timezone.parse().expect("checked at load");
         let date = start.with_timezone(&tz).format("%Y-%m-%d");
-        format!("{}-{date}", crate::rebuild::NIGHTLY)
+        format!("{NIGHTLY}-{date}")
     }
 }
 
@@ -184,16 +184,19 @@ pub const MAX_TTL_SECONDS: u64 = 30 * 24 * 3600;
 impl LeaseSpec {
     /// The lease's ttl, checked to be between 1 s and [`MAX_TTL_SECONDS`]; the error
     /// names the key.
-    pub fn ttl(&self) -> Result<chrono::Duration, String> {
+    pub fn ttl(&self) -> Result<chrono::Duration, FieldError> {
         let s = self.ttl_seconds;
+        let out_of_range = || {
+            FieldError::new(
+                "lease.ttl_seconds",
+                format!("{s} is out of range (1 to {MAX_TTL_SECONDS}, 30 days)"),
+            )
+        };
         if !(1..=MAX_TTL_SECONDS).contains(&s) {
-            return Err(format!(
-                "lease.ttl_seconds: {s} is out of range (1 to {MAX_TTL_SECONDS}, 30 days)"
-            ));
+            return Err(out_of_range());
         }
         // In range, so it fits an i64 and a chrono duration.
-        chrono::Duration::try_seconds(s as i64)
-            .ok_or_else(|| format!("lease.ttl_seconds: {s} is out of range"))
+        chrono::Duration::try_seconds(s as i64).ok_or_else(out_of_range)
     }
 }
 
@@ -228,7 +231,7 @@ fn default_ttl() -> u64 {
 /// A pipeline file as loaded: the config (paths made absolute) and its sha256.
 #[derive(Debug, Clone)]
 pub struct LoadedConfig {
-    /// The config.
+    /// The parsed config, its paths made absolute against the file's folder.
     pub config: PipelineConfig,
     /// sha256 of the file's bytes.
     pub sha256: String,
@@ -239,16 +242,23 @@ pub struct LoadedConfig {
 impl PipelineConfig {
     /// Reads and checks `path`; every error names the file and the field.
     pub fn load(path: &Path) -> Result<LoadedConfig, ServiceError> {
-        let file = path.display();
-        let bytes = std::fs::read(path)
-            .map_err(|e| ServiceError::Config(format!("{file}: cannot read: {e}")))?;
-        let text = std::str::from_utf8(&bytes)
-            .map_err(|e| ServiceError::Config(format!("{file}: not UTF-8: {e}")))?;
+        let file = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|error| ConfigError::Read {
+            file: file.clone(),
+            error,
+        })?;
+        let text = std::str::from_utf8(&bytes).map_err(|error| ConfigError::NotUtf8 {
+            file: file.clone(),
+            error,
+        })?;
         let mut config: PipelineConfig =
-            toml::from_str(text).map_err(|e| ServiceError::Config(format!("{file}: {e}")))?;
+            toml::from_str(text).map_err(|error| ConfigError::Toml {
+                file: file.clone(),
+                error,
+            })?;
         config
             .check()
-            .map_err(|e| ServiceError::Config(format!("{file}: {e}")))?;
+            .map_err(|error| ConfigError::Invalid { file, error })?;
         let base = path.parent().unwrap_or(Path::new("."));
         config.resolve_paths(base);
         Ok(LoadedConfig {
@@ -259,58 +269,27 @@ impl PipelineConfig {
     }
 
     /// The checks serde cannot make, each naming the field.
-    fn check(&self) -> Result<(), String> {
+    fn check(&self) -> Result<(), FieldError> {
         for (i, s) in self.sources.iter().enumerate() {
-            if s.paths.is_empty() {
-                return Err(format!("source[{i}].paths: empty"));
-            }
-            for p in s.paths.iter().filter(|p| crate::sources::is_url(p)) {
-                check_object_url(p).map_err(|e| format!("source[{i}].paths: `{p}`: {e}"))?;
-            }
-            match (s.format, &s.mapping) {
-                (SourceFormat::Mcap, None) => {
-                    return Err(format!(
-                        "source[{i}].mapping: an mcap source needs a mapping"
-                    ))
-                }
-                (SourceFormat::Libero, Some(_)) => {
-                    return Err(format!(
-                        "source[{i}].mapping: only an mcap source takes a mapping"
-                    ))
-                }
-                _ => {}
-            }
-            if s.salvage && s.format != SourceFormat::Mcap {
-                return Err(format!(
-                    "source[{i}].salvage: only an mcap source can be salvaged"
-                ));
-            }
+            s.check(i)?;
         }
         let mut names = std::collections::HashSet::new();
         for (i, b) in self.banks.iter().enumerate() {
-            raid_schemas::bank::check_name("bank", &b.name)
-                .map_err(|e| format!("bank[{i}].name: {e}"))?;
+            b.check(i)?;
             if !names.insert(&b.name) {
-                return Err(format!("bank[{i}].name: `{}` appears twice", b.name));
-            }
-            if !(0.0..1.0).contains(&b.val_fraction) {
-                return Err(format!(
-                    "bank[{i}].val_fraction: {} is not in [0, 1)",
-                    b.val_fraction
+                return Err(FieldError::new(
+                    format!("bank[{i}].name"),
+                    format!("`{}` appears twice", b.name),
                 ));
-            }
-            if b.demos.is_some() && b.demos_per_task.is_some() {
-                return Err(format!("bank[{i}]: give demos or demos_per_task, not both"));
-            }
-            if let Some(t) = &b.tasks {
-                raid_bank::selection::parse_tasks(t)
-                    .map_err(|e| format!("bank[{i}].tasks: {e}"))?;
             }
         }
         if let Err(e) = self.tags.timezone.parse::<chrono_tz::Tz>() {
-            return Err(format!(
-                "tags.timezone: `{}`: {e} (an IANA name such as Europe/Berlin)",
-                self.tags.timezone
+            return Err(FieldError::new(
+                "tags.timezone",
+                format!(
+                    "`{}`: {e} (an IANA name such as Europe/Berlin)",
+                    self.tags.timezone
+                ),
             ));
         }
         self.lease.ttl()?;
@@ -330,13 +309,7 @@ impl PipelineConfig {
             s.paths = s
                 .paths
                 .iter()
-                .map(|p| {
-                    if crate::sources::is_url(p) {
-                        p.clone()
-                    } else {
-                        abs(p)
-                    }
-                })
+                .map(|p| if is_url(p) { p.clone() } else { abs(p) })
                 .collect();
             s.mapping = s.mapping.as_ref().map(|m| base.join(m));
         }
@@ -354,22 +327,84 @@ impl PipelineConfig {
     }
 }
 
-/// A source URL must name a bucket of an object store this build reads.
-fn check_object_url(p: &str) -> Result<(), String> {
-    let url = url::Url::parse(p).map_err(|e| e.to_string())?;
+/// A source URL must name a bucket of an object store this build reads; the
+/// problem otherwise.
+fn object_url_problem(p: &str) -> Option<String> {
+    let url = match url::Url::parse(p) {
+        Ok(url) => url,
+        Err(e) => return Some(e.to_string()),
+    };
     if !matches!(url.scheme(), "s3" | "s3a") {
-        return Err(format!(
+        return Some(format!(
             "unsupported scheme `{}` (sources are local paths or s3:// URLs)",
             url.scheme()
         ));
     }
-    if url.host_str().is_none_or(str::is_empty) {
-        return Err("no bucket".into());
+    url.host_str()
+        .is_none_or(str::is_empty)
+        .then(|| "no bucket".to_string())
+}
+
+impl SourceSpec {
+    /// The settings of ingest's registry this source gives.
+    pub fn settings(&self) -> Vec<Setting> {
+        let mut given = Vec::new();
+        if self.mapping.is_some() {
+            given.push(Setting::Mapping);
+        }
+        if self.salvage {
+            given.push(Setting::Salvage);
+        }
+        given
     }
-    Ok(())
+
+    /// Checks source `i`: its paths, its format, and the settings the format takes.
+    fn check(&self, i: usize) -> Result<(), FieldError> {
+        if self.paths.is_empty() {
+            return Err(FieldError::new(format!("source[{i}].paths"), "empty"));
+        }
+        for p in self.paths.iter().filter(|p| is_url(p)) {
+            if let Some(problem) = object_url_problem(p) {
+                return Err(FieldError::new(
+                    format!("source[{i}].paths"),
+                    format!("`{p}`: {problem}"),
+                ));
+            }
+        }
+        let format = registry::format(&self.format)
+            .map_err(|e| FieldError::new(format!("source[{i}].format"), e))?;
+        format.check(&self.settings()).map_err(|e| {
+            let setting = e.setting().map_or("format", Setting::name);
+            FieldError::new(format!("source[{i}].{setting}"), e)
+        })
+    }
 }
 
 impl BankSpec {
+    /// Checks bank `i`'s name, fraction, sizes and tasks (not the uniqueness of its
+    /// name, which needs the others).
+    fn check(&self, i: usize) -> Result<(), FieldError> {
+        raid_schemas::bank::check_name("bank", &self.name)
+            .map_err(|e| FieldError::new(format!("bank[{i}].name"), e))?;
+        if !(0.0..1.0).contains(&self.val_fraction) {
+            return Err(FieldError::new(
+                format!("bank[{i}].val_fraction"),
+                format!("{} is not in [0, 1)", self.val_fraction),
+            ));
+        }
+        if self.demos.is_some() && self.demos_per_task.is_some() {
+            return Err(FieldError::new(
+                format!("bank[{i}]"),
+                "give demos or demos_per_task, not both",
+            ));
+        }
+        if let Some(t) = &self.tasks {
+            raid_bank::selection::parse_tasks(t)
+                .map_err(|e| FieldError::new(format!("bank[{i}].tasks"), e))?;
+        }
+        Ok(())
+    }
+
     /// The selection `bank build` would make of this spec, with the encoder's id.
     pub fn selection(&self, encoder_id: EncoderId) -> Selection {
         Selection {

@@ -17,6 +17,7 @@ pub mod rebuild;
 pub mod schedule;
 pub mod serve;
 mod sources;
+pub mod workflows;
 
 pub use config::PipelineConfig;
 pub use error::ServiceError;

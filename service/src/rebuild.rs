@@ -6,8 +6,8 @@
 //! whose input tables have not moved since its `nightly` snapshot was built is not
 //! even rebuilt: its manifest records the table versions it read.
 
-use crate::config::{BankSpec, LoadedConfig};
-use crate::error::ServiceError;
+use crate::config::{BankSpec, LoadedConfig, NIGHTLY};
+use crate::error::{FieldError, ServiceError};
 use crate::lease::{default_owner, Lease};
 use crate::sources::{ingest_planned, plan_source};
 use chrono::{DateTime, SecondsFormat, Utc};
@@ -89,10 +89,10 @@ pub async fn rebuild(
     let start = opts.now();
     let owner = opts.owner.clone().unwrap_or_else(default_owner);
     let c = &config.config;
-    let ttl = c.lease.ttl().map_err(ServiceError::Config)?;
+    let ttl = c.lease.ttl()?;
     let ttl_std = ttl
         .to_std()
-        .map_err(|e| ServiceError::Config(format!("lease.ttl_seconds: {e}")))?;
+        .map_err(|e| FieldError::new("lease.ttl_seconds", e))?;
     let wait = std::time::Duration::from_secs(c.lease.wait_seconds);
     let mut lease = tokio::select! {
         lease = Lease::acquire_waiting(store, REBUILD_LEASE, &owner, ttl, wait, Utc::now) => lease?,
@@ -177,8 +177,8 @@ async fn run_stages(
     // Every source is listed before any is read, so one that names nothing stops
     // the rebuild before it has ingested anything.
     let mut planned = Vec::with_capacity(c.sources.len());
-    for source in &c.sources {
-        planned.push(plan_source(source, &known, &mut record).await?);
+    for (i, source) in c.sources.iter().enumerate() {
+        planned.push(plan_source(i, source, &known, &mut record).await?);
     }
     for p in planned {
         ingest_planned(store, p, opts.progress, &mut record).await?;
@@ -321,9 +321,6 @@ async fn rebuild_bank(
         tags_moved,
     })
 }
-
-/// The tag a rebuild moves (and the stem of its dated tags).
-pub const NIGHTLY: &str = "nightly";
 
 /// A human summary of a rebuild: what was added and each bank's old → new id.
 pub fn summary(r: &RebuildRecord) -> String {

@@ -2,7 +2,7 @@
 //! a clock that tests can drive, and a loop that starts a job at each occurrence
 //! unless the previous one is still running.
 
-use crate::error::ServiceError;
+use crate::error::{FieldError, ServiceError};
 use chrono::{DateTime, Utc};
 use chrono_tz::Tz;
 use croner::Cron;
@@ -25,18 +25,19 @@ pub struct Schedule {
 impl Schedule {
     /// Parses `expr` and the IANA zone name `tz`; errors name the flag at fault.
     pub fn parse(expr: &str, tz: &str) -> Result<Schedule, ServiceError> {
-        let cron = Cron::from_str(expr)
-            .map_err(|e| ServiceError::Config(format!("--schedule `{expr}`: {e}")))?;
+        let cron =
+            Cron::from_str(expr).map_err(|e| FieldError::new(format!("--schedule `{expr}`"), e))?;
         let tz = Tz::from_str(tz).map_err(|e| {
-            ServiceError::Config(format!(
-                "--timezone `{tz}`: {e} (an IANA name such as Europe/Berlin)"
-            ))
+            FieldError::new(
+                format!("--timezone `{tz}`"),
+                format!("{e} (an IANA name such as Europe/Berlin)"),
+            )
         })?;
         let schedule = Schedule { cron, tz };
         if schedule.next_after(Utc::now()).is_none() {
-            return Err(ServiceError::Config(format!(
-                "--schedule `{expr}` never fires again"
-            )));
+            return Err(
+                FieldError::new(format!("--schedule `{expr}`"), "it never fires again").into(),
+            );
         }
         Ok(schedule)
     }
@@ -159,7 +160,7 @@ pub enum ScheduleEvent {
 /// event goes to `tracing` and, when given, to `events`. Returns the job still
 /// running at the stop, if any, for the caller to await. The first occurrence is the
 /// first after the clock's time when this is called.
-pub fn run_schedule<J, F>(
+pub fn run_schedule<J, F, E>(
     schedule: Schedule,
     clock: Arc<dyn Clock>,
     job: J,
@@ -168,7 +169,8 @@ pub fn run_schedule<J, F>(
 ) -> impl Future<Output = Option<JoinHandle<()>>> + Send + 'static
 where
     J: Fn(DateTime<Utc>) -> F + Send + Sync + 'static,
-    F: Future<Output = Result<(), String>> + Send + 'static,
+    F: Future<Output = Result<(), E>> + Send + 'static,
+    E: std::fmt::Display + Send + 'static,
 {
     // The schedule counts from its creation, not from the first poll of the future.
     let mut after = clock.now();
@@ -223,7 +225,7 @@ where
                         // The job in a task of its own, so that a panic in it is
                         // an error of this run, not a schedule stuck as busy.
                         let error = match tokio::spawn(fut).await {
-                            Ok(result) => result.err(),
+                            Ok(result) => result.err().map(|e| e.to_string()),
                             Err(e) => Some(format!("the job panicked: {e}")),
                         };
                         busy.store(false, Ordering::SeqCst);

@@ -3,7 +3,7 @@
 
 use crate::auth::BearerToken;
 use crate::config::LoadedConfig;
-use crate::error::ServiceError;
+use crate::error::{ServeStep, ServiceError};
 use crate::flight::SqlEndpoint;
 use crate::health::{rfc3339, Health, RebuildOutcome};
 use crate::rebuild::{rebuild, summary, RebuildOptions};
@@ -126,7 +126,7 @@ async fn serve_endpoint(
         .add_service(service)
         .serve_with_incoming_shutdown(incoming, stopping)
         .await
-        .map_err(|e| ServiceError::Serve(e.to_string()))
+        .map_err(|e| ServiceError::serve(ServeStep::Serving, e))
 }
 
 /// The scheduler's job: one rebuild, its outcome recorded for `healthz`.
@@ -135,7 +135,7 @@ fn rebuild_job(
     config: Arc<LoadedConfig>,
     health: Arc<Health>,
     cancel: Arc<AtomicBool>,
-) -> impl Fn(DateTime<Utc>) -> futures::future::BoxFuture<'static, Result<(), String>>
+) -> impl Fn(DateTime<Utc>) -> futures::future::BoxFuture<'static, Result<(), ServiceError>>
        + Send
        + Sync
        + 'static {
@@ -164,7 +164,7 @@ fn rebuild_job(
                 },
             };
             health.finished(outcome);
-            result.map(|_| ()).map_err(|e| e.to_string())
+            result.map(|_| ())
         })
     }
 }

@@ -4,11 +4,10 @@
 //! prefix by its URL, size, last-modified time and entity tag, and it is fetched
 //! to a local copy only when it is new. Neither kind is opened when it is known.
 
-use crate::config::{SourceFormat, SourceSpec};
-use crate::error::ServiceError;
-use raid_ingest::{
-    ingest_paths, FileOutcome, IngestOptions, LiberoReader, McapReader, SourceReader, TopicMapping,
-};
+use crate::config::{is_url, SourceSpec};
+use crate::error::{FieldError, ServiceError};
+use raid_ingest::registry::{self, ReaderSettings};
+use raid_ingest::{ingest_paths, FileOutcome, IngestOptions, SourceReader, TopicMapping};
 use raid_schemas::{KnownFile, RebuildRecord};
 use raid_store::remote::{fetch_remote, list_remote, RemoteObject};
 use raid_store::Store;
@@ -20,11 +19,6 @@ use url::Url;
 /// New objects fetched (and their local copies kept) at a time, so a night with
 /// many new demos never needs room for all of them at once.
 const FETCH_BATCH: usize = 16;
-
-/// What a source path names: a local path or glob, or an object-store URL.
-pub(crate) fn is_url(path: &str) -> bool {
-    path.contains("://")
-}
 
 /// One source's files as a rebuild found them: the known ones are recorded as
 /// unchanged, the new ones wait for [`ingest_planned`].
@@ -40,11 +34,12 @@ pub(crate) struct Planned<'a> {
 /// names nothing (a missing file or folder, a glob or URL that matches nothing) is
 /// an error naming it; an empty folder is not.
 pub(crate) async fn plan_source<'a>(
+    index: usize,
     source: &'a SourceSpec,
     known: &HashSet<KnownFile>,
     record: &mut RebuildRecord,
 ) -> Result<Planned<'a>, ServiceError> {
-    let reader = reader_of(source)?;
+    let reader = reader_of(index, source)?;
     let (urls, paths): (Vec<&String>, Vec<&String>) = source.paths.iter().partition(|p| is_url(p));
     let mut local = Vec::new();
     for file in raid_ingest::job::expand(&expand_globs(&paths)?, reader.extensions())? {
@@ -94,19 +89,21 @@ pub(crate) async fn ingest_planned(
     ingest.objects(planned.remote, record).await
 }
 
-/// The reader of a source's format (an MCAP source's with its mapping).
-fn reader_of(source: &SourceSpec) -> Result<Arc<dyn SourceReader>, ServiceError> {
-    Ok(match source.format {
-        SourceFormat::Libero => Arc::new(LiberoReader),
-        SourceFormat::Mcap => {
-            let path = source.mapping.as_ref().expect("checked at load");
-            let mapping = TopicMapping::from_toml_file(path)
-                .map_err(|e| ServiceError::Config(e.to_string()))?;
-            let reader =
-                McapReader::new(mapping).map_err(|e| ServiceError::Config(e.to_string()))?;
-            Arc::new(reader.with_salvage(source.salvage))
-        }
-    })
+/// The reader of a source's format, made through ingest's registry (a mapping
+/// file read here).
+fn reader_of(index: usize, source: &SourceSpec) -> Result<Arc<dyn SourceReader>, ServiceError> {
+    let bad = |error| ServiceError::Reader { index, error };
+    let format = registry::format(&source.format).map_err(bad)?;
+    let mapping = match &source.mapping {
+        Some(path) => Some(TopicMapping::from_toml_file(path).map_err(|e| bad(e.into()))?),
+        None => None,
+    };
+    let settings = ReaderSettings {
+        mapping,
+        salvage: source.salvage,
+        frame_memory: None,
+    };
+    format.reader(settings).map_err(bad)
 }
 
 /// A file that is still exactly as the last rebuild found it: seen, not read.
@@ -208,8 +205,9 @@ impl Ingest<'_> {
         record: &mut RebuildRecord,
     ) -> Result<(), ServiceError> {
         for batch in new.chunks(FETCH_BATCH) {
-            let dir = tempfile::tempdir().map_err(|e| {
-                ServiceError::Config(format!("cannot make a folder for fetched sources: {e}"))
+            let dir = tempfile::tempdir().map_err(|error| ServiceError::Io {
+                what: "cannot make a folder for fetched sources".into(),
+                error,
             })?;
             let mut files = Vec::new();
             for (i, (object, k)) in batch.iter().enumerate() {
@@ -251,7 +249,8 @@ async fn matching_objects(
     pattern: &str,
     extensions: &[&str],
 ) -> Result<Vec<RemoteObject>, ServiceError> {
-    let bad = |why: String| ServiceError::Config(format!("source path `{pattern}`: {why}"));
+    let bad =
+        |why: String| ServiceError::from(FieldError::new(format!("source path `{pattern}`"), why));
     let url = Url::parse(pattern).map_err(|e| bad(e.to_string()))?;
     let key = url.path().trim_start_matches('/').to_string();
     let Some(glob_at) = glob_start(&key) else {
@@ -362,7 +361,9 @@ fn status_change(_: &std::fs::Metadata) -> (i128, u64) {
 /// path that does not exist, or a glob that matches nothing, is an error naming
 /// it, as `ingest` refuses it; a dangling link is kept, to fail alone when read.
 fn expand_globs(paths: &[&String]) -> Result<Vec<PathBuf>, ServiceError> {
-    let bad = |p: &str, why: String| ServiceError::Config(format!("source path `{p}`: {why}"));
+    let bad = |p: &str, why: String| {
+        ServiceError::from(FieldError::new(format!("source path `{p}`"), why))
+    };
     let mut out: Vec<PathBuf> = Vec::new();
     for p in paths {
         if glob_start(p).is_some() {

@@ -41,7 +41,10 @@ struct Module {
 type Tree = BTreeMap<Vec<String>, Module>;
 
 fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
 }
 
 fn is_cfg_test(attrs: &[syn::Attribute]) -> bool {
@@ -72,7 +75,11 @@ fn item_attrs(item: &syn::Item) -> &[syn::Attribute] {
 
 /// Every path a use tree names, flattened (`a::{b, c::*}` → `a::b`, `a::c::*`), with
 /// the name it binds (the last segment, or the `as` name).
-fn flatten_use(tree: &syn::UseTree, prefix: &mut Vec<String>, out: &mut Vec<(Vec<String>, String)>) {
+fn flatten_use(
+    tree: &syn::UseTree,
+    prefix: &mut Vec<String>,
+    out: &mut Vec<(Vec<String>, String)>,
+) {
     match tree {
         syn::UseTree::Path(p) => {
             prefix.push(p.ident.to_string());
@@ -127,7 +134,8 @@ impl<'ast> Visit<'ast> for Paths {
         self.paths.extend(out.into_iter().map(|(p, _)| p));
     }
     fn visit_path(&mut self, p: &'ast syn::Path) {
-        self.paths.push(p.segments.iter().map(|s| s.ident.to_string()).collect());
+        self.paths
+            .push(p.segments.iter().map(|s| s.ident.to_string()).collect());
         syn::visit::visit_path(self, p);
     }
 }
@@ -139,7 +147,11 @@ fn child_file(parent: &Path, name: &str, path_attr: Option<String>) -> PathBuf {
         return dir.join(p);
     }
     let stem = parent.file_stem().unwrap().to_str().unwrap();
-    let base = if ["lib", "main", "mod"].contains(&stem) { dir.to_path_buf() } else { dir.join(stem) };
+    let base = if ["lib", "main", "mod"].contains(&stem) {
+        dir.to_path_buf()
+    } else {
+        dir.join(stem)
+    };
     let flat = base.join(format!("{name}.rs"));
     if flat.exists() {
         flat
@@ -149,25 +161,35 @@ fn child_file(parent: &Path, name: &str, path_attr: Option<String>) -> PathBuf {
 }
 
 fn path_attr(attrs: &[syn::Attribute]) -> Option<String> {
-    attrs.iter().find(|a| a.path().is_ident("path")).and_then(|a| match &a.meta {
-        syn::Meta::NameValue(nv) => match &nv.value {
-            syn::Expr::Lit(syn::ExprLit { lit: syn::Lit::Str(s), .. }) => Some(s.value()),
+    attrs
+        .iter()
+        .find(|a| a.path().is_ident("path"))
+        .and_then(|a| match &a.meta {
+            syn::Meta::NameValue(nv) => match &nv.value {
+                syn::Expr::Lit(syn::ExprLit {
+                    lit: syn::Lit::Str(s),
+                    ..
+                }) => Some(s.value()),
+                _ => None,
+            },
             _ => None,
-        },
-        _ => None,
-    })
+        })
 }
 
 /// A crate root or `mod.rs`, whose `pub use`s only re-export.
 fn is_facade(file: &Path) -> bool {
-    file.file_name().is_some_and(|n| n == "lib.rs" || n == "mod.rs" || n == "main.rs")
+    file.file_name()
+        .is_some_and(|n| n == "lib.rs" || n == "mod.rs" || n == "main.rs")
 }
 
 /// Reads module `at` from `file` and, recursively, its file-backed children.
 fn read_module(tree: &mut Tree, at: Vec<String>, file: PathBuf) {
     let text = std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
     let parsed = syn::parse_file(&text).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
-    let mut module = Module { file: file.clone(), ..Module::default() };
+    let mut module = Module {
+        file: file.clone(),
+        ..Module::default()
+    };
     let mut visitor = Paths::default();
     for item in &parsed.items {
         if is_cfg_test(item_attrs(item)) {
@@ -178,9 +200,18 @@ fn read_module(tree: &mut Tree, at: Vec<String>, file: PathBuf) {
                 let mut child = at.clone();
                 child.push(m.ident.to_string());
                 module.children.insert(m.ident.to_string(), child.clone());
-                read_module(tree, child, child_file(&file, &m.ident.to_string(), path_attr(&m.attrs)));
+                read_module(
+                    tree,
+                    child,
+                    child_file(&file, &m.ident.to_string(), path_attr(&m.attrs)),
+                );
             }
-            syn::Item::Use(u) if matches!(u.vis, syn::Visibility::Public(_) | syn::Visibility::Restricted(_)) => {
+            syn::Item::Use(u)
+                if matches!(
+                    u.vis,
+                    syn::Visibility::Public(_) | syn::Visibility::Restricted(_)
+                ) =>
+            {
                 let mut out = Vec::new();
                 flatten_use(&u.tree, &mut Vec::new(), &mut out);
                 for (path, bound) in out {
@@ -253,7 +284,9 @@ fn graph(tree: &Tree) -> BTreeMap<PathBuf, BTreeSet<PathBuf>> {
         let from = module.file.clone();
         let targets = edges.entry(from.clone()).or_default();
         for path in &module.paths {
-            let Some((base, rest)) = anchor(tree, at, path) else { continue };
+            let Some((base, rest)) = anchor(tree, at, path) else {
+                continue;
+            };
             let to = &tree[&resolve(tree, base, &rest, 0)].file;
             if *to != from {
                 targets.insert(to.clone());
@@ -305,7 +338,13 @@ fn cycles(edges: &BTreeMap<PathBuf, BTreeSet<PathBuf>>) -> Vec<Vec<PathBuf>> {
             low
         }
     }
-    let mut t = Tarjan { edges, index: BTreeMap::new(), stack: Vec::new(), on_stack: BTreeSet::new(), found: Vec::new() };
+    let mut t = Tarjan {
+        edges,
+        index: BTreeMap::new(),
+        stack: Vec::new(),
+        on_stack: BTreeSet::new(),
+        found: Vec::new(),
+    };
     for v in edges.keys() {
         if !t.index.contains_key(v) {
             t.visit(v);
@@ -336,28 +375,52 @@ fn no_file_of_a_crate_imports_a_file_that_imports_it_back() {
             found.push(files.join(" <-> "));
         }
     }
-    assert!(found.is_empty(), "{} import cycle(s) between files:\n  {}", found.len(), found.join("\n  "));
+    assert!(
+        found.is_empty(),
+        "{} import cycle(s) between files:\n  {}",
+        found.len(),
+        found.join("\n  ")
+    );
 }
 
 #[test]
 fn a_cycle_through_a_reexport_is_found() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("lib.rs"), "mod a; mod b; pub use b::Thing;").unwrap();
-    std::fs::write(dir.path().join("a.rs"), "pub fn f() -> crate::Thing { todo!() }").unwrap();
-    std::fs::write(dir.path().join("b.rs"), "pub struct Thing; fn g() { super::a::f(); }").unwrap();
+    std::fs::write(
+        dir.path().join("a.rs"),
+        "pub fn f() -> crate::Thing { todo!() }",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("b.rs"),
+        "pub struct Thing; fn g() { super::a::f(); }",
+    )
+    .unwrap();
     let mut tree = Tree::new();
     read_module(&mut tree, Vec::new(), dir.path().join("lib.rs"));
     let found = cycles(&graph(&tree));
     assert_eq!(found.len(), 1, "{found:?}");
-    assert_eq!(found[0], vec![dir.path().join("a.rs"), dir.path().join("b.rs")]);
+    assert_eq!(
+        found[0],
+        vec![dir.path().join("a.rs"), dir.path().join("b.rs")]
+    );
 }
 
 #[test]
 fn test_modules_and_one_way_imports_are_no_cycle() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("lib.rs"), "mod a; mod b;").unwrap();
-    std::fs::write(dir.path().join("a.rs"), "use crate::b::g; pub fn f() { g() }").unwrap();
-    std::fs::write(dir.path().join("b.rs"), "pub fn g() {}\n#[cfg(test)]\nmod tests { use crate::a::f; }").unwrap();
+    std::fs::write(
+        dir.path().join("a.rs"),
+        "use crate::b::g; pub fn f() { g() }",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("b.rs"),
+        "pub fn g() {}\n#[cfg(test)]\nmod tests { use crate::a::f; }",
+    )
+    .unwrap();
     let mut tree = Tree::new();
     read_module(&mut tree, Vec::new(), dir.path().join("lib.rs"));
     assert!(cycles(&graph(&tree)).is_empty());

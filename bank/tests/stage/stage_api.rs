@@ -2,9 +2,7 @@
 //! store that the ingest, features and stats libraries prepared.
 
 use raid_bank::{build_bank, load_ref};
-use raid_features::{featurise, BuiltinEncoder, FeatureOptions};
-use raid_ingest::synth::{write_dataset, SynthOptions, DATASET};
-use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
+use raid_ingest::synth::DATASET;
 use raid_schemas::bank::Selection;
 use raid_schemas::ids::EncoderId;
 use raid_schemas::{Alignment, Protocol};
@@ -21,41 +19,9 @@ const CAMERA: &str = "agentview";
 /// A store holding 2 tasks x 3 synthetic demos of 8-10 steps (32 px), their
 /// built-in features and statistics; returns it with the encoder's id.
 async fn prepared_store(dir: &std::path::Path) -> (Store, EncoderId) {
-    let data = dir.join("synth");
-    write_dataset(&SynthOptions {
-        out: data.clone(),
-        tasks: 2,
-        demos: 3,
-        min_steps: 8,
-        max_steps: 10,
-        image_size: 32,
-        seed: 5,
-    })
-    .unwrap();
-    let store = Store::open(dir.join("store").to_str().unwrap()).unwrap();
-    let ingested = ingest_paths(
-        &store,
-        Arc::new(LiberoReader),
-        &[data],
-        &IngestOptions::default(),
-    )
-    .await
-    .unwrap();
-    assert_eq!(ingested.failed(), 0);
-    let opts = FeatureOptions {
-        batch: 32,
-        commit_every: 4096,
-        limit: None,
-        progress: false,
-        ..Default::default()
-    };
-    let features = featurise(&store, Box::new(BuiltinEncoder::new(CAMERA)), None, &opts)
-        .await
-        .unwrap();
-    assert_eq!(features.remaining, 0);
-    assert_eq!(raid_stats::fill_missing(&store).await.unwrap(), 6);
-    let id = features.encoder.id.to_string();
-    (store, EncoderId::from_stored(&id))
+    let prepared = raid_testkit::featurised_store(dir, raid_testkit::small_synth(5), CAMERA).await;
+    assert_eq!(prepared.stats_added, 6);
+    (prepared.store, prepared.encoder_id)
 }
 
 fn selection(encoder_id: EncoderId, protocol: Protocol) -> Selection {

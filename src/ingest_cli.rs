@@ -1,0 +1,246 @@
+//! `raidstore ingest FORMAT PATH...`: the format is looked up in ingest's registry
+//! (`raid_ingest::registry`), which says which settings it takes; the flags below
+//! are parsed into those settings and handed to one library call.
+
+use crate::shard_cli::ShardArgs;
+use crate::{note, outln};
+use anyhow::{bail, Context, Result};
+use clap::builder::{PossibleValue, PossibleValuesParser};
+use clap::Args;
+use raid_ingest::registry::{self, ReaderSettings, Setting};
+use raid_ingest::resample::Matching;
+use raid_ingest::{CommitLimits, FileOutcome, IngestOptions, TopicMapping};
+use raid_store::session::ByteSize;
+use raid_store::Store;
+use std::path::PathBuf;
+
+/// `raidstore ingest`.
+#[derive(Args)]
+pub struct IngestArgs {
+    /// The source format (its registry entry says which settings below it takes).
+    #[arg(value_parser = formats())]
+    format: String,
+    /// Files or directories to ingest.
+    #[arg(required = true)]
+    paths: Vec<PathBuf>,
+    /// Dataset name (default: what each file says: the LIBERO suite of its bddl path,
+    /// `mcap` for a log).
+    #[arg(long)]
+    dataset: Option<String>,
+    #[command(flatten)]
+    batch: CommitArgs,
+    #[command(flatten)]
+    mapping: MappingArgs,
+    /// Read a truncated or damaged file (a recorder that crashed) up to its first
+    /// damaged record instead of refusing it; its episodes' attrs record the salvage.
+    #[arg(long)]
+    salvage: bool,
+    /// Most memory a file's decoded frames may take at once: a log with more is read
+    /// in two passes, its frames decoded again chunk by chunk (e.g. 256MiB, the
+    /// default; 1 reads every log in two passes).
+    #[arg(long)]
+    frame_memory: Option<ByteSize>,
+}
+
+/// The registry's formats, each with its one-line description, for `--help`.
+fn formats() -> PossibleValuesParser {
+    PossibleValuesParser::new(
+        registry::FORMATS
+            .iter()
+            .map(|f| PossibleValue::new(f.name).help(f.about)),
+    )
+}
+
+/// How many sources one batch of commits carries (each source stays all-or-nothing),
+/// and which shard of the sources this process ingests.
+#[derive(Args)]
+struct CommitArgs {
+    /// Commit staged sources once their staged data (step files as written, and rows) holds this many bytes (e.g. 256MiB).
+    #[arg(long, default_value = "64MiB")]
+    commit_bytes: ByteSize,
+    /// Commit staged sources once this many are staged.
+    #[arg(long, default_value_t = raid_ingest::DEFAULT_COMMIT_FILES)]
+    commit_files: usize,
+    #[command(flatten)]
+    shard: ShardArgs,
+}
+
+/// The topic mapping of a format that takes one (`mcap`): a TOML file, and flags
+/// that override it.
+#[derive(Args)]
+#[command(next_help_heading = "Topic mapping (formats that take one: mcap)")]
+struct MappingArgs {
+    /// TOML file with the same settings (flags override it).
+    #[arg(long = "mapping")]
+    file: Option<PathBuf>,
+    /// Third-person camera topic (sensor_msgs/Image or CompressedImage); its stamps are the clock.
+    #[arg(long)]
+    image_topic: Option<String>,
+    /// Wrist camera topic.
+    #[arg(long)]
+    wrist_image_topic: Option<String>,
+    /// Action topic: 7-D Float32/64MultiArray, or Twist(Stamped) with --gripper-topic.
+    #[arg(long)]
+    action_topic: Option<String>,
+    /// Joint state topic.
+    #[arg(long)]
+    joint_topic: Option<String>,
+    /// Gripper topic (first value is the 7th action dim for Twist actions).
+    #[arg(long)]
+    gripper_topic: Option<String>,
+    /// Resample at a fixed rate (Hz) instead of the image clock.
+    #[arg(long)]
+    rate: Option<f64>,
+    /// How a step picks each topic's sample: `nearest` in time, either side (default),
+    /// or `latest` at or before the step time (causal, for state that holds).
+    #[arg(long = "match", value_name = "nearest|latest")]
+    matching: Option<Matching>,
+    /// How far a sample may be from the step time, in seconds (default: half a period
+    /// with `--match nearest`, one period with `--match latest`).
+    #[arg(long)]
+    tolerance: Option<f64>,
+    /// Split into episodes where the action stream pauses longer than this (seconds).
+    #[arg(long)]
+    split_on_gap: Option<f64>,
+    /// Task name (default: the file stem).
+    #[arg(long)]
+    task_name: Option<String>,
+    /// Language instruction.
+    #[arg(long)]
+    language: Option<String>,
+}
+
+impl MappingArgs {
+    /// The first mapping flag given, as typed.
+    fn first_given(&self) -> Option<&'static str> {
+        [
+            (self.file.is_some(), "--mapping"),
+            (self.image_topic.is_some(), "--image-topic"),
+            (self.wrist_image_topic.is_some(), "--wrist-image-topic"),
+            (self.action_topic.is_some(), "--action-topic"),
+            (self.joint_topic.is_some(), "--joint-topic"),
+            (self.gripper_topic.is_some(), "--gripper-topic"),
+            (self.rate.is_some(), "--rate"),
+            (self.matching.is_some(), "--match"),
+            (self.tolerance.is_some(), "--tolerance"),
+            (self.split_on_gap.is_some(), "--split-on-gap"),
+            (self.task_name.is_some(), "--task-name"),
+            (self.language.is_some(), "--language"),
+        ]
+        .into_iter()
+        .find_map(|(given, flag)| given.then_some(flag))
+    }
+
+    /// The mapping file overlaid with the flags (and `dataset`, which a mapping
+    /// records too).
+    fn mapping(&self, dataset: Option<String>) -> Result<TopicMapping> {
+        let base = match &self.file {
+            Some(p) => TopicMapping::from_toml_file(p)?,
+            None => TopicMapping::default(),
+        };
+        Ok(base.overlay(TopicMapping {
+            image_topic: self.image_topic.clone(),
+            wrist_image_topic: self.wrist_image_topic.clone(),
+            action_topic: self.action_topic.clone(),
+            joint_topic: self.joint_topic.clone(),
+            gripper_topic: self.gripper_topic.clone(),
+            rate: self.rate,
+            matching: self.matching,
+            tolerance: self.tolerance,
+            split_on_gap: self.split_on_gap,
+            dataset,
+            task_name: self.task_name.clone(),
+            language: self.language.clone(),
+        }))
+    }
+}
+
+impl IngestArgs {
+    /// The reader settings the flags give, checked against what the format takes.
+    fn settings(&self, format: &'static registry::SourceFormat) -> Result<ReaderSettings> {
+        let mapping = if format.takes(Setting::Mapping) {
+            Some(self.mapping(self.dataset.clone())?)
+        } else if let Some(flag) = self.mapping.first_given() {
+            bail!("{flag}: the {} format takes no topic mapping", format.name);
+        } else {
+            None
+        };
+        let settings = ReaderSettings {
+            mapping,
+            salvage: self.salvage,
+            frame_memory: self.frame_memory.map(|b| b.0 as usize),
+        };
+        format.check(&settings.given()).map_err(flag_error)?;
+        Ok(settings)
+    }
+
+    /// The mapping these flags give (see [`MappingArgs::mapping`]).
+    fn mapping(&self, dataset: Option<String>) -> Result<TopicMapping> {
+        self.mapping.mapping(dataset)
+    }
+
+    /// The ingest options these flags ask for.
+    fn options(&self) -> Result<IngestOptions> {
+        Ok(IngestOptions {
+            dataset: self.dataset.clone(),
+            progress: true,
+            batch: CommitLimits {
+                bytes: self.batch.commit_bytes.0,
+                files: self.batch.commit_files,
+            },
+            shard: self.batch.shard.resolve()?,
+            ..IngestOptions::default()
+        })
+    }
+}
+
+/// A registry error about a setting, told by the flag that gave it
+/// (`--salvage: only an mcap source can be salvaged`).
+fn flag_error(e: registry::RegistryError) -> anyhow::Error {
+    match e.setting() {
+        Some(s) => anyhow::anyhow!(
+            "--{}",
+            e.to_string()
+                .replacen(s.name(), &s.name().replace('_', "-"), 1)
+        ),
+        None => anyhow::Error::new(e),
+    }
+}
+
+/// Ingests the paths `a` names, prints what happened to each file, and gives the
+/// new episodes their statistics.
+pub async fn ingest(store: &Store, a: IngestArgs) -> Result<()> {
+    let format = registry::format(&a.format)?;
+    let reader = format
+        .reader(a.settings(format)?)
+        .with_context(|| format!("ingest {}", format.name))?;
+    let done =
+        raid_service::workflows::ingest_with_stats(store, reader, &a.paths, &a.options()?).await?;
+    let report = &done.report;
+    for (path, outcome) in &report.files {
+        match outcome {
+            FileOutcome::AlreadyIngested { sha256 } => outln!(
+                "{}: already ingested (sha256 {}), nothing added",
+                path.display(),
+                raid_schemas::short_id(sha256)
+            )?,
+            FileOutcome::Failed(err) => note!("error: {err}"),
+            FileOutcome::Ingested { .. } => {}
+        }
+    }
+    outln!("{}", report.summary())?;
+    if done.stats_added > 0 {
+        outln!(
+            "episode_stats: statistics of {} new episode(s)",
+            done.stats_added
+        )?;
+    }
+    if report.failed() > 0 {
+        bail!(
+            "{} of {} files failed; nothing of them was written",
+            report.failed(),
+            report.files.len()
+        );
+    }
+    Ok(())
+}
