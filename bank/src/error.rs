@@ -34,6 +34,16 @@ pub enum BankError {
         /// Why it does not resolve.
         reason: String,
     },
+    /// A reference whose id prefix names no snapshot of its bank, or several.
+    #[error("bank reference `{reference}`: {error} in bank `{name}`")]
+    Prefix {
+        /// The reference as given.
+        reference: String,
+        /// The bank it names.
+        name: String,
+        /// Why the prefix names no single snapshot.
+        error: Box<PrefixError>,
+    },
     /// A stored snapshot fails verification (payload or manifest tampered with, truncated).
     #[error("bank {name}@{id}: {reason}")]
     Corrupt {

@@ -72,7 +72,11 @@ pub async fn resolve(store: &Store, reference: &str) -> Result<Resolved, BankErr
         return Err(err(format!("bank `{name}` has no `{LATEST}` tag yet")));
     };
     let ids = store.bank_ids(name).await?;
-    let id = match_prefix(&ids, prefix).map_err(|r| err(format!("{r} in bank `{name}`")))?;
+    let id = match_prefix(&ids, prefix).map_err(|error| BankError::Prefix {
+        reference: reference.to_string(),
+        name: name.to_string(),
+        error: Box::new(error),
+    })?;
     Ok(Resolved {
         name: name.into(),
         id,

@@ -57,7 +57,7 @@ impl Store {
         }
     }
 
-    /// Tags of bank `name`.
+    /// Names of the tags bank `name` has (its folders under `banks/<name>/tags`), sorted.
     pub async fn bank_tags(&self, name: &str) -> Result<Vec<String>, StoreError> {
         self.list_dirs(&format!("{BANKS_DIR}/{name}/tags")).await
     }

@@ -81,6 +81,14 @@ pub enum StoreError {
         /// `source()`: printing the chain would print its message again).
         error: Box<deltalake::DeltaTableError>,
     },
+    /// A schema that the table layer cannot take as a Delta table's columns.
+    #[error("table `{table}`: schema: {error}")]
+    TableSchema {
+        /// The table being created.
+        table: String,
+        /// Why the schema does not convert.
+        error: Box<ArrowError>,
+    },
     /// A SQL query failed to plan or run.
     #[error("{}", without_backtrace(&.0.to_string()))]
     Sql(Box<deltalake::datafusion::error::DataFusionError>),

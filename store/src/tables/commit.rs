@@ -327,10 +327,14 @@ impl Store {
     /// at once are fine: both end with the one table).
     async fn create_table(&self, name: &str, schema: SchemaRef) -> Result<(), StoreError> {
         let err = |e| StoreError::delta(name, e);
-        let columns: StructType = schema
-            .as_ref()
-            .try_into_kernel()
-            .map_err(|e| err(DeltaTableError::Generic(format!("schema: {e}"))))?;
+        let columns: StructType =
+            schema
+                .as_ref()
+                .try_into_kernel()
+                .map_err(|error| StoreError::TableSchema {
+                    table: name.to_string(),
+                    error: Box::new(error),
+                })?;
         let mut create = self
             .table_handle(name)?
             .create()
