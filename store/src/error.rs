@@ -24,7 +24,7 @@ pub enum StoreError {
     /// A store or object URL that does not parse.
     #[error("invalid store location `{location}`: {error}")]
     LocationUrl {
-        /// What the user passed (or the bucket URL made from it).
+        /// What the user passed (a store or object URL).
         location: String,
         /// Why it does not parse.
         error: url::ParseError,

@@ -47,10 +47,11 @@ fn bucket_of(url: &Url) -> Result<(Arc<dyn ObjectStore>, ObjectPath), StoreError
         other => return Err(bad(&format!("unsupported scheme `{other}` (use s3://)"))),
     }
     let bucket = url.host_str().ok_or_else(|| bad("no bucket"))?;
-    let root = format!("{}://{bucket}/", url.scheme());
-    let root = Url::parse(&root).map_err(|error| StoreError::LocationUrl {
-        location: root.clone(),
-        error,
+    let root = Url::parse(&format!("{}://{bucket}/", url.scheme())).map_err(|error| {
+        StoreError::LocationUrl {
+            location: url.to_string(),
+            error,
+        }
     })?;
     let store = store_for(&root, HashMap::<String, String>::new())
         .map_err(|e| StoreError::delta("remote objects", e))?;
