@@ -8,11 +8,11 @@
 //! semantics: it lets the whole pipeline run on a fresh machine, it is not GR-1.
 
 use crate::area::area_weights;
-use crate::encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
+use crate::encoder::{Encoder, EncoderInfo, EncoderKind, InputBatch, Loaded, Preprocess};
 use crate::error::FeatureError;
 use crate::frame::{Frame, Orientation};
-use crate::onnx::Device;
-use crate::registry::{EncoderKind, Loaded, Registered};
+use crate::runtime::Device;
+use crate::spec::EncoderSpec;
 use rand::RngCore;
 use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -182,7 +182,8 @@ impl EncoderKind for BuiltinKind {
 
     fn reload(
         &self,
-        _entry: &Registered,
+        _info: &EncoderInfo,
+        _source: Option<&EncoderSpec>,
         camera: &str,
         _device: Device,
     ) -> Result<Loaded, FeatureError> {

@@ -5,14 +5,6 @@ pub use raid_schemas::columns::CAMERAS;
 
 /// The `steps` column of `camera`.
 pub fn frame_column(camera: &str) -> Result<&'static str, FeatureError> {
-    raid_schemas::columns::camera_column(camera).ok_or_else(|| {
-        FeatureError::Invalid(format!(
-            "unknown camera `{camera}` (expected {})",
-            CAMERAS
-                .iter()
-                .map(|(c, _)| *c)
-                .collect::<Vec<_>>()
-                .join(", ")
-        ))
-    })
+    raid_schemas::columns::camera_column(camera)
+        .ok_or_else(|| FeatureError::UnknownCamera(camera.to_string()))
 }

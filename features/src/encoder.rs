@@ -1,7 +1,10 @@
-//! The Encoder trait: a batch of frames in, one `D`-dim f32 vector per frame out.
+//! The Encoder trait: a batch of frames in, one `D`-dim f32 vector per frame out;
+//! and [`EncoderKind`], how each kind of encoder is named and loaded.
 
 use crate::error::FeatureError;
 use crate::frame::Frame;
+use crate::runtime::Device;
+use crate::spec::EncoderSpec;
 use raid_schemas::EncoderId;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -77,6 +80,40 @@ pub trait Encoder: Send {
     fn preprocessor(&self) -> Arc<dyn Preprocess>;
     /// Runs the model on a prepared batch: `batch.len() * dim` values, row-major.
     fn encode(&mut self, batch: &InputBatch) -> Result<Vec<f32>, FeatureError>;
+}
+
+/// A loaded encoder and, for encoders loaded from a spec, that spec (recorded in
+/// the registry on the first commit).
+pub type Loaded = (Box<dyn Encoder>, Option<EncoderSpec>);
+
+/// One kind of encoder (`builtin`, `onnx`): which `--encoder` arguments name one
+/// directly, how it loads, and how a registered one loads again. The registry
+/// holds every kind in its `KINDS` table.
+pub trait EncoderKind: Sync {
+    /// The `kind` recorded in `encoders/<id>.json`.
+    fn name(&self) -> &'static str;
+    /// Whether `arg` names an encoder of this kind directly (rather than by a
+    /// registered name or id).
+    fn accepts(&self, arg: &str) -> bool;
+    /// The identity of the encoder `arg` names for `camera`, without loading a model.
+    fn describe(&self, arg: &str, camera: &str) -> Result<EncoderInfo, FeatureError>;
+    /// Loads the encoder `arg` names for `camera`; `name` overrides its registry name.
+    fn load(
+        &self,
+        arg: &str,
+        name: Option<&str>,
+        camera: &str,
+        device: Device,
+    ) -> Result<Loaded, FeatureError>;
+    /// Loads again, for `camera`, the encoder registered as `info` (with the spec
+    /// `source` it was loaded from, for encoders loaded from one).
+    fn reload(
+        &self,
+        info: &EncoderInfo,
+        source: Option<&EncoderSpec>,
+        camera: &str,
+        device: Device,
+    ) -> Result<Loaded, FeatureError>;
 }
 
 /// Prepares and encodes `frames` in one call (tests and small jobs).

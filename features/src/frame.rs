@@ -19,9 +19,9 @@ pub enum Orientation {
 pub struct Frame<'a> {
     /// Interleaved RGB bytes.
     pub pixels: &'a [u8],
-    /// Rows.
+    /// Height in pixels (rows).
     pub height: usize,
-    /// Columns.
+    /// Width in pixels (columns).
     pub width: usize,
     /// Whether the first stored row is the bottom of the image (`opengl` convention).
     pub bottom_up: bool,

@@ -18,8 +18,9 @@ pub mod spec;
 
 pub use builtin::BuiltinEncoder;
 pub use encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
-pub use error::{FeatureError, RuntimeError};
+pub use error::{FeatureError, RuntimeError, SpecError};
 pub use frame::{Frame, Orientation};
 pub use job::{featurise, FeatureOptions, FeatureReport};
-pub use onnx::{Device, OnnxEncoder};
+pub use onnx::OnnxEncoder;
+pub use runtime::Device;
 pub use spec::EncoderSpec;

@@ -1,10 +1,9 @@
 //! ONNX encoders run through ONNX Runtime (`ort`), on CPU or CUDA.
 
-use crate::encoder::{Encoder, EncoderInfo, InputBatch, Preprocess};
-use crate::error::{FeatureError, RuntimeError};
+use crate::encoder::{Encoder, EncoderInfo, EncoderKind, InputBatch, Loaded, Preprocess};
+use crate::error::{FeatureError, PoolError, RuntimeError};
 use crate::preprocess::ImagePreprocess;
-use crate::registry::{EncoderKind, Loaded, Registered};
-use crate::runtime::environment;
+use crate::runtime::{environment, Device};
 use crate::spec::{EncoderSpec, Layout, Pooling};
 use ort::ep::ExecutionProvider as _;
 use ort::session::Session;
@@ -14,35 +13,6 @@ use std::sync::Arc;
 
 /// Name of the ONNX kind in the registry (`kind` of its entries).
 pub const ONNX: &str = "onnx";
-
-/// Where inference runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Device {
-    /// ONNX Runtime's CPU provider.
-    #[default]
-    Cpu,
-    /// The CUDA provider (needs onnxruntime-gpu and a GPU); fails when absent.
-    Cuda,
-}
-
-/// A `--device` that is neither `cpu` nor `cuda`.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown device `{0}` (expected cpu or cuda)")]
-pub struct UnknownDevice(
-    /// The value given.
-    pub String,
-);
-
-impl std::str::FromStr for Device {
-    type Err = UnknownDevice;
-    fn from_str(s: &str) -> Result<Self, UnknownDevice> {
-        match s {
-            "cpu" => Ok(Device::Cpu),
-            "cuda" => Ok(Device::Cuda),
-            o => Err(UnknownDevice(o.to_string())),
-        }
-    }
-}
 
 /// An ONNX model behind an [`EncoderSpec`].
 pub struct OnnxEncoder {
@@ -68,7 +38,11 @@ impl OnnxEncoder {
         }
         let info = OnnxEncoder::info_of(&spec, camera)?;
         let env = environment()?;
-        let mut builder = Session::builder(env).map_err(|e| model_err(e.to_string()))?;
+        let session_err = |source: ort::Error| FeatureError::Session {
+            path: spec.model.clone(),
+            source,
+        };
+        let mut builder = Session::builder(env).map_err(session_err)?;
         if device == Device::Cuda {
             let cuda = ort::ep::CUDA::default();
             if !ort::ep::CUDA::is_available().unwrap_or(false) {
@@ -76,11 +50,11 @@ impl OnnxEncoder {
             }
             builder = builder
                 .with_execution_providers([cuda.build().error_on_failure()])
-                .map_err(|e| FeatureError::from(RuntimeError::Cuda(e.to_string())))?;
+                .map_err(|e| {
+                    FeatureError::Cuda(ort::Error::new_with_code(e.code(), e.message()))
+                })?;
         }
-        let session = builder
-            .commit_from_file(&spec.model)
-            .map_err(|e| model_err(e.to_string()))?;
+        let session = builder.commit_from_file(&spec.model).map_err(session_err)?;
         check_input(&session, &spec)?;
         let out_width = check_output(&session, &spec)?;
         let projection = match &spec.projection {
@@ -174,21 +148,22 @@ impl EncoderKind for OnnxKind {
     /// Loads the recorded spec, refusing a model that changed since (a new id).
     fn reload(
         &self,
-        entry: &Registered,
+        info: &EncoderInfo,
+        source: Option<&EncoderSpec>,
         camera: &str,
         device: Device,
     ) -> Result<Loaded, FeatureError> {
-        let spec = entry.source.clone().ok_or_else(|| {
-            FeatureError::Invalid(format!("{}: registered without a spec", entry.info.id))
-        })?;
+        let spec = source
+            .cloned()
+            .ok_or_else(|| FeatureError::NoSpec(info.id.clone()))?;
         let enc = OnnxEncoder::load(spec.clone(), camera, device)?;
-        if enc.info().id != entry.info.id {
+        if enc.info().id != info.id {
             return Err(FeatureError::Model {
                 path: spec.model.clone(),
                 reason: format!(
                     "changed since it was registered as {} ({}): that is a new encoder; \
                      pass the spec file to featurise with it",
-                    entry.info.name, entry.info.id
+                    info.name, info.id
                 ),
             });
         }
@@ -300,7 +275,10 @@ fn load_projection(path: &PathBuf, dim: usize) -> Result<(usize, Vec<f32>), Feat
         reason,
     };
     let m: ndarray::Array2<f32> =
-        ndarray_npy::read_npy(path).map_err(|e| bad(format!("reading a 2-D f32 .npy: {e}")))?;
+        ndarray_npy::read_npy(path).map_err(|source| FeatureError::Projection {
+            path: path.clone(),
+            source: Box::new(source),
+        })?;
     if m.ncols() != dim {
         return Err(bad(format!(
             "projection is {}x{}, its columns must equal dim {dim}",
@@ -328,20 +306,33 @@ impl Encoder for OnnxEncoder {
             encoder: name.clone(),
             reason,
         };
+        let inference = |source: ort::Error| FeatureError::Inference {
+            encoder: name.clone(),
+            source,
+        };
         let input = TensorRef::from_array_view((batch.shape.clone(), batch.data.as_slice()))
-            .map_err(|e| fail(e.to_string()))?;
+            .map_err(inference)?;
         let outputs = self
             .session
             .run(ort::inputs![self.spec.input.as_str() => input])
-            .map_err(|e| fail(e.to_string()))?;
+            .map_err(inference)?;
         let value = outputs
             .get(&self.spec.output)
             .ok_or_else(|| fail(format!("no output `{}`", self.spec.output)))?;
-        let (shape, data) = value
-            .try_extract_tensor::<f32>()
-            .map_err(|e| fail(format!("output `{}`: {e}", self.spec.output)))?;
+        let (shape, data) =
+            value
+                .try_extract_tensor::<f32>()
+                .map_err(|source| FeatureError::Output {
+                    encoder: name.clone(),
+                    output: self.spec.output.clone(),
+                    source,
+                })?;
         let dims: Vec<usize> = shape.iter().map(|d| *d as usize).collect();
-        let pooled = pool(self.spec.pooling, &dims, data, n).map_err(|e| fail(e.to_string()))?;
+        let pooled =
+            pool(self.spec.pooling, &dims, data, n).map_err(|source| FeatureError::Pool {
+                encoder: name.clone(),
+                source,
+            })?;
         let width = pooled.len() / n.max(1);
         let out = match &self.projection {
             None => pooled,
@@ -364,17 +355,6 @@ impl Encoder for OnnxEncoder {
         }
         Ok(out)
     }
-}
-
-/// Why a model output does not pool to one vector per frame.
-#[derive(Debug, thiserror::Error)]
-enum PoolError {
-    /// The output's first dimension is not the batch size.
-    #[error("output has shape {dims:?} for a batch of {n}")]
-    Batch { dims: Vec<usize>, n: usize },
-    /// The output's rank does not fit the pooling.
-    #[error("output shape {dims:?} does not fit pooling `{pooling:?}`")]
-    Shape { dims: Vec<usize>, pooling: Pooling },
 }
 
 /// Applies `pooling` to an output of shape `dims` holding `n` frames.
@@ -405,7 +385,7 @@ fn pool(pooling: Pooling, dims: &[usize], data: &[f32], n: usize) -> Result<Vec<
         }
         _ => Err(PoolError::Shape {
             dims: dims.to_vec(),
-            pooling,
+            pooling: pooling.name(),
         }),
     }
 }

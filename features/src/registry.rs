@@ -5,43 +5,13 @@
 //! at kind names itself. A new kind is a new impl and one line in that table.
 
 use crate::builtin::BuiltinKind;
-use crate::encoder::{Encoder, EncoderInfo};
+use crate::encoder::{EncoderInfo, EncoderKind, Loaded};
 use crate::error::FeatureError;
-use crate::onnx::{Device, OnnxKind};
+use crate::onnx::OnnxKind;
+use crate::runtime::Device;
 use crate::spec::EncoderSpec;
 use raid_schemas::layout::{encoder_path, ENCODERS_DIR};
 use raid_store::Store;
-
-/// A loaded encoder and, for encoders loaded from a spec, that spec (recorded in
-/// the registry on the first commit).
-pub type Loaded = (Box<dyn Encoder>, Option<EncoderSpec>);
-
-/// One kind of encoder (`builtin`, `onnx`): which `--encoder` arguments name one
-/// directly, how it loads, and how a registered one loads again.
-pub trait EncoderKind: Sync {
-    /// The `kind` recorded in `encoders/<id>.json`.
-    fn name(&self) -> &'static str;
-    /// Whether `arg` names an encoder of this kind directly (rather than by a
-    /// registered name or id).
-    fn accepts(&self, arg: &str) -> bool;
-    /// The identity of the encoder `arg` names for `camera`, without loading a model.
-    fn describe(&self, arg: &str, camera: &str) -> Result<EncoderInfo, FeatureError>;
-    /// Loads the encoder `arg` names for `camera`; `name` overrides its registry name.
-    fn load(
-        &self,
-        arg: &str,
-        name: Option<&str>,
-        camera: &str,
-        device: Device,
-    ) -> Result<Loaded, FeatureError>;
-    /// Loads the registered encoder `entry` again, for `camera`.
-    fn reload(
-        &self,
-        entry: &Registered,
-        camera: &str,
-        device: Device,
-    ) -> Result<Loaded, FeatureError>;
-}
 
 /// Every kind of encoder, in the order an `--encoder` argument is offered to them.
 pub static KINDS: &[&dyn EncoderKind] = &[&BuiltinKind, &OnnxKind];
@@ -57,17 +27,14 @@ fn kind_of(entry: &Registered) -> Result<&'static dyn EncoderKind, FeatureError>
         .iter()
         .copied()
         .find(|k| k.name() == entry.info.kind)
-        .ok_or_else(|| {
-            FeatureError::Invalid(format!(
-                "{}: unknown encoder kind `{}` (known: {})",
-                entry.info.id,
-                entry.info.kind,
-                KINDS
-                    .iter()
-                    .map(|k| k.name())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ))
+        .ok_or_else(|| FeatureError::UnknownKind {
+            id: entry.info.id.clone(),
+            kind: entry.info.kind.clone(),
+            known: KINDS
+                .iter()
+                .map(|k| k.name())
+                .collect::<Vec<_>>()
+                .join(", "),
         })
 }
 
@@ -108,8 +75,11 @@ pub async fn list(store: &Store) -> Result<Vec<Registered>, FeatureError> {
             .get_object(&encoder_path(id))
             .await?
             .unwrap_or_default();
-        let entry: Registered = serde_json::from_slice(&bytes)
-            .map_err(|e| FeatureError::Invalid(format!("{}: {e}", encoder_path(id))))?;
+        let entry: Registered =
+            serde_json::from_slice(&bytes).map_err(|source| FeatureError::Registry {
+                path: encoder_path(id),
+                source,
+            })?;
         out.push(entry);
     }
     Ok(out)
@@ -129,13 +99,11 @@ async fn find(store: &Store, key: &str, camera: &str) -> Result<Option<Registere
     match named.as_slice() {
         [] => Ok(None),
         [one] => Ok(Some((*one).clone())),
-        many => Err(FeatureError::Invalid(format!(
-            "encoder name `{key}` is ambiguous for camera {camera}: ids {}; pass an id",
-            many.iter()
-                .map(|e| e.info.id.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ))),
+        many => Err(FeatureError::AmbiguousName {
+            name: key.to_string(),
+            camera: camera.to_string(),
+            ids: many.iter().map(|e| e.info.id.clone()).collect(),
+        }),
     }
 }
 
@@ -154,7 +122,7 @@ pub async fn load_encoder(
     let entry = find(store, arg, camera)
         .await?
         .ok_or_else(|| FeatureError::UnknownEncoder(arg.to_string()))?;
-    kind_of(&entry)?.reload(&entry, camera, device)
+    kind_of(&entry)?.reload(&entry.info, entry.source.as_ref(), camera, device)
 }
 
 /// The registry entry of encoder `id`, if registered.
@@ -165,7 +133,12 @@ pub async fn registered(store: &Store, id: &str) -> Result<Option<Registered>, F
 /// Loads a registered encoder again, for the camera it was registered with (one
 /// per thread: encoders are not shared).
 pub fn reload(entry: &Registered, device: Device) -> Result<Loaded, FeatureError> {
-    kind_of(entry)?.reload(entry, &entry.info.camera, device)
+    kind_of(entry)?.reload(
+        &entry.info,
+        entry.source.as_ref(),
+        &entry.info.camera,
+        device,
+    )
 }
 
 /// The encoder id `arg` refers to, without loading a model: `builtin`, a registered

@@ -1,4 +1,5 @@
-//! Finding and loading ONNX Runtime (`ort` with `load-dynamic`).
+//! Finding and loading ONNX Runtime (`ort` with `load-dynamic`), and the device
+//! it runs inference on.
 //!
 //! The library is looked up, in order: `ORT_DYLIB_PATH` (ort's own variable), the
 //! path baked in at build time from the project venv (`make setup` installs
@@ -8,7 +9,36 @@
 use crate::error::{FeatureError, RuntimeError};
 use ort::environment::Environment;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
+
+/// Where inference runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Device {
+    /// ONNX Runtime's CPU provider.
+    #[default]
+    Cpu,
+    /// The CUDA provider (needs onnxruntime-gpu and a GPU); fails when absent.
+    Cuda,
+}
+
+/// A `--device` that is neither `cpu` nor `cuda`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown device `{0}` (expected cpu or cuda)")]
+pub struct UnknownDevice(
+    /// The value given.
+    pub String,
+);
+
+impl std::str::FromStr for Device {
+    type Err = UnknownDevice;
+    fn from_str(s: &str) -> Result<Self, UnknownDevice> {
+        match s {
+            "cpu" => Ok(Device::Cpu),
+            "cuda" => Ok(Device::Cuda),
+            o => Err(UnknownDevice(o.to_string())),
+        }
+    }
+}
 
 static ENV: OnceLock<Result<Environment, RuntimeError>> = OnceLock::new();
 
@@ -20,13 +50,13 @@ pub fn environment() -> Result<&'static Environment, FeatureError> {
         ort::init_from(&path)
             .map_err(|e| RuntimeError::Load {
                 path: path.clone(),
-                reason: e.to_string(),
+                source: Arc::new(e),
             })?
             .with_name("raidstore")
             .build()
             .map_err(|e| RuntimeError::Start {
                 path: path.clone(),
-                reason: e.to_string(),
+                source: Arc::new(e),
             })
     })
     .as_ref()

@@ -16,7 +16,7 @@
 //! # projection = "proj.npy"         # optional (C, dim) f32 matrix applied last
 //! ```
 
-use crate::error::FeatureError;
+use crate::error::{FeatureError, SpecError};
 use crate::frame::Orientation;
 use raid_schemas::ids::sha256_hex;
 use serde::{Deserialize, Serialize};
@@ -37,7 +37,7 @@ pub enum Layout {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Filter {
-    /// Nearest neighbour.
+    /// The nearest source pixel, no blending.
     Nearest,
     /// Linear interpolation (triangle filter).
     Bilinear,
@@ -56,7 +56,7 @@ pub enum Filter {
 pub struct Resize {
     /// (height, width) of the model input.
     pub size: [usize; 2],
-    /// Resampling filter.
+    /// How pixels are resampled to `size` (default bicubic).
     #[serde(default)]
     pub filter: Filter,
 }
@@ -74,6 +74,17 @@ pub enum Pooling {
     Cls,
 }
 
+impl Pooling {
+    /// The name a spec file gives it (`none`, `mean`, `cls`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Pooling::None => "none",
+            Pooling::Mean => "mean",
+            Pooling::Cls => "cls",
+        }
+    }
+}
+
 fn default_scale() -> f32 {
     1.0 / 255.0
 }
@@ -89,10 +100,10 @@ pub struct EncoderSpec {
     pub model: PathBuf,
     /// Name of the image input.
     pub input: String,
-    /// Input layout.
+    /// Axis order of the input tensor (`nchw` or `nhwc`).
     #[serde(default)]
     pub layout: Layout,
-    /// Resize step.
+    /// Size and filter frames are resized to before normalisation.
     pub resize: Resize,
     /// Multiplier applied to 0..255 pixel values.
     #[serde(default = "default_scale")]
@@ -118,17 +129,6 @@ pub struct EncoderSpec {
     pub projection: Option<PathBuf>,
 }
 
-/// A spec value that parses but cannot work.
-#[derive(Debug, thiserror::Error)]
-enum BadValue {
-    #[error("`dim` must be positive")]
-    Dim,
-    #[error("`resize.size` must be positive")]
-    Size,
-    #[error("`std[{0}]` must be a non-zero number")]
-    Std(usize),
-}
-
 fn ones() -> [f32; 3] {
     [1.0; 3]
 }
@@ -137,15 +137,15 @@ impl EncoderSpec {
     /// Reads a spec from a `.toml` or `.json` file; relative paths are resolved
     /// against the spec's folder.
     pub fn load(path: &Path) -> Result<EncoderSpec, FeatureError> {
-        let bad = |reason: String| FeatureError::Spec {
+        let bad = |source: SpecError| FeatureError::Spec {
             path: path.to_path_buf(),
-            reason,
+            source,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let text = std::fs::read_to_string(path).map_err(|e| bad(SpecError::Read(e)))?;
         let mut spec: EncoderSpec = if path.extension().is_some_and(|e| e == "toml") {
-            toml::from_str(&text).map_err(|e| bad(e.to_string()))?
+            toml::from_str(&text).map_err(|e| bad(SpecError::Toml(e)))?
         } else {
-            serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?
+            serde_json::from_str(&text).map_err(|e| bad(SpecError::Json(e)))?
         };
         let dir = path.parent().unwrap_or(Path::new("."));
         let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
@@ -154,19 +154,19 @@ impl EncoderSpec {
         if spec.name.is_none() {
             spec.name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
         }
-        spec.validate().map_err(|e| bad(e.to_string()))?;
+        spec.validate().map_err(bad)?;
         Ok(spec)
     }
 
-    fn validate(&self) -> Result<(), BadValue> {
+    fn validate(&self) -> Result<(), SpecError> {
         if self.dim == 0 {
-            return Err(BadValue::Dim);
+            return Err(SpecError::Dim);
         }
         if self.resize.size.contains(&0) {
-            return Err(BadValue::Size);
+            return Err(SpecError::Size);
         }
         if let Some(i) = self.std.iter().position(|s| *s == 0.0 || !s.is_finite()) {
-            return Err(BadValue::Std(i));
+            return Err(SpecError::Std(i));
         }
         Ok(())
     }
@@ -177,9 +177,9 @@ impl EncoderSpec {
         let hash = |p: &Path| -> Result<String, FeatureError> {
             std::fs::read(p)
                 .map(|b| sha256_hex(&b))
-                .map_err(|e| FeatureError::Model {
+                .map_err(|source| FeatureError::ModelFile {
                     path: p.to_path_buf(),
-                    reason: e.to_string(),
+                    source,
                 })
         };
         let projection = match &self.projection {
