@@ -18,9 +18,9 @@ use std::collections::{BTreeMap, BTreeSet};
 /// One of the bank's episodes, as its rows in `episodes` and `sources` describe it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BankEpisode {
-    /// The episode id.
+    /// The episode id (its `episode_id` in the store).
     pub id: String,
-    /// Its dataset.
+    /// Name of the dataset it was ingested into.
     pub dataset: String,
     /// Its demo key in the source, e.g. `demo_3`.
     pub demo_key: String,

@@ -47,9 +47,9 @@ pub struct CollectOptions {
 /// One attempted episode.
 #[derive(Debug)]
 pub struct Attempt {
-    /// Task.
+    /// Index of the task in the suite.
     pub task: usize,
-    /// Init state.
+    /// Index of the init state the episode started from.
     pub init_state: usize,
     /// The rollout, or why there is none (a worker fault, a goal the expert cannot read).
     pub outcome: Result<Rollout, RolloutError>,
@@ -62,10 +62,11 @@ impl Attempt {
     }
 }
 
-/// Per-task tally.
+/// How the expert did on one task: episodes attempted and solved, and the
+/// failures that were not the expert's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskTally {
-    /// Task.
+    /// Index of the task in the suite.
     pub task: usize,
     /// Task name (empty when no episode reached the simulator).
     pub task_name: String,
@@ -82,7 +83,7 @@ pub struct TaskTally {
 pub struct Collection {
     /// Every attempt, task by task, in init-state order.
     pub attempts: Vec<Attempt>,
-    /// Wall time.
+    /// Wall time of the collection, in seconds.
     pub seconds: f64,
 }
 
@@ -92,11 +93,11 @@ pub enum CollectError {
     /// Nothing to do.
     #[error("need at least one task, one episode and as many init states (got {tasks} tasks, {episodes} episodes, {inits} init states)")]
     Empty {
-        /// Tasks.
+        /// Tasks asked for.
         tasks: usize,
-        /// Episodes.
+        /// Episodes asked for per task.
         episodes: usize,
-        /// Init states.
+        /// Init states given to draw them from.
         inits: usize,
     },
     /// The worker scripts could not be unpacked.
@@ -236,9 +237,9 @@ pub fn write_rollouts(
     rollouts: &[&Rollout],
     provenance: &[(String, String)],
 ) -> Result<Vec<PathBuf>, CollectError> {
-    std::fs::create_dir_all(dir).map_err(|e| RecordError::Write {
+    std::fs::create_dir_all(dir).map_err(|source| RecordError::Folder {
         path: dir.to_path_buf(),
-        reason: e.to_string(),
+        source,
     })?;
     let mut by_task: BTreeMap<usize, Vec<&Rollout>> = BTreeMap::new();
     for r in rollouts {

@@ -73,9 +73,9 @@ pub struct Pose {
 /// One camera frame: RGB, rows bottom-up as the simulator renders them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
-    /// Rows.
+    /// Height in pixels (rows).
     pub height: usize,
-    /// Columns.
+    /// Width in pixels (columns).
     pub width: usize,
     /// `height * width * 3` bytes.
     pub pixels: Vec<u8>,
@@ -113,24 +113,40 @@ pub enum EnvError {
     MissingSimulator {
         /// The interpreter that was tried.
         python: String,
-        /// The import error.
+        /// Why the worker could not import LIBERO, as it said.
         reason: String,
     },
-    /// The task does not exist in the suite.
-    #[error("{0}")]
-    UnknownTask(String),
+    /// The suite, or the task in it, does not exist.
+    #[error("{suite} task {task}: {message}")]
+    UnknownTask {
+        /// The suite asked for.
+        suite: String,
+        /// The task index asked for.
+        task: usize,
+        /// What the worker said (the suite's known names or its task range).
+        message: String,
+    },
     /// The init-state index is out of range for the task.
-    #[error("{0}")]
-    InitStateOutOfRange(String),
+    #[error("{suite} task {task}: {message}")]
+    InitStateOutOfRange {
+        /// The suite asked for.
+        suite: String,
+        /// The task index asked for.
+        task: usize,
+        /// The init state asked for.
+        init_state: usize,
+        /// What the worker said (the task's init-state range).
+        message: String,
+    },
     /// The worker refused for another reason.
     #[error("the worker refused: {0}")]
     Refused(String),
     /// The observation was well framed but wrong (the worker was killed).
     #[error("malformed observation from the worker at step {step}: field `{field}`: {reason}")]
     Malformed {
-        /// Step of the episode.
+        /// Steps since the reset of the observation.
         step: usize,
-        /// The field.
+        /// The reply field that was wrong, e.g. `objects.bowl` or a camera.
         field: String,
         /// What was wrong.
         reason: String,
@@ -150,8 +166,8 @@ impl EnvError {
         matches!(
             self,
             EnvError::MissingSimulator { .. }
-                | EnvError::UnknownTask(_)
-                | EnvError::InitStateOutOfRange(_)
+                | EnvError::UnknownTask { .. }
+                | EnvError::InitStateOutOfRange { .. }
         )
     }
 }
@@ -184,7 +200,7 @@ pub trait Env {
 pub struct Timeouts {
     /// A reset (the first one of a task builds its environment: 5–15 s).
     pub reset: Duration,
-    /// A step.
+    /// A step (physics and, when asked, the frames).
     pub step: Duration,
 }
 
@@ -233,7 +249,7 @@ impl WorkerEnv {
 
     /// The worker's versions (`hello`), starting it if needed.
     pub fn hello(&mut self) -> Result<BTreeMap<String, String>, EnvError> {
-        let reply = self.call(json!({"op": "hello"}), self.timeouts.reset)?;
+        let reply = self.call(json!({"op": "hello"}), self.timeouts.reset, None)?;
         let versions = reply.header.get("versions").cloned().unwrap_or(Value::Null);
         Ok(serde_json::from_value(versions).unwrap_or_default())
     }
@@ -248,27 +264,33 @@ impl WorkerEnv {
         self.worker.pid()
     }
 
-    fn call(&mut self, header: Value, timeout: Duration) -> Result<Message, EnvError> {
+    /// Sends `header` and waits up to `timeout` for the reply; `request` is the
+    /// reset the header asks for, if it asks for one (it names a refused task).
+    fn call(
+        &mut self,
+        header: Value,
+        timeout: Duration,
+        request: Option<&ResetRequest>,
+    ) -> Result<Message, EnvError> {
         self.worker
             .call(&Message::new(header), timeout)
             .map_err(|e| match e {
-                WorkerError::Refused { kind, message } => match kind.as_str() {
-                    "missing_libero" => EnvError::MissingSimulator {
-                        python: self.python.clone(),
-                        reason: message,
-                    },
-                    "unknown_task" | "unknown_suite" => EnvError::UnknownTask(message),
-                    "init_state_out_of_range" => EnvError::InitStateOutOfRange(message),
-                    _ => EnvError::Refused(message),
-                },
+                WorkerError::Refused { kind, message } => {
+                    refusal(&kind, message, &self.python, request)
+                }
                 other => EnvError::Worker(other),
             })
     }
 
     /// A call that counts toward [`WorkerEnv::take_times`].
-    fn timed_call(&mut self, header: Value, timeout: Duration) -> Result<Message, EnvError> {
+    fn timed_call(
+        &mut self,
+        header: Value,
+        timeout: Duration,
+        request: Option<&ResetRequest>,
+    ) -> Result<Message, EnvError> {
         let started = Instant::now();
-        let reply = self.call(header, timeout)?;
+        let reply = self.call(header, timeout, request)?;
         let round_trip = started.elapsed().as_secs_f64() * 1e3;
         let timing = reply.header.get("timing");
         let ms = |k: &str| {
@@ -303,6 +325,7 @@ impl WorkerEnv {
                 "frames": frames,
             }),
             self.timeouts.reset,
+            Some(request),
         )?;
         self.request = Some(request.clone());
         let info: TaskInfo = field(&reply, "task info", Value::Object(reply.header.clone()))?;
@@ -317,6 +340,7 @@ impl WorkerEnv {
         let reply = self.timed_call(
             json!({"op": "step", "action": action, "frames": frames}),
             self.timeouts.step,
+            None,
         )?;
         self.observation(&reply, frames)
     }
@@ -357,6 +381,29 @@ impl Env for WorkerEnv {
 
     fn render_mode(&self) -> RenderMode {
         self.render
+    }
+}
+
+/// The error of a request the worker refused with error `kind` and `message`
+/// (`python`: the worker's interpreter; `request`: the reset refused, if one was).
+fn refusal(kind: &str, message: String, python: &str, request: Option<&ResetRequest>) -> EnvError {
+    match (kind, request) {
+        ("missing_libero", _) => EnvError::MissingSimulator {
+            python: python.to_string(),
+            reason: message,
+        },
+        ("unknown_task" | "unknown_suite", Some(r)) => EnvError::UnknownTask {
+            suite: r.suite.clone(),
+            task: r.task,
+            message,
+        },
+        ("init_state_out_of_range", Some(r)) => EnvError::InitStateOutOfRange {
+            suite: r.suite.clone(),
+            task: r.task,
+            init_state: r.init_state,
+            message,
+        },
+        _ => EnvError::Refused(message),
     }
 }
 

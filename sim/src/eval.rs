@@ -6,9 +6,10 @@
 
 use crate::bank_episodes::bank_render_modes;
 use crate::env::{EnvError, Frame, Observation, ResetRequest, Timeouts, WorkerEnv, ACTION_DIM};
+use crate::error::PolicyError;
 use crate::figures::{episode_gif, strip_png};
 use crate::install::{WorkerKind, WorkerScripts};
-use crate::policy::{DeployPolicy, PolicyError, PolicySource};
+use crate::policy::{DeployPolicy, PolicySource};
 use crate::pool::{run_parallel, threads_for};
 use crate::progress::EpisodeBar;
 use crate::record::recording_cameras;
@@ -37,7 +38,7 @@ pub struct EvalOptions {
     pub run: String,
     /// Bank reference (default: the bank the run pinned).
     pub bank: Option<String>,
-    /// Suite.
+    /// LIBERO suite of the tasks, e.g. `libero_spatial`.
     pub suite: String,
     /// Task indices.
     pub tasks: Vec<usize>,
@@ -206,7 +207,8 @@ impl EvalReport {
     }
 }
 
-/// One episode as run.
+/// One episode as run: its record in the manifest, its actions, and what the
+/// folder and the timing need of it.
 struct EpisodeRun {
     episode: EvalEpisode,
     actions: Vec<[f64; ACTION_DIM]>,
@@ -533,97 +535,16 @@ async fn publish(
     store: &Store,
     source: &PolicySource,
     opts: &EvalOptions,
-    ran: Ran,
+    mut ran: Ran,
     seen: Vec<EvalSeenInitState>,
 ) -> Result<EvalReport, EvalError> {
-    let Ran {
-        mut runs,
-        simulator,
-        seconds,
-        render,
-    } = ran;
     let id = eval_id(source, opts);
-    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
-    let actions: Vec<serde_json::Value> = runs
-        .iter()
-        .map(|r| {
-            serde_json::json!({
-                "task": r.episode.task,
-                "init_state": r.episode.init_state,
-                "actions": r.actions,
-            })
-        })
-        .collect();
-    files.push((
-        "episodes.json".into(),
-        serde_json::to_vec_pretty(&actions).expect("episodes serialise"),
-    ));
-    for r in runs.iter().filter(|r| !r.frames.is_empty()) {
-        if let Some(png) = strip_png(&r.frames) {
-            files.push((format!("strip_task_{}.png", r.episode.task), png));
-        }
-    }
-    if opts.video {
-        if let Some(gif) = runs
-            .iter()
-            .find(|r| !r.frames.is_empty())
-            .and_then(|r| episode_gif(&r.frames))
-        {
-            files.push(("first_episode.gif".into(), gif));
-        }
-    }
+    let files = episode_files(&ran.runs, opts.video);
     let hashes: BTreeMap<String, String> = files
         .iter()
         .map(|(n, b)| (n.clone(), sha256_hex(b)))
         .collect();
-    let latencies: Vec<f64> = runs.iter().flat_map(|r| r.latencies_ms.clone()).collect();
-    let policy_total: f64 = latencies.iter().sum();
-    let policy_steps = latencies.len();
-    let (mean, p50, p95) = latency_stats(latencies);
-    let mut times = StepTimes::default();
-    for r in &runs {
-        times += r.times;
-    }
-    let env_steps: usize = runs.iter().map(|r| r.env_steps).sum();
-    let m = &source.bank.manifest;
-    let manifest = EvalManifest {
-        format: EVAL_FORMAT,
-        id: id.clone(),
-        kind: EVAL_KIND.into(),
-        created_at: String::new(),
-        raidstore_version: env!("CARGO_PKG_VERSION").into(),
-        subject: EvalSubject {
-            run_id: source.run.id.clone(),
-            model: source.run.model.clone(),
-            checkpoint_sha256: source.checkpoint_sha256.clone(),
-            bank_name: m.name.clone(),
-            bank_id: m.id.clone(),
-            encoder_id: m.encoder_id.to_string(),
-            world_model: opts.world_model.to_string(),
-        },
-        suite: opts.suite.clone(),
-        max_steps: opts.max_steps,
-        seed: opts.seed,
-        init_states: opts.init_states.clone(),
-        workers: opts.workers,
-        simulator,
-        render: render.record(),
-        tasks: tally(&runs),
-        episodes: runs.iter().map(|r| r.episode.clone()).collect(),
-        timing: EvalTiming {
-            seconds,
-            env_steps,
-            env_steps_per_second: env_steps as f64 / seconds.max(1e-9),
-            policy_ms_mean: mean,
-            policy_ms_p50: p50,
-            policy_ms_p95: p95,
-            per_step: times.per_step(policy_total, policy_steps),
-        },
-        recorded_dataset: opts.record.then(|| format!("sim/{id}")),
-        allow_seen_init_states: opts.allow_seen_init_states,
-        seen_init_states: seen,
-        files: hashes,
-    };
+    let manifest = eval_manifest(&id, source, opts, &ran, seen, hashes);
     let mut written = None;
     let outcome = store
         .publish_files(
@@ -646,8 +567,111 @@ async fn publish(
     }
     Ok(EvalReport {
         manifest: written.expect("the manifest is made once the files are in"),
-        rollouts: runs.iter_mut().filter_map(|r| r.rollout.take()).collect(),
+        rollouts: ran
+            .runs
+            .iter_mut()
+            .filter_map(|r| r.rollout.take())
+            .collect(),
     })
+}
+
+/// The files of the eval folder besides the manifest: every episode's actions, a
+/// frame strip per task, and (with `video`) the first episode's GIF.
+fn episode_files(runs: &[EpisodeRun], video: bool) -> Vec<(String, Vec<u8>)> {
+    let actions: Vec<serde_json::Value> = runs
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "task": r.episode.task,
+                "init_state": r.episode.init_state,
+                "actions": r.actions,
+            })
+        })
+        .collect();
+    let mut files = vec![(
+        "episodes.json".to_string(),
+        serde_json::to_vec_pretty(&actions).expect("episodes serialise"),
+    )];
+    for r in runs.iter().filter(|r| !r.frames.is_empty()) {
+        if let Some(png) = strip_png(&r.frames) {
+            files.push((format!("strip_task_{}.png", r.episode.task), png));
+        }
+    }
+    if video {
+        if let Some(gif) = runs
+            .iter()
+            .find(|r| !r.frames.is_empty())
+            .and_then(|r| episode_gif(&r.frames))
+        {
+            files.push(("first_episode.gif".into(), gif));
+        }
+    }
+    files
+}
+
+/// The manifest of evaluation `id` (its `created_at` is set when it is written),
+/// listing `files` by sha256.
+fn eval_manifest(
+    id: &RunId,
+    source: &PolicySource,
+    opts: &EvalOptions,
+    ran: &Ran,
+    seen: Vec<EvalSeenInitState>,
+    files: BTreeMap<String, String>,
+) -> EvalManifest {
+    let m = &source.bank.manifest;
+    EvalManifest {
+        format: EVAL_FORMAT,
+        id: id.clone(),
+        kind: EVAL_KIND.into(),
+        created_at: String::new(),
+        raidstore_version: env!("CARGO_PKG_VERSION").into(),
+        subject: EvalSubject {
+            run_id: source.run.id.clone(),
+            model: source.run.model.clone(),
+            checkpoint_sha256: source.checkpoint_sha256.clone(),
+            bank_name: m.name.clone(),
+            bank_id: m.id.clone(),
+            encoder_id: m.encoder_id.to_string(),
+            world_model: opts.world_model.to_string(),
+        },
+        suite: opts.suite.clone(),
+        max_steps: opts.max_steps,
+        seed: opts.seed,
+        init_states: opts.init_states.clone(),
+        workers: opts.workers,
+        simulator: ran.simulator.clone(),
+        render: ran.render.record(),
+        tasks: tally(&ran.runs),
+        episodes: ran.runs.iter().map(|r| r.episode.clone()).collect(),
+        timing: timing(&ran.runs, ran.seconds),
+        recorded_dataset: opts.record.then(|| format!("sim/{id}")),
+        allow_seen_init_states: opts.allow_seen_init_states,
+        seen_init_states: seen,
+        files,
+    }
+}
+
+/// Throughput and where the time of `runs`' steps went, over `seconds` of wall time.
+fn timing(runs: &[EpisodeRun], seconds: f64) -> EvalTiming {
+    let latencies: Vec<f64> = runs.iter().flat_map(|r| r.latencies_ms.clone()).collect();
+    let policy_total: f64 = latencies.iter().sum();
+    let policy_steps = latencies.len();
+    let (mean, p50, p95) = latency_stats(latencies);
+    let mut times = StepTimes::default();
+    for r in runs {
+        times += r.times;
+    }
+    let env_steps: usize = runs.iter().map(|r| r.env_steps).sum();
+    EvalTiming {
+        seconds,
+        env_steps,
+        env_steps_per_second: env_steps as f64 / seconds.max(1e-9),
+        policy_ms_mean: mean,
+        policy_ms_p50: p50,
+        policy_ms_p95: p95,
+        per_step: times.per_step(policy_total, policy_steps),
+    }
 }
 
 #[cfg(test)]

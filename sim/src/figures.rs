@@ -7,7 +7,7 @@ use image::codecs::gif::{GifEncoder, Repeat};
 use image::{Delay, ImageBuffer, Rgb, RgbImage, RgbaImage};
 use std::io::Cursor;
 
-/// Frames in a strip.
+/// Frames a strip shows, evenly spaced over the episode.
 pub const STRIP_FRAMES: usize = 8;
 
 /// The frame upright, as an image.

@@ -1,11 +1,33 @@
 //! Index lists as users type them: `0-9`, `0,3,5`, `0-4,7`.
 
+/// Why an index list does not parse.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum IndicesError {
+    /// An item is neither an index nor a range.
+    #[error("`{part}` in `{list}` is not an index or a range like 0-9")]
+    NotAnIndex {
+        /// The item, trimmed.
+        part: String,
+        /// The whole list as given.
+        list: String,
+    },
+    /// A range whose end is before its start.
+    #[error("range `{0}` runs backwards")]
+    Backwards(String),
+    /// A range of more than 100 000 indices.
+    #[error("range `{0}` is too long")]
+    TooLong(String),
+}
+
 /// Parses a comma-separated list of indices and inclusive ranges, in the order
 /// given, without duplicates.
-pub fn parse_indices(s: &str) -> Result<Vec<usize>, String> {
+pub fn parse_indices(s: &str) -> Result<Vec<usize>, IndicesError> {
     let mut out: Vec<usize> = Vec::new();
     for part in s.split(',').map(str::trim) {
-        let bad = || format!("`{part}` in `{s}` is not an index or a range like 0-9");
+        let bad = || IndicesError::NotAnIndex {
+            part: part.to_string(),
+            list: s.to_string(),
+        };
         let (a, b) = match part.split_once('-') {
             Some((a, b)) => (a.trim(), b.trim()),
             None => (part, part),
@@ -13,10 +35,10 @@ pub fn parse_indices(s: &str) -> Result<Vec<usize>, String> {
         let a: usize = a.parse().map_err(|_| bad())?;
         let b: usize = b.parse().map_err(|_| bad())?;
         if b < a {
-            return Err(format!("range `{part}` runs backwards"));
+            return Err(IndicesError::Backwards(part.to_string()));
         }
         if b - a > 100_000 {
-            return Err(format!("range `{part}` is too long"));
+            return Err(IndicesError::TooLong(part.to_string()));
         }
         for i in a..=b {
             if !out.contains(&i) {

@@ -7,78 +7,24 @@
 //! manifests); each worker thread makes its own [`DeployPolicy`] from it.
 
 use crate::env::{Observation, ACTION_DIM};
+use crate::error::PolicyError;
+use crate::grpo::files::current_file;
 use crate::record::sim_camera;
 use crate::world::{Dreamer, WorldModel, WorldSource};
 use raid_bank::retrieval::normalise;
-use raid_bank::{load, load_ref, Bank, BankError, Index};
+use raid_bank::{load, load_ref, Bank, Index};
 use raid_features::encoder::encode_frames;
 use raid_features::registry::{registered, reload, Registered};
-use raid_features::{Device, Encoder, FeatureError, Frame};
+use raid_features::{Device, Encoder, Frame};
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::run_dir;
 use raid_schemas::{short_id, RunManifest};
-use raid_store::{Store, StoreError};
-use raid_train::checkpoint::Checkpoint;
+use raid_store::Store;
+use raid_train::checkpoint::{Checkpoint, Tensors};
 use raid_train::model::{similarities, NeighbourSlices, Policy, Retrieved};
 use raid_train::run::files::CHECKPOINT;
-use raid_train::TrainError;
 use std::time::Instant;
 use tch::nn::VarStore;
-
-/// Why a policy cannot be made or cannot act.
-#[derive(Debug, thiserror::Error)]
-pub enum PolicyError {
-    /// The store failed.
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    /// The bank could not be loaded.
-    #[error(transparent)]
-    Bank(#[from] BankError),
-    /// The checkpoint could not be read or run.
-    #[error(transparent)]
-    Train(#[from] TrainError),
-    /// The encoder or an ONNX world model failed.
-    #[error(transparent)]
-    Feature(#[from] FeatureError),
-    /// No finished run has this id.
-    #[error("no finished run `{0}` in the store (see `raidstore runs list`)")]
-    NoRun(String),
-    /// The run's files do not match its manifest.
-    #[error("run {run}: {reason}")]
-    Corrupt {
-        /// Run id.
-        run: String,
-        /// What is wrong.
-        reason: String,
-    },
-    /// The run and the bank disagree on the encoder or the alignment.
-    #[error(
-        "run {run} cannot use bank {bank}: {what} differ (run: {run_value}, bank: {bank_value})"
-    )]
-    Mismatch {
-        /// Run id.
-        run: String,
-        /// Bank id.
-        bank: String,
-        /// `encoders` or `alignments`.
-        what: &'static str,
-        /// The run's.
-        run_value: String,
-        /// The bank's.
-        bank_value: String,
-    },
-    /// The run's encoder is not in the registry.
-    #[error("encoder {0} of the run is not registered in this store")]
-    UnknownEncoder(String),
-    /// The observation lacks the encoder's camera.
-    #[error("step {step}: the observation has no `{camera}` frame")]
-    MissingFrame {
-        /// Step.
-        step: usize,
-        /// Camera.
-        camera: String,
-    },
-}
 
 /// What every thread's policy is made from, loaded and verified once.
 pub struct PolicySource {
@@ -164,23 +110,29 @@ async fn load_run(
         .run_manifest(run_id)
         .await?
         .ok_or_else(|| PolicyError::NoRun(run_id.into()))?;
-    let corrupt = |reason: String| PolicyError::Corrupt {
+    let key = current_file(&run, CHECKPOINT).map_err(|source| PolicyError::Generation {
         run: run_id.into(),
-        reason,
-    };
-    let key = crate::grpo::files::current_file(&run, CHECKPOINT).map_err(corrupt)?;
+        source,
+    })?;
     let path = format!("{}/{key}", run_dir(run_id));
-    let bytes = store
-        .get_object(&path)
-        .await?
-        .ok_or_else(|| corrupt(format!("{path} is missing")))?;
+    let Some(bytes) = store.get_object(&path).await? else {
+        return Err(PolicyError::MissingCheckpoint {
+            run: run_id.into(),
+            path,
+        });
+    };
     let sha = sha256_hex(&bytes);
     if run.files.get(&key) != Some(&sha) {
-        return Err(corrupt(format!(
-            "{path} has sha256 {}, the manifest lists {}",
-            short_id(&sha),
-            run.files.get(&key).map_or("nothing", |s| short_id(s))
-        )));
+        return Err(PolicyError::CheckpointHash {
+            run: run_id.into(),
+            path,
+            sha: short_id(&sha).to_string(),
+            listed: run
+                .files
+                .get(&key)
+                .map_or("nothing", |s| short_id(s))
+                .into(),
+        });
     }
     let checkpoint = Checkpoint::from_bytes(&bytes, &path)?;
     Ok((run, checkpoint, sha))
@@ -220,6 +172,37 @@ fn check_compatible(run_id: &str, ck: &Checkpoint, bank: &Bank) -> Result<(), Po
     Ok(())
 }
 
+/// The k neighbours retrieved for each of a number of steps, step after step: what
+/// the head reads besides its input (one step's for [`HeadInput`], a rollout's for
+/// [`crate::grpo::learner::Trajectory`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Neighbours {
+    /// steps x k x 7 z-scored actions of the retrieved neighbours.
+    pub actions: Vec<f32>,
+    /// steps x k cosine similarities of the neighbours to the query (−1 where invalid).
+    pub sims: Vec<f32>,
+    /// steps x k validity flags (false: fewer than k rows could be retrieved).
+    pub valid: Vec<bool>,
+}
+
+impl Neighbours {
+    /// The neighbours as `Checkpoint::predict` and `Retrieved::from_slices` read them.
+    pub fn slices(&self) -> NeighbourSlices<'_> {
+        NeighbourSlices {
+            actions: &self.actions,
+            sims: &self.sims,
+            valid: &self.valid,
+        }
+    }
+
+    /// Appends `other`'s steps after these.
+    pub fn extend(&mut self, other: &Neighbours) {
+        self.actions.extend_from_slice(&other.actions);
+        self.sims.extend_from_slice(&other.sims);
+        self.valid.extend_from_slice(&other.valid);
+    }
+}
+
 /// What the head reads at one step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HeadInput {
@@ -227,23 +210,8 @@ pub struct HeadInput {
     pub f_t: Vec<f32>,
     /// The world model's f_{t+1}.
     pub f_next: Vec<f32>,
-    /// k x 7 z-scored actions of the retrieved neighbours.
-    pub nb_actions: Vec<f32>,
-    /// k cosine similarities of the neighbours to the query (−1 where invalid).
-    pub nb_sims: Vec<f32>,
-    /// k validity flags.
-    pub nb_valid: Vec<bool>,
-}
-
-impl HeadInput {
-    /// The neighbours as `Checkpoint::predict` reads them.
-    pub fn neighbours(&self) -> NeighbourSlices<'_> {
-        NeighbourSlices {
-            actions: &self.nb_actions,
-            sims: &self.nb_sims,
-            valid: &self.nb_valid,
-        }
-    }
+    /// The k neighbours retrieved by cos(concat(f_t, f_{t+1})).
+    pub nb: Neighbours,
 }
 
 /// Time spent in each stage of the policy, summed over calls.
@@ -282,7 +250,7 @@ impl DeployPolicy<'_> {
             &self.head,
             &input.f_t,
             &input.f_next,
-            input.neighbours(),
+            input.nb.slices(),
         )?;
         self.stages.head += head_started.elapsed().as_secs_f64();
         self.stages.calls += 1;
@@ -328,9 +296,11 @@ impl DeployPolicy<'_> {
         Ok(HeadInput {
             f_t,
             f_next,
-            nb_sims: similarities(&nb.scores, &nb.valid),
-            nb_actions: nb.actions,
-            nb_valid: nb.valid,
+            nb: Neighbours {
+                sims: similarities(&nb.scores, &nb.valid),
+                actions: nb.actions,
+                valid: nb.valid,
+            },
         })
     }
 
@@ -338,7 +308,7 @@ impl DeployPolicy<'_> {
     pub fn mean_z(&self, input: &HeadInput) -> Vec<f32> {
         let x: Vec<f32> = [input.f_t.as_slice(), input.f_next.as_slice()].concat();
         let k = self.source.checkpoint.meta.config.k;
-        let nb = Retrieved::from_slices(k, input.neighbours(), tch::Device::Cpu);
+        let nb = Retrieved::from_slices(k, input.nb.slices(), tch::Device::Cpu);
         let z = tch::no_grad(|| {
             self.head.forward(
                 &tch::Tensor::from_slice(&x).reshape([1, x.len() as i64]),
@@ -350,7 +320,7 @@ impl DeployPolicy<'_> {
     }
 
     /// Replaces the head's weights (GRPO: the learner's, before each group).
-    pub fn set_head_weights(&mut self, weights: &crate::grpo::learner::Tensors) {
+    pub fn set_head_weights(&mut self, weights: &Tensors) {
         tch::no_grad(|| {
             for (name, var) in self.vs.variables() {
                 if let Some((shape, v)) = weights.get(&name) {

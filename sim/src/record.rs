@@ -36,25 +36,33 @@ pub enum RecordError {
     /// A rollout lacks a camera the file needs (it was run without rendering it).
     #[error("task {task}, init state {init_state}, step {step}: no `{camera}` frame (record with both cameras)")]
     MissingFrame {
-        /// Task index.
+        /// Index of the rollout's task in its suite.
         task: usize,
-        /// Init state.
+        /// Index of the init state the rollout started from.
         init_state: usize,
-        /// Step.
+        /// Steps since the reset of the observation that lacks the frame.
         step: usize,
-        /// Camera.
+        /// Simulator camera the file needs, e.g. `robot0_eye_in_hand`.
         camera: String,
     },
     /// The rollouts of one file are of different tasks.
     #[error("rollouts of tasks {0} and {1} cannot share a file")]
     MixedTasks(usize, usize),
     /// HDF5 refused the file.
-    #[error("{}: {reason}", path.display())]
+    #[error("{}: {source}", path.display())]
     Write {
-        /// The file.
+        /// The robomimic file being written.
         path: PathBuf,
         /// What HDF5 said.
-        reason: String,
+        source: hdf5::Error,
+    },
+    /// The folder of the files could not be made.
+    #[error("{}: {source}", path.display())]
+    Folder {
+        /// The folder.
+        path: PathBuf,
+        /// Why it could not be made.
+        source: std::io::Error,
     },
 }
 
@@ -80,9 +88,11 @@ pub fn write_task_file(
         .map(|r| demo_record(r))
         .collect::<Result<Vec<_>, _>>()?;
     let path = dir.join(format!("{}_demo.hdf5", first.task.task_name));
-    write_file(&path, &file_attrs(first, provenance), &demos).map_err(|e| RecordError::Write {
-        path: path.clone(),
-        reason: e.to_string(),
+    write_file(&path, &file_attrs(first, provenance), &demos).map_err(|source| {
+        RecordError::Write {
+            path: path.clone(),
+            source,
+        }
     })?;
     Ok(path)
 }

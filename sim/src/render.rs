@@ -61,17 +61,23 @@ pub enum RenderChoice {
     Faithful,
 }
 
+/// A `--render` that is none of `fast`, `faithful`, `auto`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown render mode `{0}` (expected fast, faithful or auto)")]
+pub struct UnknownRenderChoice(
+    /// The value given.
+    pub String,
+);
+
 impl FromStr for RenderChoice {
-    type Err = String;
+    type Err = UnknownRenderChoice;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "auto" => Ok(RenderChoice::Auto),
             "fast" => Ok(RenderChoice::Fast),
             "faithful" => Ok(RenderChoice::Faithful),
-            other => Err(format!(
-                "unknown render mode `{other}` (expected fast, faithful or auto)"
-            )),
+            other => Err(UnknownRenderChoice(other.to_string())),
         }
     }
 }
@@ -200,6 +206,7 @@ mod tests {
         assert!("quick"
             .parse::<RenderChoice>()
             .unwrap_err()
+            .to_string()
             .contains("quick"));
     }
 }

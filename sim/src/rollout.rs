@@ -50,15 +50,15 @@ pub struct Rollout {
 /// Why an expert episode could not be run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RolloutError {
-    /// The simulator failed.
+    /// The simulator failed or refused the reset or a step.
     #[error(transparent)]
     Env(#[from] EnvError),
     /// The task's goal is not one the expert can reach.
     #[error("task {task} ({name}): {source}")]
     Goal {
-        /// Task index.
+        /// Index of the task in its suite.
         task: usize,
-        /// Task name.
+        /// The task's BDDL problem name.
         name: String,
         /// What was wrong.
         source: BddlError,

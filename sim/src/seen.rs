@@ -37,12 +37,12 @@ pub enum SeenError {
     #[error("checking the init states against the bank's episodes: {0}")]
     Store(#[from] StoreError),
     /// A GRPO run's manifest does not say which init states it trained on.
-    #[error("GRPO run {run}: manifest `config`: {reason}")]
+    #[error("GRPO run {run}: manifest `config`: {source}")]
     GrpoConfig {
-        /// The run.
+        /// Id of the GRPO run whose manifest it is.
         run: String,
-        /// What is wrong.
-        reason: String,
+        /// Why its `config` has no readable `init_states`.
+        source: serde_json::Error,
     },
 }
 
@@ -185,9 +185,9 @@ async fn grpo_starts(store: &Store, run: &RunManifest) -> Result<Vec<Start>, See
 /// Update `u` (from 0) of a GRPO run starts from `init_states[u % len]`.
 fn grpo_updates(m: &RunManifest, updates_done: usize) -> Result<Vec<Start>, SeenError> {
     let c: GrpoRollouts =
-        serde_json::from_value(m.config.clone()).map_err(|e| SeenError::GrpoConfig {
+        serde_json::from_value(m.config.clone()).map_err(|source| SeenError::GrpoConfig {
             run: m.id.to_string(),
-            reason: e.to_string(),
+            source,
         })?;
     if c.init_states.is_empty() {
         return Ok(Vec::new());

@@ -30,29 +30,29 @@ pub enum WorkerError {
     /// The process could not be started.
     #[error("could not start the {label} worker `{program}`: {reason}")]
     Spawn {
-        /// Worker label.
+        /// The worker's label in messages, e.g. `libero`.
         label: String,
-        /// The program.
+        /// The interpreter that was run, as a path.
         program: String,
-        /// The OS error.
+        /// The OS error, as text (the error is `Clone`, `io::Error` is not).
         reason: String,
     },
     /// The worker did not answer in time; it was killed.
     #[error("the {label} worker did not answer `{op}` within {seconds:.1} s (killed)")]
     Timeout {
-        /// Worker label.
+        /// The worker's label in messages, e.g. `libero`.
         label: String,
-        /// The request.
+        /// The request's `op`, e.g. `step`.
         op: String,
-        /// The timeout.
+        /// The time limit it ran past, in seconds.
         seconds: f64,
     },
     /// The worker exited or closed its output.
     #[error("the {label} worker died during `{op}` ({status})")]
     Died {
-        /// Worker label.
+        /// The worker's label in messages, e.g. `libero`.
         label: String,
-        /// The request.
+        /// The request's `op`, e.g. `step`.
         op: String,
         /// Its exit status, as far as known.
         status: String,
@@ -60,9 +60,9 @@ pub enum WorkerError {
     /// The worker's reply was not a message; it was killed.
     #[error("the {label} worker sent a malformed reply to `{op}`: {reason} (killed)")]
     Malformed {
-        /// Worker label.
+        /// The worker's label in messages, e.g. `libero`.
         label: String,
-        /// The request.
+        /// The request's `op`, e.g. `step`.
         op: String,
         /// What was wrong.
         reason: String,
@@ -71,9 +71,9 @@ pub enum WorkerError {
     /// refusal); it was killed, since its simulator state cannot be trusted.
     #[error("the {label} worker raised an exception during `{op}`: {message} (killed)")]
     Exception {
-        /// Worker label.
+        /// The worker's label in messages, e.g. `libero`.
         label: String,
-        /// The request.
+        /// The request's `op`, e.g. `step`.
         op: String,
         /// The exception, as the worker reported it.
         message: String,
@@ -83,7 +83,7 @@ pub enum WorkerError {
     Refused {
         /// The worker's error kind, e.g. `unknown_task`, `init_state_out_of_range`.
         kind: String,
-        /// Its message.
+        /// The worker's explanation, shown as the error's whole message.
         message: String,
     },
 }

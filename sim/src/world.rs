@@ -6,7 +6,7 @@
 //! - `onnx:SPEC`: an ONNX model in the encoder spec format that maps the current
 //!   frame to f_{t+1} (e.g. GR-1's forward prediction, re-encoded).
 
-use crate::policy::PolicyError;
+use crate::error::PolicyError;
 use raid_bank::retrieval::normalise;
 use raid_bank::{Bank, Index};
 use raid_features::encoder::encode_frames;
@@ -28,16 +28,22 @@ pub enum WorldModel {
     Onnx(PathBuf),
 }
 
+/// A `--world-model` that is none of `knn`, `forward:RUN`, `onnx:SPEC`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown world model `{0}`: expected knn, forward:RUN or onnx:SPEC")]
+pub struct UnknownWorldModel(
+    /// The value given.
+    pub String,
+);
+
 impl FromStr for WorldModel {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownWorldModel;
+    fn from_str(s: &str) -> Result<Self, UnknownWorldModel> {
         match s.split_once(':') {
             None if s == "knn" => Ok(WorldModel::Knn),
             Some(("forward", run)) if !run.is_empty() => Ok(WorldModel::Forward(run.into())),
             Some(("onnx", spec)) if !spec.is_empty() => Ok(WorldModel::Onnx(spec.into())),
-            _ => Err(format!(
-                "unknown world model `{s}`: expected knn, forward:RUN or onnx:SPEC"
-            )),
+            _ => Err(UnknownWorldModel(s.to_string())),
         }
     }
 }
@@ -60,12 +66,12 @@ pub enum WorldSource {
         index: Index,
         /// f_next of each index row.
         feat_next: Vec<f32>,
-        /// Feature width.
+        /// Width of each feature (the bank's `feat_dim`).
         dim: usize,
     },
     /// A trained latent forward model's checkpoint (each thread loads its own).
     Forward {
-        /// Checkpoint bytes.
+        /// The forward model's safetensors bytes.
         bytes: Vec<u8>,
         /// Where they came from.
         path: String,
@@ -176,9 +182,9 @@ pub enum Dreamer<'a> {
     Knn {
         /// Unit f_t of the training rows.
         index: &'a Index,
-        /// Their f_next.
+        /// The f_next of each of those rows.
         feat_next: &'a [f32],
-        /// Feature width.
+        /// Width of each feature (the bank's `feat_dim`).
         dim: usize,
     },
     /// This thread's forward model.

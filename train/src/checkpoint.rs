@@ -45,13 +45,17 @@ pub struct CheckpointMeta {
     pub best_epoch: usize,
 }
 
+/// Named f32 tensors, ordered by name: name → (shape, row-major values). The
+/// tensors of a checkpoint, and of anything else saved as f32 safetensors.
+pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
 /// A loaded checkpoint: its metadata and every tensor (f32, row-major).
 #[derive(Debug, Clone)]
 pub struct Checkpoint {
     /// Metadata.
     pub meta: CheckpointMeta,
     /// Tensors by name: shape and values.
-    pub tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    pub tensors: Tensors,
 }
 
 fn f32_values(t: &Tensor) -> Vec<f32> {
@@ -61,11 +65,7 @@ fn f32_values(t: &Tensor) -> Vec<f32> {
 
 /// f32 `tensors` (name → shape, values; serialised in name order, so the bytes
 /// are deterministic) as safetensors, with `meta` under metadata key `key`.
-pub fn f32_safetensors(
-    tensors: &BTreeMap<String, (Vec<usize>, Vec<f32>)>,
-    key: &str,
-    meta: String,
-) -> Vec<u8> {
+pub fn f32_safetensors(tensors: &Tensors, key: &str, meta: String) -> Vec<u8> {
     let bytes: Vec<(&String, Vec<u8>, &Vec<usize>)> = tensors
         .iter()
         .map(|(n, (shape, v))| (n, v.iter().flat_map(|x| x.to_le_bytes()).collect(), shape))
@@ -89,7 +89,7 @@ impl Checkpoint {
         action_mean: &[f32],
         action_std: &[f32],
     ) -> Checkpoint {
-        let mut tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)> = vs
+        let mut tensors: Tensors = vs
             .variables()
             .into_iter()
             .map(|(name, t)| {

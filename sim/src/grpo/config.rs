@@ -1,7 +1,23 @@
 //! What a GRPO run is: its flags, recorded whole in the manifest, compared on
-//! `--resume`.
+//! `--resume`, and the settings every run shares (recorded in the manifest too).
 
 use serde::{Deserialize, Serialize};
+
+/// How actions reach the simulator (recorded in the manifest).
+pub const ACTION_CLIPPING: &str = "a ~ N(head mean, exp(log_std)^2) in z-scored action space; log-probabilities are of a before clipping; the simulator receives clip(a * action_std + action_mean, -1, 1)";
+/// libtorch intra-op threads of every rollout thread and of the learner step:
+/// fixed, so the sums do not depend on the machine's core count (the rollouts run
+/// side by side, one per worker, as in `raidstore eval`).
+pub const TORCH_THREADS: i32 = 1;
+
+/// Pins this thread's libtorch intra-op threads to [`TORCH_THREADS`]. libtorch
+/// sets a thread's count at the thread's first parallel operation, to whatever
+/// count any thread set last; reading the count first makes that happen now, so
+/// the count set here stays.
+pub(crate) fn pin_torch_threads() {
+    let _ = tch::get_num_threads();
+    tch::set_num_threads(TORCH_THREADS);
+}
 
 /// Which reward the rollouts are scored by.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -13,15 +29,37 @@ pub enum RewardKind {
     Sparse,
 }
 
+/// A `--reward` that is neither `shaped` nor `sparse`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown reward `{0}`: expected shaped or sparse")]
+pub struct UnknownReward(
+    /// The value given.
+    pub String,
+);
+
 impl std::str::FromStr for RewardKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownReward;
+    fn from_str(s: &str) -> Result<Self, UnknownReward> {
         match s {
             "shaped" => Ok(RewardKind::Shaped),
             "sparse" => Ok(RewardKind::Sparse),
-            o => Err(format!("unknown reward `{o}`: expected shaped or sparse")),
+            o => Err(UnknownReward(o.to_string())),
         }
     }
+}
+
+/// Why a GRPO configuration cannot run.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// A group of fewer than 2 rollouts has nothing to compare.
+    #[error("--group {0} needs at least 2 rollouts to compare")]
+    Group(usize),
+    /// No update, no step or no init state to run.
+    #[error("--updates, --horizon and --init-states must not be empty")]
+    Empty,
+    /// A learning rate, KL weight or clip out of range.
+    #[error("need --lr > 0, --beta >= 0 and --grad-clip > 0")]
+    Rates,
 }
 
 /// A GRPO run's configuration.
@@ -29,9 +67,9 @@ impl std::str::FromStr for RewardKind {
 pub struct GrpoConfig {
     /// The RAID run fine-tuned.
     pub run: String,
-    /// Suite.
+    /// LIBERO suite of the task, e.g. `libero_spatial`.
     pub suite: String,
-    /// Task index.
+    /// Index of the task within the suite (from 0).
     pub task: usize,
     /// Rollouts per group (from the same init state).
     pub group: usize,
@@ -39,19 +77,19 @@ pub struct GrpoConfig {
     pub updates: usize,
     /// Steps per rollout after the warm-up.
     pub horizon: usize,
-    /// KL weight.
+    /// Weight β of the KL(π ‖ π_ref) term of the loss.
     pub beta: f64,
     /// Adam learning rate.
     pub lr: f64,
     /// Gradient-norm clip.
     pub grad_clip: f64,
-    /// The reward.
+    /// How rollouts are scored: shaped from the BDDL goal, or success only.
     pub reward: RewardKind,
     /// Init states, cycled one per update.
     pub init_states: Vec<usize>,
     /// Seed of the action noise.
     pub seed: u64,
-    /// Frame size.
+    /// Height and width of the simulator's frames, in pixels.
     pub image_size: u32,
     /// Checkpoint every this many updates (and at the end).
     pub checkpoint_every: usize,
@@ -62,18 +100,15 @@ pub struct GrpoConfig {
 
 impl GrpoConfig {
     /// Why the configuration cannot run, if it cannot.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if self.group < 2 {
-            return Err(format!(
-                "--group {} needs at least 2 rollouts to compare",
-                self.group
-            ));
+            return Err(ConfigError::Group(self.group));
         }
         if self.updates == 0 || self.horizon == 0 || self.init_states.is_empty() {
-            return Err("--updates, --horizon and --init-states must not be empty".into());
+            return Err(ConfigError::Empty);
         }
         if !(self.lr > 0.0 && self.beta >= 0.0 && self.grad_clip > 0.0) {
-            return Err("need --lr > 0, --beta >= 0 and --grad-clip > 0".into());
+            return Err(ConfigError::Rates);
         }
         Ok(())
     }
@@ -138,6 +173,7 @@ mod tests {
         assert!(d[0].starts_with("beta: 0.08"), "{d:?}");
         assert!(a.validate().is_ok());
         b.group = 1;
-        assert!(b.validate().is_err());
+        assert_eq!(b.validate(), Err(ConfigError::Group(1)));
+        assert!("dense".parse::<RewardKind>().is_err());
     }
 }

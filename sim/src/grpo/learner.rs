@@ -4,18 +4,17 @@
 //! 0.01·‖log_std‖²), and Adam with an explicit state so a resumed run continues
 //! bit for bit.
 
-use crate::grpo::GrpoError;
-use raid_train::checkpoint::Checkpoint;
-use raid_train::model::{NeighbourSlices, Policy, Retrieved};
+use crate::error::{GrpoError, ResumeError};
+use crate::policy::Neighbours;
+use raid_train::checkpoint::{Checkpoint, Tensors};
+use raid_train::model::{Policy, Retrieved};
 use std::collections::BTreeMap;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
-/// Action dimensions.
+/// Dimensions of an action (Δposition, Δrotation, gripper).
 const A: i64 = 7;
 
-/// Named f32 tensors: name → (shape, values).
-pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 /// Bounds of `log_std` after every step.
 pub const LOG_STD_RANGE: (f64, f64) = (-3.0, 0.0);
 /// Weight of the ‖log_std‖² penalty.
@@ -28,35 +27,20 @@ const EPS: f64 = 1e-8;
 /// retrieved neighbours and the sampled (pre-clip) z-scored action.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Trajectory {
-    /// Steps.
+    /// Policy steps taken (the rollout's length after the warm-up).
     pub steps: usize,
     /// steps x in_dim head inputs `concat(f_t, f_next)`.
     pub x: Vec<f32>,
-    /// steps x k x 7 neighbour actions (z-scored).
-    pub nb_actions: Vec<f32>,
-    /// steps x k neighbour similarities (−1 where invalid).
-    pub nb_sims: Vec<f32>,
-    /// steps x k validity.
-    pub nb_valid: Vec<bool>,
+    /// The k neighbours of every step, step after step.
+    pub nb: Neighbours,
     /// steps x 7 sampled z-scored actions, before clipping.
     pub z: Vec<f32>,
-}
-
-impl Trajectory {
-    /// The neighbours of every step, as slices.
-    pub fn neighbours(&self) -> NeighbourSlices<'_> {
-        NeighbourSlices {
-            actions: &self.nb_actions,
-            sims: &self.nb_sims,
-            valid: &self.nb_valid,
-        }
-    }
 }
 
 /// The numbers of one optimiser step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepStats {
-    /// The loss.
+    /// The minimised loss: −A·mean log π + β·KL per rollout over G, plus the log_std penalty.
     pub loss: f64,
     /// Mean closed-form KL(π ‖ π_ref) over the visited states.
     pub kl: f64,
@@ -133,7 +117,7 @@ impl Learner {
     /// Restores weights and optimiser state saved by [`Learner::weights`] and
     /// [`Learner::optimizer_state`].
     pub fn restore(&mut self, weights: &Tensors, state: &Tensors) -> Result<(), GrpoError> {
-        let bad = |name: &str| GrpoError::Resume(format!("the saved state has no `{name}`"));
+        let bad = |name: &str| GrpoError::from(ResumeError::MissingTensor(name.to_string()));
         tch::no_grad(|| -> Result<(), GrpoError> {
             for (n, var) in self.vs.variables() {
                 let (shape, v) = weights.get(&n).ok_or_else(|| bad(&n))?;
@@ -181,7 +165,7 @@ impl Learner {
         for (traj, adv) in group.iter().filter(|(t, _)| t.steps > 0) {
             let n = traj.steps as i64;
             let x = Tensor::from_slice(&traj.x).reshape([n, self.in_dim]);
-            let nb = Retrieved::from_slices(self.k as usize, traj.neighbours(), Device::Cpu);
+            let nb = Retrieved::from_slices(self.k as usize, traj.nb.slices(), Device::Cpu);
             let z = Tensor::from_slice(&traj.z).reshape([n, A]);
             let mu = self.policy.forward(&x, &nb, false);
             let mu_ref = tch::no_grad(|| self.reference.forward(&x, &nb, false));

@@ -53,7 +53,7 @@ fn a_bad_init_state_or_task_is_refused_and_the_worker_lives_on() {
     let scripts = WorkerScripts::unpack().unwrap();
     let mut env = env_with(&scripts, None, 10.0);
     let err = env.reset(&request(7)).unwrap_err();
-    assert!(matches!(err, EnvError::InitStateOutOfRange(_)), "{err}");
+    assert!(matches!(err, EnvError::InitStateOutOfRange { .. }), "{err}");
     assert!(
         err.to_string().contains("init state 7 out of range"),
         "{err}"
@@ -62,7 +62,7 @@ fn a_bad_init_state_or_task_is_refused_and_the_worker_lives_on() {
     bad_task.task = 3;
     assert!(matches!(
         env.reset(&bad_task).unwrap_err(),
-        EnvError::UnknownTask(_)
+        EnvError::UnknownTask { .. }
     ));
     assert_eq!(env.worker_failures(), 0);
     env.reset(&request(0)).unwrap();

@@ -8,8 +8,8 @@
 
 use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::{RUNS_DIR, RUN_MANIFEST};
+use raid_sim::error::PolicyError;
 use raid_sim::eval::{evaluate, EvalError, EvalOptions};
-use raid_sim::policy::PolicyError;
 use raid_sim::world::WorldModel;
 use raid_sim::EnvError;
 use raid_store::Store;
@@ -259,14 +259,14 @@ async fn unknown_tasks_and_init_states_out_of_range_stop_the_eval_with_no_folder
     opts.tasks = vec![42];
     let err = evaluate(&store, &opts).await.unwrap_err();
     assert!(
-        matches!(err, EvalError::Env(EnvError::UnknownTask(_))),
+        matches!(err, EvalError::Env(EnvError::UnknownTask { .. })),
         "{err}"
     );
     let mut opts = options(&run, vec![50], 5);
     opts.tasks = vec![0];
     let err = evaluate(&store, &opts).await.unwrap_err();
     assert!(
-        matches!(err, EvalError::Env(EnvError::InitStateOutOfRange(_))),
+        matches!(err, EvalError::Env(EnvError::InitStateOutOfRange { .. })),
         "{err}"
     );
     assert!(store.eval_manifests().await.unwrap().is_empty());

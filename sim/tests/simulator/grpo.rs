@@ -6,9 +6,10 @@ use raid_schemas::ids::sha256_hex;
 use raid_schemas::layout::RUNS_DIR;
 use raid_schemas::RunManifest;
 use raid_sim::eval::{evaluate, EvalError, EvalOptions};
-use raid_sim::grpo::files::current_file;
-use raid_sim::grpo::job::{files, TORCH_THREADS};
-use raid_sim::grpo::{grpo, GrpoConfig, GrpoError, GrpoOptions, RewardKind, UpdateRecord};
+use raid_sim::grpo::files::{self, current_file};
+use raid_sim::grpo::{
+    grpo, GrpoConfig, GrpoError, GrpoOptions, RewardKind, UpdateRecord, TORCH_THREADS,
+};
 use raid_sim::Timeouts;
 use raid_store::Store;
 use raid_train::checkpoint::Checkpoint;
@@ -77,7 +78,7 @@ fn file(root: &Path, m: &RunManifest, name: &str) -> Vec<u8> {
 }
 
 /// The tensors of file `name` of the generation `m` lists.
-fn tensors(root: &Path, m: &RunManifest, name: &str) -> raid_sim::grpo::learner::Tensors {
+fn tensors(root: &Path, m: &RunManifest, name: &str) -> raid_train::checkpoint::Tensors {
     Checkpoint::from_bytes(&file(root, m, name), name)
         .unwrap()
         .tensors
