@@ -2,23 +2,22 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use raid_ingest::{CommitLimits, SimRolloutReader};
-use raid_sim::collect::{collect, shard_tasks, write_rollouts, CollectOptions, DEFAULT_STEP_LIMIT};
+use raid_ingest::FileOutcome;
+use raid_sim::collect::{shard_tasks, CollectOptions, DEFAULT_STEP_LIMIT};
 use raid_sim::eval::{evaluate, EvalOptions};
 use raid_sim::grpo::{GrpoConfig, GrpoOptions};
 use raid_sim::indices::parse_indices;
+use raid_sim::ingest::{collect_demos, record_evaluation, Ingested};
 use raid_sim::install::python;
 use raid_sim::pool::default_workers;
 use raid_sim::render::{RenderChoice, RenderMode};
 use raid_sim::rollout::max_steps;
 use raid_sim::world::WorldModel;
-use raid_sim::{Rollout, Timeouts};
+use raid_sim::Timeouts;
 use raid_store::Store;
-use raidstore::cli::{ingest, ingest_options};
 use raidstore::shard_cli::ShardArgs;
 use raidstore::{note, outln};
 use std::path::PathBuf;
-use std::sync::Arc;
 
 /// Dataset of scripted-expert demonstrations.
 pub const SCRIPTED_DATASET: &str = "libero_spatial_scripted";
@@ -68,7 +67,7 @@ pub struct SimArgs {
 
 impl SimArgs {
     fn tasks(&self) -> Result<Vec<usize>> {
-        parse_indices(&self.tasks).map_err(anyhow::Error::msg)
+        Ok(parse_indices(&self.tasks)?)
     }
 
     /// `--init-states` as given, or its default.
@@ -78,7 +77,7 @@ impl SimArgs {
 
     /// All of `--init-states`, checked to hold `episodes` of them.
     fn all_init_states(&self) -> Result<Vec<usize>> {
-        let all = parse_indices(self.init_states_text()).map_err(anyhow::Error::msg)?;
+        let all = parse_indices(self.init_states_text())?;
         if all.len() < self.episodes {
             bail!(
                 "--episodes {} needs as many init states, --init-states {} has {}",
@@ -235,7 +234,7 @@ pub async fn grpo(store: &Store, a: GrpoArgs) -> Result<()> {
             lr: a.lr,
             grad_clip: a.grad_clip,
             reward: a.reward,
-            init_states: parse_indices(&a.init_states).map_err(anyhow::Error::msg)?,
+            init_states: parse_indices(&a.init_states)?,
             seed: a.seed,
             image_size: a.image_size,
             checkpoint_every: a.checkpoint_every,
@@ -285,14 +284,12 @@ pub async fn grpo(store: &Store, a: GrpoArgs) -> Result<()> {
 /// Runs `raidstore sim ...`.
 pub async fn sim(store: &Store, cmd: SimCommand) -> Result<()> {
     match cmd {
-        SimCommand::Collect(a) => collect_demos(store, a).await,
+        SimCommand::Collect(a) => collect(store, a).await,
     }
 }
 
-async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
-    if let Some(dir) = &a.hdf5_out {
-        raid_store::user_file::check_output_path(store, dir)?;
-    }
+/// Runs `raidstore sim collect`.
+async fn collect(store: &Store, a: CollectArgs) -> Result<()> {
     let opts = CollectOptions {
         suite: a.sim.suite.clone(),
         tasks: a.sim.tasks()?,
@@ -314,12 +311,13 @@ async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
         let mine = shard_tasks(&opts.tasks, opts.shard);
         outln!("shard {}: tasks {mine:?}", opts.shard)?;
     }
-    let collection = tokio::task::block_in_place(|| collect(&opts)).context("collecting")?;
+    let demos = collect_demos(store, &opts, &a.dataset, a.hdf5_out.as_deref()).await?;
     outln!(
         "scripted expert on {} (init states {}):",
         opts.suite,
         a.sim.init_states_text()
     )?;
+    let collection = &demos.collection;
     for t in collection.tallies() {
         outln!(
             "  task {:>2}: {}/{} solved ({:.0}%)  {}",
@@ -333,38 +331,49 @@ async fn collect_demos(store: &Store, a: CollectArgs) -> Result<()> {
             note!("  task {}: {e}", t.task);
         }
     }
-    let kept = collection.kept(a.keep_failures);
     outln!(
         "{} rollouts kept of {} ({:.1} s)",
-        kept.len(),
+        demos.kept,
         collection.attempts.len(),
         collection.seconds
     )?;
-    let provenance = vec![(
-        "raidstore_source".to_string(),
-        "scripted expert (raidstore sim collect)".to_string(),
-    )];
-    record(store, &kept, &a.dataset, a.hdf5_out, &provenance).await
+    print_ingested(demos.ingested.as_ref())
 }
 
-/// Writes `rollouts` as robomimic files (into `keep`, or a temporary folder) and
-/// ingests them as `dataset` with `source_format = "sim"`.
-async fn record(
-    store: &Store,
-    rollouts: &[&Rollout],
-    dataset: &str,
-    keep: Option<PathBuf>,
-    provenance: &[(String, String)],
-) -> Result<()> {
-    if rollouts.is_empty() {
+/// Prints what ingesting rollouts did (`None`: there was nothing to ingest);
+/// fails when a file failed.
+fn print_ingested(ingested: Option<&Ingested>) -> Result<()> {
+    let Some(Ingested {
+        report,
+        stats_added,
+    }) = ingested
+    else {
         note!("nothing to ingest");
         return Ok(());
+    };
+    for (path, outcome) in &report.files {
+        match outcome {
+            FileOutcome::AlreadyIngested { sha256 } => outln!(
+                "{}: already ingested (sha256 {}), nothing added",
+                path.display(),
+                raid_schemas::short_id(sha256)
+            )?,
+            FileOutcome::Failed(err) => note!("error: {err}"),
+            FileOutcome::Ingested { .. } => {}
+        }
     }
-    let tmp = tempfile::tempdir().context("creating a temporary folder")?;
-    let dir = keep.unwrap_or_else(|| tmp.path().to_path_buf());
-    let files = write_rollouts(&dir, rollouts, provenance)?;
-    let opts = ingest_options(Some(dataset.to_string()), CommitLimits::default());
-    ingest(store, Arc::new(SimRolloutReader), files, opts).await
+    outln!("{}", report.summary())?;
+    if *stats_added > 0 {
+        outln!("episode_stats: statistics of {stats_added} new episode(s)")?;
+    }
+    if report.failed() > 0 {
+        bail!(
+            "{} of {} files failed; nothing of them was written",
+            report.failed(),
+            report.files.len()
+        );
+    }
+    Ok(())
 }
 
 /// Runs `raidstore eval`.
@@ -397,16 +406,8 @@ pub async fn eval(store: &Store, a: EvalArgs) -> Result<()> {
     } else {
         outln!("{}", report.summary())?;
     }
-    if let Some(dataset) = &report.manifest.recorded_dataset {
-        let rollouts: Vec<&Rollout> = report.rollouts.iter().collect();
-        let provenance = vec![(
-            "raidstore_source".to_string(),
-            format!(
-                "closed-loop rollouts of run {}",
-                report.manifest.subject.run_id
-            ),
-        )];
-        record(store, &rollouts, dataset, None, &provenance).await?;
+    if a.record {
+        print_ingested(record_evaluation(store, &report).await?.as_ref())?;
     }
     Ok(())
 }
