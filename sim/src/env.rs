@@ -103,7 +103,7 @@ pub struct Observation {
 }
 
 /// Why a reset or a step failed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum EnvError {
     /// The worker process failed (died, hung, garbled); it was killed.
     #[error(transparent)]
@@ -151,13 +151,26 @@ pub enum EnvError {
         /// What was wrong.
         reason: String,
     },
+    /// A field of the observation did not parse (the worker was killed).
+    #[error("malformed observation from the worker at step {step}: field `{field}`: {source}")]
+    Unparsable {
+        /// Steps since the reset of the observation.
+        step: usize,
+        /// The reply field that did not parse, e.g. `state`.
+        field: String,
+        /// What serde said (shared: the error is `Clone`, serde's is not).
+        source: std::sync::Arc<serde_json::Error>,
+    },
 }
 
 impl EnvError {
     /// Whether this ends the episode as a failure but not the job (the worker is
     /// replaced); the others are errors in the request itself.
     pub fn is_worker_fault(&self) -> bool {
-        matches!(self, EnvError::Worker(_) | EnvError::Malformed { .. })
+        matches!(
+            self,
+            EnvError::Worker(_) | EnvError::Malformed { .. } | EnvError::Unparsable { .. }
+        )
     }
 
     /// Whether the request itself is wrong for every episode (no simulator, an
@@ -412,10 +425,10 @@ fn field<T: serde::de::DeserializeOwned>(
     name: &str,
     value: Value,
 ) -> Result<T, EnvError> {
-    serde_json::from_value(value).map_err(|e| EnvError::Malformed {
+    serde_json::from_value(value).map_err(|e| EnvError::Unparsable {
         step: reply_step(reply),
         field: name.to_string(),
-        reason: e.to_string(),
+        source: std::sync::Arc::new(e),
     })
 }
 

@@ -48,7 +48,7 @@ pub struct Rollout {
 }
 
 /// Why an expert episode could not be run.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum RolloutError {
     /// The simulator failed or refused the reset or a step.
     #[error(transparent)]

@@ -25,17 +25,17 @@ pub struct WorkerSpec {
 }
 
 /// Why a call to a worker failed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum WorkerError {
     /// The process could not be started.
-    #[error("could not start the {label} worker `{program}`: {reason}")]
+    #[error("could not start the {label} worker `{program}`: {source}")]
     Spawn {
         /// The worker's label in messages, e.g. `libero`.
         label: String,
         /// The interpreter that was run, as a path.
         program: String,
-        /// The OS error, as text (the error is `Clone`, `io::Error` is not).
-        reason: String,
+        /// The OS error (shared: the error is `Clone`, `io::Error` is not).
+        source: std::sync::Arc<std::io::Error>,
     },
     /// The worker did not answer in time; it was killed.
     #[error("the {label} worker did not answer `{op}` within {seconds:.1} s (killed)")]
@@ -141,7 +141,7 @@ impl Worker {
             let mut child = cmd.spawn().map_err(|e| WorkerError::Spawn {
                 label: self.spec.label.clone(),
                 program: self.spec.program.display().to_string(),
-                reason: e.to_string(),
+                source: std::sync::Arc::new(e),
             })?;
             let stdin = BufWriter::new(child.stdin.take().expect("piped stdin"));
             let mut stdout = BufReader::new(child.stdout.take().expect("piped stdout"));

@@ -48,7 +48,7 @@ pub(crate) enum Group {
 
 /// Why an update is skipped: rollout `rollout` failed with `error`, after
 /// `attempts` attempts (2: it was retried once after a worker fault).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 #[error("rollout {rollout} failed {}: {error}", attempts_text(*.attempts))]
 pub(crate) struct Skip {
     /// The rollout, from 0.
