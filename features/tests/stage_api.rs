@@ -7,7 +7,6 @@ use raid_store::datafusion::arrow::array::AsArray;
 use raid_store::datafusion::arrow::datatypes::Int64Type;
 use raid_store::output::query_read_only;
 use raid_store::{SessionOptions, Store};
-use std::sync::Arc;
 
 async fn count(store: &Store, query: &str) -> i64 {
     let ctx = store.session(SessionOptions::default()).await.unwrap();
