@@ -12,7 +12,6 @@ use raid_store::output::query_read_only;
 use raid_store::session::sql_in_list;
 use raid_store::{SessionOptions, Store};
 use std::collections::HashSet;
-use std::sync::Arc;
 
 const CAMERA: &str = "agentview";
 
