@@ -37,7 +37,7 @@ pub enum BankError {
     /// A reference whose id prefix names no snapshot of its bank, or several.
     #[error("bank reference `{reference}`: {error} in bank `{name}`")]
     Prefix {
-        /// The reference as given.
+        /// The reference as given (`NAME@ID_PREFIX`).
         reference: String,
         /// The bank it names.
         name: String,
