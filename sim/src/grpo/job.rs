@@ -68,7 +68,9 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
         None => RunState::fresh(&source, c),
     };
     state.clock.render = render.record();
-    let mut seats = seats(&source, opts, render.mode)?;
+    // The unpacked scripts live as long as the workers that run them.
+    let scripts = WorkerScripts::unpack().map_err(GrpoError::Unpack)?;
+    let mut seats = seats(&scripts, &source, opts, render.mode)?;
     let bar = crate::progress::UpdateBar::new(c.updates, state.log.len(), opts.progress);
     let mut written = None;
     while state.log.len() < c.updates {
@@ -110,13 +112,14 @@ pub async fn grpo(store: &Store, opts: &GrpoOptions) -> Result<GrpoReport, GrpoE
 }
 
 /// One seat per worker thread (at most one per rollout of a group): a simulator
-/// worker drawing frames in `render` mode, and its own copy of the policy.
+/// worker running `scripts`, drawing frames in `render` mode, and its own copy
+/// of the policy.
 fn seats<'a>(
+    scripts: &WorkerScripts,
     source: &'a PolicySource,
     opts: &GrpoOptions,
     render: RenderMode,
 ) -> Result<Vec<Seat<'a>>, GrpoError> {
-    let scripts = WorkerScripts::unpack().map_err(GrpoError::Unpack)?;
     let workers = crate::pool::threads_for(opts.workers, opts.config.group);
     (0..workers)
         .map(|_| {
