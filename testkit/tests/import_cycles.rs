@@ -133,6 +133,8 @@ impl<'ast> Visit<'ast> for Paths {
         flatten_use(&u.tree, &mut Vec::new(), &mut out);
         self.paths.extend(out.into_iter().map(|(p, _)| p));
     }
+    /// `pub(super)` and `pub(in crate::a)` say who may see an item: no import.
+    fn visit_visibility(&mut self, _: &'ast syn::Visibility) {}
     fn visit_path(&mut self, p: &'ast syn::Path) {
         self.paths
             .push(p.segments.iter().map(|s| s.ident.to_string()).collect());
@@ -421,6 +423,18 @@ fn test_modules_and_one_way_imports_are_no_cycle() {
         "pub fn g() {}\n#[cfg(test)]\nmod tests { use crate::a::f; }",
     )
     .unwrap();
+    let mut tree = Tree::new();
+    read_module(&mut tree, Vec::new(), dir.path().join("lib.rs"));
+    assert!(cycles(&graph(&tree)).is_empty());
+}
+
+#[test]
+fn a_visibility_scoped_to_the_parent_is_no_import_of_it() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("a")).unwrap();
+    std::fs::write(dir.path().join("lib.rs"), "mod a;").unwrap();
+    std::fs::write(dir.path().join("a/mod.rs"), "mod c; fn g() { c::f() }").unwrap();
+    std::fs::write(dir.path().join("a/c.rs"), "pub(super) fn f() {}").unwrap();
     let mut tree = Tree::new();
     read_module(&mut tree, Vec::new(), dir.path().join("lib.rs"));
     assert!(cycles(&graph(&tree)).is_empty());
