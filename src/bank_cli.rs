@@ -108,18 +108,6 @@ impl SourceArgs {
     }
 }
 
-/// The step before a bank is built (by `bank build` or a sweep): computes the
-/// statistics of every episode that has none (ingested before statistics existed,
-/// or by an ingest that stopped before computing them), so that the bank's action
-/// statistics can be merged from `episode_stats`.
-pub async fn fill_missing_stats(store: &Store) -> Result<()> {
-    let added = raid_stats::fill_missing(store).await?;
-    if added > 0 {
-        note!("computed statistics of {added} episode(s)");
-    }
-    Ok(())
-}
-
 /// `raidstore bank build`.
 #[derive(Args)]
 pub struct BuildArgs {
@@ -188,7 +176,6 @@ pub async fn bank(store: &Store, cmd: BankCommand) -> Result<()> {
 /// `bank build`.
 async fn build(store: &Store, a: BuildArgs) -> Result<()> {
     let encoder_id = a.source.encoder_id(store).await?;
-    fill_missing_stats(store).await?;
     let tasks = a.tasks.as_deref().map(parse_tasks).transpose()?;
     let sel = Selection {
         dataset: a.source.dataset,
@@ -203,6 +190,9 @@ async fn build(store: &Store, a: BuildArgs) -> Result<()> {
         protocol: a.protocol,
     };
     let report = build_bank(store, &a.name, sel).await?;
+    if report.stats_added > 0 {
+        note!("computed statistics of {} episode(s)", report.stats_added);
+    }
     outln!("{}", report.summary())?;
     Ok(())
 }

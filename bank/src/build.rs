@@ -42,6 +42,9 @@ pub struct BuildReport {
     pub written: u64,
     /// Wall time in seconds.
     pub seconds: f64,
+    /// Episodes whose statistics the build computed first: those ingested before
+    /// statistics existed, or by an ingest that stopped before computing them.
+    pub stats_added: usize,
 }
 
 impl BuildReport {
@@ -97,7 +100,9 @@ async fn encoder_dim(store: &Store, encoder_id: &str) -> Result<usize, BankError
         .ok_or(BankError::EncoderNoDim { path })
 }
 
-/// Builds bank `name` from `sel` and publishes it (see the crate docs).
+/// Builds bank `name` from `sel` and publishes it (see the crate docs). Episodes
+/// without statistics get theirs first, so that the bank's action statistics can
+/// be merged from `episode_stats`.
 pub async fn build_bank(
     store: &Store,
     name: &str,
@@ -105,6 +110,7 @@ pub async fn build_bank(
 ) -> Result<BuildReport, BankError> {
     let started = Instant::now();
     raid_schemas::bank::check_name("bank", name)?;
+    let stats_added = raid_stats::fill_missing(store).await?;
     let dim = encoder_dim(store, sel.encoder_id.as_str()).await?;
     let (ctx, versions) = pinned_session(store, &sel).await?;
     let candidates = load_candidates(&ctx, &sel.dataset).await?;
@@ -133,6 +139,7 @@ pub async fn build_bank(
         tag_moved,
         written: if created { new_bytes } else { 0 },
         seconds: started.elapsed().as_secs_f64(),
+        stats_added,
     })
 }
 

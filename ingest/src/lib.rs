@@ -12,7 +12,6 @@ pub mod job;
 pub mod libero;
 pub mod mapping;
 pub mod mcap;
-pub mod mcap_steps;
 pub mod registry;
 pub mod resample;
 pub mod robomimic;

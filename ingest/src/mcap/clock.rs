@@ -3,9 +3,9 @@
 
 use super::decode::{Decoded, ImageRef};
 use super::messages::{at, Role};
+use super::steps::{Camera, PlannedStep};
 use crate::error::IngestError;
 use crate::mapping::TopicMapping;
-use crate::mcap_steps::{Camera, PlannedStep};
 use crate::resample::{fixed_clock, median_period, Matching, Stream};
 
 /// The mapped topics as streams, ready to be sampled at step times. Image streams

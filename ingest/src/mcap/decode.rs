@@ -4,8 +4,8 @@
 use super::messages::{
     absent, at, decode_value, header_fields, mapped_channel, Channel, Log, Role, Salvage,
 };
+use super::steps::{Camera, Emitter};
 use crate::error::IngestError;
-use crate::mcap_steps::{Camera, Emitter};
 use crate::ros_types::{self, FieldError, Frame};
 use crate::source::StepSink;
 use std::collections::{BTreeMap, BTreeSet, HashMap};

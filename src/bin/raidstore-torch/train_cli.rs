@@ -9,7 +9,7 @@ use raid_schemas::Protocol;
 use raid_store::Store;
 use raid_train::forward::{train_forward_run, ForwardConfig, FORWARD};
 use raid_train::{sweep, train_run, ModelKind, SweepSpec, TrainConfig};
-use raidstore::bank_cli::{fill_missing_stats, SourceArgs};
+use raidstore::bank_cli::SourceArgs;
 use raidstore::{note, outln};
 
 /// Optimiser and schedule flags shared by `train` and `sweep`.
@@ -217,7 +217,6 @@ pub async fn run_sweep(store: &Store, a: SweepArgs) -> Result<()> {
         p => vec![p.parse::<Protocol>()?],
     };
     let encoder_id = a.source.encoder_id(store).await?;
-    fill_missing_stats(store).await?;
     let spec = SweepSpec {
         dataset: a.source.dataset,
         encoder_id,
