@@ -86,13 +86,13 @@ impl Loop {
                 "fast",
             ];
             args.extend_from_slice(extra);
-            ok_sim_output(&store, &args)
+            ok_sim_output(store, &args)
         };
         let (out, err) = collect(&["--hdf5-out", &h5s]);
         assert!(out.contains("task  0: 2/2 solved"), "{out}\n{err}");
         assert!(out.contains("ingested 1 of 1 files"), "{out}");
         let rows = sql_json(
-            &store,
+            store,
             "SELECT dataset, source_format, task_index, count(*) AS n FROM episodes GROUP BY 1, 2, 3",
             &[],
         );
@@ -103,7 +103,7 @@ impl Loop {
         assert_eq!(rows[0]["n"], 2);
         // Every episode's attrs say how its frames were drawn.
         let modes = sql_json(
-            &store,
+            store,
             "SELECT count(*) AS n FROM episodes WHERE attrs LIKE '%\"render_mode\":\"fast\"%'",
             &[],
         );
@@ -113,7 +113,7 @@ impl Loop {
         assert!(again.contains("1 already in the store"), "{again}\n{err}");
         // The files are the official layout: `ingest libero` reads them, and the same
         // bytes are already in the store.
-        let again = ok(&store, &["ingest", "libero", &h5s]);
+        let again = ok(store, &["ingest", "libero", &h5s]);
         assert!(again.contains("already ingested"), "{again}");
         let file = std::fs::read_dir(&h5)
             .unwrap()
@@ -139,9 +139,9 @@ impl Loop {
     /// A RAID run of 2 epochs on a bank of the demos; its id.
     fn train(&self) -> String {
         let store = &self.store;
-        ok(&store, &["features"]);
+        ok(store, &["features"]);
         ok(
-            &store,
+            store,
             &[
                 "bank",
                 "build",
@@ -151,7 +151,7 @@ impl Loop {
             ],
         );
         let run: serde_json::Value = serde_json::from_str(&ok(
-            &store,
+            store,
             &["train", "--bank", "scripted", "--epochs", "2", "--json"],
         ))
         .unwrap();
@@ -170,7 +170,7 @@ impl Loop {
         );
         // Allowed, it runs, and the manifest says so.
         let out = ok_sim(
-            &store,
+            store,
             &[
                 "eval",
                 "--run",
@@ -202,7 +202,7 @@ impl Loop {
     fn evaluate_and_record(&self, run_id: &str) {
         let store = &self.store;
         let out = ok_sim(
-            &store,
+            store,
             &[
                 "eval",
                 "--run",
@@ -251,14 +251,14 @@ impl Loop {
         assert!(folder.join("manifest.json").is_file());
         assert!(folder.join("strip_task_0.png").is_file());
         let rows = sql_json(
-            &store,
+            store,
             "SELECT eval_id, task, steps FROM evals ORDER BY created_at",
             &[],
         );
         assert_eq!(rows.len(), 2, "the allowed one, then this one");
         assert_eq!(rows[1]["eval_id"], eval_id);
         let recorded = sql_json(
-            &store,
+            store,
             &format!("SELECT count(*) AS n FROM episodes WHERE dataset = 'sim/{eval_id}' AND source_format = 'sim'"),
             &[],
         );
@@ -269,7 +269,7 @@ impl Loop {
     fn other_frames_than_the_banks_are_said(&self, run_id: &str) {
         let store = &self.store;
         let out = ok_sim(
-            &store,
+            store,
             &[
                 "eval",
                 "--run",
@@ -300,7 +300,7 @@ impl Loop {
     fn grpo(&self, run_id: &str) {
         let store = &self.store;
         let out = ok_sim(
-            &store,
+            store,
             &[
                 "grpo",
                 "--run",
@@ -323,7 +323,7 @@ impl Loop {
             "GRPO follows the bank: {out}"
         );
         let rows = sql_json(
-            &store,
+            store,
             "SELECT run_id, kind FROM runs WHERE kind = 'grpo'",
             &[],
         );
