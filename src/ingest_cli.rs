@@ -9,7 +9,7 @@ use clap::builder::{PossibleValue, PossibleValuesParser};
 use clap::Args;
 use raid_ingest::registry::{self, ReaderSettings, Setting};
 use raid_ingest::resample::Matching;
-use raid_ingest::{CommitLimits, FileOutcome, IngestOptions, TopicMapping};
+use raid_ingest::{CommitLimits, FileOutcome, IngestOptions, IngestReport, TopicMapping};
 use raid_store::session::ByteSize;
 use raid_store::Store;
 use std::path::PathBuf;
@@ -216,7 +216,12 @@ pub async fn ingest(store: &Store, a: IngestArgs) -> Result<()> {
         .with_context(|| format!("ingest {}", format.name))?;
     let done =
         raid_service::workflows::ingest_with_stats(store, reader, &a.paths, &a.options()?).await?;
-    let report = &done.report;
+    print_ingested(&done.report, done.stats_added)
+}
+
+/// Prints what an ingest did (each file already in the store, or failed, then the
+/// summary and the statistics filled) and fails when a file failed.
+pub fn print_ingested(report: &IngestReport, stats_added: usize) -> Result<()> {
     for (path, outcome) in &report.files {
         match outcome {
             FileOutcome::AlreadyIngested { sha256 } => outln!(
@@ -229,11 +234,8 @@ pub async fn ingest(store: &Store, a: IngestArgs) -> Result<()> {
         }
     }
     outln!("{}", report.summary())?;
-    if done.stats_added > 0 {
-        outln!(
-            "episode_stats: statistics of {} new episode(s)",
-            done.stats_added
-        )?;
+    if stats_added > 0 {
+        outln!("episode_stats: statistics of {stats_added} new episode(s)")?;
     }
     if report.failed() > 0 {
         bail!(

@@ -8,10 +8,6 @@ use thiserror::Error;
 /// Errors building, resolving, loading or querying a bank.
 #[derive(Debug, Error)]
 pub enum BankError {
-    /// The selection asked for is impossible, as a caller outside this crate words
-    /// it (the crate's own reasons are the typed variants below).
-    #[error("bank selection: {0}")]
-    Selection(String),
     /// The selection and split of a dataset's episodes cannot be made as asked.
     // The message includes `error`'s and it is not the `source()`, so that printing
     // the chain does not print it twice.
@@ -22,10 +18,6 @@ pub enum BankError {
         /// Why the selection is impossible.
         error: SelectionError,
     },
-    /// The encoder's features do not cover the selection, as a caller outside this
-    /// crate words it (the crate's own reasons are the typed variants below).
-    #[error("features: {0}")]
-    Features(String),
     /// A reference matches no snapshot, or several.
     #[error("bank reference `{reference}`: {reason}")]
     Ref {

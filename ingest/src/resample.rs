@@ -42,15 +42,18 @@ impl fmt::Display for Matching {
     }
 }
 
+/// A `--match` / `matching` that names no rule.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown match `{0}` (expected: nearest, latest)")]
+pub struct UnknownMatching(pub String);
+
 impl FromStr for Matching {
-    type Err = String;
+    type Err = UnknownMatching;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "nearest" => Ok(Matching::Nearest),
             "latest" => Ok(Matching::Latest),
-            other => Err(format!(
-                "unknown match `{other}` (expected: nearest, latest)"
-            )),
+            other => Err(UnknownMatching(other.to_string())),
         }
     }
 }
@@ -239,6 +242,7 @@ mod tests {
         assert!("closest"
             .parse::<Matching>()
             .unwrap_err()
+            .to_string()
             .contains("nearest, latest"));
         assert_eq!(Matching::default(), Matching::Nearest);
     }

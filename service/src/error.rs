@@ -9,16 +9,20 @@ use crate::lease::LeaseError;
 pub struct FieldError {
     /// The setting, as its file or flag names it.
     pub field: String,
-    /// What is wrong with it.
-    pub problem: String,
+    /// What is wrong with it: the parser's or checker's own error where one said
+    /// so (a `url::ParseError`, a `RegistryError`, ...), else a sentence.
+    pub problem: Box<dyn std::error::Error + Send + Sync>,
 }
 
 impl FieldError {
     /// The error of `field`.
-    pub fn new(field: impl Into<String>, problem: impl ToString) -> Self {
+    pub fn new(
+        field: impl Into<String>,
+        problem: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
         FieldError {
             field: field.into(),
-            problem: problem.to_string(),
+            problem: problem.into(),
         }
     }
 }
@@ -153,6 +157,14 @@ pub enum ServiceError {
     /// The statistics stage failed.
     #[error("stats: {0}")]
     Stats(raid_stats::StatsError),
+    /// A bank's encoder cannot be resolved (its spec file, name or id).
+    #[error("bank `{name}`: features: {error}")]
+    BankEncoder {
+        /// The bank of the config.
+        name: String,
+        /// What the encoder registry said (boxed: it is large, and rare).
+        error: Box<raid_features::FeatureError>,
+    },
     /// A bank build or tag move failed.
     #[error("bank `{name}`: {error}")]
     Bank {
@@ -202,10 +214,13 @@ mod tests {
         let why = "task 3 has no episodes";
         let bank = ServiceError::Bank {
             name: "spatial".into(),
-            error: raid_bank::BankError::Selection(why.into()),
+            error: raid_bank::BankError::Ref {
+                reference: "spatial@nightly".into(),
+                reason: why.into(),
+            },
         };
         let stats = ServiceError::from(raid_stats::StatsError::from(
-            raid_store::StoreError::Object(why.into()),
+            raid_store::StoreError::ReadOnly(why.into()),
         ));
         for e in [bank, stats] {
             let printed = chain(&e);

@@ -6,6 +6,7 @@
 //! parameters, once bound), so any replica of the endpoint can serve any call and
 //! nothing is held per client.
 
+use crate::error::ServiceError;
 use crate::health::Health;
 use crate::live::LiveSession;
 use crate::messages::{pieces, MAX_MESSAGE_DATA};
@@ -118,7 +119,7 @@ impl SqlEndpoint {
 
     /// A session on the latest committed version of every table.
     async fn session(&self) -> Result<SessionContext, Status> {
-        self.sessions.get().await.map_err(store_status)
+        self.sessions.get().await.map_err(service_status)
     }
 
     /// The plan of a statement, with its parameters bound, on the latest data:
@@ -352,6 +353,14 @@ impl<I: Iterator> Iterator for Holding<I> {
 
 /// The gRPC status of a store error: a refused write is PERMISSION_DENIED, a bad
 /// query INVALID_ARGUMENT, the limits RESOURCE_EXHAUSTED and DEADLINE_EXCEEDED.
+/// The gRPC status of a failure to make a session: a store error's own, else internal.
+fn service_status(e: ServiceError) -> Status {
+    match e {
+        ServiceError::Store(e) => store_status(e),
+        e => Status::internal(e.to_string()),
+    }
+}
+
 fn store_status(e: StoreError) -> Status {
     match e {
         StoreError::ReadOnly(m) => Status::permission_denied(format!(

@@ -3,6 +3,7 @@
 //! for loading four Delta tables each time. Whether a table moved is one existence
 //! check of its next commit file per table, made side by side.
 
+use crate::error::ServiceError;
 use futures::future::try_join_all;
 use raid_schemas::layout::TABLES;
 use raid_store::datafusion::prelude::SessionContext;
@@ -42,7 +43,7 @@ impl LiveSession {
 
     /// A session that reads the latest committed version of every table, with the
     /// catalog tables and the `transitions` view as `raidstore sql` has them.
-    pub async fn get(&self) -> Result<SessionContext, StoreError> {
+    pub async fn get(&self) -> Result<SessionContext, ServiceError> {
         let kept = self.current.lock().await.clone();
         if let Some((read, ctx)) = &kept {
             if !self.moved(read).await? {
@@ -57,7 +58,7 @@ impl LiveSession {
         }
         let encoder = raid_features::registry::session_encoder(&self.store, None, DEFAULT_CAMERA)
             .await
-            .map_err(|e| StoreError::Object(format!("encoder registry: {e}")))?;
+            .map_err(ServiceError::Features)?;
         let opts = SessionOptions {
             encoder,
             camera: Some(DEFAULT_CAMERA.to_string()),
@@ -66,9 +67,9 @@ impl LiveSession {
         };
         let (ctx, read) = match &self.cluster {
             None => self.store.session_with_limits(opts, self.limits).await?,
-            Some(url) => crate::cluster::cluster_session(&self.store, url, opts, self.limits)
-                .await
-                .map_err(|e| StoreError::Object(e.to_string()))?,
+            Some(url) => {
+                crate::cluster::cluster_session(&self.store, url, opts, self.limits).await?
+            }
         };
         tracing::debug!(?read, "new endpoint session");
         // The versions the session read: a commit that landed after them is found

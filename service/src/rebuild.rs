@@ -14,6 +14,7 @@ use chrono::{DateTime, SecondsFormat, Utc};
 use raid_bank::{build_bank, move_tag};
 use raid_features::registry::{load_encoder, resolve_id};
 use raid_features::{featurise, Device, FeatureOptions};
+use raid_schemas::bank::Selection;
 use raid_schemas::ids::EncoderId;
 use raid_schemas::layout::rebuild_path;
 use raid_schemas::{BankChange, KnownFile, RebuildRecord};
@@ -205,7 +206,14 @@ async fn run_stages(
         config_sha256: &config.sha256,
     };
     for b in &c.banks {
-        let change = rebuild_bank(store, b, &c.tags, &checked, start)
+        let encoder_id = resolve_id(store, &b.encoder, &b.camera)
+            .await
+            .map_err(|error| ServiceError::BankEncoder {
+                name: b.name.clone(),
+                error: Box::new(error),
+            })?;
+        let sel = b.selection(EncoderId::from_stored(&encoder_id));
+        let change = rebuild_bank(store, b, sel, &c.tags, &checked, start)
             .await
             .map_err(|error| ServiceError::Bank {
                 name: b.name.clone(),
@@ -281,18 +289,16 @@ impl Checked<'_> {
     }
 }
 
-/// Builds one bank unless its inputs provably did not move, then moves its tags.
+/// Builds one bank (of selection `sel`) unless its inputs provably did not move,
+/// then moves its tags.
 async fn rebuild_bank(
     store: &Store,
     spec: &BankSpec,
+    sel: Selection,
     tags: &crate::config::TagSpec,
     checked: &Checked<'_>,
     start: DateTime<Utc>,
 ) -> Result<BankChange, raid_bank::BankError> {
-    let encoder_id = resolve_id(store, &spec.encoder, &spec.camera)
-        .await
-        .map_err(|e| raid_bank::BankError::Features(e.to_string()))?;
-    let sel = spec.selection(EncoderId::from_stored(&encoder_id));
     let nightly = store.tag_head(&spec.name, NIGHTLY).await?;
     let old_id = nightly.map(|h| h.bank_id.to_string());
     let unchanged = match &old_id {

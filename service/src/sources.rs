@@ -106,6 +106,9 @@ fn reader_of(index: usize, source: &SourceSpec) -> Result<Arc<dyn SourceReader>,
     format.reader(settings).map_err(bad)
 }
 
+/// Why a source path names nothing: a parser's error, or a sentence.
+type Problem = Box<dyn std::error::Error + Send + Sync>;
+
 /// A file that is still exactly as the last rebuild found it: seen, not read.
 fn record_unchanged(record: &mut RebuildRecord, k: KnownFile) {
     record.files_seen += 1;
@@ -233,8 +236,11 @@ impl Ingest<'_> {
 
 /// Fetches `object` into folder `dir` under its own file name (readers and their
 /// errors go by the name).
-async fn fetch_to(object: &RemoteObject, dir: &Path) -> Result<PathBuf, raid_store::StoreError> {
-    std::fs::create_dir_all(dir).map_err(|e| raid_store::StoreError::Object(e.to_string()))?;
+async fn fetch_to(object: &RemoteObject, dir: &Path) -> Result<PathBuf, ServiceError> {
+    std::fs::create_dir_all(dir).map_err(|error| ServiceError::Io {
+        what: dir.display().to_string(),
+        error,
+    })?;
     let name = object.key().rsplit('/').next().unwrap_or("source");
     let local = dir.join(name);
     fetch_remote(object, &local).await?;
@@ -250,14 +256,14 @@ async fn matching_objects(
     extensions: &[&str],
 ) -> Result<Vec<RemoteObject>, ServiceError> {
     let bad =
-        |why: String| ServiceError::from(FieldError::new(format!("source path `{pattern}`"), why));
-    let url = Url::parse(pattern).map_err(|e| bad(e.to_string()))?;
+        |why: Problem| ServiceError::from(FieldError::new(format!("source path `{pattern}`"), why));
+    let url = Url::parse(pattern).map_err(|e| bad(e.into()))?;
     let key = url.path().trim_start_matches('/').to_string();
     let Some(glob_at) = glob_start(&key) else {
         let listed = list_remote(&url).await?;
         if listed.is_empty() && !key.is_empty() && !key.ends_with('/') {
             // Not a prefix: perhaps one object. List its folder and keep it alone.
-            let parent = url.join(".").map_err(|e| bad(e.to_string()))?;
+            let parent = url.join(".").map_err(|e| bad(e.into()))?;
             let mut one = list_remote(&parent).await?;
             one.retain(|o| o.key() == key);
             if one.is_empty() {
@@ -273,7 +279,7 @@ async fn matching_objects(
             .filter(|o| has_extension(o.key(), extensions))
             .collect());
     };
-    let glob = glob::Pattern::new(&key).map_err(|e| bad(e.to_string()))?;
+    let glob = glob::Pattern::new(&key).map_err(|e| bad(e.into()))?;
     let literal = &key[..glob_at];
     let folder = &literal[..literal.rfind('/').map_or(0, |i| i + 1)];
     let mut prefix = url.clone();
@@ -361,13 +367,13 @@ fn status_change(_: &std::fs::Metadata) -> (i128, u64) {
 /// path that does not exist, or a glob that matches nothing, is an error naming
 /// it, as `ingest` refuses it; a dangling link is kept, to fail alone when read.
 fn expand_globs(paths: &[&String]) -> Result<Vec<PathBuf>, ServiceError> {
-    let bad = |p: &str, why: String| {
+    let bad = |p: &str, why: Problem| {
         ServiceError::from(FieldError::new(format!("source path `{p}`"), why))
     };
     let mut out: Vec<PathBuf> = Vec::new();
     for p in paths {
         if glob_start(p).is_some() {
-            let matches = glob::glob(p).map_err(|e| bad(p, e.to_string()))?;
+            let matches = glob::glob(p).map_err(|e| bad(p, e.into()))?;
             let mut found: Vec<PathBuf> = matches.filter_map(Result::ok).collect();
             if found.is_empty() {
                 return Err(bad(p, "matches no file".into()));

@@ -129,10 +129,6 @@ pub enum StoreError {
     /// A statement that would write was refused.
     #[error("`raidstore sql` is read-only, statement refused ({0}); use the raidstore subcommands to change the store")]
     ReadOnly(String),
-    /// Reading or writing a named object failed, as a caller outside the store
-    /// words it (the store's own failures are the variants below).
-    #[error("object store: {0}")]
-    Object(String),
     /// The object store refused or failed an operation on an object of the store.
     #[error("object store: {0}")]
     ObjectStore(Box<object_store::Error>),

@@ -73,14 +73,18 @@ impl SourceReader for McapReader {
             file: file.clone(),
             message: m,
         };
-        let f = std::fs::File::open(path).map_err(|e| unreadable(e.to_string()))?;
+        let io = |error| IngestError::Io {
+            file: file.clone(),
+            error,
+        };
+        let f = std::fs::File::open(path).map_err(io)?;
         // Memory-mapped: pages are read as the stream reaches them, never the file at once.
         // SAFETY: mapping a file is unsound only if it changes while mapped (the
         // slice would change under the reader, or a truncation would SIGBUS). The map
         // is read-only and dropped before `read` returns, nothing in raidstore writes
         // a source it ingests, and a source is a finished log by contract (its sha256
         // is its identity), so no writer exists while it is read.
-        let buf = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| unreadable(e.to_string()))?;
+        let buf = unsafe { memmap2::Mmap::map(&f) }.map_err(io)?;
         let summary = match mcap::read::Summary::read(&buf) {
             Ok(summary) => summary,
             // A crashed recorder leaves no summary and no end magic: stream the data.

@@ -2,7 +2,6 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use raid_ingest::FileOutcome;
 use raid_sim::collect::{shard_tasks, CollectOptions, DEFAULT_STEP_LIMIT};
 use raid_sim::eval::{evaluate, EvalOptions};
 use raid_sim::grpo::{GrpoConfig, GrpoOptions};
@@ -351,29 +350,7 @@ fn print_ingested(ingested: Option<&Ingested>) -> Result<()> {
         note!("nothing to ingest");
         return Ok(());
     };
-    for (path, outcome) in &report.files {
-        match outcome {
-            FileOutcome::AlreadyIngested { sha256 } => outln!(
-                "{}: already ingested (sha256 {}), nothing added",
-                path.display(),
-                raid_schemas::short_id(sha256)
-            )?,
-            FileOutcome::Failed(err) => note!("error: {err}"),
-            FileOutcome::Ingested { .. } => {}
-        }
-    }
-    outln!("{}", report.summary())?;
-    if *stats_added > 0 {
-        outln!("episode_stats: statistics of {stats_added} new episode(s)")?;
-    }
-    if report.failed() > 0 {
-        bail!(
-            "{} of {} files failed; nothing of them was written",
-            report.failed(),
-            report.files.len()
-        );
-    }
-    Ok(())
+    raidstore::ingest_cli::print_ingested(report, *stats_added)
 }
 
 /// Runs `raidstore eval`.
