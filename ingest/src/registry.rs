@@ -71,7 +71,7 @@ impl ReaderSettings {
     }
 }
 
-/// One source format.
+/// A format ingest reads: its name, the settings it takes, and how its reader is made.
 pub struct SourceFormat {
     /// Its name in `raidstore ingest NAME` and in a pipeline file's `format`.
     pub name: &'static str,

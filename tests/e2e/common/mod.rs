@@ -237,7 +237,7 @@ impl Moto {
         ]
     }
 
-    /// Creates bucket `name`.
+    /// Creates bucket `name` on the moto server (an S3 CreateBucket call).
     pub fn create_bucket(&self, name: &str) {
         let script = "import sys, boto3\n\
             boto3.client('s3', endpoint_url=sys.argv[1], aws_access_key_id='testing', \
