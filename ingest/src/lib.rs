@@ -9,6 +9,7 @@ pub mod error;
 pub mod hdf5_attrs;
 pub mod init_states;
 pub mod job;
+pub mod lerobot;
 pub mod libero;
 pub mod mapping;
 pub mod mcap;
