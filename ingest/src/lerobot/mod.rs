@@ -1,6 +1,8 @@
 //! LeRobot datasets (layouts v2.1 and v3.0) as sources. So far: the dataset's
-//! `meta/info.json` (`info`); the reader that joins the registry follows.
+//! `meta/info.json` (`info`) and the tasks and episodes (`meta`); the reader that
+//! joins the registry follows.
 
 pub mod info;
+pub mod meta;
 
 pub use info::{read_info, Feature, Info, Kind, Version};
