@@ -16,7 +16,7 @@ DEMO_DATA ?= ./demo-data/synthetic_libero
 
 setup: apt venv venv-duckdb libtorch setup-sim
 
-APT_PACKAGES := libhdf5-dev pkg-config libegl1 libegl-mesa0 libgl1-mesa-dri
+APT_PACKAGES := libhdf5-dev pkg-config libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
 
 apt:
 	@if ! dpkg -s $(APT_PACKAGES) >/dev/null 2>&1; then \

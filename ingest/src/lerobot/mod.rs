@@ -4,5 +4,6 @@
 
 pub mod info;
 pub mod meta;
+pub mod video;
 
 pub use info::{read_info, Feature, Info, Kind, Version};

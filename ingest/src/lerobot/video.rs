@@ -1,0 +1,195 @@
+//! Frames of an MP4 decoded by the `ffmpeg` binary through a pipe: every frame
+//! exactly once, in presentation order, as packed RGB. FFmpeg's own conversion
+//! (swscale) makes the RGB, so frames come out as lerobot's `pyav` backend gives
+//! them (both convert with FFmpeg's defaults for the stream's colour tags).
+
+use crate::error::IngestError;
+use std::io::Read;
+use std::path::Path;
+use std::process::{Child, ChildStdout, Command, Stdio};
+
+/// The program that decodes, `ffmpeg` on the `PATH` unless `RAIDSTORE_FFMPEG` names
+/// another (`make setup` installs Debian's).
+pub fn ffmpeg_program() -> String {
+    std::env::var("RAIDSTORE_FFMPEG").unwrap_or_else(|_| "ffmpeg".into())
+}
+
+/// An MP4 being decoded: its frames, `width` x `height` RGB, read one at a time.
+pub struct VideoFrames {
+    file: String,
+    child: Child,
+    stdout: ChildStdout,
+    frame_bytes: usize,
+    decoded: usize,
+}
+
+impl VideoFrames {
+    /// Starts decoding `path`, whose frames are `width` x `height` as `info.json`
+    /// says. Frames are not rescaled: a stream of another size reads as frames cut
+    /// at the wrong places, which the caller's frame count against the episode
+    /// lengths catches (or "the stream ends inside a frame").
+    pub fn open(path: &Path, width: usize, height: usize) -> Result<VideoFrames, IngestError> {
+        let file = path.display().to_string();
+        let mut child = Command::new(ffmpeg_program())
+            .args(["-nostdin", "-v", "error", "-i"])
+            .arg(path)
+            .args([
+                "-map",
+                "0:v:0",
+                "-vsync",
+                "passthrough",
+                "-f",
+                "rawvideo",
+                "-pix_fmt",
+                "rgb24",
+            ])
+            .arg("-")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|error| IngestError::Unreadable {
+                file: file.clone(),
+                message: format!(
+                    "cannot run {} to decode it ({error}); `make setup` installs FFmpeg",
+                    ffmpeg_program()
+                ),
+            })?;
+        let stdout = child.stdout.take().expect("piped stdout");
+        Ok(VideoFrames {
+            file,
+            child,
+            stdout,
+            frame_bytes: width * height * 3,
+            decoded: 0,
+        })
+    }
+
+    /// Frames decoded so far.
+    pub fn decoded(&self) -> usize {
+        self.decoded
+    }
+
+    /// The next frame, `None` at the end of the stream; a stream FFmpeg cannot
+    /// decode (a corrupt MP4) is an error naming the file and FFmpeg's words.
+    pub fn next_frame(&mut self) -> Result<Option<Vec<u8>>, IngestError> {
+        let mut frame = vec![0u8; self.frame_bytes];
+        let mut filled = 0;
+        while filled < frame.len() {
+            match self.stdout.read(&mut frame[filled..]) {
+                Ok(0) => break,
+                Ok(n) => filled += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(error) => {
+                    return Err(IngestError::Io {
+                        file: self.file.clone(),
+                        error,
+                    })
+                }
+            }
+        }
+        if filled == frame.len() {
+            self.decoded += 1;
+            return Ok(Some(frame));
+        }
+        let status = self.child.wait().map_err(|error| IngestError::Io {
+            file: self.file.clone(),
+            error,
+        })?;
+        let mut stderr = String::new();
+        if let Some(mut e) = self.child.stderr.take() {
+            let _ = e.read_to_string(&mut stderr);
+        }
+        if !status.success() || !stderr.trim().is_empty() {
+            let words = stderr
+                .lines()
+                .next()
+                .unwrap_or("no message")
+                .trim()
+                .to_string();
+            return Err(IngestError::invalid(
+                &self.file,
+                format!("frame {}", self.decoded),
+                format!("FFmpeg cannot decode the video: {words}"),
+            ));
+        }
+        if filled > 0 {
+            return Err(IngestError::invalid(
+                &self.file,
+                format!("frame {}", self.decoded),
+                "the stream ends inside a frame",
+            ));
+        }
+        Ok(None)
+    }
+}
+
+impl Drop for VideoFrames {
+    fn drop(&mut self) {
+        // A reader that stops early does not leave FFmpeg running.
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Encodes `n` frames of FFmpeg's test pattern, `size` px, losslessly (x264 at
+    /// qp 0 in RGB) into `path`.
+    fn encode_test_pattern(path: &Path, n: usize, size: usize) {
+        let status = Command::new(ffmpeg_program())
+            .args(["-nostdin", "-v", "error", "-y", "-f", "lavfi", "-i"])
+            .arg(format!("testsrc=size={size}x{size}:rate=20"))
+            .args([
+                "-frames:v",
+                &n.to_string(),
+                "-c:v",
+                "libx264rgb",
+                "-qp",
+                "0",
+            ])
+            .arg(path)
+            .status()
+            .expect("ffmpeg runs (make setup installs it)");
+        assert!(status.success());
+    }
+
+    #[test]
+    fn every_frame_is_decoded_once_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v.mp4");
+        encode_test_pattern(&path, 12, 32);
+        let mut frames = VideoFrames::open(&path, 32, 32).unwrap();
+        let mut all = Vec::new();
+        while let Some(f) = frames.next_frame().unwrap() {
+            assert_eq!(f.len(), 32 * 32 * 3);
+            all.push(f);
+        }
+        assert_eq!(all.len(), 12);
+        assert_eq!(frames.decoded(), 12);
+        assert_ne!(all[0], all[11], "the pattern moves");
+    }
+
+    #[test]
+    fn a_corrupt_video_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v.mp4");
+        encode_test_pattern(&path, 12, 32);
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 3]).unwrap();
+        let mut frames = VideoFrames::open(&path, 32, 32).unwrap();
+        let err = loop {
+            match frames.next_frame() {
+                Ok(Some(_)) => continue,
+                Ok(None) => panic!("a truncated MP4 decoded to its end"),
+                Err(e) => break e.to_string(),
+            }
+        };
+        assert!(
+            err.contains("v.mp4") && err.contains("FFmpeg cannot decode the video"),
+            "{err}"
+        );
+    }
+}
