@@ -40,6 +40,30 @@ pub fn frames(file: &str, batch: &RecordBatch) -> Result<Frames, IngestError> {
     })
 }
 
+impl Frames {
+    /// Checks that every row's `timestamp` is its `frame_index / fps`, within
+    /// `tolerance_s` (lerobot's own check when it loads); the first row off the grid
+    /// is named by its episode and frame.
+    pub fn check_grid(&self, file: &str, fps: f64, tolerance_s: f64) -> Result<(), IngestError> {
+        let rows = self
+            .episode_index
+            .iter()
+            .zip(&self.frame_index)
+            .zip(&self.timestamp);
+        for ((episode, frame), t) in rows {
+            let expected = *frame as f64 / fps;
+            if (t - expected).abs() > tolerance_s {
+                return Err(IngestError::invalid(
+                    file,
+                    format!("episode {episode}, frame {frame}, timestamp"),
+                    format!("{t:.6} s is off the 1/fps grid ({expected:.6} s at {fps} fps, tolerance {tolerance_s} s)"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Numeric feature `key` of `batch` as `width` f32 per row, row after row. Lists,
 /// fixed-size lists and (for width 1) plain numbers are read, of any float or int type.
 pub fn vectors(
@@ -167,6 +191,23 @@ mod tests {
             vec![1.0, 2.0, 3.0, 4.0]
         );
         assert_eq!(images("d.parquet", &b, "image").unwrap()[1], b"png1");
+    }
+
+    #[test]
+    fn timestamps_off_the_grid_are_named_by_episode_and_frame() {
+        let mut f = frames("d.parquet", &batch()).unwrap();
+        f.check_grid("d.parquet", 20.0, 1e-4).unwrap();
+        f.timestamp[1] = 0.07;
+        let err = f
+            .check_grid("d.parquet", 20.0, 1e-4)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with(
+                "d.parquet: episode 3, frame 1, timestamp: 0.070000 s is off the 1/fps grid"
+            ),
+            "{err}"
+        );
     }
 
     #[test]
