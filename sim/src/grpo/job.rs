@@ -262,7 +262,6 @@ mod tests {
     use raid_train::checkpoint::{Checkpoint, CheckpointMeta, CHECKPOINT_FORMAT};
     use raid_train::model::{Policy, Standardisation};
     use raid_train::{ModelKind, TrainConfig};
-    use std::collections::BTreeMap;
 
     const FEAT: usize = 3;
     const K: usize = 2;
@@ -318,16 +317,7 @@ mod tests {
     }
 
     fn bare_state() -> RunState {
-        RunState {
-            id: RunId::new("test-grpo".to_string()),
-            log: Vec::new(),
-            best_reward: None,
-            best_success: None,
-            started: Instant::now(),
-            generation: 0,
-            files: BTreeMap::new(),
-            clock: RolloutClock::default(),
-        }
+        RunState::started(RunId::new("test-grpo".to_string()))
     }
 
     /// A 3-step rollout whose sampled actions are all `z`, with return `ret`.

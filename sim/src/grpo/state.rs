@@ -137,6 +137,11 @@ impl RunState {
             now.format("%Y%m%dT%H%M%SZ"),
             &sha256_hex(salt.as_bytes())[..8]
         ));
+        RunState::started(id)
+    }
+
+    /// Run `id` with nothing done yet, its clock started now.
+    pub(super) fn started(id: RunId) -> RunState {
         RunState {
             id,
             log: Vec::new(),
