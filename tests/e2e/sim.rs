@@ -28,6 +28,13 @@ fn ok_sim_output(store: &str, args: &[&str]) -> (String, String) {
     (String::from_utf8(out.stdout).unwrap(), err)
 }
 
+/// The JSON document an `eval --json` prints, up to its closing brace (a summary
+/// line may follow it).
+fn json_before_the_summary(out: &str) -> serde_json::Value {
+    let end = out.rfind("\n}").map(|i| i + 2).unwrap_or(out.len());
+    serde_json::from_str(&out[..end]).unwrap()
+}
+
 /// One store through the whole closed loop: the store's path, the folder it is in
 /// and the simulator's Python.
 struct Loop {
@@ -45,6 +52,26 @@ impl Loop {
             store,
             python: sim_python(),
         }
+    }
+
+    /// The stdout of a successful eval of `run` on one episode of task 0 (64 px, one
+    /// worker), with `extra` flags.
+    fn eval(&self, run: &str, extra: &[&str]) -> String {
+        let mut args = vec![
+            "eval",
+            "--run",
+            run,
+            "--tasks",
+            "0",
+            "--episodes",
+            "1",
+            "--image-size",
+            "64",
+            "--workers",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        ok_sim(&self.store, &args)
     }
 
     /// The stderr of an eval of `run` from `init_states`, which must be refused.
@@ -161,7 +188,6 @@ impl Loop {
     /// An eval from an init state the bank's demos started from is refused, and
     /// runs when allowed, saying so in its manifest.
     fn seen_init_states_are_refused_unless_allowed(&self, run_id: &str) {
-        let store = &self.store;
         let err = self.refused(run_id, "1");
         assert!(
             err.contains("libero_spatial task 0, init state 1: bank scripted@")
@@ -169,30 +195,18 @@ impl Loop {
             "{err}"
         );
         // Allowed, it runs, and the manifest says so.
-        let out = ok_sim(
-            store,
+        let out = self.eval(
+            run_id,
             &[
-                "eval",
-                "--run",
-                run_id,
-                "--tasks",
-                "0",
                 "--init-states",
-                "1",
-                "--episodes",
                 "1",
                 "--max-steps",
                 "2",
-                "--image-size",
-                "64",
-                "--workers",
-                "1",
                 "--json",
                 "--allow-seen-init-states",
             ],
         );
-        let json_end = out.rfind("\n}").map(|i| i + 2).unwrap_or(out.len());
-        let allowed: serde_json::Value = serde_json::from_str(&out[..json_end]).unwrap();
+        let allowed = json_before_the_summary(&out);
         assert_eq!(allowed["allow_seen_init_states"], true);
         assert_eq!(allowed["seen_init_states"][0]["init_state"], 1, "{allowed}");
     }
@@ -201,28 +215,8 @@ impl Loop {
     /// `evals` row and its recorded episode.
     fn evaluate_and_record(&self, run_id: &str) {
         let store = &self.store;
-        let out = ok_sim(
-            store,
-            &[
-                "eval",
-                "--run",
-                run_id,
-                "--tasks",
-                "0",
-                "--episodes",
-                "1",
-                "--max-steps",
-                "20",
-                "--image-size",
-                "64",
-                "--workers",
-                "1",
-                "--record",
-                "--json",
-            ],
-        );
-        let json_end = out.rfind("\n}").map(|i| i + 2).unwrap_or(out.len());
-        let eval: serde_json::Value = serde_json::from_str(&out[..json_end]).unwrap();
+        let out = self.eval(run_id, &["--max-steps", "20", "--record", "--json"]);
+        let eval = json_before_the_summary(&out);
         assert_eq!(eval["kind"], "eval");
         assert_eq!(eval["subject"]["run_id"], run_id);
         // `--render auto` deployed the policy in the mode of its bank's frames, and
@@ -267,27 +261,7 @@ impl Loop {
 
     /// Asking for other frames than the bank's is allowed, and said.
     fn other_frames_than_the_banks_are_said(&self, run_id: &str) {
-        let store = &self.store;
-        let out = ok_sim(
-            store,
-            &[
-                "eval",
-                "--run",
-                run_id,
-                "--tasks",
-                "0",
-                "--episodes",
-                "1",
-                "--max-steps",
-                "1",
-                "--image-size",
-                "64",
-                "--workers",
-                "1",
-                "--render",
-                "faithful",
-            ],
-        );
+        let out = self.eval(run_id, &["--max-steps", "1", "--render", "faithful"]);
         assert!(
             out.contains("frames: faithful (asked faithful; bank's: fast)")
                 && out.contains("--render faithful contradicts the bank, whose frames are fast"),
