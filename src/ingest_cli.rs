@@ -159,7 +159,7 @@ impl IngestArgs {
     /// The reader settings the flags give, checked against what the format takes.
     fn settings(&self, format: &'static registry::SourceFormat) -> Result<ReaderSettings> {
         let mapping = if format.takes(Setting::Mapping) {
-            Some(self.mapping(self.dataset.clone())?)
+            Some(self.mapping.mapping(self.dataset.clone())?)
         } else if let Some(flag) = self.mapping.first_given() {
             bail!("{flag}: the {} format takes no topic mapping", format.name);
         } else {
@@ -172,11 +172,6 @@ impl IngestArgs {
         };
         format.check(&settings.given()).map_err(flag_error)?;
         Ok(settings)
-    }
-
-    /// The mapping these flags give (see [`MappingArgs::mapping`]).
-    fn mapping(&self, dataset: Option<String>) -> Result<TopicMapping> {
-        self.mapping.mapping(dataset)
     }
 
     /// The ingest options these flags ask for.
