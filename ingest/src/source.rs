@@ -189,6 +189,19 @@ impl StepSink for Collect {
     }
 }
 
+/// How a format's sources lie on disk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SourceLayout {
+    /// Each source is one file, found in folders by [`SourceReader::extensions`].
+    File,
+    /// Each source is a directory holding `marker` (a path inside it, such as
+    /// `meta/info.json`); its identity is the sha256 over all of its files.
+    Directory {
+        /// The file whose presence makes a directory a source.
+        marker: &'static str,
+    },
+}
+
 /// A reader for one input format: a file in, its episodes out (fully validated, or
 /// an error naming file, demo and field).
 pub trait SourceReader: Send + Sync {
@@ -197,6 +210,12 @@ pub trait SourceReader: Send + Sync {
 
     /// File extensions (lower case, no dot) picked up when a directory is given.
     fn extensions(&self) -> &'static [&'static str];
+
+    /// Whether a source is a file or a directory ([`SourceLayout::File`] unless a
+    /// format says otherwise).
+    fn layout(&self) -> SourceLayout {
+        SourceLayout::File
+    }
 
     /// Reads every episode of `path`, passing its steps to `sink` as they are
     /// decoded, and returns the file-level attributes and each episode's facts.

@@ -1,6 +1,7 @@
 //! Finding the sources: paths expanded to files, files hashed, URIs recorded.
 
 use crate::error::IngestError;
+use crate::source::{SourceLayout, SourceReader};
 use sha2::{Digest, Sha256};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -43,6 +44,117 @@ pub(super) fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
     Ok((hex::encode(h.finalize()), len))
 }
 
+/// sha256 and length of a source: a file's own, or for a directory the sha256
+/// over each of its files' relative path, length and sha256, in path order (the
+/// length is then the sum of its files').
+pub(super) fn hash_source(path: &Path) -> std::io::Result<(String, u64)> {
+    if !path.is_dir() {
+        return hash_file(path);
+    }
+    let mut files = Vec::new();
+    walk(path, None, &mut files)?;
+    let mut named: Vec<(String, PathBuf)> = files
+        .into_iter()
+        .map(|f| {
+            let rel = f
+                .strip_prefix(path)
+                .unwrap_or(&f)
+                .to_string_lossy()
+                .into_owned();
+            (rel, f)
+        })
+        .collect();
+    named.sort();
+    let mut h = Sha256::new();
+    let mut total = 0;
+    for (rel, f) in named {
+        let (sha, len) = hash_file(&f)?;
+        h.update(rel.as_bytes());
+        h.update([0]);
+        h.update(len.to_le_bytes());
+        h.update(sha.as_bytes());
+        total += len;
+    }
+    Ok((hex::encode(h.finalize()), total))
+}
+
+/// The sources `paths` name for `reader`: files as [`expand`] finds them, or for a
+/// format whose sources are directories, every directory holding its marker.
+pub fn expand_sources(
+    paths: &[PathBuf],
+    reader: &dyn SourceReader,
+) -> Result<Vec<PathBuf>, IngestError> {
+    match reader.layout() {
+        SourceLayout::File => expand(paths, reader.extensions()),
+        SourceLayout::Directory { marker } => expand_directories(paths, marker),
+    }
+}
+
+/// Directories holding `marker` at or under `paths`, in sorted order, not looking
+/// inside a found one; a directory with none under it is listed itself (to fail
+/// alone, naming the marker it lacks), as is a path that is not a directory.
+fn expand_directories(paths: &[PathBuf], marker: &str) -> Result<Vec<PathBuf>, IngestError> {
+    let mut out = Vec::new();
+    for p in paths {
+        if !p.exists() {
+            return Err(IngestError::Unreadable {
+                file: p.display().to_string(),
+                message: "no such file or directory".into(),
+            });
+        }
+        let mut found = Vec::new();
+        if p.is_dir() {
+            marked(p, marker, &mut found).map_err(|error| IngestError::Io {
+                file: p.display().to_string(),
+                error,
+            })?;
+        }
+        if found.is_empty() {
+            found.push(p.clone());
+        }
+        found.sort();
+        out.extend(found);
+    }
+    let mut seen = HashSet::new();
+    out.retain(|p| seen.insert(std::fs::canonicalize(p).unwrap_or_else(|_| p.clone())));
+    Ok(out)
+}
+
+/// Directories at or under `dir` that hold `marker`, each real directory entered once.
+fn marked(dir: &Path, marker: &str, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+    let mut seen = HashSet::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        if !seen.insert(std::fs::canonicalize(&d)?) {
+            continue;
+        }
+        if d.join(marker).is_file() {
+            out.push(d);
+            continue;
+        }
+        for entry in std::fs::read_dir(&d)? {
+            let path = entry?.path();
+            if path.is_dir() {
+                pending.push(path);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Bytes of the source at `path`: a file's length, or a directory's files' total.
+pub(super) fn source_len(path: &Path) -> u64 {
+    if !path.is_dir() {
+        return std::fs::metadata(path).map_or(0, |m| m.len());
+    }
+    let mut files = Vec::new();
+    let _ = walk(path, None, &mut files);
+    files
+        .iter()
+        .map(|f| std::fs::metadata(f).map_or(0, |m| m.len()))
+        .sum()
+}
+
 /// Files named by `paths`: files as given, directories searched recursively for
 /// `extensions`, in sorted order; duplicates removed.
 pub fn expand(paths: &[PathBuf], extensions: &[&str]) -> Result<Vec<PathBuf>, IngestError> {
@@ -50,7 +162,7 @@ pub fn expand(paths: &[PathBuf], extensions: &[&str]) -> Result<Vec<PathBuf>, In
     for p in paths {
         if p.is_dir() {
             let mut found = Vec::new();
-            walk(p, extensions, &mut found).map_err(|error| IngestError::Io {
+            walk(p, Some(extensions), &mut found).map_err(|error| IngestError::Io {
                 file: p.display().to_string(),
                 error,
             })?;
@@ -71,9 +183,10 @@ pub fn expand(paths: &[PathBuf], extensions: &[&str]) -> Result<Vec<PathBuf>, In
     Ok(out)
 }
 
-/// Collects matching files under `dir`, entering each real directory once (so
-/// symlink loops end) and listing each real file once, however many links reach it.
-fn walk(dir: &Path, extensions: &[&str], out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+/// Collects the files under `dir` with one of `extensions` (every file for
+/// `None`), entering each real directory once (so symlink loops end) and listing
+/// each real file once, however many links reach it.
+fn walk(dir: &Path, extensions: Option<&[&str]>, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
     let mut dirs_seen = HashSet::new();
     let mut files_seen = HashSet::new();
     let mut pending = vec![dir.to_path_buf()];
@@ -85,7 +198,7 @@ fn walk(dir: &Path, extensions: &[&str], out: &mut Vec<PathBuf>) -> std::io::Res
             let path = entry?.path();
             if path.is_dir() {
                 pending.push(path);
-            } else if has_extension(&path, extensions) {
+            } else if extensions.is_none_or(|x| has_extension(&path, x)) {
                 // A link that leads nowhere has no canonical path: it is listed as
                 // itself, and fails alone when it is read.
                 let real = std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone());

@@ -13,7 +13,7 @@ mod staged;
 #[cfg(test)]
 mod testing;
 
-pub use discovery::{expand, has_extension};
+pub use discovery::{expand, expand_sources, has_extension};
 pub use options::{CommitLimits, IngestOptions, DEFAULT_COMMIT_BYTES, DEFAULT_COMMIT_FILES};
 pub use report::{FileOutcome, IngestReport};
 
@@ -21,7 +21,7 @@ use crate::error::IngestError;
 use crate::source::SourceReader;
 use crate::supersede;
 use commit::BatchCommitter;
-use discovery::{canonical_uri, hash_file};
+use discovery::{canonical_uri, hash_source, source_len};
 use indicatif::{ProgressBar, ProgressStyle};
 use raid_schemas::columns::episodes as e;
 use raid_schemas::layout::{EPISODES, STEPS};
@@ -48,7 +48,7 @@ pub async fn ingest_paths(
     opts: &IngestOptions,
 ) -> Result<IngestReport, IngestError> {
     let started = Instant::now();
-    let files = expand(paths, reader.extensions())?;
+    let files = expand_sources(paths, reader.as_ref())?;
     let ctx = store.session(SessionOptions::default()).await?;
     let mut known = ingested_sources(&ctx).await?;
     let orphans_possible = has_uncommitted_steps(&ctx).await?;
@@ -97,10 +97,7 @@ fn progress_bar(show: bool, files: &[PathBuf]) -> ProgressBar {
     if !show || files.len() <= 1 {
         return ProgressBar::hidden();
     }
-    let total = files
-        .iter()
-        .map(|f| std::fs::metadata(f).map_or(0, |m| m.len()))
-        .sum();
+    let total = files.iter().map(|f| source_len(f)).sum();
     let b = ProgressBar::new(total);
     b.set_style(
         ProgressStyle::with_template(
@@ -128,7 +125,7 @@ fn spawn_hasher(
     let hasher = std::thread::spawn(move || {
         let mut others = 0;
         for path in files {
-            let hashed = hash_file(&path);
+            let hashed = hash_source(&path);
             // A file that cannot be read has no sha256: every shard reports it.
             if matches!(&hashed, Ok((sha, _)) if !shard.owns(sha)) {
                 others += 1;
