@@ -7,7 +7,7 @@ use crate::{note, outln};
 use anyhow::{bail, Context, Result};
 use clap::builder::{PossibleValue, PossibleValuesParser};
 use clap::Args;
-use raid_ingest::registry::{self, ReaderSettings, Setting};
+use raid_ingest::registry::{self, Mapping, MappingKind, ReaderSettings};
 use raid_ingest::resample::Matching;
 use raid_ingest::{CommitLimits, FileOutcome, IngestOptions, IngestReport, TopicMapping};
 use raid_store::session::ByteSize;
@@ -65,12 +65,14 @@ struct CommitArgs {
     shard: ShardArgs,
 }
 
-/// The topic mapping of a format that takes one (`mcap`): a TOML file, and flags
-/// that override it.
+/// The mapping of a format that takes one: for `mcap` a TOML file and topic flags
+/// that override it, for `lerobot` a TOML file of which features fill which columns.
 #[derive(Args)]
-#[command(next_help_heading = "Topic mapping (formats that take one: mcap)")]
+#[command(next_help_heading = "Mapping (formats that take one: mcap's topics, lerobot's features)")]
 struct MappingArgs {
-    /// TOML file with the same settings (flags override it).
+    /// TOML mapping file (mcap: the topic settings below, which flags override;
+    /// lerobot: agentview, eye_in_hand, action, state, state_slices, image_convention,
+    /// tolerance_s; default the Hub's LIBERO layout).
     #[arg(long = "mapping")]
     file: Option<PathBuf>,
     /// Third-person camera topic (sensor_msgs/Image or CompressedImage); its stamps are the clock.
@@ -113,8 +115,15 @@ struct MappingArgs {
 impl MappingArgs {
     /// The first mapping flag given, as typed.
     fn first_given(&self) -> Option<&'static str> {
+        match self.file {
+            Some(_) => Some("--mapping"),
+            None => self.first_topic_flag(),
+        }
+    }
+
+    /// The first topic flag given (a mapping flag other than `--mapping`), as typed.
+    fn first_topic_flag(&self) -> Option<&'static str> {
         [
-            (self.file.is_some(), "--mapping"),
             (self.image_topic.is_some(), "--image-topic"),
             (self.wrist_image_topic.is_some(), "--wrist-image-topic"),
             (self.action_topic.is_some(), "--action-topic"),
@@ -158,12 +167,24 @@ impl MappingArgs {
 impl IngestArgs {
     /// The reader settings the flags give, checked against what the format takes.
     fn settings(&self, format: &'static registry::SourceFormat) -> Result<ReaderSettings> {
-        let mapping = if format.takes(Setting::Mapping) {
-            Some(self.mapping.mapping(self.dataset.clone())?)
-        } else if let Some(flag) = self.mapping.first_given() {
-            bail!("{flag}: the {} format takes no topic mapping", format.name);
-        } else {
-            None
+        let mapping = match format.mapping {
+            MappingKind::Topics => {
+                Some(Mapping::Topics(self.mapping.mapping(self.dataset.clone())?))
+            }
+            MappingKind::Features => {
+                if let Some(flag) = self.mapping.first_topic_flag() {
+                    bail!(
+                        "{flag}: the {} format takes a feature mapping file (--mapping), not topic flags",
+                        format.name
+                    );
+                }
+                let file = self.mapping.file.as_ref();
+                file.map(|p| format.read_mapping(p)).transpose()?
+            }
+            MappingKind::None => match self.mapping.first_given() {
+                Some(flag) => bail!("{flag}: the {} format takes no topic mapping", format.name),
+                None => None,
+            },
         };
         let settings = ReaderSettings {
             mapping,

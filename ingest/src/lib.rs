@@ -1,4 +1,4 @@
-//! Ingest: read robot demonstrations (LIBERO HDF5, ROS 2 MCAP) into the store's
+//! Ingest: read robot demonstrations (LIBERO HDF5, ROS 2 MCAP, LeRobot datasets) into the store's
 //! `sources`, `episodes` and `steps` tables, streamed chunk by chunk and committed in
 //! batches, each source file all-or-nothing.
 #![warn(missing_docs)]
@@ -29,10 +29,11 @@ pub use job::{
     ingest_paths, CommitLimits, FileOutcome, IngestOptions, IngestReport, DEFAULT_COMMIT_BYTES,
     DEFAULT_COMMIT_FILES,
 };
+pub use lerobot::{LerobotMapping, LerobotReader};
 pub use libero::{LiberoReader, SimRolloutReader};
 pub use mapping::{MappingError, TopicMapping};
 pub use mcap::McapReader;
 pub use source::{
-    EpisodeData, EpisodeMeta, EpisodeSummary, Matrix, SourceData, SourceMeta, SourceReader,
-    StepChunk, StepData, StepSink,
+    EpisodeData, EpisodeMeta, EpisodeSummary, Matrix, SourceData, SourceLayout, SourceMeta,
+    SourceReader, StepChunk, StepData, StepSink,
 };

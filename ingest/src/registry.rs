@@ -3,18 +3,21 @@
 //! made. The CLI, the pipeline file and `rebuild` all go through [`FORMATS`], so a
 //! new format is one [`SourceReader`] and one line here.
 
+use crate::error::IngestError;
+use crate::lerobot::{LerobotMapping, LerobotReader};
 use crate::libero::LiberoReader;
 use crate::mapping::{MappingError, TopicMapping};
 use crate::mcap::McapReader;
 use crate::source::SourceReader;
 use std::fmt;
+use std::path::Path;
 use std::sync::Arc;
 
 /// A setting a format may take beyond its files.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Setting {
-    /// Which topics feed which step fields (`--mapping` and the topic flags; `mapping`
-    /// in a pipeline file).
+    /// Which topics (mcap) or features (lerobot) feed which step fields (`--mapping`,
+    /// and mcap's topic flags; `mapping` in a pipeline file).
     Mapping,
     /// Read a damaged file's complete part instead of refusing it (`--salvage`).
     Salvage,
@@ -42,11 +45,31 @@ impl Setting {
     }
 }
 
+/// A format's mapping of its recordings onto the step columns ([`Setting::Mapping`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Mapping {
+    /// An MCAP log's topics.
+    Topics(TopicMapping),
+    /// A LeRobot dataset's features.
+    Features(LerobotMapping),
+}
+
+/// Which kind of [`Mapping`] a format takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MappingKind {
+    /// It takes none.
+    None,
+    /// [`Mapping::Topics`], from a TOML file and the topic flags.
+    Topics,
+    /// [`Mapping::Features`], from a TOML file.
+    Features,
+}
+
 /// The settings a reader is made with; those a format does not take must be unset.
 #[derive(Debug, Clone, Default)]
 pub struct ReaderSettings {
-    /// The topic mapping ([`Setting::Mapping`]).
-    pub mapping: Option<TopicMapping>,
+    /// The mapping ([`Setting::Mapping`]), of the kind the format takes.
+    pub mapping: Option<Mapping>,
     /// [`Setting::Salvage`].
     pub salvage: bool,
     /// Bytes of decoded frames to keep at most ([`Setting::FrameMemory`]; `None`:
@@ -83,8 +106,10 @@ pub struct SourceFormat {
     pub settings: &'static [Setting],
     /// The settings it cannot do without.
     pub required: &'static [Setting],
+    /// The kind of mapping it takes (where `settings` has [`Setting::Mapping`]).
+    pub mapping: MappingKind,
     /// Makes the reader (the settings already checked against the two lists).
-    build: fn(ReaderSettings) -> Result<Arc<dyn SourceReader>, MappingError>,
+    build: fn(ReaderSettings) -> Result<Arc<dyn SourceReader>, RegistryError>,
 }
 
 impl fmt::Debug for SourceFormat {
@@ -103,6 +128,7 @@ pub static FORMATS: &[SourceFormat] = &[
         about: "LIBERO / robomimic HDF5 demo files",
         settings: &[],
         required: &[],
+        mapping: MappingKind::None,
         build: |_| Ok(Arc::new(LiberoReader)),
     },
     SourceFormat {
@@ -111,18 +137,40 @@ pub static FORMATS: &[SourceFormat] = &[
         about: "ROS 2 MCAP logs, one episode per file unless split_on_gap",
         settings: &[Setting::Mapping, Setting::Salvage, Setting::FrameMemory],
         required: &[Setting::Mapping],
+        mapping: MappingKind::Topics,
         build: mcap_reader,
+    },
+    SourceFormat {
+        name: "lerobot",
+        article: "a",
+        about: "LeRobot dataset directories (v2.1 and v3.0; images or MP4 video)",
+        settings: &[Setting::Mapping],
+        required: &[],
+        mapping: MappingKind::Features,
+        build: lerobot_reader,
     },
 ];
 
 /// The MCAP reader of `s` (its mapping checked).
-fn mcap_reader(s: ReaderSettings) -> Result<Arc<dyn SourceReader>, MappingError> {
-    let mapping = s.mapping.expect("required by the registry");
+fn mcap_reader(s: ReaderSettings) -> Result<Arc<dyn SourceReader>, RegistryError> {
+    let Some(Mapping::Topics(mapping)) = s.mapping else {
+        return Err(RegistryError::MappingKind { format: "mcap" });
+    };
     let mut reader = McapReader::new(mapping)?.with_salvage(s.salvage);
     if let Some(bytes) = s.frame_memory {
         reader = reader.with_frame_memory(bytes);
     }
     Ok(Arc::new(reader))
+}
+
+/// The LeRobot reader of `s`: the Hub's LIBERO layout unless a mapping says otherwise.
+fn lerobot_reader(s: ReaderSettings) -> Result<Arc<dyn SourceReader>, RegistryError> {
+    let mapping = match s.mapping {
+        None => LerobotMapping::default(),
+        Some(Mapping::Features(m)) => m,
+        Some(Mapping::Topics(_)) => return Err(RegistryError::MappingKind { format: "lerobot" }),
+    };
+    Ok(Arc::new(LerobotReader::new(mapping)))
 }
 
 /// Why a format or its settings were refused.
@@ -153,6 +201,15 @@ pub enum RegistryError {
     /// The mapping cannot be used.
     #[error(transparent)]
     Mapping(#[from] MappingError),
+    /// The mapping file cannot be read.
+    #[error(transparent)]
+    MappingFile(#[from] IngestError),
+    /// A mapping of the other kind (topics for a lerobot source, or features for mcap).
+    #[error("{format} takes a mapping of another kind")]
+    MappingKind {
+        /// The format asked for.
+        format: &'static str,
+    },
 }
 
 impl RegistryError {
@@ -162,7 +219,9 @@ impl RegistryError {
             RegistryError::NotTaken { setting, .. } | RegistryError::Missing { setting, .. } => {
                 Some(*setting)
             }
-            RegistryError::Mapping(_) => Some(Setting::Mapping),
+            RegistryError::Mapping(_)
+            | RegistryError::MappingFile(_)
+            | RegistryError::MappingKind { .. } => Some(Setting::Mapping),
             RegistryError::Unknown { .. } => None,
         }
     }
@@ -216,7 +275,19 @@ impl SourceFormat {
         settings: ReaderSettings,
     ) -> Result<Arc<dyn SourceReader>, RegistryError> {
         self.check(&settings.given())?;
-        Ok((self.build)(settings)?)
+        (self.build)(settings)
+    }
+
+    /// The mapping in the TOML file at `path`, of the kind this format takes.
+    pub fn read_mapping(&'static self, path: &Path) -> Result<Mapping, RegistryError> {
+        match self.mapping {
+            MappingKind::Topics => Ok(Mapping::Topics(TopicMapping::from_toml_file(path)?)),
+            MappingKind::Features => Ok(Mapping::Features(LerobotMapping::from_toml_file(path)?)),
+            MappingKind::None => Err(RegistryError::NotTaken {
+                format: self.name,
+                setting: Setting::Mapping,
+            }),
+        }
     }
 
     /// Whether the format takes `setting`.
@@ -242,15 +313,17 @@ mod tests {
         let libero = format("libero").unwrap().reader(ReaderSettings::default());
         assert_eq!(libero.unwrap().format(), crate::libero::FORMAT);
         let settings = ReaderSettings {
-            mapping: Some(mapping()),
+            mapping: Some(Mapping::Topics(mapping())),
             ..ReaderSettings::default()
         };
         let mcap = format("mcap").unwrap().reader(settings).unwrap();
         assert_eq!(mcap.format(), crate::mcap::FORMAT);
+        let lerobot = format("lerobot").unwrap().reader(ReaderSettings::default());
+        assert_eq!(lerobot.unwrap().format(), crate::lerobot::FORMAT);
         let err = format("parquet").unwrap_err().to_string();
         assert_eq!(
             err,
-            "unknown source format `parquet` (formats: libero, mcap)"
+            "unknown source format `parquet` (formats: libero, mcap, lerobot)"
         );
     }
 
@@ -267,14 +340,22 @@ mod tests {
         assert_eq!(err.to_string(), "only an mcap source can be salvaged");
         assert_eq!(err.setting(), Some(Setting::Salvage));
         let mapped = ReaderSettings {
-            mapping: Some(mapping()),
+            mapping: Some(Mapping::Topics(mapping())),
             ..ReaderSettings::default()
         };
         let err = format("libero")
             .unwrap()
             .check(&mapped.given())
             .unwrap_err();
-        assert_eq!(err.to_string(), "only an mcap source takes a mapping");
+        assert_eq!(
+            err.to_string(),
+            "only an mcap or a lerobot source takes a mapping"
+        );
+        let topics_for_lerobot = format("lerobot").unwrap().reader(mapped);
+        assert!(matches!(
+            topics_for_lerobot,
+            Err(RegistryError::MappingKind { format: "lerobot" })
+        ));
         let err = format("mcap")
             .unwrap()
             .check(&salvaged.given())
@@ -285,10 +366,10 @@ mod tests {
     #[test]
     fn a_mapping_without_an_action_topic_is_refused_by_the_reader() {
         let settings = ReaderSettings {
-            mapping: Some(TopicMapping {
+            mapping: Some(Mapping::Topics(TopicMapping {
                 image_topic: Some("/cam".into()),
                 ..TopicMapping::default()
-            }),
+            })),
             ..ReaderSettings::default()
         };
         let Err(err) = format("mcap").unwrap().reader(settings) else {

@@ -73,7 +73,7 @@ pub struct SourceSpec {
     pub paths: Vec<String>,
     /// Dataset name for every file (default: what each file says).
     pub dataset: Option<String>,
-    /// Topic mapping of an MCAP source (TOML).
+    /// Mapping file of an MCAP source (topics, TOML) or a LeRobot one (features).
     pub mapping: Option<PathBuf>,
     /// Read truncated or damaged MCAP logs up to their first damaged record
     /// instead of refusing them (`ingest mcap --salvage`).

@@ -7,7 +7,7 @@
 use crate::config::{is_url, SourceSpec};
 use crate::error::{FieldError, ServiceError};
 use raid_ingest::registry::{self, ReaderSettings};
-use raid_ingest::{ingest_paths, FileOutcome, IngestOptions, SourceReader, TopicMapping};
+use raid_ingest::{ingest_paths, FileOutcome, IngestOptions, SourceReader};
 use raid_schemas::{KnownFile, RebuildRecord};
 use raid_store::remote::{fetch_remote, list_remote, RemoteObject};
 use raid_store::Store;
@@ -42,7 +42,7 @@ pub(crate) async fn plan_source<'a>(
     let reader = reader_of(index, source)?;
     let (urls, paths): (Vec<&String>, Vec<&String>) = source.paths.iter().partition(|p| is_url(p));
     let mut local = Vec::new();
-    for file in raid_ingest::job::expand(&expand_globs(&paths)?, reader.extensions())? {
+    for file in raid_ingest::job::expand_sources(&expand_globs(&paths)?, reader.as_ref())? {
         match known_file(&file) {
             Some(k) if known.contains(&k) => record_unchanged(record, k),
             k => local.push(NewFile {
@@ -95,7 +95,7 @@ fn reader_of(index: usize, source: &SourceSpec) -> Result<Arc<dyn SourceReader>,
     let bad = |error| ServiceError::Reader { index, error };
     let format = registry::format(&source.format).map_err(bad)?;
     let mapping = match &source.mapping {
-        Some(path) => Some(TopicMapping::from_toml_file(path).map_err(|e| bad(e.into()))?),
+        Some(path) => Some(format.read_mapping(path).map_err(bad)?),
         None => None,
     };
     let settings = ReaderSettings {
@@ -326,9 +326,14 @@ fn known_object(object: &RemoteObject) -> KnownFile {
 }
 
 /// `path` as it is on disk now (`None`: it cannot be stat'ed; it is read, and
-/// ingest reports why it fails).
+/// ingest reports why it fails). A directory source (a LeRobot dataset) is never
+/// known by its stat, which misses a file rewritten inside it: it is hashed
+/// each rebuild, and its sha256 makes an unchanged one a no-op.
 fn known_file(path: &Path) -> Option<KnownFile> {
     let meta = std::fs::metadata(path).ok()?;
+    if meta.is_dir() {
+        return None;
+    }
     let mtime = meta.modified().ok()?;
     let mtime_ns = match mtime.duration_since(std::time::UNIX_EPOCH) {
         Ok(d) => d.as_nanos() as i128,

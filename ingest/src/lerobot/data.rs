@@ -124,6 +124,22 @@ pub fn images(file: &str, batch: &RecordBatch, key: &str) -> Result<Vec<Vec<u8>>
         .collect()
 }
 
+/// `e` located in `episode` (the column readers name only the column).
+pub fn in_episode(e: IngestError, episode: i64) -> IngestError {
+    match e {
+        IngestError::Invalid {
+            file,
+            location,
+            message,
+        } if !location.starts_with("episode ") => IngestError::Invalid {
+            file,
+            location: format!("episode {episode}, {location}"),
+            message,
+        },
+        other => other,
+    }
+}
+
 /// Column `name` of `batch`, or the error that it is absent from `file`.
 fn column(file: &str, batch: &RecordBatch, name: &str) -> Result<ArrayRef, IngestError> {
     batch.column_by_name(name).cloned().ok_or_else(|| {

@@ -66,6 +66,8 @@ pub struct Info {
     pub total_episodes: u64,
     /// Frames in the dataset, as `total_frames` says.
     pub total_frames: u64,
+    /// Files (v3.0) or episodes (v2.1) per chunk folder; 1000 where not given.
+    pub chunks_size: u64,
 }
 
 impl Info {
@@ -83,9 +85,16 @@ impl Info {
 pub fn read_info(dir: &Path) -> Result<Info, IngestError> {
     let path = dir.join("meta/info.json");
     let file = path.display().to_string();
-    let text = std::fs::read(&path).map_err(|error| IngestError::Io {
-        file: file.clone(),
-        error,
+    let text = std::fs::read(&path).map_err(|error| match error.kind() {
+        std::io::ErrorKind::NotFound => IngestError::invalid(
+            &file,
+            "(the file)",
+            "missing: a LeRobot dataset directory holds meta/info.json",
+        ),
+        _ => IngestError::Io {
+            file: file.clone(),
+            error,
+        },
     })?;
     let json: Value = serde_json::from_slice(&text)
         .map_err(|e| IngestError::invalid(&file, "(the file)", format!("not valid JSON: {e}")))?;
@@ -133,6 +142,11 @@ pub fn parse_info(file: &str, json: &Value) -> Result<Info, IngestError> {
         video_path: string("video_path"),
         total_episodes: count("total_episodes")?,
         total_frames: count("total_frames")?,
+        chunks_size: json
+            .get("chunks_size")
+            .and_then(Value::as_u64)
+            .filter(|n| *n > 0)
+            .unwrap_or(1000),
         features,
     };
     if info.video_path.is_none() && info.features.values().any(|f| f.kind == Kind::Video) {

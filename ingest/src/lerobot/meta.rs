@@ -233,7 +233,7 @@ fn v2_episodes(path: &Path) -> Result<Vec<Episode>, IngestError> {
 }
 
 /// Every batch of the parquet file at `path`.
-fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>, IngestError> {
+pub(super) fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>, IngestError> {
     let file = path.display().to_string();
     let f = std::fs::File::open(path).map_err(|error| IngestError::Io {
         file: file.clone(),

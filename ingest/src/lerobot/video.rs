@@ -101,12 +101,7 @@ impl VideoFrames {
             let _ = e.read_to_string(&mut stderr);
         }
         if !status.success() || !stderr.trim().is_empty() {
-            let words = stderr
-                .lines()
-                .next()
-                .unwrap_or("no message")
-                .trim()
-                .to_string();
+            let words = ffmpeg_words(&stderr);
             return Err(IngestError::invalid(
                 &self.file,
                 format!("frame {}", self.decoded),
@@ -121,6 +116,15 @@ impl VideoFrames {
             ));
         }
         Ok(None)
+    }
+}
+
+/// FFmpeg's first line of complaint, without its `[decoder @ 0x...]` prefix.
+fn ffmpeg_words(stderr: &str) -> String {
+    let line = stderr.lines().next().unwrap_or("no message").trim();
+    match line.strip_prefix('[').and_then(|l| l.split_once("] ")) {
+        Some((context, rest)) if context.contains(" @ 0x") => rest.to_string(),
+        _ => line.to_string(),
     }
 }
 

@@ -1,0 +1,179 @@
+//! One camera feature's frames, episode after episode: decoded from its MP4s
+//! (each file once, in order, never by seeking) or from the PNG/JPEG bytes of an
+//! `image` feature, as packed RGB of the size `info.json` gives.
+
+use super::data::{images, in_episode};
+use super::info::{Info, Kind};
+use super::meta::Episode;
+use super::paths::video_file;
+use super::video::VideoFrames;
+use crate::error::IngestError;
+use deltalake::arrow::array::RecordBatch;
+use std::path::{Path, PathBuf};
+
+/// A camera feature being read: its key, its frame size, and the video file open
+/// at the last episode's end.
+pub struct Camera {
+    key: String,
+    kind: Kind,
+    height: usize,
+    width: usize,
+    open: Option<(PathBuf, VideoFrames)>,
+}
+
+impl Camera {
+    /// The camera of feature `key` (a video or image feature, as the mapping checked).
+    pub fn new(info: &Info, key: &str) -> Camera {
+        let f = &info.features[key];
+        Camera {
+            key: key.to_string(),
+            kind: f.kind.clone(),
+            height: f.shape[0],
+            width: f.shape[1],
+            open: None,
+        }
+    }
+
+    /// Frame size as `(height, width)`.
+    pub fn size(&self) -> (usize, usize) {
+        (self.height, self.width)
+    }
+
+    /// The feature key, e.g. `observation.images.image`.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// `episode`'s frames at `timestamps` (seconds from its start), packed RGB
+    /// row after row; `rows` are its data rows (of `data_file`), read for image
+    /// features.
+    pub fn frames(
+        &mut self,
+        (dir, info): (&Path, &Info),
+        episode: &Episode,
+        timestamps: &[f64],
+        (data_file, rows): (&str, &RecordBatch),
+    ) -> Result<Vec<u8>, IngestError> {
+        match self.kind {
+            Kind::Video => self.video_frames(dir, info, episode, timestamps),
+            _ => self.image_frames(data_file, rows, episode),
+        }
+    }
+
+    /// Frames decoded from the episode's video file, continuing where the last
+    /// episode of the same file stopped.
+    fn video_frames(
+        &mut self,
+        dir: &Path,
+        info: &Info,
+        episode: &Episode,
+        timestamps: &[f64],
+    ) -> Result<Vec<u8>, IngestError> {
+        let path = video_file(dir, info, episode, &self.key)?;
+        if self.open.as_ref().is_none_or(|(p, _)| *p != path) {
+            if !path.is_file() {
+                return Err(IngestError::invalid(
+                    &path.display().to_string(),
+                    format!("episode {}, {}", episode.index, self.key),
+                    "the video file is missing",
+                ));
+            }
+            let frames = VideoFrames::open(&path, self.width, self.height)?;
+            self.open = Some((path.clone(), frames));
+        }
+        let (_, video) = self.open.as_mut().expect("opened above");
+        let from = episode
+            .videos
+            .get(&self.key)
+            .map_or(0.0, |s| s.from_timestamp);
+        let file = path.display().to_string();
+        let at = |what: String| {
+            (
+                file.as_str(),
+                format!("episode {}, {}", episode.index, self.key),
+                what,
+            )
+        };
+        let mut out = Vec::with_capacity(timestamps.len() * self.height * self.width * 3);
+        for t in timestamps {
+            let target = ((from + t) * info.fps).round() as usize;
+            if video.decoded() > target {
+                let (f, l, m) = at(format!(
+                    "frame {target} of the file ({:.4} s) was passed already: episode spans overlap or go back",
+                    from + t
+                ));
+                return Err(IngestError::invalid(f, l, m));
+            }
+            let frame = loop {
+                let n = video.decoded();
+                let next = video
+                    .next_frame()
+                    .map_err(|e| located(e, episode.index, &self.key))?;
+                match next {
+                    Some(frame) if n == target => break frame,
+                    Some(_) => continue,
+                    None => {
+                        let (f, l, m) = at(format!(
+                            "the video ends after {n} frames, but the episode needs frame {target} ({:.4} s): the video is shorter than its episode",
+                            from + t
+                        ));
+                        return Err(IngestError::invalid(f, l, m));
+                    }
+                }
+            };
+            out.extend_from_slice(&frame);
+        }
+        Ok(out)
+    }
+
+    /// Frames decoded from the PNG/JPEG bytes of the episode's data rows.
+    fn image_frames(
+        &self,
+        data_file: &str,
+        rows: &RecordBatch,
+        episode: &Episode,
+    ) -> Result<Vec<u8>, IngestError> {
+        let encoded =
+            images(data_file, rows, &self.key).map_err(|e| in_episode(e, episode.index))?;
+        let mut out = Vec::with_capacity(encoded.len() * self.height * self.width * 3);
+        for (i, bytes) in encoded.iter().enumerate() {
+            let at = || format!("episode {}, frame {i}, {}", episode.index, self.key);
+            let img = image::load_from_memory(bytes)
+                .map_err(|e| {
+                    IngestError::invalid(data_file, at(), format!("not a PNG or JPEG image: {e}"))
+                })?
+                .into_rgb8();
+            if (img.height() as usize, img.width() as usize) != (self.height, self.width) {
+                return Err(IngestError::invalid(
+                    data_file,
+                    at(),
+                    format!(
+                        "the image is {}x{}; info.json says {}x{}",
+                        img.height(),
+                        img.width(),
+                        self.height,
+                        self.width
+                    ),
+                ));
+            }
+            out.extend_from_slice(img.as_raw());
+        }
+        Ok(out)
+    }
+}
+
+/// `e` (of the video file) located in `episode` and feature `key`.
+fn located(e: IngestError, episode: i64, key: &str) -> IngestError {
+    match e {
+        IngestError::Invalid {
+            file,
+            location,
+            message,
+        } => IngestError::Invalid {
+            file,
+            location: format!("episode {episode}, {}, {location} of the file", key),
+            message,
+        },
+        other => other,
+    }
+}

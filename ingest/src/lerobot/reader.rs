@@ -1,0 +1,249 @@
+//! The LeRobot source reader: one dataset directory (v3.0 or v2.1) in, its
+//! episodes out, each episode's rows joined with its frames and split into the step
+//! columns the mapping names.
+
+use super::cameras::Camera;
+use super::data::{frames, in_episode, vectors};
+use super::info::{read_info, Info};
+use super::mapping::LerobotMapping;
+use super::meta::{read_episodes, Episode};
+use super::rows::DataRows;
+use crate::error::IngestError;
+use crate::source::{
+    EpisodeMeta, EpisodeSummary, Matrix, SourceLayout, SourceMeta, SourceReader, StepChunk,
+    StepData, StepSink,
+};
+use crate::validate::validate_steps;
+use deltalake::arrow::array::RecordBatch;
+use serde_json::{json, Value};
+use std::collections::BTreeSet;
+use std::path::Path;
+
+/// Name recorded in `episodes.source_format`.
+pub const FORMAT: &str = "lerobot";
+
+/// The file whose presence makes a directory a LeRobot dataset.
+pub const MARKER: &str = "meta/info.json";
+
+/// Reads LeRobot datasets through a [`LerobotMapping`].
+#[derive(Debug, Clone, Default)]
+pub struct LerobotReader {
+    mapping: LerobotMapping,
+}
+
+impl LerobotReader {
+    /// A reader that maps features to columns as `mapping` says.
+    pub fn new(mapping: LerobotMapping) -> LerobotReader {
+        LerobotReader { mapping }
+    }
+}
+
+impl SourceReader for LerobotReader {
+    fn format(&self) -> &'static str {
+        FORMAT
+    }
+
+    fn extensions(&self) -> &'static [&'static str] {
+        &[]
+    }
+
+    fn layout(&self) -> SourceLayout {
+        SourceLayout::Directory { marker: MARKER }
+    }
+
+    fn read_into(
+        &self,
+        path: &Path,
+        dataset: Option<&str>,
+        sink: &mut dyn StepSink,
+    ) -> Result<SourceMeta, IngestError> {
+        let info = read_info(path)?;
+        let info_file = path.join(MARKER).display().to_string();
+        self.mapping.check(&info_file, &info)?;
+        let episodes = read_episodes(path, &info)?;
+        let dataset = dataset.map_or_else(|| dataset_name(path), str::to_string);
+        let mut read = Episodes::new(path, &info, &self.mapping, &episodes);
+        let mut summaries = Vec::with_capacity(episodes.len());
+        for episode in &episodes {
+            let (demo_key, steps) = read.episode(episode)?;
+            let len = steps.len;
+            sink.push(StepChunk {
+                demo_key: &demo_key,
+                first: 0,
+                total: len,
+                steps,
+            })?;
+            summaries.push(EpisodeSummary {
+                meta: self.episode_meta(&info, episode, demo_key, &dataset),
+                len,
+            });
+        }
+        Ok(SourceMeta {
+            attrs: file_attrs(&info_file, &self.mapping)?,
+            episodes: summaries,
+        })
+    }
+}
+
+impl LerobotReader {
+    /// The facts of `episode`: its first task is its language (and its task name).
+    fn episode_meta(
+        &self,
+        info: &Info,
+        episode: &Episode,
+        demo_key: String,
+        dataset: &str,
+    ) -> EpisodeMeta {
+        let language = episode.tasks.first().cloned().unwrap_or_default();
+        EpisodeMeta {
+            demo_key,
+            dataset: dataset.to_string(),
+            task_index: None,
+            task_name: language.clone(),
+            language,
+            fps: info.fps,
+            image_convention: self.mapping.image_convention.clone(),
+            attrs: json!({ "episode_index": episode.index, "tasks": episode.tasks }),
+        }
+    }
+}
+
+/// The name a dataset gets without `--dataset`: its directory's.
+fn dataset_name(path: &Path) -> String {
+    std::fs::canonicalize(path)
+        .unwrap_or_else(|_| path.to_path_buf())
+        .file_name()
+        .map_or_else(|| "lerobot".into(), |n| n.to_string_lossy().into_owned())
+}
+
+/// The source's attributes: its `info.json` as written, and the mapping it was read by.
+fn file_attrs(info_file: &str, mapping: &LerobotMapping) -> Result<Value, IngestError> {
+    let text = std::fs::read(info_file).map_err(|error| IngestError::Io {
+        file: info_file.to_string(),
+        error,
+    })?;
+    let info: Value = serde_json::from_slice(&text)
+        .map_err(|e| IngestError::invalid(info_file, "(the file)", e.to_string()))?;
+    Ok(json!({ "lerobot_info": info, "lerobot_mapping": mapping }))
+}
+
+/// A dataset being read episode after episode: the data file and the video files
+/// at hand stay open from one episode to the next.
+struct Episodes<'a> {
+    dir: &'a Path,
+    info: &'a Info,
+    mapping: &'a LerobotMapping,
+    listed: BTreeSet<i64>,
+    rows: DataRows,
+    agentview: Camera,
+    eye_in_hand: Option<Camera>,
+}
+
+impl<'a> Episodes<'a> {
+    /// The reading of `episodes` of the dataset at `dir`.
+    fn new(
+        dir: &'a Path,
+        info: &'a Info,
+        mapping: &'a LerobotMapping,
+        episodes: &[Episode],
+    ) -> Episodes<'a> {
+        Episodes {
+            dir,
+            info,
+            mapping,
+            listed: episodes.iter().map(|e| e.index).collect(),
+            rows: DataRows::default(),
+            agentview: Camera::new(info, &mapping.agentview),
+            eye_in_hand: mapping.eye_in_hand.as_ref().map(|k| Camera::new(info, k)),
+        }
+    }
+
+    /// `episode`'s key and steps, validated.
+    fn episode(&mut self, episode: &Episode) -> Result<(String, StepData), IngestError> {
+        let (file, rows) = self.rows.of((self.dir, self.info), episode, &self.listed)?;
+        let timing = frames(&file, &rows).map_err(|e| in_episode(e, episode.index))?;
+        timing.check_grid(&file, self.info.fps, self.mapping.tolerance_s)?;
+        let len = rows.num_rows();
+        let at = |key: &str| format!("episode {}, {key}", episode.index);
+        let action = vectors(&file, &rows, &self.mapping.action, 7)
+            .map_err(|e| in_episode(e, episode.index))?;
+        let mut steps = StepData {
+            len,
+            actions: action,
+            rewards: vec![0.0; len],
+            dones: (0..len).map(|i| i + 1 == len).collect(),
+            ..StepData::default()
+        };
+        self.fill_state(&file, &rows, episode, &mut steps)?;
+        self.fill_frames(&file, &rows, episode, &timing.timestamp, &mut steps)?;
+        let demo_key = format!("episode_{:06}", episode.index);
+        validate_steps(&steps, &file, &|f| at(f))?;
+        Ok((demo_key, steps))
+    }
+
+    /// The state columns, sliced from the state feature.
+    fn fill_state(
+        &self,
+        file: &str,
+        rows: &RecordBatch,
+        episode: &Episode,
+        steps: &mut StepData,
+    ) -> Result<(), IngestError> {
+        let Some(key) = &self.mapping.state else {
+            return Ok(());
+        };
+        let width = self.info.features[key].shape[0];
+        let state = vectors(file, rows, key, width).map_err(|e| in_episode(e, episode.index))?;
+        for (column, [start, end]) in &self.mapping.state_slices {
+            let m = Matrix {
+                width: end - start,
+                values: state
+                    .chunks_exact(width)
+                    .flat_map(|row| row[*start..*end].iter().map(|v| *v as f64))
+                    .collect(),
+            };
+            let slot = match column.as_str() {
+                "joint_states" => &mut steps.joint_states,
+                "gripper_states" => &mut steps.gripper_states,
+                "ee_pos" => &mut steps.ee_pos,
+                "ee_ori" => &mut steps.ee_ori,
+                "ee_states" => &mut steps.ee_states,
+                _ => &mut steps.robot_states,
+            };
+            *slot = Some(m);
+        }
+        Ok(())
+    }
+
+    /// The frames of both cameras, which must be of one size.
+    fn fill_frames(
+        &mut self,
+        file: &str,
+        rows: &RecordBatch,
+        episode: &Episode,
+        timestamps: &[f64],
+        steps: &mut StepData,
+    ) -> Result<(), IngestError> {
+        let at = (self.dir, self.info);
+        steps.agentview = self
+            .agentview
+            .frames(at, episode, timestamps, (file, rows))?;
+        (steps.height, steps.width) = self.agentview.size();
+        if let Some(wrist) = &mut self.eye_in_hand {
+            if wrist.size() != self.agentview.size() {
+                let info_file = self.dir.join(MARKER).display().to_string();
+                return Err(IngestError::invalid(
+                    &info_file,
+                    format!("features.{}.shape", wrist.key()),
+                    format!(
+                        "the wrist frames are {:?}, the third-person frames {:?}: a store keeps one frame size per episode",
+                        wrist.size(),
+                        self.agentview.size()
+                    ),
+                ));
+            }
+            steps.eye_in_hand = Some(wrist.frames(at, episode, timestamps, (file, rows))?);
+        }
+        Ok(())
+    }
+}
