@@ -121,6 +121,9 @@ fn an_image_dataset_reads_as_lerobot_loads_it_frame_for_frame() {
     assert_frames_are_lerobots(&data, &expected());
     for (ep, want) in data.episodes.iter().zip(expected()) {
         assert_eq!(ep.meta.image_convention, "upright");
+        // Tasks alternate (episode e is task e % 2), in the dataset's own numbering.
+        let e: i32 = ep.meta.demo_key["episode_".len()..].parse().unwrap();
+        assert_eq!(ep.meta.task_index, Some(e % 2));
         assert_eq!(ep.meta.attrs["tasks"][0], want["task"]);
     }
     assert_eq!(data.attrs["lerobot_info"]["codebase_version"], "v3.0");

@@ -25,11 +25,13 @@ pub const STATE_COLUMNS: &[&str] = &[
 pub struct LerobotMapping {
     /// The frame feature of the third-person camera (`agentview_rgb`).
     pub agentview: String,
-    /// The frame feature of the wrist camera (`eye_in_hand_rgb`), if any.
+    /// The frame feature of the wrist camera (`eye_in_hand_rgb`); `""` in a file: none.
+    #[serde(deserialize_with = "empty_is_none")]
     pub eye_in_hand: Option<String>,
     /// The 7-d action feature.
     pub action: String,
-    /// The state feature whose slices fill [`STATE_COLUMNS`], if any.
+    /// The state feature whose slices fill [`STATE_COLUMNS`]; `""` in a file: none.
+    #[serde(deserialize_with = "empty_is_none")]
     pub state: Option<String>,
     /// Each filled state column and its slice `[start, end)` of the state vector.
     pub state_slices: BTreeMap<String, [usize; 2]>,
@@ -145,6 +147,12 @@ impl LerobotMapping {
         }
         Ok(())
     }
+}
+
+/// A feature key, `""` meaning none (TOML has no null).
+fn empty_is_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+    let key = String::deserialize(d)?;
+    Ok(Some(key).filter(|k| !k.is_empty()))
 }
 
 /// The error of mapping key `field`, checked against `info_file`.

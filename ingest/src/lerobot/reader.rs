@@ -6,7 +6,7 @@ use super::cameras::Camera;
 use super::data::{frames, in_episode, vectors};
 use super::info::{read_info, Info};
 use super::mapping::LerobotMapping;
-use super::meta::{read_episodes, Episode};
+use super::meta::{read_episodes, read_tasks, Episode};
 use super::rows::DataRows;
 use crate::error::IngestError;
 use crate::source::{
@@ -16,7 +16,7 @@ use crate::source::{
 use crate::validate::validate_steps;
 use deltalake::arrow::array::RecordBatch;
 use serde_json::{json, Value};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 /// Name recorded in `episodes.source_format`.
@@ -61,6 +61,10 @@ impl SourceReader for LerobotReader {
         let info_file = path.join(MARKER).display().to_string();
         self.mapping.check(&info_file, &info)?;
         let episodes = read_episodes(path, &info)?;
+        let tasks: BTreeMap<String, i64> = read_tasks(path, &info)?
+            .into_iter()
+            .map(|(index, text)| (text, index))
+            .collect();
         let dataset = dataset.map_or_else(|| dataset_name(path), str::to_string);
         let mut read = Episodes::new(path, &info, &self.mapping, &episodes);
         let mut summaries = Vec::with_capacity(episodes.len());
@@ -74,7 +78,7 @@ impl SourceReader for LerobotReader {
                 steps,
             })?;
             summaries.push(EpisodeSummary {
-                meta: self.episode_meta(&info, episode, demo_key, &dataset),
+                meta: self.episode_meta((&info, &tasks), episode, demo_key, &dataset),
                 len,
             });
         }
@@ -86,10 +90,11 @@ impl SourceReader for LerobotReader {
 }
 
 impl LerobotReader {
-    /// The facts of `episode`: its first task is its language (and its task name).
+    /// The facts of `episode`: its first task is its language and its task name,
+    /// and that task's index in the dataset's `tasks` is its task index.
     fn episode_meta(
         &self,
-        info: &Info,
+        (info, tasks): (&Info, &BTreeMap<String, i64>),
         episode: &Episode,
         demo_key: String,
         dataset: &str,
@@ -98,7 +103,7 @@ impl LerobotReader {
         EpisodeMeta {
             demo_key,
             dataset: dataset.to_string(),
-            task_index: None,
+            task_index: tasks.get(&language).map(|i| *i as i32),
             task_name: language.clone(),
             language,
             fps: info.fps,
