@@ -14,6 +14,7 @@ pub mod lease;
 pub mod live;
 mod messages;
 pub mod rebuild;
+mod remote_datasets;
 pub mod schedule;
 pub mod serve;
 mod sources;

@@ -6,8 +6,9 @@
 
 use crate::config::{is_url, SourceSpec};
 use crate::error::{FieldError, ServiceError};
+use crate::remote_datasets::{remote_datasets, RemoteDataset};
 use raid_ingest::registry::{self, ReaderSettings};
-use raid_ingest::{ingest_paths, FileOutcome, IngestOptions, SourceReader};
+use raid_ingest::{ingest_paths, FileOutcome, IngestOptions, SourceLayout, SourceReader};
 use raid_schemas::{KnownFile, RebuildRecord};
 use raid_store::remote::{fetch_remote, list_remote, RemoteObject};
 use raid_store::Store;
@@ -27,6 +28,7 @@ pub(crate) struct Planned<'a> {
     reader: Arc<dyn SourceReader>,
     local: Vec<NewFile>,
     remote: Vec<(RemoteObject, KnownFile)>,
+    datasets: Vec<(RemoteDataset, KnownFile)>,
 }
 
 /// Lists one source's files (local files, folders and globs, then bucket prefixes
@@ -53,7 +55,17 @@ pub(crate) async fn plan_source<'a>(
         }
     }
     let mut remote = Vec::new();
+    let mut datasets = Vec::new();
     for pattern in urls {
+        if let SourceLayout::Directory { marker } = reader.layout() {
+            for d in remote_datasets(pattern, marker).await? {
+                match d.known() {
+                    k if known.contains(&k) => record_unchanged(record, k),
+                    k => datasets.push((d, k)),
+                }
+            }
+            continue;
+        }
         for object in matching_objects(pattern, reader.extensions()).await? {
             let k = known_object(&object);
             if known.contains(&k) {
@@ -68,6 +80,7 @@ pub(crate) async fn plan_source<'a>(
         reader,
         local,
         remote,
+        datasets,
     })
 }
 
@@ -86,7 +99,8 @@ pub(crate) async fn ingest_planned(
         progress,
     };
     ingest.files(planned.local, record).await?;
-    ingest.objects(planned.remote, record).await
+    ingest.objects(planned.remote, record).await?;
+    ingest.datasets(planned.datasets, record).await
 }
 
 /// The reader of a source's format, made through ingest's registry (a mapping
@@ -229,6 +243,40 @@ impl Ingest<'_> {
                 }
             }
             self.files(files, record).await?;
+        }
+        Ok(())
+    }
+}
+
+impl Ingest<'_> {
+    /// Ingests new datasets of a bucket, each fetched whole into a folder of its
+    /// own, one at a time (a dataset may be large).
+    async fn datasets(
+        &self,
+        new: Vec<(RemoteDataset, KnownFile)>,
+        record: &mut RebuildRecord,
+    ) -> Result<(), ServiceError> {
+        for (dataset, k) in new {
+            let dir = tempfile::tempdir().map_err(|error| ServiceError::Io {
+                what: "cannot make a folder for a fetched dataset".into(),
+                error,
+            })?;
+            match dataset.fetch_into(dir.path()).await {
+                Ok(local) => {
+                    let file = NewFile {
+                        local,
+                        uri: Some(dataset.url.to_string()),
+                        known: Some(k),
+                    };
+                    self.files(vec![file], record).await?;
+                }
+                Err(e) => {
+                    record.files_seen += 1;
+                    record
+                        .files_failed
+                        .push((dataset.url.to_string(), e.to_string()));
+                }
+            }
         }
         Ok(())
     }
