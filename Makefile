@@ -12,9 +12,9 @@ PY := $(VENV)/bin/python
 STORE ?= ./raidstore-data
 DEMO_DATA ?= ./demo-data/synthetic_libero
 
-.PHONY: setup apt venv venv-duckdb libtorch setup-sim build demo test lint fmt-check bench clean-demo
+.PHONY: setup apt venv venv-duckdb venv-lerobot libtorch setup-sim build demo test lint fmt-check bench clean-demo
 
-setup: apt venv venv-duckdb libtorch setup-sim
+setup: apt venv venv-duckdb venv-lerobot libtorch setup-sim
 
 APT_PACKAGES := libhdf5-dev pkg-config libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
 
@@ -49,6 +49,16 @@ venv-duckdb: $(DUCKDB_VENV)/.installed
 $(DUCKDB_VENV)/.installed: requirements-duckdb.txt
 	@test -x $(DUCKDB_VENV)/bin/python || python3 -m venv $(DUCKDB_VENV)
 	$(DUCKDB_VENV)/bin/python -m pip install -q --disable-pip-version-check -r requirements-duckdb.txt
+	@touch $@
+
+# LeRobot 0.4.4 (its writer makes the test datasets of `ingest lerobot`, its loader reads
+# `export lerobot`'s output) needs torch < 2.11: its own venv, ~4 min and 8 GB once.
+LEROBOT_VENV := .venv-lerobot
+venv-lerobot: $(LEROBOT_VENV)/.installed
+
+$(LEROBOT_VENV)/.installed: requirements-lerobot.txt
+	@test -x $(LEROBOT_VENV)/bin/python || python3 -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install -q --disable-pip-version-check -r requirements-lerobot.txt
 	@touch $@
 
 libtorch: $(VENV)/.installed

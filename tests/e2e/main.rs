@@ -13,6 +13,7 @@ mod deploy;
 mod external_readers;
 mod features;
 mod gr1_export;
+mod ingest_lerobot;
 mod ingest_libero;
 mod ingest_mcap;
 mod previous_store;

@@ -296,3 +296,33 @@ name = "spatial"
 dataset = "synthetic_libero"
 val_fraction = 0.25
 "#;
+
+/// LeRobot's venv (`make setup` installs lerobot 0.4.4 there).
+pub fn lerobot_python() -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-lerobot/bin/python");
+    assert!(
+        p.exists(),
+        "{} missing: run `make setup` first",
+        p.display()
+    );
+    p
+}
+
+/// Runs `script` (under `tests/data/`) with LeRobot's venv, offline; returns stdout.
+pub fn lerobot_script(script: &str, args: &[&str]) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(script);
+    let out = Command::new(lerobot_python())
+        .arg(&path)
+        .args(args)
+        .env("HF_HUB_OFFLINE", "1")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{script} {args:?} failed:\n{}",
+        stderr(&out)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
