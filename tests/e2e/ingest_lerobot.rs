@@ -245,3 +245,39 @@ fn datasets_in_a_bucket_rebuild_once_each_and_are_known_unread_after() {
     );
     assert_eq!(r3["files_unchanged"], 2, "{r3}");
 }
+
+#[test]
+fn shards_ingest_disjoint_datasets_and_together_all_of_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/lerobot");
+    let all = fixtures.display().to_string();
+    let store = |name: &str| tmp.path().join(name).display().to_string();
+    let sources = |s: &str| -> Vec<String> {
+        let rows = sql_json(
+            s,
+            "SELECT DISTINCT source_uri FROM episodes ORDER BY 1",
+            &[],
+        );
+        rows.iter()
+            .map(|r| r["source_uri"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let whole = store("whole");
+    ok(&whole, &["ingest", "lerobot", &all]);
+    let mut together = Vec::new();
+    for i in 0..2 {
+        let part = store(&format!("shard{i}"));
+        ok(
+            &part,
+            &["ingest", "lerobot", &all, "--shard", &format!("{i}/2")],
+        );
+        together.extend(sources(&part));
+    }
+    together.sort();
+    assert_eq!(sources(&whole).len(), 3, "the folder holds three datasets");
+    assert_eq!(
+        together,
+        sources(&whole),
+        "the shards overlap or miss a dataset"
+    );
+}
