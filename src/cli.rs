@@ -6,7 +6,7 @@ use crate::forward::{to_torch_binary, Forwarded};
 use crate::limits_cli::QueryLimitArgs;
 use crate::outln;
 use crate::process::block_on;
-use crate::{bank_cli, cluster_cli, features_cli, ingest_cli, service_cli};
+use crate::{bank_cli, cluster_cli, export_cli, features_cli, ingest_cli, service_cli};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use raid_ingest::synth::{write_dataset, SynthOptions};
@@ -48,6 +48,9 @@ enum Command {
     /// Memory-bank snapshots: build, resolve, tag, list, show, diff, verify, gc, query.
     #[command(subcommand)]
     Bank(bank_cli::BankCommand),
+    /// Write the store's episodes in another ecosystem's format: lerobot.
+    #[command(subcommand)]
+    Export(export_cli::ExportCommand),
     /// Train RAID, direct-MLP or kNN on a pinned bank; writes runs/<run_id>/.
     #[command(disable_help_flag = true)]
     Train(Forwarded),
@@ -158,6 +161,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 Command::Stats(a) => features_cli::stats(&store, a).await,
                 Command::Encoders => features_cli::encoders(&store).await,
                 Command::Bank(cmd) => bank_cli::bank(&store, cmd).await,
+                Command::Export(cmd) => export_cli::export(&store, cmd).await,
                 Command::Sql(a) => sql(&store, a).await,
                 Command::Tables => tables(&store).await,
                 Command::Rebuild(a) => service_cli::rebuild_cmd(&store, a).await,

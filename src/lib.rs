@@ -6,6 +6,7 @@
 pub mod bank_cli;
 pub mod cli;
 pub mod cluster_cli;
+pub mod export_cli;
 pub mod features_cli;
 pub mod forward;
 pub mod ingest_cli;

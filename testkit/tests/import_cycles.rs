@@ -21,6 +21,7 @@ const ROOTS: &[&str] = &[
     "train/src/lib.rs",
     "sim/src/lib.rs",
     "service/src/lib.rs",
+    "interop/src/lib.rs",
     "testkit/src/lib.rs",
     "src/lib.rs",
     "src/main.rs",
