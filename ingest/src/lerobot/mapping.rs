@@ -19,6 +19,9 @@ pub const STATE_COLUMNS: &[&str] = &[
     "robot_states",
 ];
 
+/// The frame conventions a mapping may name.
+pub const CONVENTIONS: &[&str] = &["upright", "opengl"];
+
 /// A LeRobot mapping, as a TOML file writes it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -36,8 +39,9 @@ pub struct LerobotMapping {
     /// Each filled state column and its slice `[start, end)` of the state vector.
     pub state_slices: BTreeMap<String, [usize; 2]>,
     /// How the dataset's frames are stored: `upright`, or `opengl` (bottom-up, as
-    /// LIBERO's own files); the conversions on the Hub flipped LIBERO's upright.
-    pub image_convention: String,
+    /// LIBERO's own files). Unset: what a raidstore export recorded in `info.json`
+    /// (`raidstore.image_convention`), else `upright`, as the Hub's conversions are.
+    pub image_convention: Option<String>,
     /// How far a frame's `timestamp` may be from `frame_index / fps`, in seconds.
     pub tolerance_s: f64,
 }
@@ -56,7 +60,7 @@ impl Default for LerobotMapping {
                 ("ee_ori".to_string(), [3, 6]),
                 ("gripper_states".to_string(), [6, 8]),
             ]),
-            image_convention: "upright".into(),
+            image_convention: None,
             tolerance_s: 1e-4,
         }
     }
@@ -104,11 +108,13 @@ impl LerobotMapping {
                 ),
             ));
         }
-        if !["upright", "opengl"].contains(&self.image_convention.as_str()) {
-            return Err(bad(
-                "image_convention",
-                format!("`{}` (expected upright or opengl)", self.image_convention),
-            ));
+        if let Some(c) = self.image_convention.as_deref() {
+            if !CONVENTIONS.contains(&c) {
+                return Err(bad(
+                    "image_convention",
+                    format!("`{c}` (expected upright or opengl)"),
+                ));
+            }
         }
         self.check_state(info_file, info)
     }
@@ -255,7 +261,7 @@ mod tests {
         )
         .unwrap();
         let m = LerobotMapping::from_toml_file(&path).unwrap();
-        assert_eq!(m.image_convention, "opengl");
+        assert_eq!(m.image_convention.as_deref(), Some("opengl"));
         assert_eq!(m.action, "action");
         std::fs::write(&path, "camera = \"x\"\n").unwrap();
         let err = LerobotMapping::from_toml_file(&path)

@@ -5,7 +5,7 @@
 use super::cameras::Camera;
 use super::data::{frames, in_episode, vectors};
 use super::info::{read_info, Info};
-use super::mapping::LerobotMapping;
+use super::mapping::{LerobotMapping, CONVENTIONS};
 use super::meta::{read_episodes, read_tasks, Episode};
 use super::rows::DataRows;
 use crate::error::IngestError;
@@ -66,6 +66,8 @@ impl SourceReader for LerobotReader {
             .map(|(index, text)| (text, index))
             .collect();
         let dataset = dataset.map_or_else(|| dataset_name(path), str::to_string);
+        let attrs = file_attrs(&info_file, &self.mapping)?;
+        let convention = self.convention(&info_file, &attrs["lerobot_info"])?;
         let mut read = Episodes::new(path, &info, &self.mapping, &episodes);
         let mut summaries = Vec::with_capacity(episodes.len());
         for episode in &episodes {
@@ -78,23 +80,40 @@ impl SourceReader for LerobotReader {
                 steps,
             })?;
             summaries.push(EpisodeSummary {
-                meta: self.episode_meta((&info, &tasks), episode, demo_key, &dataset),
+                meta: self.episode_meta((&info, &tasks, &convention), episode, demo_key, &dataset),
                 len,
             });
         }
         Ok(SourceMeta {
-            attrs: file_attrs(&info_file, &self.mapping)?,
+            attrs,
             episodes: summaries,
         })
     }
 }
 
 impl LerobotReader {
+    /// The frames' convention: the mapping's, else what a raidstore export recorded
+    /// in `info.json` (checked), else `upright`.
+    fn convention(&self, info_file: &str, info: &Value) -> Result<String, IngestError> {
+        if let Some(c) = &self.mapping.image_convention {
+            return Ok(c.clone());
+        }
+        match info.pointer("/raidstore/image_convention") {
+            None => Ok("upright".into()),
+            Some(Value::String(c)) if CONVENTIONS.contains(&c.as_str()) => Ok(c.clone()),
+            Some(other) => Err(IngestError::invalid(
+                info_file,
+                "raidstore.image_convention",
+                format!("{other} (expected \"upright\" or \"opengl\")"),
+            )),
+        }
+    }
+
     /// The facts of `episode`: its first task is its language and its task name,
     /// and that task's index in the dataset's `tasks` is its task index.
     fn episode_meta(
         &self,
-        (info, tasks): (&Info, &BTreeMap<String, i64>),
+        (info, tasks, convention): (&Info, &BTreeMap<String, i64>, &str),
         episode: &Episode,
         demo_key: String,
         dataset: &str,
@@ -107,7 +126,7 @@ impl LerobotReader {
             task_name: language.clone(),
             language,
             fps: info.fps,
-            image_convention: self.mapping.image_convention.clone(),
+            image_convention: convention.to_string(),
             attrs: json!({ "episode_index": episode.index, "tasks": episode.tasks }),
         }
     }
