@@ -535,3 +535,39 @@ async fn bad_requests_are_refused_and_leave_nothing() {
     left.sort();
     assert_eq!(left, ["full", "store", "synth"], "no temporary folder left");
 }
+
+#[tokio::test]
+async fn an_episode_without_a_state_column_is_refused_by_name() {
+    let root = tempfile::tempdir().unwrap();
+    let data = root.path().join("synth");
+    let files = raid_ingest::synth::write_dataset(&SynthOptions {
+        out: data.clone(),
+        ..small_synth(5)
+    })
+    .unwrap();
+    // demo_1 of the first file loses its end-effector orientation.
+    let f = hdf5::File::open_rw(&files[0]).unwrap();
+    f.unlink("data/demo_1/obs/ee_ori").unwrap();
+    drop(f);
+    let store = raid_testkit::ingested_store(root.path(), small_synth(5)).await;
+    let out = root.path().join("out");
+    let sel = Selection::Dataset {
+        dataset: DATASET.into(),
+        episodes: None,
+    };
+    let err = export_lerobot(&store, sel, &ExportOptions::new(&out))
+        .await
+        .unwrap_err();
+    let ctx = store.session(Default::default()).await.unwrap();
+    let q = "SELECT episode_id FROM episodes WHERE demo_key = 'demo_1' AND task_index = 0";
+    let b = &ctx.sql(q).await.unwrap().collect().await.unwrap()[0];
+    let id = raid_store::columns::strings(b, "episode_id")
+        .unwrap()
+        .value(0)
+        .to_string();
+    assert_eq!(
+        err.to_string(),
+        format!("episode {id}, step 0: no `ee_ori` (observation.state = ee_pos ++ ee_ori ++ gripper_states)")
+    );
+    assert!(!out.exists());
+}
