@@ -19,6 +19,25 @@ pub enum InteropError {
         /// The store's error.
         error: StoreError,
     },
+    /// The selection's SQL over `episodes` failed (a bad condition, an unknown column).
+    #[error("selecting the episodes of {selection}: {error}")]
+    Selection {
+        /// The selection, as a user wrote it.
+        selection: String,
+        /// The store's error (it holds the SQL engine's words).
+        error: StoreError,
+    },
+    /// The output folder may not be written (it lies inside the store).
+    #[error("{error}")]
+    Out {
+        /// The store's refusal, naming the path and the store.
+        error: StoreError,
+    },
+    /// `with_features` was asked, but the selected episodes have no feature column.
+    #[error(
+        "--with-features: the selected episodes have no features; run `raidstore features` first"
+    )]
+    NoFeatures,
     /// Reading the merged statistics failed.
     #[error("reading the statistics: {error}")]
     Stats {

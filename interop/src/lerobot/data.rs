@@ -207,3 +207,117 @@ pub fn write_parquet(path: &Path, batch: &RecordBatch) -> Result<(), InteropErro
     w.close().map_err(|e| InteropError::parquet(path, e))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lerobot::options::VideoCodec;
+    use crate::lerobot::read::Frames;
+    use crate::lerobot::select::EpisodeMeta;
+
+    fn episode(n: usize) -> EpisodeData {
+        EpisodeData {
+            meta: EpisodeMeta {
+                episode_id: "e".into(),
+                language: "t".into(),
+                fps: 10.0,
+                n_steps: n as i64,
+                image_convention: "upright".into(),
+                task_index: Some(0),
+                source_uri: "f".into(),
+                demo_key: "demo_0".into(),
+            },
+            n,
+            action: (0..n * 7).map(|v| v as f32).collect(),
+            state: (0..n * 8).map(|v| -(v as f32)).collect(),
+            cameras: vec![Frames {
+                column: "agentview_rgb",
+                height: 2,
+                width: 2,
+                pixels: vec![7; n * 12],
+            }],
+            features: Vec::new(),
+        }
+    }
+
+    fn layout(video: VideoCodec) -> Layout {
+        Layout {
+            fps: 10,
+            video,
+            cameras: vec![crate::lerobot::layout::CameraSpec {
+                key: "observation.images.image".into(),
+                column: "agentview_rgb",
+                height: 2,
+                width: 2,
+            }],
+            features: Vec::new(),
+            image_convention: "upright".into(),
+        }
+    }
+
+    #[test]
+    fn rows_hold_images_vectors_and_indices_and_files_rotate_when_full() {
+        let (layout, ep) = (layout(VideoCodec::None), episode(3));
+        let schema = data_schema(&layout);
+        let png = super::super::png::encode(&ep.cameras[0].pixels[..12], 2, 2).unwrap();
+        let rows = EpisodeRows {
+            data: &ep,
+            pngs: vec![vec![png.clone(); 3]],
+            episode_index: 4,
+            task_index: 1,
+            first_index: 30,
+        };
+        let batch = episode_batch(&schema, &layout, &rows).unwrap();
+        let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "observation.images.image",
+                "observation.state",
+                "action",
+                "timestamp",
+                "frame_index",
+                "episode_index",
+                "index",
+                "task_index"
+            ]
+        );
+        use deltalake::arrow::array::{Array, AsArray};
+        use deltalake::arrow::datatypes::{Float32Type, Int64Type};
+        let index = batch.column(6).as_primitive::<Int64Type>();
+        assert_eq!(index.values(), &[30, 31, 32]);
+        let ts = batch.column(3).as_primitive::<Float32Type>();
+        assert_eq!(ts.values(), &[0.0, 0.1, 0.2]);
+        let img = batch.column(0).as_struct();
+        assert_eq!(
+            img.column(1).as_string::<i32>().value(2),
+            "frame-000002.png"
+        );
+        assert_eq!(img.column(0).as_binary::<i32>().value(0), png.as_slice());
+        let action = batch.column(2).as_fixed_size_list();
+        assert_eq!(action.value(1).as_primitive::<Float32Type>().value(0), 7.0);
+        assert_eq!(action.len(), 3);
+        // A full file is closed and the next episode starts the next one.
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DataWriter::new(dir.path(), schema);
+        w.limit = 1;
+        assert_eq!(w.write(&batch).unwrap(), FileSlot { chunk: 0, file: 0 });
+        assert_eq!(w.write(&batch).unwrap(), FileSlot { chunk: 0, file: 1 });
+        w.finish().unwrap();
+        for f in 0..2 {
+            let path = FileSlot { chunk: 0, file: f }.data_path(dir.path());
+            let file = std::fs::File::open(&path).unwrap();
+            let r =
+                deltalake::parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(
+                    file,
+                )
+                .unwrap();
+            assert_eq!(
+                r.metadata().file_metadata().num_rows(),
+                3,
+                "{}",
+                path.display()
+            );
+        }
+    }
+}

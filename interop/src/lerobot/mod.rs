@@ -117,7 +117,8 @@ pub async fn export_lerobot(
     opts: &ExportOptions,
 ) -> Result<ExportReport, InteropError> {
     let started = Instant::now();
-    raid_store::user_file::check_output_path(store, &opts.out)?;
+    raid_store::user_file::check_output_path(store, &opts.out)
+        .map_err(|error| InteropError::Out { error })?;
     let staging = out::Staging::begin(&opts.out)?;
     let ctx = store
         .session(SessionOptions {
@@ -132,7 +133,10 @@ pub async fn export_lerobot(
         .map(|m| m.episode_id.clone())
         .collect();
     let feats = match opts.with_features {
-        true => feature_specs(store, &ctx, &ids).await?,
+        true => match feature_specs(store, &ctx, &ids).await? {
+            specs if specs.is_empty() => return Err(InteropError::NoFeatures),
+            specs => specs,
+        },
         false => Vec::new(),
     };
     let (layout, mut written) =

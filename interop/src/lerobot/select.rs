@@ -91,7 +91,15 @@ pub async fn choose(
             if let Some(extra) = episodes {
                 cond = format!("{cond} AND ({extra})");
             }
-            let mut rows = episode_rows(ctx, &cond).await?;
+            let mut rows = episode_rows(ctx, &cond)
+                .await
+                .map_err(|error| match error {
+                    InteropError::Store { error } => InteropError::Selection {
+                        selection: selection.to_string(),
+                        error,
+                    },
+                    other => other,
+                })?;
             rows.sort_by(|a, b| demo_order(a).cmp(&demo_order(b)));
             Chosen {
                 episodes: rows,

@@ -501,7 +501,12 @@ async fn bad_requests_are_refused_and_leave_nothing() {
     )
     .await
     .unwrap_err();
-    assert!(err.to_string().contains("no_such_column"), "{err}");
+    assert!(
+        err.to_string()
+            .starts_with("selecting the episodes of dataset")
+            && err.to_string().contains("no_such_column"),
+        "{err}"
+    );
     // An unknown bank.
     let bank = Selection::Bank {
         reference: "nope".into(),
@@ -570,4 +575,13 @@ async fn an_episode_without_a_state_column_is_refused_by_name() {
         format!("episode {id}, step 0: no `ee_ori` (observation.state = ee_pos ++ ee_ori ++ gripper_states)")
     );
     assert!(!out.exists());
+    // Features asked for where there are none.
+    let mut opts = ExportOptions::new(&out);
+    opts.with_features = true;
+    let sel = Selection::Dataset {
+        dataset: DATASET.into(),
+        episodes: Some("task_index = 1".into()),
+    };
+    let err = export_lerobot(&store, sel, &opts).await.unwrap_err();
+    assert!(matches!(err, InteropError::NoFeatures), "{err}");
 }
