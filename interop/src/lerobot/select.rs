@@ -230,9 +230,10 @@ fn rows_of(b: &RecordBatch) -> Result<Vec<EpisodeMeta>, StoreError> {
         .collect())
 }
 
-/// Demo order: task index (unknown last), source file name, demo number, demo key,
-/// episode id — the order `bank build`'s paper protocol reads.
-fn demo_order(m: &EpisodeMeta) -> (i64, &str, u64, &str, &str) {
+/// Demo order: source file name, demo number, demo key, episode id — the order the
+/// sources hold their episodes in, so a LeRobot dataset imported and exported keeps
+/// its episode order (a LIBERO suite's files are one per task).
+fn demo_order(m: &EpisodeMeta) -> (&str, u64, &str, &str) {
     let file = m
         .source_uri
         .rsplit(['/', '\\'])
@@ -244,13 +245,7 @@ fn demo_order(m: &EpisodeMeta) -> (i64, &str, u64, &str, &str) {
         .next()
         .and_then(|n| n.parse().ok())
         .unwrap_or(u64::MAX);
-    (
-        m.task_index.unwrap_or(i64::MAX),
-        file,
-        number,
-        &m.demo_key,
-        &m.episode_id,
-    )
+    (file, number, &m.demo_key, &m.episode_id)
 }
 
 #[cfg(test)]
@@ -271,7 +266,7 @@ mod tests {
     }
 
     #[test]
-    fn demo_order_sorts_demo_numbers_numerically() {
+    fn demo_order_follows_the_source_files_and_sorts_demo_numbers_numerically() {
         let mut v = [
             meta(Some(1), "/a/x.hdf5", "demo_0"),
             meta(None, "/a/x.hdf5", "demo_0"),
@@ -288,10 +283,10 @@ mod tests {
             keys,
             [
                 (Some(0), "demo_5"),
-                (Some(0), "demo_2"),
-                (Some(0), "demo_10"),
                 (Some(1), "demo_0"),
-                (None, "demo_0")
+                (None, "demo_0"),
+                (Some(0), "demo_2"),
+                (Some(0), "demo_10")
             ]
         );
     }
