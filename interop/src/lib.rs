@@ -9,4 +9,6 @@ pub mod error;
 pub mod lerobot;
 
 pub use error::InteropError;
-pub use lerobot::{export_lerobot, ExportOptions, ExportReport, Selection, Split, VideoCodec};
+pub use lerobot::{
+    export_lerobot, ExportOptions, ExportReport, Selection, Split, VideoCodec, DEFAULT_CRF,
+};

@@ -31,7 +31,9 @@ pub mod stats;
 mod tasks;
 mod video;
 
-pub use options::{ExportOptions, Selection, Split, UnknownCodec, UnknownSplit, VideoCodec};
+pub use options::{
+    ExportOptions, Selection, Split, UnknownCodec, UnknownSplit, VideoCodec, DEFAULT_CRF,
+};
 pub use select::{EpisodeMeta, Provenance};
 
 use crate::error::InteropError;
@@ -198,8 +200,9 @@ async fn write_episodes(
     };
     let layout = layout_of(&first, opts.video, &feats)?;
     let (root, program, fixed) = (root.to_path_buf(), opts.ffmpeg_program(), layout.clone());
+    let crf = opts.crf;
     let writer = tokio::task::spawn_blocking(move || {
-        let mut sink = Sink::open(&root, fixed, program, &first.meta.episode_id.clone());
+        let mut sink = Sink::open(&root, fixed, (program, crf), &first.meta.episode_id.clone());
         sink.write(first)?;
         while let Some(ep) = rx.blocking_recv() {
             sink.write(ep?)?;

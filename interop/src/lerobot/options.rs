@@ -149,7 +149,14 @@ pub struct ExportOptions {
     pub robot_type: Option<String>,
     /// The FFmpeg program (`None`: `RAIDSTORE_FFMPEG`, else `ffmpeg` on the PATH).
     pub ffmpeg: Option<String>,
+    /// Constant rate factor of the video encoder: lower keeps more.
+    pub crf: u8,
 }
+
+/// The default rate factor: 20, where every frame of the LIBERO fixture keeps
+/// 35 dB PSNR in AV1 (lerobot's own 30 keeps 34.5 dB on average for the wrist
+/// camera and 32.2 dB on its worst frame, at 0.7x the bytes).
+pub const DEFAULT_CRF: u8 = 20;
 
 impl ExportOptions {
     /// AV1 video, no feature columns, into `out`.
@@ -160,6 +167,7 @@ impl ExportOptions {
             with_features: false,
             robot_type: None,
             ffmpeg: None,
+            crf: DEFAULT_CRF,
         }
     }
 

@@ -102,6 +102,7 @@ pub struct Sink {
     root: PathBuf,
     layout: Layout,
     program: String,
+    crf: u8,
     schema: SchemaRef,
     data: DataWriter,
     videos: Vec<VideoFile>,
@@ -111,8 +112,8 @@ pub struct Sink {
 
 impl Sink {
     /// Writes under `root` with `layout`, fixed by episode `first`; videos are
-    /// encoded by FFmpeg `program`.
-    pub fn open(root: &Path, layout: Layout, program: String, first: &str) -> Sink {
+    /// encoded by FFmpeg `program` at rate factor `crf`.
+    pub fn open(root: &Path, layout: Layout, (program, crf): (String, u8), first: &str) -> Sink {
         let schema = data_schema(&layout);
         Sink {
             root: root.to_path_buf(),
@@ -126,6 +127,7 @@ impl Sink {
             schema,
             layout,
             program,
+            crf,
             first: first.to_string(),
             written: Written {
                 records: Vec::new(),
@@ -257,7 +259,7 @@ impl Sink {
             let enc = VideoEncoder::start(
                 &self.program,
                 &path,
-                self.layout.video,
+                (self.layout.video, self.crf),
                 cam.width,
                 cam.height,
                 self.layout.fps,

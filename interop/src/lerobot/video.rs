@@ -1,8 +1,8 @@
 //! Encoding one MP4 through the `ffmpeg` binary: packed RGB frames go down a pipe
 //! (rawvideo rgb24), FFmpeg converts them to yuv420p and encodes them with the
-//! settings of lerobot's own `encode_video_frames` (libsvtav1: g=2, crf=30,
-//! preset 12; libx264: g=2, crf=30; AV1 frames under 64 px, which SVT-AV1 refuses,
-//! go through libaom-av1 at g=2, crf=30). One process per video file; a thread of its
+//! settings of lerobot's own `encode_video_frames` (libsvtav1: g=2, preset 12;
+//! libx264: g=2; AV1 frames under 64 px, which SVT-AV1 refuses, go through
+//! libaom-av1 at g=2) but for the rate factor, `--crf` (default 20, lerobot's 30). One process per video file; a thread of its
 //! own feeds the pipe, so the caller never waits on the encoder for long.
 
 use super::options::VideoCodec;
@@ -29,16 +29,18 @@ pub fn codec_name(codec: VideoCodec) -> &'static str {
 /// than this; smaller frames are encoded by libaom-av1 instead.
 pub const SVT_MIN_SIDE: usize = 64;
 
-/// FFmpeg's output arguments for `codec` and `width` x `height` frames.
-fn codec_args(codec: VideoCodec, width: usize, height: usize) -> &'static [&'static str] {
-    match codec {
+/// FFmpeg's output arguments for `codec` at constant rate factor `crf` and
+/// `width` x `height` frames (lerobot's own settings but for the rate factor).
+fn codec_args(codec: VideoCodec, crf: u8, width: usize, height: usize) -> Vec<String> {
+    let crf = crf.to_string();
+    let args: &[&str] = match codec {
         VideoCodec::Av1 if width < SVT_MIN_SIDE || height < SVT_MIN_SIDE => &[
             "-c:v",
             "libaom-av1",
             "-g",
             "2",
             "-crf",
-            "30",
+            &crf,
             "-b:v",
             "0",
             "-cpu-used",
@@ -52,13 +54,14 @@ fn codec_args(codec: VideoCodec, width: usize, height: usize) -> &'static [&'sta
             "-g",
             "2",
             "-crf",
-            "30",
+            &crf,
             "-preset",
             "12",
         ],
-        VideoCodec::H264 => &["-c:v", "libx264", "-g", "2", "-crf", "30"],
+        VideoCodec::H264 => &["-c:v", "libx264", "-g", "2", "-crf", &crf],
         VideoCodec::None => &[],
-    }
+    };
+    args.iter().map(|a| a.to_string()).collect()
 }
 
 /// A video being written.
@@ -75,11 +78,11 @@ pub struct VideoEncoder {
 
 impl VideoEncoder {
     /// Starts FFmpeg (`program`) writing `path` from `width` x `height` frames at
-    /// `fps`, encoded as `codec`.
+    /// `fps`, encoded as `codec` at rate factor `crf`.
     pub fn start(
         program: &str,
         path: &Path,
-        codec: VideoCodec,
+        (codec, crf): (VideoCodec, u8),
         width: usize,
         height: usize,
         fps: u32,
@@ -92,7 +95,7 @@ impl VideoEncoder {
             .args(["-f", "rawvideo", "-pix_fmt", "rgb24"])
             .args(["-video_size", &format!("{width}x{height}")])
             .args(["-framerate", &fps.to_string(), "-i", "pipe:0"])
-            .args(codec_args(codec, width, height))
+            .args(codec_args(codec, crf, width, height))
             .args(["-pix_fmt", "yuv420p", "-f", "mp4"])
             .arg(path)
             .stdin(Stdio::piped())
@@ -216,10 +219,17 @@ mod tests {
     fn a_missing_program_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("v/file-000.mp4");
-        let err = VideoEncoder::start("/nonexistent/ffmpeg", &path, VideoCodec::Av1, 4, 4, 10)
-            .err()
-            .unwrap()
-            .to_string();
+        let err = VideoEncoder::start(
+            "/nonexistent/ffmpeg",
+            &path,
+            (VideoCodec::Av1, 30),
+            4,
+            4,
+            10,
+        )
+        .err()
+        .unwrap()
+        .to_string();
         assert!(
             err.contains("/nonexistent/ffmpeg") && err.contains("cannot start it"),
             "{err}"
@@ -231,7 +241,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("file-000.mp4");
         // `false` reads nothing and exits 1.
-        let enc = VideoEncoder::start("false", &path, VideoCodec::H264, 4, 4, 10).unwrap();
+        let enc = VideoEncoder::start("false", &path, (VideoCodec::H264, 30), 4, 4, 10).unwrap();
         let err = enc.finish().unwrap_err().to_string();
         assert!(
             err.contains("encoding with `false`") && err.contains("exit status: 1"),

@@ -327,12 +327,12 @@ fn check_videos(out: &Path, steps: &StoreSteps, ids: &[String]) {
         .is_file());
 }
 
-/// Real LIBERO frames (128 px) keep a mean PSNR of 35 dB in AV1. The bars are
-/// lerobot's own writer's on these frames: its `encode_video_frames` (pyav, SVT-AV1
-/// 3.0, the same g=2, crf=30, preset 12) kept 33.5 dB at worst, 38.2 dB mean; this
-/// export 34.0 and 37.4 (SVT-AV1 1.4). H.264 at crf 30 keeps less (29.9, 32.6).
+/// Real LIBERO frames (128 px) keep 35 dB PSNR on every frame in AV1 and H.264 at the
+/// default rate factor (20). lerobot's own writer on these frames (pyav, SVT-AV1
+/// 3.0, g=2, crf=30, preset 12) kept 33.5 dB at worst, 38.2 dB mean; this export at
+/// crf 30, 34.0 and 37.4 (SVT-AV1 1.4). H.264 at 20 keeps 36.2 dB worst, 38.4 mean.
 #[tokio::test]
-async fn real_libero_frames_keep_lerobots_quality_in_av1_and_h264() {
+async fn real_libero_frames_keep_35_db_at_the_default_rate_factor() {
     let root = tempfile::tempdir().unwrap();
     let store = Store::open(root.path().join("store").to_str().unwrap()).unwrap();
     let file =
@@ -373,8 +373,8 @@ async fn real_libero_frames_keep_lerobots_quality_in_av1_and_h264() {
         let worst = p.iter().copied().fold(f64::INFINITY, f64::min);
         let mean = p.iter().sum::<f64>() / p.len() as f64;
         let (min_worst, min_mean) = match codec {
-            VideoCodec::Av1 => (33.0, 35.0),
-            _ => (28.0, 31.0),
+            VideoCodec::Av1 => (35.0, 36.0),
+            _ => (35.0, 36.0),
         };
         assert!(
             worst >= min_worst && mean >= min_mean,
