@@ -303,13 +303,16 @@ async fn check_stats(stats: &Value, steps: &StoreSteps, store: &Store) {
     assert!((0.0..=1.0).contains(&m));
 }
 
-/// The videos hold every frame, in episode order, close to the store's. These
-/// synthetic renders have saturated colour edges that 4:2:0 chroma loses: a lossless
-/// yuv420p round trip of them keeps 32.3 dB at worst (33.8 mean), so the bar here is
-/// set from that; real LIBERO frames are held to 35 dB below.
-fn check_videos(out: &Path, steps: &StoreSteps, ids: &[String]) {
+/// The worst and the mean PSNR of the third-person video under `out` (frames of
+/// `w` x `h`) against the store's frames of episodes `ids`, in that order.
+fn agentview_psnr(
+    out: &Path,
+    steps: &StoreSteps,
+    ids: &[String],
+    (w, h): (usize, usize),
+) -> (f64, f64) {
     let video = out.join("videos/observation.images.image/chunk-000/file-000.mp4");
-    let frames = decode(&video, 128, 128);
+    let frames = decode(&video, w, h);
     let want: Vec<&Vec<u8>> = ids
         .iter()
         .flat_map(|id| steps.episodes[id].iter().map(|s| &s.agentview))
@@ -317,7 +320,15 @@ fn check_videos(out: &Path, steps: &StoreSteps, ids: &[String]) {
     assert_eq!(frames.len(), want.len());
     let p: Vec<f64> = frames.iter().zip(&want).map(|(a, b)| psnr(a, b)).collect();
     let worst = p.iter().copied().fold(f64::INFINITY, f64::min);
-    let mean = p.iter().sum::<f64>() / p.len() as f64;
+    (worst, p.iter().sum::<f64>() / p.len() as f64)
+}
+
+/// The videos hold every frame, in episode order, close to the store's. These
+/// synthetic renders have saturated colour edges that 4:2:0 chroma loses: a lossless
+/// yuv420p round trip of them keeps 32.3 dB at worst (33.8 mean), so the bar here is
+/// set from that; real LIBERO frames are held to 35 dB below.
+fn check_videos(out: &Path, steps: &StoreSteps, ids: &[String]) {
+    let (worst, mean) = agentview_psnr(out, steps, ids, (128, 128));
     assert!(
         worst >= 29.0 && mean >= 32.0,
         "PSNR worst {worst:.1} dB, mean {mean:.1} dB"
@@ -362,16 +373,7 @@ async fn real_libero_frames_keep_35_db_at_the_default_rate_factor() {
         let info = json(&out.join("meta/info.json"));
         let order: Vec<String> =
             serde_json::from_value(info["raidstore"]["episode_ids"].clone()).unwrap();
-        let video = out.join("videos/observation.images.image/chunk-000/file-000.mp4");
-        let frames = decode(&video, w, h);
-        let want: Vec<&Vec<u8>> = order
-            .iter()
-            .flat_map(|id| steps.episodes[id].iter().map(|s| &s.agentview))
-            .collect();
-        assert_eq!(frames.len(), want.len());
-        let p: Vec<f64> = frames.iter().zip(&want).map(|(a, b)| psnr(a, b)).collect();
-        let worst = p.iter().copied().fold(f64::INFINITY, f64::min);
-        let mean = p.iter().sum::<f64>() / p.len() as f64;
+        let (worst, mean) = agentview_psnr(&out, &steps, &order, (w, h));
         let (min_worst, min_mean) = match codec {
             VideoCodec::Av1 => (35.0, 36.0),
             _ => (35.0, 36.0),
