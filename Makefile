@@ -115,6 +115,8 @@ fmt-check:
 bench: setup
 	bash benches/ingest_vs_h5py.sh
 	bash benches/mcap_vs_python.sh
+	bash benches/lerobot_vs_python.sh
+	bash benches/lerobot_vs_python.sh 20 100 128 image
 	bash benches/features_vs_ort.sh gr1
 	bash benches/features_vs_ort.sh tiny
 	bash benches/retrieval_vs_faiss.sh
