@@ -103,6 +103,16 @@ pub enum FeatureError {
     /// No encoder matches the given name, id or spec path.
     #[error("unknown encoder `{0}` (use `builtin`, a spec file, or a name/id from `encoders/`)")]
     UnknownEncoder(String),
+    /// A pretrained encoder's name (`effnet-lite0`) before setup installed its model.
+    #[error("encoder `{name}` is not installed: no spec at {searched} (run `{setup}`)")]
+    NotInstalled {
+        /// The pretrained encoder's name.
+        name: String,
+        /// Every place its spec was looked for, comma-separated.
+        searched: String,
+        /// The command that installs it.
+        setup: &'static str,
+    },
     /// A registry entry of a kind no [`crate::encoder::EncoderKind`] has.
     #[error("{id}: unknown encoder kind `{kind}` (known: {known})")]
     UnknownKind {

@@ -10,6 +10,7 @@ pub mod encoder;
 pub mod error;
 pub mod frame;
 pub mod job;
+pub mod models;
 pub mod onnx;
 pub mod preprocess;
 pub mod registry;

@@ -2,6 +2,7 @@
 
 use crate::encoder::{Encoder, EncoderInfo, EncoderKind, InputBatch, Loaded, Preprocess};
 use crate::error::{FeatureError, PoolError, RuntimeError};
+use crate::models::pretrained;
 use crate::preprocess::ImagePreprocess;
 use crate::runtime::{environment, Device};
 use crate::spec::{EncoderSpec, Layout, Pooling};
@@ -103,13 +104,29 @@ impl OnnxEncoder {
     }
 }
 
-/// The `onnx` kind in the encoder registry: named by a spec file (`.toml`/`.json`),
-/// registered with that spec so a name alone loads it again.
+/// The `onnx` kind in the encoder registry: named by a spec file (`.toml`/`.json`) or
+/// by the name of an installed pretrained encoder ([`crate::models`]), registered
+/// with that spec so a name alone loads it again.
 pub struct OnnxKind;
 
 /// Whether an `--encoder` argument is a spec file rather than a name or id.
 fn looks_like_spec(arg: &str) -> bool {
     Path::new(arg).is_file() || has_spec_extension(arg)
+}
+
+/// The spec file an `--encoder` argument names: a path, or the installed spec of a
+/// pretrained encoder's name (`effnet-lite0`); none for other names and ids.
+fn spec_file(arg: &str) -> Option<PathBuf> {
+    match pretrained(arg) {
+        Some(p) => p.installed(),
+        None => looks_like_spec(arg).then(|| PathBuf::from(arg)),
+    }
+}
+
+/// Reads the spec an argument [`OnnxKind`] accepts names.
+fn load_spec(arg: &str) -> Result<EncoderSpec, FeatureError> {
+    let path = spec_file(arg).unwrap_or_else(|| PathBuf::from(arg));
+    EncoderSpec::load(&path)
 }
 
 /// Whether `arg` names an encoder spec file by its extension (`.toml`, `.json`).
@@ -123,11 +140,11 @@ impl EncoderKind for OnnxKind {
     }
 
     fn accepts(&self, arg: &str) -> bool {
-        looks_like_spec(arg)
+        spec_file(arg).is_some()
     }
 
     fn describe(&self, arg: &str, camera: &str) -> Result<EncoderInfo, FeatureError> {
-        OnnxEncoder::info_of(&EncoderSpec::load(Path::new(arg))?, camera)
+        OnnxEncoder::info_of(&load_spec(arg)?, camera)
     }
 
     fn load(
@@ -137,7 +154,7 @@ impl EncoderKind for OnnxKind {
         camera: &str,
         device: Device,
     ) -> Result<Loaded, FeatureError> {
-        let mut spec = EncoderSpec::load(Path::new(arg))?;
+        let mut spec = load_spec(arg)?;
         if let Some(n) = name {
             spec.name = Some(n.to_string());
         }

@@ -7,6 +7,7 @@
 use crate::builtin::BuiltinKind;
 use crate::encoder::{EncoderInfo, EncoderKind, Loaded};
 use crate::error::FeatureError;
+use crate::models::{models_dirs, pretrained};
 use crate::onnx::OnnxKind;
 use crate::runtime::Device;
 use crate::spec::EncoderSpec;
@@ -121,7 +122,7 @@ pub async fn load_encoder(
     }
     let entry = find(store, arg, camera)
         .await?
-        .ok_or_else(|| FeatureError::UnknownEncoder(arg.to_string()))?;
+        .ok_or_else(|| unknown(arg))?;
     kind_of(&entry)?.reload(&entry.info, entry.source.as_ref(), camera, device)
 }
 
@@ -150,7 +151,24 @@ pub async fn resolve_id(store: &Store, arg: &str, camera: &str) -> Result<String
     find(store, arg, camera)
         .await?
         .map(|e| e.info.id)
-        .ok_or_else(|| FeatureError::UnknownEncoder(arg.to_string()))
+        .ok_or_else(|| unknown(arg))
+}
+
+/// The error of an `--encoder` nothing answers to: for a pretrained encoder's name,
+/// that setup has not installed it (and where it was looked for).
+fn unknown(arg: &str) -> FeatureError {
+    let Some(p) = pretrained(arg) else {
+        return FeatureError::UnknownEncoder(arg.to_string());
+    };
+    let searched: Vec<String> = models_dirs()
+        .iter()
+        .map(|d| d.join(p.spec).display().to_string())
+        .collect();
+    FeatureError::NotInstalled {
+        name: p.name.to_string(),
+        searched: searched.join(", "),
+        setup: p.setup,
+    }
 }
 
 /// The encoder id the `transitions` view carries features of: the one `arg` names,
@@ -195,5 +213,17 @@ mod tests {
         assert_eq!(kind_accepting(BUILTIN).map(|k| k.name()), Some(BUILTIN));
         assert_eq!(kind_accepting("enc.toml").map(|k| k.name()), Some(ONNX));
         assert_eq!(kind_accepting("gr1").map(|k| k.name()), None);
+    }
+
+    #[test]
+    fn a_pretrained_name_nothing_answers_to_says_how_to_install_it() {
+        let err = unknown("effnet-lite0").to_string();
+        assert!(
+            err.contains("`effnet-lite0` is not installed")
+                && err.contains("effnet-lite0/effnet_lite0.json")
+                && err.contains("make setup"),
+            "{err}"
+        );
+        assert!(matches!(unknown("gr1"), FeatureError::UnknownEncoder(_)));
     }
 }
