@@ -1,5 +1,8 @@
 //! The features stage driven as a library, without the binary: `featurise` with the
-//! built-in encoder over a store that the ingest library filled.
+//! built-in encoder over a store that the ingest library filled; and (`effnet_lite0`)
+//! the installed pretrained encoder's preprocessing against torchvision's.
+
+mod effnet_lite0;
 
 use raid_features::{featurise, BuiltinEncoder, FeatureOptions};
 use raid_ingest::synth::SynthOptions;
