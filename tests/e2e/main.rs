@@ -10,6 +10,7 @@ mod cli_output;
 mod cluster;
 mod concurrent_writers;
 mod deploy;
+mod effnet_lite0;
 mod export_lerobot;
 mod external_readers;
 mod features;
