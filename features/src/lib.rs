@@ -14,6 +14,7 @@ pub mod models;
 pub mod onnx;
 pub mod preprocess;
 pub mod registry;
+pub mod resample;
 pub mod runtime;
 pub mod spec;
 

@@ -4,6 +4,7 @@ use crate::area::area_weights;
 use crate::encoder::{InputBatch, Preprocess};
 use crate::error::FeatureError;
 use crate::frame::{Frame, Orientation};
+use crate::resample::bilinear_resize;
 use crate::spec::{EncoderSpec, Filter, Layout};
 use image::imageops::{self, FilterType};
 use image::{ImageBuffer, Rgb};
@@ -45,25 +46,31 @@ impl ImagePreprocess {
         }
     }
 
-    /// The oriented frame resized to the model size, as 0..1 RGB values.
-    fn resized(&self, f: &Frame<'_>) -> Vec<f32> {
-        let [h, w] = self.size;
+    /// The oriented frame as 0..1 RGB values, at its own size.
+    fn oriented(&self, f: &Frame<'_>) -> Vec<f32> {
         let mut src = Vec::with_capacity(f.height * f.width * 3);
         for y in 0..f.height {
             src.extend(f.row(y, self.orientation).iter().map(|v| *v as f32 / 255.0));
         }
+        src
+    }
+
+    /// The oriented frame resized to the model size, as 0..1 RGB values.
+    fn resized(&self, f: &Frame<'_>) -> Vec<f32> {
+        let [h, w] = self.size;
         if [f.height, f.width] == self.size {
-            return src;
+            return self.oriented(f);
         }
         let ty = match self.filter {
-            Filter::Area => return area_resize(&src, f.height, f.width, h, w),
+            Filter::Bilinear => return bilinear_resize(f, self.orientation, h, w),
+            Filter::Area => return area_resize(&self.oriented(f), f.height, f.width, h, w),
             Filter::Nearest => FilterType::Nearest,
-            Filter::Bilinear => FilterType::Triangle,
             Filter::Bicubic => FilterType::CatmullRom,
             Filter::Lanczos3 => FilterType::Lanczos3,
         };
         let img: ImageBuffer<Rgb<f32>, Vec<f32>> =
-            ImageBuffer::from_raw(f.width as u32, f.height as u32, src).expect("length checked");
+            ImageBuffer::from_raw(f.width as u32, f.height as u32, self.oriented(f))
+                .expect("length checked");
         imageops::resize(&img, w as u32, h as u32, ty).into_raw()
     }
 }
