@@ -107,6 +107,19 @@ fn effnet_lite0_by_name_equals_pytorch_on_upright_libero_frames() {
             stderr(&cuda)
         );
     }
+    // The name selects its features in SQL too: f_t of every transition (T - 1 a demo).
+    let q = "SELECT count(feat_t) AS n, min(array_length(feat_t)) AS d FROM transitions";
+    let sql = ok_with_models(
+        &store,
+        &models,
+        &["sql", q, "--format", "json", "--encoder", "effnet-lite0"],
+    );
+    let v: serde_json::Value = serde_json::from_str(&sql).unwrap();
+    assert_eq!(
+        (v[0]["n"].as_i64(), v[0]["d"].as_i64()),
+        (Some(48), Some(1280)),
+        "{v}"
+    );
     let listed = ok(&store, &["encoders"]);
     assert!(
         listed.contains("effnet-lite0") && listed.contains("1280"),
