@@ -33,10 +33,10 @@ import argparse
 import json
 import os
 import sys
-import warnings
 
-import numpy as np
 import torch
+
+from onnx_export import check, export
 
 NAME = "effnet-lite0"
 MODEL_FILE = "effnet_lite0.onnx"
@@ -77,39 +77,6 @@ def load_model(path=None):
     return PooledLite0(net).eval()
 
 
-def export(model, out_path):
-    dummy = torch.zeros(2, 3, SIZE, SIZE)
-    # The exporter warns about the same-padding slices it cannot fold; the check below
-    # is what says whether the export is right.
-    warnings.filterwarnings("ignore", category=UserWarning, module="torch.onnx")
-    warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*legacy TorchScript")
-    torch.onnx.export(
-        model,
-        (dummy,),
-        out_path,
-        input_names=["image"],
-        output_names=["feature"],
-        dynamic_axes={"image": {0: "batch"}, "feature": {0: "batch"}},
-        opset_version=17,
-        dynamo=False,
-    )
-
-
-def check(model, onnx_path, seed=0, batch=3):
-    """ONNX Runtime against PyTorch on normalised random images; fails above TOLERANCE."""
-    import onnxruntime as ort
-
-    x = torch.from_numpy(np.random.default_rng(seed).standard_normal((batch, 3, SIZE, SIZE)).astype(np.float32))
-    with torch.no_grad():
-        want = model(x).numpy()
-    sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
-    (got,) = sess.run(["feature"], {"image": x.numpy()})
-    diff = float(np.abs(got - want).max())
-    print(json.dumps({"check": "onnxruntime vs torch", "batch": batch, "max_abs_diff": diff, "tolerance": TOLERANCE}))
-    if not diff <= TOLERANCE:
-        raise SystemExit(f"ONNX Runtime output differs from PyTorch by {diff} > {TOLERANCE}")
-
-
 def spec(model_file):
     return {
         "name": NAME,
@@ -144,8 +111,8 @@ def main(argv=None):
     # The spec is written last, after the check: its presence means a usable encoder.
     if os.path.exists(spec_path):
         os.remove(spec_path)
-    export(model, onnx_path)
-    check(model, onnx_path)
+    export(model, onnx_path, SIZE)
+    check(model, onnx_path, SIZE, TOLERANCE)
     tmp = spec_path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(spec(MODEL_FILE), f, indent=2)

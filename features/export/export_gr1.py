@@ -29,9 +29,10 @@ import json
 import os
 import sys
 
-import numpy as np
 import timm
 import torch
+
+from onnx_export import check, export
 
 IMAGENET_MEAN = [0.485, 0.456, 0.406]
 IMAGENET_STD = [0.229, 0.224, 0.225]
@@ -126,34 +127,6 @@ def load_embed(linear, state, path, mae):
         )
 
 
-def export(model, out_path):
-    dummy = torch.zeros(2, 3, 224, 224)
-    torch.onnx.export(
-        model,
-        (dummy,),
-        out_path,
-        input_names=["image"],
-        output_names=["feature"],
-        dynamic_axes={"image": {0: "batch"}, "feature": {0: "batch"}},
-        opset_version=17,
-        dynamo=False,
-    )
-
-
-def check(model, onnx_path, seed=0, batch=3):
-    import onnxruntime as ort
-
-    x = torch.from_numpy(np.random.default_rng(seed).standard_normal((batch, 3, 224, 224)).astype(np.float32))
-    with torch.no_grad():
-        want = model(x).numpy()
-    sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
-    (got,) = sess.run(["feature"], {"image": x.numpy()})
-    diff = float(np.abs(got - want).max())
-    print(json.dumps({"check": "onnxruntime vs torch", "batch": batch, "max_abs_diff": diff, "tolerance": TOLERANCE}))
-    if not diff <= TOLERANCE:
-        raise SystemExit(f"ONNX Runtime output differs from PyTorch by {diff} > {TOLERANCE}")
-
-
 def spec(model_file):
     return {
         "name": "gr1",
@@ -190,13 +163,13 @@ def main(argv=None):
         return 2
     os.makedirs(args.out, exist_ok=True)
     onnx_path = os.path.join(args.out, "gr1_encoder.onnx")
-    export(model, onnx_path)
+    export(model, onnx_path, 224)
     with open(os.path.join(args.out, "gr1_encoder.json"), "w") as f:
         json.dump(spec("gr1_encoder.onnx"), f, indent=2)
         f.write("\n")
     print(f"wrote {onnx_path} and gr1_encoder.json")
     if not args.no_check:
-        check(model, onnx_path)
+        check(model, onnx_path, 224, TOLERANCE)
     return 0
 
 
