@@ -129,6 +129,7 @@ bench: setup
 	bash benches/lerobot_vs_python.sh 20 100 128 image
 	bash benches/features_vs_ort.sh gr1
 	bash benches/features_vs_ort.sh tiny
+	bash benches/features_vs_ort.sh effnet
 	bash benches/retrieval_vs_faiss.sh
 	bash benches/train_vs_pytorch.sh
 	bash benches/expert_rate.sh

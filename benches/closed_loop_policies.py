@@ -37,14 +37,20 @@ def outcomes(m):
     return {(e["task"], e["init_state"]): e["success"] for e in m["episodes"] if not e.get("failure")}
 
 
-def main():
-    out = pathlib.Path(sys.argv[1])
+def load_evals(out):
+    """Policy key -> its eval report, for the policies whose OUT/<key>.json reads."""
     evals = {}
     for _, key in POLICIES:
         try:
             evals[key] = json.loads((out / f"{key}.json").read_text())
         except (OSError, ValueError):
             pass
+    return evals
+
+
+def main():
+    out = pathlib.Path(sys.argv[1])
+    evals = load_evals(out)
     if not evals:
         sys.exit(f"no evals in {out}")
     first = next(iter(evals.values()))

@@ -1,0 +1,125 @@
+"""The tables of benches/effnet_science.sh.
+
+  effnet_table.py --runs WORK
+      one row per encoder and model of WORK/<encoder>_<model>.json (`train --json`):
+      validation MSE, and the retrieval diagnostics (top-1 similarity of train and
+      validation queries: median, 5% and 95% quantiles, mean; the validation MSE of
+      the least and most similar deciles next to the kNN prior's).
+  effnet_table.py --diagnostics WORK
+      the top-1 similarity of train and validation queries per encoder and bank size,
+      from WORK/<encoder>_knn_n<N>.json and (all demos) WORK/<encoder>_knn.json.
+  effnet_table.py --closed-loop BUILTIN_DIR EFFNET_DIR
+      per policy, the pooled success rate with its Wilson 95% interval for each
+      encoder, and the exact McNemar test of effnet-lite0 against the built-in encoder
+      on the paired episodes (same task, same init state); then the tests of RAID
+      against direct and kNN within effnet-lite0. A missing eval is listed as not run.
+"""
+import json
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from closed_loop_policies import POLICIES, load_evals, mcnemar_exact, outcomes, wilson  # noqa: E402
+
+ENCODERS = ["builtin", "effnet-lite0"]
+MODELS = ["raid", "raid-sa", "direct", "knn"]
+
+
+def similarity(s):
+    """Median (5%–95%) of a split's top-1 similarity distribution."""
+    return f"{s['quantiles'][3]:.3f} ({s['quantiles'][1]:.3f}–{s['quantiles'][5]:.3f})"
+
+
+def diagnostics(work):
+    print("| encoder | demos | train / val queries | top-1 sim train: median (5%–95%) | val: median (5%–95%) | "
+          "mean train − val | kNN val MSE |")
+    print("|---|---|---|---|---|---|---|")
+    for enc in ENCODERS:
+        for n, name in [(20, f"{enc}_knn_n20"), (50, f"{enc}_knn_n50"), ("all", f"{enc}_knn")]:
+            path = work / f"{name}.json"
+            if not path.exists():
+                print(f"| {enc} | {n} | not run |")
+                continue
+            m = json.loads(path.read_text())
+            d = m["retrieval"]["diagnostics"]
+            gap = d["train_top1"]["mean"] - d["val_top1"]["mean"]
+            print(f"| {enc} | {n} | {d['train_top1']['queries']} / {d['val_top1']['queries']} | "
+                  f"{similarity(d['train_top1'])} | {similarity(d['val_top1'])} | {gap:+.4f} | "
+                  f"{m['metrics']['best_val_mse']:.4f} |")
+
+
+def runs(work):
+    print("| encoder | model | val MSE | train / val transitions | top-1 sim train: median (5%–95%) | "
+          "val: median (5%–95%) | val MSE least / most similar decile (kNN prior) |")
+    print("|---|---|---|---|---|---|---|")
+    for enc in ENCODERS:
+        for model in MODELS:
+            path = work / f"{enc}_{model}.json"
+            if not path.exists():
+                print(f"| {enc} | {model} | not run |")
+                continue
+            m = json.loads(path.read_text())
+            met, d = m["metrics"], m["retrieval"].get("diagnostics")
+            row = f"| {enc} | {model} | {met['best_val_mse']:.4f} | {met['train_transitions']} / {met['val_transitions']} |"
+            if d:
+                lo, hi = d["val_by_decile"][0], d["val_by_decile"][-1]
+                row += (f" {similarity(d['train_top1'])} | {similarity(d['val_top1'])} | "
+                        f"{lo['val_mse']:.3f} ({lo['knn_mse']:.3f}) / {hi['val_mse']:.3f} ({hi['knn_mse']:.3f}) |")
+            else:
+                row += " — | — | — |"
+            print(row)
+
+
+def rate(m):
+    s = sum(t["successes"] for t in m["tasks"])
+    n = sum(t["episodes"] for t in m["tasks"])
+    lo, hi = wilson(s, n)
+    return f"{s}/{n} = {s / max(n, 1):.0%} ({lo:.0%}–{hi:.0%})"
+
+
+def paired(a, b):
+    oa, ob = outcomes(a), outcomes(b)
+    keys = sorted(set(oa) & set(ob))
+    both = sum(oa[k] and ob[k] for k in keys)
+    only_a = sum(oa[k] and not ob[k] for k in keys)
+    only_b = sum(ob[k] and not oa[k] for k in keys)
+    neither = len(keys) - both - only_a - only_b
+    return f"{len(keys)} | {both} | {only_a} | {only_b} | {neither} | {mcnemar_exact(only_a, only_b):.3g}"
+
+
+def closed_loop(builtin_dir, effnet_dir):
+    builtin, effnet = load_evals(builtin_dir), load_evals(effnet_dir)
+    first = next(iter(effnet.values()), None) or next(iter(builtin.values()))
+    print(f"init states {first['init_states']} of every task, step limit {first['max_steps']}, "
+          f"world model {first['subject']['world_model']}\n")
+    print("| policy | built-in (Wilson 95%) | effnet-lite0 (Wilson 95%) | effnet-lite0 env steps/s |")
+    print("|---|---|---|---|")
+    for label, key in POLICIES:
+        b = rate(builtin[key]) if key in builtin else "not run"
+        e = rate(effnet[key]) if key in effnet else "not run"
+        sps = f"{effnet[key]['timing']['env_steps_per_second']:.1f}" if key in effnet else "—"
+        print(f"| {label} | {b} | {e} | {sps} |")
+    print()
+    print("| paired test (first vs second) | pairs | both solved | only the first | only the second | neither | exact McNemar p |")
+    print("|---|---|---|---|---|---|---|")
+    for label, key in POLICIES:
+        if key in builtin and key in effnet:
+            print(f"| {label}: effnet-lite0 vs built-in | {paired(effnet[key], builtin[key])} |")
+    for a, b in [("raid", "direct"), ("raid", "knn"), ("raid_sa", "raid")]:
+        if a in effnet and b in effnet:
+            print(f"| effnet-lite0: {a} vs {b} | {paired(effnet[a], effnet[b])} |")
+
+
+def main():
+    if sys.argv[1:2] == ["--runs"] and len(sys.argv) == 3:
+        runs(pathlib.Path(sys.argv[2]))
+    elif sys.argv[1:2] == ["--diagnostics"] and len(sys.argv) == 3:
+        diagnostics(pathlib.Path(sys.argv[2]))
+    elif sys.argv[1:2] == ["--closed-loop"] and len(sys.argv) == 4:
+        closed_loop(pathlib.Path(sys.argv[2]), pathlib.Path(sys.argv[3]))
+    else:
+        sys.exit(__doc__)
+
+
+if __name__ == "__main__":
+    main()
