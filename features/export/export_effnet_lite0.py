@@ -36,13 +36,11 @@ import sys
 
 import torch
 
-from onnx_export import check, export
+from onnx_export import check, export, imagenet_spec
 
 NAME = "effnet-lite0"
 MODEL_FILE = "effnet_lite0.onnx"
 SPEC_FILE = "effnet_lite0.json"
-IMAGENET_MEAN = [0.485, 0.456, 0.406]
-IMAGENET_STD = [0.229, 0.224, 0.225]
 SIZE = 224
 DIM = 1280
 TOLERANCE = 1e-4
@@ -78,20 +76,7 @@ def load_model(path=None):
 
 
 def spec(model_file):
-    return {
-        "name": NAME,
-        "model": model_file,
-        "input": "image",
-        "layout": "nchw",
-        "output": "feature",
-        "dim": DIM,
-        "resize": {"size": [SIZE, SIZE], "filter": "bilinear"},
-        "scale": 1.0 / 255.0,
-        "mean": IMAGENET_MEAN,
-        "std": IMAGENET_STD,
-        "orientation": "upright",
-        "pooling": "none",
-    }
+    return imagenet_spec(NAME, model_file, DIM, SIZE, "bilinear")
 
 
 def main(argv=None):

@@ -32,10 +32,8 @@ import sys
 import timm
 import torch
 
-from onnx_export import check, export
+from onnx_export import check, export, imagenet_spec
 
-IMAGENET_MEAN = [0.485, 0.456, 0.406]
-IMAGENET_STD = [0.229, 0.224, 0.225]
 GR1_KEYS = {"embed_img.weight": (384, 768), "embed_img.bias": (384,)}
 # Parts of a full MAE pre-training checkpoint that the encoder does not use.
 MAE_DECODER_PREFIXES = ("decoder_", "mask_token")
@@ -128,20 +126,7 @@ def load_embed(linear, state, path, mae):
 
 
 def spec(model_file):
-    return {
-        "name": "gr1",
-        "model": model_file,
-        "input": "image",
-        "layout": "nchw",
-        "output": "feature",
-        "dim": 384,
-        "resize": {"size": [224, 224], "filter": "bicubic"},
-        "scale": 1.0 / 255.0,
-        "mean": IMAGENET_MEAN,
-        "std": IMAGENET_STD,
-        "orientation": "upright",
-        "pooling": "none",
-    }
+    return imagenet_spec("gr1", model_file, 384, 224, "bicubic")
 
 
 def main(argv=None):

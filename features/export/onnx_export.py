@@ -41,3 +41,27 @@ def check(model, onnx_path, size, tolerance, seed=0, batch=3):
     print(json.dumps({"check": "onnxruntime vs torch", "batch": batch, "max_abs_diff": diff, "tolerance": tolerance}))
     if not diff <= tolerance:
         raise SystemExit(f"ONNX Runtime output differs from PyTorch by {diff} > {tolerance}")
+
+
+IMAGENET_MEAN = [0.485, 0.456, 0.406]
+IMAGENET_STD = [0.229, 0.224, 0.225]
+
+
+def imagenet_spec(name, model_file, dim, size, resize_filter):
+    """The encoder spec of an exported model that takes upright frames, resized to
+    size x size with `resize_filter`, scaled to [0, 1] and ImageNet-normalised (NCHW),
+    and outputs `feature` (N, dim)."""
+    return {
+        "name": name,
+        "model": model_file,
+        "input": "image",
+        "layout": "nchw",
+        "output": "feature",
+        "dim": dim,
+        "resize": {"size": [size, size], "filter": resize_filter},
+        "scale": 1.0 / 255.0,
+        "mean": IMAGENET_MEAN,
+        "std": IMAGENET_STD,
+        "orientation": "upright",
+        "pooling": "none",
+    }
