@@ -37,6 +37,26 @@ def outcomes(m):
     return {(e["task"], e["init_state"]): e["success"] for e in m["episodes"] if not e.get("failure")}
 
 
+def pooled_rate(m):
+    """An eval's successes over all tasks, as "s/n = r% (Wilson 95% interval)"."""
+    s = sum(t["successes"] for t in m["tasks"])
+    n = sum(t["episodes"] for t in m["tasks"])
+    lo, hi = wilson(s, n)
+    return f"{s}/{n} = {s / max(n, 1):.0%} ({lo:.0%}–{hi:.0%})"
+
+
+def paired_counts(a, b):
+    """Of the episodes both evals answered: (pairs, both solved, only a, only b,
+    neither, exact McNemar p)."""
+    oa, ob = outcomes(a), outcomes(b)
+    keys = sorted(set(oa) & set(ob))
+    both = sum(oa[k] and ob[k] for k in keys)
+    only_a = sum(oa[k] and not ob[k] for k in keys)
+    only_b = sum(ob[k] and not oa[k] for k in keys)
+    neither = len(keys) - both - only_a - only_b
+    return len(keys), both, only_a, only_b, neither, mcnemar_exact(only_a, only_b)
+
+
 def load_evals(out):
     """Policy key -> its eval report, for the policies whose OUT/<key>.json reads."""
     evals = {}
@@ -65,12 +85,9 @@ def main():
             print(f"| {label} | not run |")
             continue
         m = evals[key]
-        s = sum(t["successes"] for t in m["tasks"])
-        n = sum(t["episodes"] for t in m["tasks"])
-        lo, hi = wilson(s, n)
         faulted = sum(t.get("faulted", 0) for t in m["tasks"])
         cells = " | ".join(f"{t['successes']}/{t['episodes']}" for t in m["tasks"])
-        print(f"| {label} | {cells} | {s}/{n} = {s / max(n, 1):.0%} ({lo:.0%}–{hi:.0%}) | {faulted} | "
+        print(f"| {label} | {cells} | {pooled_rate(m)} | {faulted} | "
               f"{m['timing']['env_steps_per_second']:.1f} |")
     print()
     print("| paired test | both solved | only the first | only the second | neither | exact McNemar p |")
@@ -78,14 +95,8 @@ def main():
     for a, b in PAIRS:
         if a not in evals or b not in evals:
             continue
-        oa, ob = outcomes(evals[a]), outcomes(evals[b])
-        keys = sorted(set(oa) & set(ob))
-        both = sum(oa[k] and ob[k] for k in keys)
-        only_a = sum(oa[k] and not ob[k] for k in keys)
-        only_b = sum(ob[k] and not oa[k] for k in keys)
-        neither = len(keys) - both - only_a - only_b
-        p = mcnemar_exact(only_a, only_b)
-        print(f"| {a} vs {b} ({len(keys)} pairs) | {both} | {only_a} | {only_b} | {neither} | {p:.3g} |")
+        pairs, both, only_a, only_b, neither, p = paired_counts(evals[a], evals[b])
+        print(f"| {a} vs {b} ({pairs} pairs) | {both} | {only_a} | {only_b} | {neither} | {p:.3g} |")
 
 
 if __name__ == "__main__":

@@ -50,13 +50,17 @@ train_once() {
   $R train "$@" --json > "$WORK/$name.json.part"
   mv "$WORK/$name.json.part" "$WORK/$name.json"
 }
+# bank_once NAME ARGS...: `raidstore bank build NAME ARGS` unless NAME resolves already.
+bank_once() {
+  local name=$1; shift
+  $R bank resolve "$name" > /dev/null 2>&1 || $R bank build "$name" "$@" > /dev/null
+}
 run_id() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["id"])' "$WORK/$1.json"; }
 
 policies() {
   for enc in builtin effnet-lite0; do
     local bank=scripted-${enc}
-    $R bank resolve "$bank" > /dev/null 2>&1 \
-      || $R bank build "$bank" --dataset "$DATASET" --encoder "$enc" > /dev/null
+    bank_once "$bank" --dataset "$DATASET" --encoder "$enc"
     for model in raid raid-sa direct knn; do
       train_once "${enc}_${model}" --bank "$bank" --model "$model"
     done
@@ -68,8 +72,7 @@ diagnostics() {
   for enc in builtin effnet-lite0; do
     for n in 20 50; do
       local bank=scripted-${enc}-n${n}
-      $R bank resolve "$bank" > /dev/null 2>&1 \
-        || $R bank build "$bank" --dataset "$DATASET" --encoder "$enc" --demos "$n" --seed 42 > /dev/null
+      bank_once "$bank" --dataset "$DATASET" --encoder "$enc" --demos "$n" --seed 42
       train_once "${enc}_knn_n${n}" --bank "$bank" --model knn
     done
   done

@@ -19,7 +19,7 @@ import pathlib
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from closed_loop_policies import POLICIES, load_evals, mcnemar_exact, outcomes, wilson  # noqa: E402
+from closed_loop_policies import POLICIES, load_evals, paired_counts, pooled_rate  # noqa: E402
 
 ENCODERS = ["builtin", "effnet-lite0"]
 MODELS = ["raid", "raid-sa", "direct", "knn"]
@@ -70,21 +70,10 @@ def runs(work):
             print(row)
 
 
-def rate(m):
-    s = sum(t["successes"] for t in m["tasks"])
-    n = sum(t["episodes"] for t in m["tasks"])
-    lo, hi = wilson(s, n)
-    return f"{s}/{n} = {s / max(n, 1):.0%} ({lo:.0%}–{hi:.0%})"
-
-
 def paired(a, b):
-    oa, ob = outcomes(a), outcomes(b)
-    keys = sorted(set(oa) & set(ob))
-    both = sum(oa[k] and ob[k] for k in keys)
-    only_a = sum(oa[k] and not ob[k] for k in keys)
-    only_b = sum(ob[k] and not oa[k] for k in keys)
-    neither = len(keys) - both - only_a - only_b
-    return f"{len(keys)} | {both} | {only_a} | {only_b} | {neither} | {mcnemar_exact(only_a, only_b):.3g}"
+    """The paired test's table cells."""
+    pairs, both, only_a, only_b, neither, p = paired_counts(a, b)
+    return f"{pairs} | {both} | {only_a} | {only_b} | {neither} | {p:.3g}"
 
 
 def closed_loop(builtin_dir, effnet_dir):
@@ -95,8 +84,8 @@ def closed_loop(builtin_dir, effnet_dir):
     print("| policy | built-in (Wilson 95%) | effnet-lite0 (Wilson 95%) | effnet-lite0 env steps/s |")
     print("|---|---|---|---|")
     for label, key in POLICIES:
-        b = rate(builtin[key]) if key in builtin else "not run"
-        e = rate(effnet[key]) if key in effnet else "not run"
+        b = pooled_rate(builtin[key]) if key in builtin else "not run"
+        e = pooled_rate(effnet[key]) if key in effnet else "not run"
         sps = f"{effnet[key]['timing']['env_steps_per_second']:.1f}" if key in effnet else "—"
         print(f"| {label} | {b} | {e} | {sps} |")
     print()
