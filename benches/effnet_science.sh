@@ -15,8 +15,10 @@
 #              states 40-49 (no demo started there), kNN world model, the episodes of
 #              the built-in table (benches/results/closed_loop_fast); effnet_table.py
 #              compares them policy by policy with exact paired tests.
-# sweep:       the honest N-sweep (N = 20, 50, 96 demos), both protocols, 3 seeds, the
-#              four models at k = 3, for each encoder.
+# sweep:       the honest N-sweep (N = 20, 50, 60 demos), both protocols, 3 seeds, the
+#              four models at k = 3, for each encoder. 60 is the most every task can
+#              give (`--demos N` takes N / 10 per task; the expert solved task 6 six
+#              times); the policies step covers all 96.
 #
 # Resumable: the demos are collected once, features skip what is encoded, runs and
 # evals are kept in the store, and every finished result is copied at once into
@@ -94,7 +96,7 @@ sweep() {
   for enc in builtin effnet-lite0; do
     local out="$RESULTS/sweep_${enc}.txt"
     [ -s "$out" ] && continue
-    $R sweep --dataset "$DATASET" --encoder "$enc" --demos 20,50,96 --seeds 42,1337,2024 \
+    $R sweep --dataset "$DATASET" --encoder "$enc" --demos 20,50,60 --seeds 42,1337,2024 \
       --epochs 30 --protocol both --models direct,knn,raid,raid-sa --k 3 > "$out.part"
     mv "$out.part" "$out"
   done
