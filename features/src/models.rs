@@ -25,11 +25,18 @@ pub struct Pretrained {
 }
 
 /// Every pretrained encoder setup installs.
-pub static PRETRAINED: &[Pretrained] = &[Pretrained {
-    name: "effnet-lite0",
-    spec: "effnet-lite0/effnet_lite0.json",
-    setup: "make setup (or .venv/bin/python features/export/export_effnet_lite0.py --out models/effnet-lite0)",
-}];
+pub static PRETRAINED: &[Pretrained] = &[
+    Pretrained {
+        name: "effnet-lite0",
+        spec: "effnet-lite0/effnet_lite0.json",
+        setup: "make setup (or .venv/bin/python features/export/export_effnet_lite0.py --out models/effnet-lite0)",
+    },
+    Pretrained {
+        name: "effnet-lite0-384",
+        spec: "effnet-lite0-384/effnet_lite0_384.json",
+        setup: "make setup (or .venv/bin/python features/export/export_effnet_lite0.py --project 384 --out models/effnet-lite0-384)",
+    },
+];
 
 /// The pretrained encoder called `name`, if any.
 pub fn pretrained(name: &str) -> Option<&'static Pretrained> {
@@ -110,5 +117,9 @@ mod tests {
         assert_eq!(p.find_in(&dirs), Some(b.join(p.spec)));
         assert_eq!(p.find_in(&[a]), None);
         assert!(pretrained("effnet-lite1").is_none());
+        assert_eq!(
+            pretrained("effnet-lite0-384").map(|p| p.spec),
+            Some("effnet-lite0-384/effnet_lite0_384.json")
+        );
     }
 }
