@@ -18,7 +18,10 @@
 # sweep:       the honest N-sweep (N = 20, 50, 60 demos), both protocols, 3 seeds, the
 #              four models at k = 3, for each encoder. 60 is the most every task can
 #              give (`--demos N` takes N / 10 per task; the expert solved task 6 six
-#              times); the policies step covers all 96.
+#              times); the policies step covers all 96. Also on effnet-lite0-384 (the
+#              same features through the export's fixed 1280 x 384 projection), to see
+#              whether the projection loses anything; effnet_table.py --sweep puts the
+#              three side by side.
 #
 # Resumable: the demos are collected once, features skip what is encoded, runs and
 # evals are kept in the store, and every finished result is copied at once into
@@ -34,7 +37,7 @@ DATASET=libero_spatial_scripted
 RESULTS=benches/results/effnet_lite0
 WORK="$STORE/effnet"
 mkdir -p "$RESULTS" "$WORK"
-[ -f models/effnet-lite0/effnet_lite0.json ] || make models
+[ -f models/effnet-lite0/effnet_lite0.json ] && [ -f models/effnet-lite0-384/effnet_lite0_384.json ] || make models
 
 # The demos of the built-in table: collected once (collect.txt marks them done).
 if [ ! -s "$WORK/collect.txt" ]; then
@@ -44,6 +47,7 @@ fi
 cp "$WORK/collect.txt" "$RESULTS/collect.txt"
 $R features --encoder builtin
 $R features --encoder effnet-lite0
+$R features --encoder effnet-lite0-384
 
 # train_once NAME ARGS...: `raidstore train ARGS --json` once, kept as $WORK/NAME.json.
 train_once() {
@@ -93,14 +97,18 @@ closed_loop() {
 }
 
 sweep() {
-  for enc in builtin effnet-lite0; do
+  for enc in builtin effnet-lite0 effnet-lite0-384; do
     local out="$RESULTS/sweep_${enc}.txt"
-    [ -s "$out" ] && continue
-    $R sweep --dataset "$DATASET" --encoder "$enc" --demos 20,50,60 --seeds 42,1337,2024 \
-      --epochs 30 --protocol both --models direct,knn,raid,raid-sa --k 3 > "$out.part"
-    mv "$out.part" "$out"
+    if [ ! -s "$out" ]; then
+      $R sweep --dataset "$DATASET" --encoder "$enc" --demos 20,50,60 --seeds 42,1337,2024 \
+        --epochs 30 --protocol both --models direct,knn,raid,raid-sa --k 3 > "$out.part"
+      mv "$out.part" "$out"
+    fi
+    # The sweep's JSON (every cell) sits in the store under its id, the report's title.
+    local id; id=$(sed -n '1s/^# Sweep //p' "$out")
+    cp "$STORE/sweeps/$id/sweep.json" "$RESULTS/sweep_${enc}.json"
   done
-  cat "$RESULTS"/sweep_*.txt
+  python3 benches/effnet_table.py --sweep "$RESULTS" | tee "$RESULTS/sweep.md"
 }
 
 for step in $STEPS; do

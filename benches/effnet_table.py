@@ -13,6 +13,12 @@
       encoder, and the exact McNemar test of effnet-lite0 against the built-in encoder
       on the paired episodes (same task, same init state); then the tests of RAID
       against direct and kNN within effnet-lite0. A missing eval is listed as not run.
+  effnet_table.py --sweep RESULTS
+      the N-sweeps of RESULTS/sweep_<encoder>.json side by side: per protocol, model
+      and N the validation MSE (mean ± sd over seeds) of each encoder; then, per
+      encoder, N and protocol, each trained head's seed-paired difference to
+      `direct` (same bank, same seed) and in how many seeds it is lower; then
+      effnet-lite0-384 against effnet-lite0 cell by cell.
 """
 import json
 import pathlib
@@ -22,6 +28,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from closed_loop_policies import POLICIES, load_evals, paired_counts, pooled_rate  # noqa: E402
 
 ENCODERS = ["builtin", "effnet-lite0"]
+SWEEP_ENCODERS = ["builtin", "effnet-lite0", "effnet-lite0-384"]
 MODELS = ["raid", "raid-sa", "direct", "knn"]
 
 
@@ -99,11 +106,88 @@ def closed_loop(builtin_dir, effnet_dir):
             print(f"| effnet-lite0: {a} vs {b} | {paired(effnet[a], effnet[b])} |")
 
 
+def load_sweeps(results):
+    """encoder -> its sweep.json, for the encoders whose sweep has finished."""
+    sweeps = {}
+    for enc in SWEEP_ENCODERS:
+        path = results / f"sweep_{enc}.json"
+        if path.exists():
+            sweeps[enc] = json.loads(path.read_text())
+    return sweeps
+
+
+def sweep_cell(sweep, protocol, model, n):
+    """'mean ± sd' of one (protocol, model, N) at k = 3, or — when absent."""
+    for row in sweep["table"]:
+        if (row["protocol"], row["model"], row["demos"]) == (protocol, model, n) and (
+            model == "direct" or row["k"] == 3
+        ):
+            return f"{row['mean']:.3f} ± {row['sd']:.3f}"
+    return "—"
+
+
+def seed_mse(sweep, protocol, model, n):
+    """seed -> val MSE of one (protocol, model, N) at k = 3."""
+    return {
+        c["seed"]: c["val_mse"]
+        for c in sweep["cells"]
+        if (c["protocol"], c["model"], c["demos"]) == (protocol, model, n) and (model == "direct" or c["k"] == 3)
+    }
+
+
+def paired_to(a, b):
+    """'mean difference (lower in i of n seeds)' of a − b over their shared seeds."""
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        return "—"
+    d = [a[s] - b[s] for s in seeds]
+    lower = sum(x < 0 for x in d)
+    return f"{sum(d) / len(d):+.3f} ({lower}/{len(d)})"
+
+
+def sweep_side_by_side(sweeps):
+    first = next(iter(sweeps.values()))
+    ns, protocols = first["spec"]["demos"], first["spec"]["protocols"]
+    encs = list(sweeps)
+    print(f"val MSE, mean ± sd over seeds {first['spec']['seeds']}, k = 3, "
+          f"{first['spec']['train']['epochs']} epochs; columns: {' / '.join(encs)}\n")
+    print("| protocol | model | " + " | ".join(f"N={n} {e}" for n in ns for e in encs) + " |")
+    print("|---|---|" + "---|" * (len(ns) * len(encs)))
+    for p in protocols:
+        for m in MODELS:
+            cells = [sweep_cell(sweeps[e], p, m, n) for n in ns for e in encs]
+            label = p if p == "honest" else "PAPER (leaky)"
+            print(f"| {label} | {m} | " + " | ".join(cells) + " |")
+    print()
+    print("| encoder | protocol | N | raid − direct (seeds lower) | raid-sa − direct | knn − direct |")
+    print("|---|---|---|---|---|---|")
+    for e in encs:
+        for p in protocols:
+            for n in ns:
+                direct = seed_mse(sweeps[e], p, "direct", n)
+                diffs = [paired_to(seed_mse(sweeps[e], p, m, n), direct) for m in ("raid", "raid-sa", "knn")]
+                print(f"| {e} | {p} | {n} | " + " | ".join(diffs) + " |")
+    if "effnet-lite0" in sweeps and "effnet-lite0-384" in sweeps:
+        print()
+        print("| protocol | model | " + " | ".join(f"N={n}: 384 − 1280 (seeds lower)" for n in ns) + " |")
+        print("|---|---|" + "---|" * len(ns))
+        for p in protocols:
+            for m in MODELS:
+                diffs = [paired_to(seed_mse(sweeps["effnet-lite0-384"], p, m, n),
+                                   seed_mse(sweeps["effnet-lite0"], p, m, n)) for n in ns]
+                print(f"| {p} | {m} | " + " | ".join(diffs) + " |")
+
+
 def main():
     if sys.argv[1:2] == ["--runs"] and len(sys.argv) == 3:
         runs(pathlib.Path(sys.argv[2]))
     elif sys.argv[1:2] == ["--diagnostics"] and len(sys.argv) == 3:
         diagnostics(pathlib.Path(sys.argv[2]))
+    elif sys.argv[1:2] == ["--sweep"] and len(sys.argv) == 3:
+        sweeps = load_sweeps(pathlib.Path(sys.argv[2]))
+        if not sweeps:
+            sys.exit(f"no sweep_<encoder>.json in {sys.argv[2]}")
+        sweep_side_by_side(sweeps)
     elif sys.argv[1:2] == ["--closed-loop"] and len(sys.argv) == 4:
         closed_loop(pathlib.Path(sys.argv[2]), pathlib.Path(sys.argv[3]))
     else:
