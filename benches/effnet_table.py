@@ -116,23 +116,25 @@ def load_sweeps(results):
     return sweeps
 
 
+def at_k3(entry, protocol, model, n):
+    """Whether a sweep table row or cell is (protocol, model, N) at k = 3 (`direct`
+    reads no neighbours: any k)."""
+    return (entry["protocol"], entry["model"], entry["demos"]) == (protocol, model, n) and (
+        model == "direct" or entry["k"] == 3
+    )
+
+
 def sweep_cell(sweep, protocol, model, n):
     """'mean ± sd' of one (protocol, model, N) at k = 3, or — when absent."""
     for row in sweep["table"]:
-        if (row["protocol"], row["model"], row["demos"]) == (protocol, model, n) and (
-            model == "direct" or row["k"] == 3
-        ):
+        if at_k3(row, protocol, model, n):
             return f"{row['mean']:.3f} ± {row['sd']:.3f}"
     return "—"
 
 
 def seed_mse(sweep, protocol, model, n):
     """seed -> val MSE of one (protocol, model, N) at k = 3."""
-    return {
-        c["seed"]: c["val_mse"]
-        for c in sweep["cells"]
-        if (c["protocol"], c["model"], c["demos"]) == (protocol, model, n) and (model == "direct" or c["k"] == 3)
-    }
+    return {c["seed"]: c["val_mse"] for c in sweep["cells"] if at_k3(c, protocol, model, n)}
 
 
 def paired_to(a, b):

@@ -91,8 +91,8 @@ fn export(models: &Path, name: &str, project: Option<u32>) {
 }
 
 /// The features of a store whose one encoder is `encoder`, compared with the PyTorch
-/// reference at `project` dims (0: unprojected); asserts the 1e-4 bar and the flip.
-fn features_match_pytorch(dir: &Path, store: &str, encoder: &str, project: u32) {
+/// reference, projected to `project` dims when given; asserts the 1e-4 bar and the flip.
+fn features_match_pytorch(dir: &Path, store: &str, encoder: &str, project: Option<u32>) {
     let rows = dir.join("rows.parquet").display().to_string();
     sql_to_parquet(
         store,
@@ -102,14 +102,14 @@ fn features_match_pytorch(dir: &Path, store: &str, encoder: &str, project: u32) 
     );
     let fixture = fixture().display().to_string();
     let export = export_dir().display().to_string();
-    let project_arg = project.to_string();
+    let project_arg = project.unwrap_or(0).to_string();
     let r: serde_json::Value =
         serde_json::from_str(py(REFERENCE, &[&export, &fixture, &rows, &project_arg]).trim())
             .unwrap();
-    let dim = if project == 0 { 1280 } else { project as i64 };
+    let dim = project.unwrap_or(1280);
     assert_eq!(
         (r["n"].as_i64(), r["dim"].as_i64(), r["convention"].as_str()),
-        (Some(50), Some(dim), Some("opengl")),
+        (Some(50), Some(i64::from(dim)), Some("opengl")),
         "{r}"
     );
     let diff = r["max_abs_diff"].as_f64().unwrap();
@@ -173,7 +173,7 @@ fn effnet_lite0_by_name_equals_pytorch_on_upright_libero_frames() {
         listed.contains("effnet-lite0") && listed.contains("1280"),
         "{listed}"
     );
-    features_match_pytorch(dir.path(), &store, "effnet-lite0", 0);
+    features_match_pytorch(dir.path(), &store, "effnet-lite0", None);
 }
 
 #[test]
@@ -193,7 +193,7 @@ fn effnet_lite0_384_by_name_is_the_fixed_projection_of_the_pytorch_features() {
             && out.contains("50 steps encoded"),
         "{out}"
     );
-    features_match_pytorch(dir.path(), &store, "effnet-lite0-384", 384);
+    features_match_pytorch(dir.path(), &store, "effnet-lite0-384", Some(384));
 }
 
 #[test]
