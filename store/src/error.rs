@@ -119,12 +119,24 @@ pub enum StoreError {
         store: String,
     },
     /// A user-named output file could not be written (nothing was replaced).
-    #[error("writing {}: {source}", path.display())]
+    #[error("writing {}: {error}", path.display())]
     OutputFile {
         /// The output path as given.
         path: PathBuf,
-        /// Why.
-        source: std::io::Error,
+        /// Why (not the error's `source()`, so the printed chain says it once).
+        error: std::io::Error,
+    },
+    /// A user-named output folder that already holds something.
+    #[error("{}: exists and is not empty; an export writes a new folder", path.display())]
+    OutputNotEmpty {
+        /// The output path as given.
+        path: PathBuf,
+    },
+    /// A user-named output folder that is a file.
+    #[error("{}: is a file, not a folder; an export writes a new folder", path.display())]
+    OutputNotAFolder {
+        /// The output path as given.
+        path: PathBuf,
     },
     /// A statement that would write was refused.
     #[error("`raidstore sql` is read-only, statement refused ({0}); use the raidstore subcommands to change the store")]

@@ -4,6 +4,7 @@
 
 pub mod catalog;
 mod catalog_table;
+pub mod cleanup;
 pub mod columns;
 pub mod error;
 pub mod fault;
@@ -19,6 +20,7 @@ pub mod session;
 pub mod sql;
 pub mod tables;
 pub mod units;
+pub mod user_dir;
 pub mod user_file;
 pub mod views;
 

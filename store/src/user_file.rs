@@ -1,44 +1,75 @@
 //! Files that users' commands write at paths the user names (`sql --output`, `bank
-//! export --out`, `synth --out`, `sim collect --hdf5-out`): the one guard they all
-//! go through. A path inside the store is refused (resolved through symbolic links
-//! and `..`, and a hard link to a store file too), and a file is written to a
-//! temporary name beside its target and renamed into place, so the target is never
-//! truncated in place and a failed write leaves it as it was.
+//! export --out`, `synth --out`, `sim collect --hdf5-out`, `export lerobot --out`):
+//! the one guard they all go through. A path is made absolute and resolved (its
+//! existing part through symbolic links, `..` in the part that does not exist yet
+//! lexically, as creating it would resolve it), and refused inside the store (a
+//! hard link to a store file too). A file is written under a new temporary name
+//! beside its target, created exclusively (never through a name planted there),
+//! and renamed into place, so the target is never truncated in place and a failed
+//! or interrupted write leaves it as it was.
 
+use crate::cleanup::Pending;
 use crate::error::StoreError;
 use crate::Store;
 use std::collections::HashSet;
 use std::io::Write;
-use std::os::unix::fs::{MetadataExt, PermissionsExt};
-use std::path::{Path, PathBuf};
+use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
+use std::path::{Component, Path, PathBuf};
 
 /// Mode of a file this guard creates where no file was (the usual umask's result).
 const NEW_FILE_MODE: u32 = 0o644;
 
-/// Refuses `path` as a place for a command to write when it lies inside the store
-/// root: `--output <store>/tables/episodes/_delta_log/…json` would overwrite a
-/// table. Paths are compared resolved (symbolic links, `..`); a path that does not
-/// exist yet is resolved through its nearest existing ancestor. An existing file
-/// with other hard links is refused when one of them is a file of the store. A
-/// store with no local root (`s3://`, `memory://`) has nothing to protect.
-pub fn check_output_path(store: &Store, path: &Path) -> Result<(), StoreError> {
-    let Some(root) = local_root(store) else {
-        return Ok(());
-    };
-    let refused = || StoreError::OutputInStore {
-        path: path.to_path_buf(),
-        store: root.display().to_string(),
-    };
-    let resolved = resolve(path);
-    if resolved.starts_with(&root) {
-        return Err(refused());
-    }
-    match std::fs::metadata(&resolved) {
-        Ok(m) if m.is_file() && m.nlink() > 1 && holds_inode(&root, m.dev(), m.ino()) => {
-            Err(refused())
+/// What a user-named output must stay out of: a store's local root. A store with
+/// no local root (`s3://`, `memory://`), or a write with no store at hand (the
+/// default), has nothing to protect; paths are resolved all the same.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct OutputGuard {
+    root: Option<PathBuf>,
+}
+
+impl OutputGuard {
+    /// The guard of `store`'s local root, if it has one.
+    pub fn of(store: &Store) -> OutputGuard {
+        OutputGuard {
+            root: local_root(store),
         }
-        _ => Ok(()),
     }
+
+    /// `path` as a command writes it: absolute and resolved (see the module doc),
+    /// refused when it lies inside the store root (`--output
+    /// <store>/tables/episodes/_delta_log/…json` would overwrite a table, and so
+    /// would `missing/../<store>/…`). An existing file with other hard links is
+    /// refused when one of them is a file of the store.
+    pub fn output_path(&self, path: &Path) -> Result<PathBuf, StoreError> {
+        let resolved = resolve(path);
+        let Some(root) = &self.root else {
+            return Ok(resolved);
+        };
+        let refused = || StoreError::OutputInStore {
+            path: path.to_path_buf(),
+            store: root.display().to_string(),
+        };
+        if resolved.starts_with(root) {
+            return Err(refused());
+        }
+        match std::fs::metadata(&resolved) {
+            Ok(m) if m.is_file() && m.nlink() > 1 && holds_inode(root, m.dev(), m.ino()) => {
+                Err(refused())
+            }
+            _ => Ok(resolved),
+        }
+    }
+}
+
+/// `path` as a command writes it, refused inside `store` (see
+/// [`OutputGuard::output_path`]).
+pub fn output_path(store: &Store, path: &Path) -> Result<PathBuf, StoreError> {
+    OutputGuard::of(store).output_path(path)
+}
+
+/// Refuses `path` as a place for a command to write (see [`output_path`]).
+pub fn check_output_path(store: &Store, path: &Path) -> Result<(), StoreError> {
+    output_path(store, path).map(|_| ())
 }
 
 /// The store's local root, canonicalised, if it has one.
@@ -77,14 +108,19 @@ fn holds_inode(root: &Path, dev: u64, ino: u64) -> bool {
 
 /// `path` made absolute with every existing part canonicalised: the nearest
 /// ancestor that exists (after following a dangling link, which opening the file
-/// would follow too) plus the components below it.
+/// would follow too), then the components below it with `.` dropped and each `..`
+/// taking away the component before it: a folder that does not exist holds no
+/// links, so that is where creating the path would put it.
 fn resolve(path: &Path) -> PathBuf {
     let absolute = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
     let mut here = absolute.clone();
-    let mut below = Vec::new();
+    let mut below: Vec<std::ffi::OsString> = Vec::new();
     for _ in 0..64 {
         if let Ok(c) = std::fs::canonicalize(&here) {
-            return below.iter().rev().fold(c, |p, name| p.join(name));
+            return below
+                .iter()
+                .rev()
+                .fold(c, |p, name| join_lexically(p, name.as_os_str()));
         }
         if let Ok(target) = std::fs::read_link(&here) {
             here = here.parent().map_or(target.clone(), |p| p.join(&target));
@@ -95,35 +131,59 @@ fn resolve(path: &Path) -> PathBuf {
                 below.push(name.to_os_string());
                 here = parent.to_path_buf();
             }
+            // `Path::file_name` is `None` for a last component `..`: it is kept
+            // below, to take away what comes before it.
+            (Some(parent), None) => {
+                below.push(std::ffi::OsString::from(".."));
+                here = parent.to_path_buf();
+            }
             _ => break,
         }
     }
     absolute
 }
 
-/// A file being written at a user-named path: checked by [`check_output_path`],
-/// written under a temporary name in the target's folder, and renamed onto the
-/// target by [`UserFile::commit`]. Dropped uncommitted, it leaves nothing behind.
-pub struct UserFile {
-    target: PathBuf,
-    tmp: tempfile::NamedTempFile,
+/// `base` followed by the component `name`, `..` and `.` applied to the path text.
+fn join_lexically(mut base: PathBuf, name: &std::ffi::OsStr) -> PathBuf {
+    match Path::new(name).components().next() {
+        Some(Component::ParentDir) => {
+            base.pop();
+        }
+        Some(Component::CurDir) | None => {}
+        Some(_) => base.push(name),
+    }
+    base
 }
 
-impl UserFile {
-    /// Checks `path` against the store and opens its temporary file.
-    pub fn create(store: &Store, path: &Path) -> Result<Self, StoreError> {
-        check_output_path(store, path)?;
-        let failed = |source| StoreError::OutputFile {
+/// A file being written at a user-named path, in any writer's hands (`F`: a
+/// `std::fs::File`, an HDF5 file): checked by [`output_path`], created new under a
+/// random temporary name in the target's folder, and renamed onto the target by
+/// [`Staged::commit_with`]. Dropped uncommitted, or at a terminating signal, it
+/// leaves nothing behind.
+pub struct Staged<F> {
+    target: PathBuf,
+    shown: PathBuf,
+    tmp: tempfile::NamedTempFile<F>,
+    _pending: Pending,
+}
+
+impl<F> Staged<F> {
+    /// Checks `path` with `guard` and creates its temporary file with `create`,
+    /// which must create the path it is given exclusively (`O_EXCL`): a name that
+    /// exists is tried again under another.
+    pub fn create_with(
+        guard: &OutputGuard,
+        path: &Path,
+        create: impl FnMut(&Path) -> std::io::Result<F>,
+    ) -> Result<Self, StoreError> {
+        // A link as the target is followed: the rename replaces the link itself,
+        // so the file is written beside what it names.
+        let target = guard.output_path(path)?;
+        let failed = |error| StoreError::OutputFile {
             path: path.to_path_buf(),
-            source,
+            error,
         };
-        // The target's folder, where a link points to: a rename replaces the link
-        // itself, so write beside what it names.
-        let target = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
-        let dir = target
-            .parent()
-            .filter(|d| !d.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
+        let dir = target.parent().unwrap_or(Path::new("/"));
         if !dir.is_dir() {
             return Err(failed(std::io::Error::new(
                 std::io::ErrorKind::NotFound,
@@ -131,34 +191,65 @@ impl UserFile {
             )));
         }
         let name = target.file_name().unwrap_or_default().to_string_lossy();
-        let mode = std::fs::metadata(&target).map_or(NEW_FILE_MODE, |m| m.mode() & 0o7777);
         let tmp = tempfile::Builder::new()
             .prefix(&format!(".{name}."))
             .suffix(".partial")
-            .permissions(std::fs::Permissions::from_mode(mode))
-            .tempfile_in(dir)
+            .make_in(dir, create)
             .map_err(failed)?;
-        Ok(Self { target, tmp })
+        Ok(Self {
+            _pending: Pending::register(tmp.path()),
+            target,
+            shown: path.to_path_buf(),
+            tmp,
+        })
+    }
+
+    /// The writer of the temporary file.
+    pub fn file_mut(&mut self) -> &mut F {
+        self.tmp.as_file_mut()
+    }
+
+    /// Finishes the writer with `finish` (flush, sync, close) and renames the
+    /// written file onto the target; returns the target's resolved path.
+    pub fn commit_with(
+        self,
+        finish: impl FnOnce(F) -> std::io::Result<()>,
+    ) -> Result<PathBuf, StoreError> {
+        let failed = |error| StoreError::OutputFile {
+            path: self.shown.clone(),
+            error,
+        };
+        let (file, tmp) = self.tmp.into_parts();
+        finish(file).map_err(failed)?;
+        tmp.persist(&self.target).map_err(|e| failed(e.error))?;
+        Ok(self.target)
+    }
+}
+
+/// A plain file at a user-named path (see [`Staged`]).
+pub type UserFile = Staged<std::fs::File>;
+
+impl Staged<std::fs::File> {
+    /// Checks `path` against the store and creates its temporary file, with the
+    /// mode of the file it replaces (or the usual mode of a new file).
+    pub fn create(store: &Store, path: &Path) -> Result<Self, StoreError> {
+        let mode = std::fs::metadata(path).map_or(NEW_FILE_MODE, |m| m.mode() & 0o7777);
+        Self::create_with(&OutputGuard::of(store), path, |p| {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .mode(mode)
+                .open(p)
+        })
     }
 
     /// Syncs the written bytes and renames them onto the target.
     pub fn commit(self) -> Result<(), StoreError> {
-        let failed = |source| StoreError::OutputFile {
-            path: self.target.clone(),
-            source,
-        };
-        self.tmp.as_file().sync_all().map_err(failed)?;
-        self.tmp
-            .persist(&self.target)
-            .map_err(|e| StoreError::OutputFile {
-                path: self.target.clone(),
-                source: e.error,
-            })?;
-        Ok(())
+        self.commit_with(|f| f.sync_all()).map(|_| ())
     }
 }
 
-impl Write for UserFile {
+impl Write for Staged<std::fs::File> {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
         self.tmp.write(buf)
     }
@@ -167,13 +258,13 @@ impl Write for UserFile {
     }
 }
 
-/// Writes `bytes` to the user-named `path` whole or not at all (see [`UserFile`]).
+/// Writes `bytes` to the user-named `path` whole or not at all (see [`Staged`]).
 pub fn write_user_file(store: &Store, path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
     let mut file = UserFile::create(store, path)?;
     file.write_all(bytes)
-        .map_err(|source| StoreError::OutputFile {
+        .map_err(|error| StoreError::OutputFile {
             path: path.to_path_buf(),
-            source,
+            error,
         })?;
     file.commit()
 }
@@ -201,6 +292,9 @@ mod tests {
             root.join("tables/new.parquet"),
             root.join("tables/missing_dir/x.json"),
             dir.path().join("elsewhere/../store/x.csv"),
+            dir.path().join("nosuch/../store/tables/x.csv"),
+            dir.path().join("nosuch/deeper/../../store/x.csv"),
+            dir.path().join("nosuch/./../store"),
             root.clone(),
         ];
         std::fs::create_dir(dir.path().join("elsewhere")).unwrap();
@@ -273,6 +367,43 @@ mod tests {
         assert!(e.contains(&out.display().to_string()), "{e}");
         assert!(e.contains("does not exist"), "{e}");
         assert!(!e.contains(".partial"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_folder_then_dotdot_resolves_where_creating_it_would() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _) = store_with_log(dir.path());
+        let real = std::fs::canonicalize(dir.path()).unwrap();
+        let p = dir.path().join("nosuch/../out/./x.json");
+        assert_eq!(output_path(&store, &p).unwrap(), real.join("out/x.json"));
+        // The doubled message of a missing folder is said once.
+        let e = write_user_file(&store, &p, b"x").unwrap_err().to_string();
+        assert_eq!(e.matches("does not exist").count(), 1, "{e}");
+    }
+
+    #[test]
+    fn a_name_planted_where_the_temporary_file_goes_is_never_written_through() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, log) = store_with_log(dir.path());
+        let out = dir.path().join("out.h5");
+        let mut planted = 0;
+        let mut file = Staged::create_with(&OutputGuard::of(&store), &out, |p| {
+            if planted == 0 {
+                // Someone put a link to a store file at the name just drawn.
+                std::os::unix::fs::symlink(&log, p).unwrap();
+            }
+            planted += 1;
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(p)
+        })
+        .unwrap();
+        assert_eq!(planted, 2, "the planted name is passed over for a new one");
+        file.file_mut().write_all(b"new").unwrap();
+        file.commit_with(|f| f.sync_all()).unwrap();
+        assert_eq!(std::fs::read_to_string(&out).unwrap(), "new");
+        assert_eq!(std::fs::read_to_string(&log).unwrap(), "{}");
     }
 
     #[test]

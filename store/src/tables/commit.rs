@@ -301,7 +301,9 @@ impl Store {
                 }
                 Err(e) if is_conflict(&e) && attempt + 1 < COMMIT_ATTEMPTS => {
                     attempt += 1;
-                    tracing::debug!("table `{name}`: commit lost a race ({e}); retrying");
+                    tracing::info!(
+                        "table `{name}`: another writer committed first; re-read and retrying"
+                    );
                     back_off(attempt).await;
                 }
                 Err(e) => return Err(err(e)),
@@ -397,7 +399,7 @@ impl Store {
                 }
                 Err(e) if is_conflict(&e) && attempt + 1 < COMMIT_ATTEMPTS => {
                     attempt += 1;
-                    tracing::debug!("table `{name}`: delete lost a race ({e}); retrying");
+                    tracing::info!("table `{name}`: another writer committed first; re-read and retrying the delete");
                     back_off(attempt).await;
                 }
                 Err(e) => return Err(err(e)),
