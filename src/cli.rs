@@ -12,7 +12,7 @@ use clap::{Args, Parser, Subcommand};
 use raid_ingest::synth::{write_dataset, SynthOptions};
 use raid_schemas::Alignment;
 use raid_store::output::{query_read_only, write_batches, OutputFormat};
-use raid_store::user_file::{check_output_path, UserFile};
+use raid_store::user_file::{check_output_path, OutputGuard, UserFile};
 use raid_store::{SessionOptions, Store, StoreError};
 use std::io::Write;
 use std::path::PathBuf;
@@ -232,7 +232,6 @@ async fn tables(store: &Store) -> Result<()> {
 }
 
 fn synth(store: &Store, a: SynthArgs) -> Result<()> {
-    check_output_path(store, &a.out)?;
     let opts = SynthOptions {
         out: a.out,
         tasks: a.tasks,
@@ -241,8 +240,9 @@ fn synth(store: &Store, a: SynthArgs) -> Result<()> {
         max_steps: a.max_steps,
         image_size: a.image_size,
         seed: a.seed,
+        guard: OutputGuard::of(store),
     };
-    let files = write_dataset(&opts).map_err(anyhow::Error::msg)?;
+    let files = write_dataset(&opts)?;
     outln!(
         "wrote {} synthetic files ({} demos each) to {} (dataset `{}`)",
         files.len(),

@@ -34,6 +34,7 @@ async fn ingested(
         max_steps: steps.1,
         image_size: 16,
         seed,
+        ..Default::default()
     };
     let store = raid_testkit::ingested_store(dir, synth).await;
     let steps = count(&store, "SELECT count(*) FROM steps").await as u64;

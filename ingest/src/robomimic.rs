@@ -7,8 +7,27 @@
 
 use hdf5::types::VarLenUnicode;
 use hdf5::{Group, H5Type};
-use std::path::Path;
+use raid_store::user_file::{OutputGuard, Staged};
+use raid_store::StoreError;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
+
+/// Why a robomimic file could not be written (nothing was replaced).
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// The path is refused (inside the store), or its temporary file could not be
+    /// made or renamed into place.
+    #[error(transparent)]
+    Output(#[from] StoreError),
+    /// HDF5 refused to write the file.
+    #[error("{}: {reason}", path.display())]
+    Hdf5 {
+        /// The file as named.
+        path: PathBuf,
+        /// What HDF5 said (rendered on the writing thread, where its error stack lives).
+        reason: String,
+    },
+}
 
 /// The file-level attributes of `data`.
 #[derive(Debug, Clone, Default)]
@@ -68,33 +87,53 @@ pub struct DemoRecord {
     pub ee_ori: Vec<f64>,
 }
 
-/// Writes `demos` as one file at `path`, atomically (under a temporary name, then
-/// renamed), with `num_demos` and `total` filled in.
-pub fn write_file(path: &Path, attrs: &FileAttrs, demos: &[DemoRecord]) -> hdf5::Result<()> {
-    let tmp = path.with_extension("hdf5.partial");
-    {
-        let f = hdf5::File::create(&tmp)?;
-        let data = f.create_group("data")?;
-        str_attr(&data, "env_name", &attrs.env_name)?;
-        str_attr(&data, "problem_info", &attrs.problem_info)?;
-        str_attr(&data, "macros_image_convention", "opengl")?;
-        str_attr(&data, "bddl_file_name", &attrs.bddl_file_name)?;
-        str_attr(&data, "bddl_file_content", &attrs.bddl_file_content)?;
-        str_attr(&data, "env_args", &attrs.env_args)?;
-        for (k, v) in &attrs.text {
-            str_attr(&data, k, v)?;
+/// Writes `demos` as one file at `path` (checked by `guard`), with `num_demos`
+/// and `total` filled in: created new under a random temporary name (never
+/// through a name planted beside it) and renamed into place.
+pub fn write_file(
+    guard: &OutputGuard,
+    path: &Path,
+    attrs: &FileAttrs,
+    demos: &[DemoRecord],
+) -> Result<(), WriteError> {
+    let hdf5_error = |e: hdf5::Error| WriteError::Hdf5 {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    };
+    let mut staged = Staged::create_with(guard, path, |p| {
+        // HDF5's own error for a name that exists says so only in words: tell the
+        // temporary-name loop as an I/O error, so it draws another name.
+        if p.symlink_metadata().is_ok() {
+            return Err(std::io::ErrorKind::AlreadyExists.into());
         }
-        for (k, v) in &attrs.ints {
-            scalar_attr(&data, k, *v)?;
-        }
-        scalar_attr(&data, "num_demos", demos.len() as i64)?;
-        for (i, d) in demos.iter().enumerate() {
-            write_demo(&data.create_group(&format!("demo_{i}"))?, d)?;
-        }
-        let total: usize = demos.iter().map(|d| d.len).sum();
-        scalar_attr(&data, "total", total as i64)?;
+        hdf5::File::create_excl(p).map_err(|e| std::io::Error::other(e.to_string()))
+    })?;
+    write_groups(staged.file_mut(), attrs, demos).map_err(hdf5_error)?;
+    staged.commit_with(|f| f.close().map_err(|e| std::io::Error::other(e.to_string())))?;
+    Ok(())
+}
+
+/// The `data` group of a robomimic file and its demos.
+fn write_groups(f: &hdf5::File, attrs: &FileAttrs, demos: &[DemoRecord]) -> hdf5::Result<()> {
+    let data = f.create_group("data")?;
+    str_attr(&data, "env_name", &attrs.env_name)?;
+    str_attr(&data, "problem_info", &attrs.problem_info)?;
+    str_attr(&data, "macros_image_convention", "opengl")?;
+    str_attr(&data, "bddl_file_name", &attrs.bddl_file_name)?;
+    str_attr(&data, "bddl_file_content", &attrs.bddl_file_content)?;
+    str_attr(&data, "env_args", &attrs.env_args)?;
+    for (k, v) in &attrs.text {
+        str_attr(&data, k, v)?;
     }
-    std::fs::rename(&tmp, path).map_err(|e| hdf5::Error::from(e.to_string().as_str()))
+    for (k, v) in &attrs.ints {
+        scalar_attr(&data, k, *v)?;
+    }
+    scalar_attr(&data, "num_demos", demos.len() as i64)?;
+    for (i, d) in demos.iter().enumerate() {
+        write_demo(&data.create_group(&format!("demo_{i}"))?, d)?;
+    }
+    let total: usize = demos.iter().map(|d| d.len).sum();
+    scalar_attr(&data, "total", total as i64)
 }
 
 fn write_demo(g: &Group, d: &DemoRecord) -> hdf5::Result<()> {
@@ -218,9 +257,12 @@ mod tests {
         };
         let a = dir.path().join("a_demo.hdf5");
         let b = dir.path().join("b_demo.hdf5");
-        write_file(&a, &attrs, &[demo(3), demo(5)]).unwrap();
-        write_file(&b, &attrs, &[demo(3), demo(5)]).unwrap();
+        let guard = OutputGuard::default();
+        write_file(&guard, &a, &attrs, &[demo(3), demo(5)]).unwrap();
+        write_file(&guard, &b, &attrs, &[demo(3), demo(5)]).unwrap();
         assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().flatten().collect();
+        assert_eq!(names.len(), 2, "no temporary file is left: {names:?}");
         let eps = LiberoReader.read(&a, None).unwrap().episodes;
         assert_eq!(eps.len(), 2);
         assert_eq!(eps[1].steps.len, 5);

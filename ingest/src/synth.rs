@@ -10,7 +10,8 @@
 //! actions[t+1]) and frames are stored bottom-up (`opengl`). Everything is labelled
 //! synthetic: the dataset name, the file attributes, the instructions.
 
-use crate::robomimic::{write_file, DemoRecord, FileAttrs};
+use crate::robomimic::{write_file, DemoRecord, FileAttrs, WriteError};
+use raid_store::user_file::OutputGuard;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -38,6 +39,8 @@ pub struct SynthOptions {
     pub image_size: usize,
     /// Seed: same seed, same bytes.
     pub seed: u64,
+    /// The store the files must stay out of (the CLI's; none by default).
+    pub guard: OutputGuard,
 }
 
 impl Default for SynthOptions {
@@ -50,6 +53,7 @@ impl Default for SynthOptions {
             max_steps: 60,
             image_size: 128,
             seed: 0,
+            guard: OutputGuard::default(),
         }
     }
 }
@@ -68,14 +72,12 @@ pub enum SynthError {
         /// What the file system said.
         error: std::io::Error,
     },
+    /// The output folder is refused (inside the store).
+    #[error(transparent)]
+    Output(#[from] raid_store::StoreError),
     /// A task's file could not be written.
-    #[error("{}: {reason}", path.display())]
-    Write {
-        /// The file.
-        path: PathBuf,
-        /// What HDF5 said (rendered on the writing thread, where its error stack lives).
-        reason: String,
-    },
+    #[error(transparent)]
+    Write(#[from] WriteError),
 }
 
 /// Translation per unit action, in pixels (LIBERO: 0.05 m).
@@ -92,19 +94,20 @@ pub fn file_name(task: usize) -> String {
     format!("synthetic_task_{task}_demo.hdf5")
 }
 
-/// Writes one LIBERO-layout HDF5 file per task into `opts.out`; returns their paths.
-/// Files appear atomically (written under a temporary name, then renamed).
+/// Writes one LIBERO-layout HDF5 file per task into `opts.out`; returns their paths
+/// (resolved: absolute, `..` applied). Files appear atomically (written under a
+/// new temporary name, then renamed).
 pub fn write_dataset(opts: &SynthOptions) -> Result<Vec<PathBuf>, SynthError> {
     if opts.tasks == 0 || opts.demos == 0 || opts.min_steps < 2 || opts.max_steps < opts.min_steps {
         return Err(SynthError::BadOptions);
     }
-    std::fs::create_dir_all(&opts.out).map_err(|error| SynthError::CreateDir {
+    // `missing/..` resolved as creating the folder would resolve it, and checked.
+    let out = opts.guard.output_path(&opts.out)?;
+    std::fs::create_dir_all(&out).map_err(|error| SynthError::CreateDir {
         path: opts.out.clone(),
         error,
     })?;
-    let paths: Vec<PathBuf> = (0..opts.tasks)
-        .map(|t| opts.out.join(file_name(t)))
-        .collect();
+    let paths: Vec<PathBuf> = (0..opts.tasks).map(|t| out.join(file_name(t))).collect();
     let results: Vec<Result<(), SynthError>> = std::thread::scope(|s| {
         let workers = 2.min(opts.tasks);
         let handles: Vec<_> = (0..workers)
@@ -112,10 +115,7 @@ pub fn write_dataset(opts: &SynthOptions) -> Result<Vec<PathBuf>, SynthError> {
                 let paths = &paths;
                 s.spawn(move || -> Result<(), SynthError> {
                     for t in (w..opts.tasks).step_by(workers) {
-                        write_task(opts, t, &paths[t]).map_err(|e| SynthError::Write {
-                            path: paths[t].clone(),
-                            reason: e.to_string(),
-                        })?;
+                        write_task(opts, t, &paths[t])?;
                     }
                     Ok(())
                 })
@@ -342,7 +342,7 @@ fn draw_marker(p: &Pose, size: usize, buf: &mut [u8], cx: f64, cy: f64, half: f6
     }
 }
 
-fn write_task(opts: &SynthOptions, task: usize, path: &Path) -> hdf5::Result<()> {
+fn write_task(opts: &SynthOptions, task: usize, path: &Path) -> Result<(), WriteError> {
     let mut rng =
         ChaCha8Rng::seed_from_u64(opts.seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let size = opts.image_size;
@@ -376,7 +376,7 @@ fn write_task(opts: &SynthOptions, task: usize, path: &Path) -> hdf5::Result<()>
             demo_record(&simulate(&mut rng, task, len, size), len, size)
         })
         .collect();
-    write_file(path, &attrs, &demos)
+    write_file(&opts.guard, path, &attrs, &demos)
 }
 
 /// The robomimic columns of a simulated demo.

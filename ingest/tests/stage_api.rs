@@ -8,6 +8,7 @@ use raid_store::columns::strings;
 use raid_store::datafusion::arrow::array::AsArray;
 use raid_store::datafusion::arrow::datatypes::Int64Type;
 use raid_store::output::query_read_only;
+use raid_store::user_file::OutputGuard;
 use raid_store::{SessionOptions, Store};
 use std::sync::Arc;
 
@@ -30,6 +31,7 @@ fn small_dataset(dir: &std::path::Path) -> std::path::PathBuf {
         max_steps: 12,
         image_size: 16,
         seed: 3,
+        ..Default::default()
     })
     .unwrap();
     out
@@ -146,6 +148,7 @@ async fn shards_ingest_disjoint_sources_by_sha256_and_together_all_of_them() {
         max_steps: 6,
         image_size: 8,
         seed: 5,
+        ..Default::default()
     })
     .unwrap();
     let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
@@ -253,7 +256,7 @@ async fn a_demo_that_starts_from_a_benchmark_init_state_is_recorded_with_its_ind
         demo_from(elsewhere, vec![("init_state_index".into(), 41)]),
     ];
     let path = dir.path().join(format!("{task}_demo.hdf5"));
-    write_file(&path, &attrs, &demos).unwrap();
+    write_file(&OutputGuard::default(), &path, &attrs, &demos).unwrap();
     let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
     let report = ingest_paths(
         &store,

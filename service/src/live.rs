@@ -112,6 +112,7 @@ mod tests {
             max_steps: 4,
             image_size: 8,
             seed: 1,
+            ..Default::default()
         })
         .unwrap();
         let store = Store::open(&dir.path().join("store").display().to_string()).unwrap();

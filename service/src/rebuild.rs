@@ -353,7 +353,7 @@ pub fn summary(r: &RebuildRecord) -> String {
             .map(|s| raid_schemas::short_id(s))
             .collect();
         out.push_str(&format!(
-            "\n  superseded salvaged sources (replaced by the finished file at their URI): {}",
+            "\n  superseded earlier versions (salvaged, or replaced: the new file at their URI): {}",
             short.join(", ")
         ));
     }
@@ -486,6 +486,7 @@ mod tests {
             max_steps: 5,
             image_size: 8,
             seed: 1,
+            ..Default::default()
         })
         .unwrap();
         let reader = Arc::new(raid_ingest::LiberoReader);

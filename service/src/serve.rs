@@ -252,6 +252,7 @@ mod tests {
             max_steps: 8,
             image_size: 16,
             seed: 3,
+            ..Default::default()
         };
         write_dataset(&synth).unwrap();
         let config = dir.path().join("pipeline.toml");

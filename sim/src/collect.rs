@@ -11,6 +11,7 @@ use crate::render::RenderMode;
 use crate::rollout::{expert_episode, Rollout, RolloutError, EXPERT_STEP_LIMIT};
 use crate::ResetRequest;
 use raid_schemas::Shard;
+use raid_store::user_file::OutputGuard;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -219,35 +220,42 @@ impl Collection {
             .collect()
     }
 
-    /// Writes the kept rollouts into `dir`, one file per task; returns the paths.
+    /// Writes the kept rollouts into `dir` (checked by `guard`), one file per task;
+    /// returns the paths.
     pub fn write(
         &self,
+        guard: &OutputGuard,
         dir: &Path,
         keep_failures: bool,
         provenance: &[(String, String)],
     ) -> Result<Vec<PathBuf>, CollectError> {
-        write_rollouts(dir, &self.kept(keep_failures), provenance)
+        write_rollouts(guard, dir, &self.kept(keep_failures), provenance)
     }
 }
 
-/// Writes `rollouts` into `dir` (created), one robomimic file per task, tasks in
-/// order; returns the paths.
+/// Writes `rollouts` into `dir` (created; checked by `guard`, as each file is), one
+/// robomimic file per task, tasks in order; returns the paths.
 pub fn write_rollouts(
+    guard: &OutputGuard,
     dir: &Path,
     rollouts: &[&Rollout],
     provenance: &[(String, String)],
 ) -> Result<Vec<PathBuf>, CollectError> {
-    std::fs::create_dir_all(dir).map_err(|source| RecordError::Folder {
+    let folder = |source| RecordError::Folder {
         path: dir.to_path_buf(),
         source,
-    })?;
+    };
+    let resolved = guard
+        .output_path(dir)
+        .map_err(|e| RecordError::Write(e.into()))?;
+    std::fs::create_dir_all(&resolved).map_err(folder)?;
     let mut by_task: BTreeMap<usize, Vec<&Rollout>> = BTreeMap::new();
     for r in rollouts {
         by_task.entry(r.request.task).or_default().push(r);
     }
     by_task
         .values()
-        .map(|rs| Ok(write_task_file(dir, rs, provenance)?))
+        .map(|rs| Ok(write_task_file(guard, &resolved, rs, provenance)?))
         .collect()
 }
 

@@ -118,7 +118,9 @@ pub async fn ingest_rollouts(
     }
     let tmp = tempfile::tempdir().map_err(IngestRolloutsError::TempDir)?;
     let dir: PathBuf = keep.map_or_else(|| tmp.path().to_path_buf(), Path::to_path_buf);
-    let files = write_rollouts(&dir, rollouts, provenance).map_err(IngestRolloutsError::Write)?;
+    let guard = raid_store::user_file::OutputGuard::of(store);
+    let files =
+        write_rollouts(&guard, &dir, rollouts, provenance).map_err(IngestRolloutsError::Write)?;
     let opts = IngestOptions {
         dataset: Some(dataset.to_string()),
         progress: true,

@@ -9,7 +9,8 @@ use crate::env::{Observation, ACTION_DIM};
 use crate::render::RENDER_MODE_ATTR;
 use crate::rollout::Rollout;
 use raid_ingest::libero::TASK_INDEX_ATTR;
-use raid_ingest::robomimic::{quat_to_axis_angle, write_file, DemoRecord, FileAttrs};
+use raid_ingest::robomimic::{quat_to_axis_angle, write_file, DemoRecord, FileAttrs, WriteError};
+use raid_store::user_file::OutputGuard;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
@@ -48,14 +49,9 @@ pub enum RecordError {
     /// The rollouts of one file are of different tasks.
     #[error("rollouts of tasks {0} and {1} cannot share a file")]
     MixedTasks(usize, usize),
-    /// HDF5 refused the file.
-    #[error("{}: {source}", path.display())]
-    Write {
-        /// The robomimic file being written.
-        path: PathBuf,
-        /// What HDF5 said.
-        source: hdf5::Error,
-    },
+    /// The file could not be written (HDF5 refused it, or its path is refused).
+    #[error(transparent)]
+    Write(#[from] WriteError),
     /// The folder of the files could not be made.
     #[error("{}: {source}", path.display())]
     Folder {
@@ -66,9 +62,11 @@ pub enum RecordError {
     },
 }
 
-/// Writes `rollouts` (all of one task, none empty) as `<dir>/<task name>_demo.hdf5`;
-/// returns the path. `provenance` becomes text attributes of the file.
+/// Writes `rollouts` (all of one task, none empty) as `<dir>/<task name>_demo.hdf5`
+/// (checked by `guard`); returns the path. `provenance` becomes text attributes of
+/// the file.
 pub fn write_task_file(
+    guard: &OutputGuard,
     dir: &Path,
     rollouts: &[&Rollout],
     provenance: &[(String, String)],
@@ -88,12 +86,7 @@ pub fn write_task_file(
         .map(|r| demo_record(r))
         .collect::<Result<Vec<_>, _>>()?;
     let path = dir.join(format!("{}_demo.hdf5", first.task.task_name));
-    write_file(&path, &file_attrs(first, provenance), &demos).map_err(|source| {
-        RecordError::Write {
-            path: path.clone(),
-            source,
-        }
-    })?;
+    write_file(guard, &path, &file_attrs(first, provenance), &demos)?;
     Ok(path)
 }
 
@@ -251,7 +244,7 @@ mod tests {
     fn states_precede_their_action_and_observations_follow_it() {
         let dir = tempfile::tempdir().unwrap();
         let r = rollout(3, 4, true);
-        let path = write_task_file(dir.path(), &[&r, &r], &[]).unwrap();
+        let path = write_task_file(&OutputGuard::default(), dir.path(), &[&r, &r], &[]).unwrap();
         assert!(path.ends_with("task_3_demo.hdf5"));
         let eps = SimRolloutReader
             .read(&path, Some("scripted"))
@@ -278,7 +271,7 @@ mod tests {
         assert_eq!(s.rewards, [0.0, 0.0, 0.0, 1.0]);
         // The same rollouts, the same bytes.
         let again = tempfile::tempdir().unwrap();
-        let path2 = write_task_file(again.path(), &[&r, &r], &[]).unwrap();
+        let path2 = write_task_file(&OutputGuard::default(), again.path(), &[&r, &r], &[]).unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(path2).unwrap());
     }
 
@@ -286,10 +279,10 @@ mod tests {
     fn a_rollout_without_both_cameras_or_of_another_task_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let blind = rollout(0, 2, false);
-        let err = write_task_file(dir.path(), &[&blind], &[]).unwrap_err();
+        let err = write_task_file(&OutputGuard::default(), dir.path(), &[&blind], &[]).unwrap_err();
         assert!(err.to_string().contains("no `agentview` frame"), "{err}");
         let (a, b) = (rollout(0, 2, true), rollout(1, 2, true));
-        let err = write_task_file(dir.path(), &[&a, &b], &[]).unwrap_err();
+        let err = write_task_file(&OutputGuard::default(), dir.path(), &[&a, &b], &[]).unwrap_err();
         assert!(matches!(err, RecordError::MixedTasks(0, 1)), "{err}");
         assert_eq!(
             std::fs::read_dir(dir.path()).unwrap().count(),

@@ -26,6 +26,7 @@ pub fn small_synth(seed: u64) -> SynthOptions {
         max_steps: 10,
         image_size: 32,
         seed,
+        ..Default::default()
     }
 }
 

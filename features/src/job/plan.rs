@@ -168,6 +168,7 @@ mod tests {
             max_steps: 7,
             image_size: 16,
             seed: 3,
+            ..Default::default()
         })
         .unwrap();
         let store = Store::open(dir.join("store").to_str().unwrap()).unwrap();
