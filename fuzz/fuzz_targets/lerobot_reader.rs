@@ -1,6 +1,7 @@
 //! Fuzz the LeRobot reader end to end: a copy of the v3.0 image fixture with one of
 //! its files (chosen by the first byte: info.json, tasks, episodes or data) replaced
-//! by the rest of the input gives episodes or an error, never a panic.
+//! by the rest of the input gives its identity's files and episodes, or an error,
+//! never a panic.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
@@ -37,5 +38,7 @@ fuzz_target!(|data: &[u8]| {
     let root = dir.path().join("ds");
     copy_dir(&fixture, &root);
     std::fs::write(root.join(FILES[which as usize % FILES.len()]), rest).expect("write input");
-    let _ = LerobotReader::default().read(&root, None);
+    let reader = LerobotReader::default();
+    let _ = reader.source_files(&root);
+    let _ = reader.read(&root, None);
 });

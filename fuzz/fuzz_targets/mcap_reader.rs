@@ -14,5 +14,7 @@ fuzz_target!(|data: &[u8]| {
         action_topic: Some("/action".into()),
         ..Default::default()
     };
-    let _ = McapReader::new(mapping).expect("valid mapping").read(&path, None);
+    let _ = McapReader::new(mapping)
+        .expect("valid mapping")
+        .read(&path, None);
 });

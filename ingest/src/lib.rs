@@ -4,7 +4,9 @@
 #![warn(missing_docs)]
 
 pub mod batches;
+pub mod bounds;
 pub mod cdr;
+pub mod encoded_image;
 pub mod error;
 pub mod hdf5_attrs;
 pub mod init_states;
@@ -19,6 +21,7 @@ pub mod robomimic;
 pub mod ros2msg;
 pub mod ros_types;
 pub mod source;
+pub mod source_path;
 mod step_files;
 mod supersede;
 pub mod synth;
@@ -26,8 +29,8 @@ pub mod validate;
 
 pub use error::IngestError;
 pub use job::{
-    ingest_paths, CommitLimits, FileOutcome, IngestOptions, IngestReport, DEFAULT_COMMIT_BYTES,
-    DEFAULT_COMMIT_FILES,
+    ingest_paths, stored_as, CommitLimits, FileOutcome, IngestOptions, IngestReport, StoredAs,
+    DEFAULT_COMMIT_BYTES, DEFAULT_COMMIT_FILES,
 };
 pub use lerobot::{LerobotMapping, LerobotReader};
 pub use libero::{LiberoReader, SimRolloutReader};

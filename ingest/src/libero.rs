@@ -1,6 +1,7 @@
 //! Reader for LIBERO demonstration files (robomimic HDF5 layout): `data/demo_<i>`
 //! groups with `actions`, `states`, `robot_states`, `rewards`, `dones` and `obs/*`.
 
+use crate::bounds::{declared_bytes, rgb_frame_bytes};
 use crate::error::IngestError;
 use crate::hdf5_attrs::attrs_to_json;
 use crate::init_states::{self, InitStateRef};
@@ -9,6 +10,7 @@ use crate::source::{
 };
 use crate::validate::validate_steps;
 use hdf5::types::{IntSize, TypeDescriptor};
+use hdf5::LinkType;
 use hdf5::{Dataset, Group};
 use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::tasks;
@@ -70,12 +72,16 @@ impl SourceReader for LiberoReader {
         for key in &skipped {
             tracing::warn!("{file}: data/{key}: skipped (not a `demo_<i>` group)");
         }
+        let file_len = std::fs::metadata(path).map_or(0, |m| m.len());
+        check_declared(&file, "data", &data, "num_demos", keys.len())?;
         let mut out = Vec::with_capacity(keys.len());
         for key in keys {
             let g = data
                 .group(&key)
                 .map_err(|e| h5err(&format!("data/{key}"), e))?;
-            let steps = read_steps(&g, &file, &key)?;
+            refuse_external_links(&g, &file, &format!("data/{key}"))?;
+            let steps = read_steps(&g, &file, &key, file_len)?;
+            check_declared(&file, &format!("data/{key}"), &g, "num_samples", steps.len)?;
             validate_steps(&steps, &file, &|f| format!("data/{key}/{f}"))?;
             let demo_attrs =
                 attrs_to_json(&g).map_err(|e| h5err(&format!("data/{key} (attributes)"), e))?;
@@ -102,10 +108,66 @@ impl SourceReader for LiberoReader {
                 len,
             });
         }
+        let total = out.iter().map(|e| e.len).sum();
+        check_declared(&file, "data", &data, "total", total)?;
         Ok(SourceMeta {
             attrs: Value::Object(file_attrs),
             episodes: out,
         })
+    }
+}
+
+/// Refuses an external link in group `g` (at `loc` of `file`) or its subgroups:
+/// HDF5 would follow it into another file, and a source is read from its own
+/// bytes only (they are its identity).
+fn refuse_external_links(g: &Group, file: &str, loc: &str) -> Result<(), IngestError> {
+    let mut external = None;
+    let mut groups = Vec::new();
+    g.iter_visit_default(|name, info| {
+        match info.link_type {
+            LinkType::External => external = external.take().or(Some(name.to_string())),
+            LinkType::Hard => groups.push(name.to_string()),
+            LinkType::Soft => {}
+        }
+        Ok(())
+    })
+    .map_err(|e| IngestError::invalid(file, loc, format!("cannot list: {e}")))?;
+    if let Some(name) = external {
+        return Err(IngestError::invalid(
+            file,
+            format!("{loc}/{name}"),
+            "an external link into another file; a source is read from its own file only",
+        ));
+    }
+    for name in groups {
+        if let Ok(sub) = g.group(&name) {
+            refuse_external_links(&sub, file, &format!("{loc}/{name}"))?;
+        }
+    }
+    Ok(())
+}
+
+/// Checks the count attribute `attr` of group `g` (at `loc` in `file`), where
+/// it is there, against `found`, the count read.
+fn check_declared(
+    file: &str,
+    loc: &str,
+    g: &Group,
+    attr: &str,
+    found: usize,
+) -> Result<(), IngestError> {
+    let Ok(a) = g.attr(attr) else {
+        return Ok(());
+    };
+    match a.read_scalar::<i64>() {
+        Ok(declared) if usize::try_from(declared) == Ok(found) => Ok(()),
+        Ok(declared) => Err(IngestError::invalid(
+            file,
+            format!("{loc} (attribute {attr})"),
+            format!("says {declared}, but {found} were read"),
+        )),
+        // A count stored as another type is not one to compare.
+        Err(_) => Ok(()),
     }
 }
 
@@ -258,31 +320,17 @@ impl FileInfo {
     }
 }
 
-fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError> {
+/// The steps of demo group `g` (`data/<key>` of `file`, a file of `file_len`
+/// bytes): every dataset's declared extent is checked against the bytes the file
+/// has before it is read.
+fn read_steps(g: &Group, file: &str, key: &str, file_len: u64) -> Result<StepData, IngestError> {
     let loc = |f: &str| format!("data/{key}/{f}");
     let bad = |f: &str, m: String| IngestError::invalid(file, loc(f), m);
     let h5 = |f: &str, e: hdf5::Error| bad(f, read_error(e));
-
-    let actions_ds = g
-        .dataset("actions")
-        .map_err(|_| bad("actions", "missing dataset".into()))?;
-    let shape = actions_ds.shape();
-    if shape.len() != 2 || shape[1] != ACTION_DIM as usize {
-        return Err(bad(
-            "actions",
-            format!(
-                "expected shape (T, {ACTION_DIM}), found {}",
-                fmt_shape(&shape)
-            ),
-        ));
-    }
-    let n = shape[0];
-    let actions: Vec<f32> = actions_ds
-        .read_raw::<f64>()
-        .map_err(|e| h5("actions", e))?
-        .into_iter()
-        .map(|v| v as f32)
-        .collect();
+    let fits = |ds: &Dataset, f: &str, element: usize| {
+        fits_in(ds, element, file_len).map_err(|m| bad(f, m))
+    };
+    let (n, actions) = read_actions(g, &bad, file_len)?;
 
     let (av, av_name) = dataset_named(g, AGENTVIEW).ok_or_else(|| {
         bad(
@@ -291,6 +339,7 @@ fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError>
         )
     })?;
     let (height, width) = frame_shape(&av, n, &|m| bad(av_name, m))?;
+    fits(&av, av_name, 1)?;
     let agentview = av.read_raw::<u8>().map_err(|e| h5(av_name, e))?;
     let eye_in_hand = match dataset_named(g, EYE_IN_HAND) {
         None => None,
@@ -305,6 +354,7 @@ fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError>
                     ),
                 ));
             }
+            fits(&ds, name, 1)?;
             Some(ds.read_raw::<u8>().map_err(|e| h5(name, e))?)
         }
     };
@@ -326,6 +376,7 @@ fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError>
                 ))
             }
         };
+        fits(&ds, f, 8)?;
         let values = ds.read_raw::<f64>().map_err(|e| h5(f, e))?;
         Ok(Some(Matrix { width, values }))
     };
@@ -356,6 +407,43 @@ fn read_steps(g: &Group, file: &str, key: &str) -> Result<StepData, IngestError>
     })
 }
 
+/// Checks that dataset `ds`, of `element`-byte values, declares no more data than
+/// a file of `file_len` bytes can hold.
+fn fits_in(ds: &Dataset, element: usize, file_len: u64) -> Result<(), String> {
+    declared_bytes(&ds.shape(), element, file_len)
+        .map(|_| ())
+        .map_err(|e| format!("{}: {e}", fmt_shape(&ds.shape())))
+}
+
+/// The `(T, 7)` actions of demo group `g` as f32, and `T`; `bad` names a field's error.
+fn read_actions(
+    g: &Group,
+    bad: &dyn Fn(&str, String) -> IngestError,
+    file_len: u64,
+) -> Result<(usize, Vec<f32>), IngestError> {
+    let actions_ds = g
+        .dataset("actions")
+        .map_err(|_| bad("actions", "missing dataset".into()))?;
+    let shape = actions_ds.shape();
+    if shape.len() != 2 || shape[1] != ACTION_DIM as usize {
+        return Err(bad(
+            "actions",
+            format!(
+                "expected shape (T, {ACTION_DIM}), found {}",
+                fmt_shape(&shape)
+            ),
+        ));
+    }
+    fits_in(&actions_ds, 8, file_len).map_err(|m| bad("actions", m))?;
+    let actions = actions_ds
+        .read_raw::<f64>()
+        .map_err(|e| bad("actions", read_error(e)))?
+        .into_iter()
+        .map(|v| v as f32)
+        .collect();
+    Ok((shape[0], actions))
+}
+
 /// Checks a frame dataset is (n, H, W, 3) uint8 and returns (H, W).
 fn frame_shape(
     ds: &Dataset,
@@ -364,7 +452,9 @@ fn frame_shape(
 ) -> Result<(usize, usize), IngestError> {
     let shape = ds.shape();
     match shape.as_slice() {
-        [t, h, w, 3] if *t == n => {}
+        [t, h, w, 3] if *t == n => {
+            rgb_frame_bytes(*h as u64, *w as u64).map_err(|e| bad(e.to_string()))?;
+        }
         [t, _, _, 3] => {
             return Err(bad(format!(
                 "length mismatch: actions has {n} rows, frames have {t}"

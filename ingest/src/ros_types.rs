@@ -2,7 +2,9 @@
 //! Dispatch is by the channel's schema name; fields are read by name from the
 //! decoded message, never by byte offset.
 
+use crate::bounds::rgb_frame_bytes;
 use crate::cdr::Value;
+use crate::encoded_image::{decode_rgb, DecodeError};
 use base64::Engine;
 use thiserror::Error;
 
@@ -103,22 +105,6 @@ fn raw_image(v: &Value) -> Result<Frame, FieldError> {
             ))
         }
     };
-    if step < width * channels {
-        return Err(FieldError::new(
-            "step",
-            format!("step {step} is less than width {width} x {channels} channels"),
-        ));
-    }
-    if data.len() != height * step {
-        return Err(FieldError::new(
-            "data",
-            format!(
-                "length {} does not match height x step = {height} x {step} = {}",
-                data.len(),
-                height * step
-            ),
-        ));
-    }
     if height == 0 || width == 0 {
         // Refused as a zero-size frame by the episode's validation.
         return Ok(Frame {
@@ -127,7 +113,28 @@ fn raw_image(v: &Value) -> Result<Frame, FieldError> {
             rgb: Vec::new(),
         });
     }
-    let mut rgb = vec![0u8; height * width * 3];
+    // The header's sizes are checked (against bounds, then the data) before the
+    // frame is allocated.
+    let frame_bytes = rgb_frame_bytes(height as u64, width as u64)
+        .map_err(|e| FieldError::new("height", e.to_string()))?;
+    if step < width * channels {
+        return Err(FieldError::new(
+            "step",
+            format!("step {step} is less than width {width} x {channels} channels"),
+        ));
+    }
+    let declared = height.checked_mul(step);
+    if declared != Some(data.len()) {
+        return Err(FieldError::new(
+            "data",
+            format!(
+                "length {} does not match height x step = {height} x {step} = {}",
+                data.len(),
+                declared.map_or_else(|| "more than memory holds".into(), |n| n.to_string())
+            ),
+        ));
+    }
+    let mut rgb = vec![0u8; frame_bytes];
     let rows = rgb.chunks_exact_mut(width * 3).zip(data.chunks_exact(step));
     if channels == 3 && order == [0, 1, 2] {
         for (out, row) in rows {
@@ -162,13 +169,19 @@ fn compressed_image(v: &Value) -> Result<Frame, FieldError> {
             format!("unsupported compressed format `{format}` (jpeg, png)"),
         ));
     };
-    let img = image::load_from_memory_with_format(&data, fmt)
-        .map_err(|e| FieldError::new("data", format!("corrupt {fmt:?} image: {e}")))?
-        .to_rgb8();
+    let img = decode_rgb(&data, Some(fmt)).map_err(|e| {
+        let why = match e {
+            DecodeError::Header(e) | DecodeError::Corrupt(e) => {
+                format!("corrupt {fmt:?} image: {e}")
+            }
+            DecodeError::Size(e) => format!("{fmt:?} image: {e}"),
+        };
+        FieldError::new("data", why)
+    })?;
     Ok(Frame {
-        height: img.height() as usize,
-        width: img.width() as usize,
-        rgb: img.into_raw(),
+        height: img.height,
+        width: img.width,
+        rgb: img.rgb,
     })
 }
 

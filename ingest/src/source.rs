@@ -2,7 +2,7 @@
 //! turns one file into a list of episodes with their steps, column by column.
 
 use crate::error::IngestError;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// A row-major matrix of `rows x width` f64 values (one row per step).
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -195,7 +195,8 @@ pub enum SourceLayout {
     /// Each source is one file, found in folders by [`SourceReader::extensions`].
     File,
     /// Each source is a directory holding `marker` (a path inside it, such as
-    /// `meta/info.json`); its identity is the sha256 over all of its files.
+    /// `meta/info.json`); its identity is the sha256 over the files its reader
+    /// reads ([`SourceReader::source_files`]).
     Directory {
         /// The file whose presence makes a directory a source.
         marker: &'static str,
@@ -215,6 +216,17 @@ pub trait SourceReader: Send + Sync {
     /// format says otherwise).
     fn layout(&self) -> SourceLayout {
         SourceLayout::File
+    }
+
+    /// The files of the directory source at `dir` that it reads: its identity is
+    /// hashed over them, so a file beside them (a note, a store kept inside the
+    /// folder) changes nothing. Every regular file under `dir` unless a format
+    /// names its own; an error names the file or field that stops the listing.
+    fn source_files(&self, dir: &Path) -> Result<Vec<PathBuf>, IngestError> {
+        crate::source_path::regular_files(dir).map_err(|error| IngestError::Io {
+            file: dir.display().to_string(),
+            error,
+        })
     }
 
     /// Reads every episode of `path`, passing its steps to `sink` as they are

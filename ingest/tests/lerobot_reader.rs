@@ -288,14 +288,7 @@ fn a_video_shorter_than_its_episode_and_a_corrupt_one_are_named() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = copy_of("v3_video", tmp.path());
     let video = dir.join(VIDEO);
-    let status = std::process::Command::new("ffmpeg")
-        .args(["-v", "error", "-y", "-i"])
-        .arg(fixture("v3_video").join(VIDEO))
-        .args(["-frames:v", "25", "-c:v", "libx264", "-pix_fmt", "yuv420p"])
-        .arg(&video)
-        .status()
-        .unwrap();
-    assert!(status.success());
+    reencode(&dir, &["-frames:v", "25"]);
     assert_refused(
         &dir,
         &[
@@ -359,6 +352,8 @@ fn episode_indices_that_disagree_with_the_metadata_are_named() {
         text.replacen("\"length\": 10", "\"length\": 11", 1),
     )
     .unwrap();
+    // info.json agrees with the listing: the rows are what disagree.
+    edit_info(&dir, |v| v["total_frames"] = 31.into());
     assert_refused(
         &dir,
         &[
@@ -382,6 +377,215 @@ fn a_mapping_that_names_a_missing_feature_is_refused() {
         .to_string();
     assert!(
         err.contains("meta/info.json") && err.contains("observation.images.front"),
+        "{err}"
+    );
+}
+
+/// `dir`'s video of `VIDEO` re-encoded by FFmpeg with `args` (lossless x264).
+fn reencode(dir: &Path, args: &[&str]) {
+    let video = dir.join(VIDEO);
+    let tmp = video.with_extension("tmp.mp4");
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-v", "error", "-y", "-i"])
+        .arg(&video)
+        .args(args)
+        .args(["-c:v", "libx264", "-qp", "0", "-pix_fmt", "yuv420p"])
+        .arg(&tmp)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    std::fs::rename(&tmp, &video).unwrap();
+}
+
+#[test]
+fn a_frame_shape_or_rate_that_the_stream_contradicts_is_refused_with_both_values() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (shape, stream) in [([32, 32, 3], "64x64"), ([16, 256, 3], "64x64")] {
+        let dir = copy_of("v3_video", &tmp.path().join(format!("{}", shape[1])));
+        edit_info(&dir, |v| {
+            v["features"]["observation.images.image"]["shape"] = serde_json::json!(shape)
+        });
+        let declared = format!("{}x{} (height x width)", shape[0], shape[1]);
+        assert_refused(
+            &dir,
+            &[
+                VIDEO,
+                "episode 0, observation.images.image",
+                &declared,
+                stream,
+            ],
+        );
+    }
+    // Re-timed to 40 fps, info.json still saying 20.
+    let dir = copy_of("v3_video", &tmp.path().join("retimed"));
+    reencode(&dir, &["-r", "40"]);
+    assert_refused(
+        &dir,
+        &[VIDEO, "observation.images.image", "20 fps", "40 fps"],
+    );
+    // Another pixel format than the stream's.
+    let dir = copy_of("v3_video", &tmp.path().join("pix"));
+    edit_info(&dir, |v| {
+        v["features"]["observation.images.image"]["info"]["video.pix_fmt"] = "yuv444p".into()
+    });
+    assert_refused(
+        &dir,
+        &[VIDEO, "pixel format yuv444p", "the video stream is yuv420p"],
+    );
+}
+
+#[test]
+fn an_image_whose_header_contradicts_info_json_is_refused_unread() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = copy_of("v3_image", tmp.path());
+    edit_info(&dir, |v| {
+        v["features"]["observation.images.image"]["shape"] = serde_json::json!([32, 32, 3])
+    });
+    assert_refused(
+        &dir,
+        &[DATA, "episode 0, frame 0", "the image is 64x64", "32x32"],
+    );
+}
+
+#[test]
+fn an_episode_listed_twice_is_refused_naming_both_rows() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = copy_of("v3_image", tmp.path());
+    let episodes = dir.join("meta/episodes/chunk-000/file-000.parquet");
+    edit_parquet(&episodes, |b| {
+        deltalake::arrow::compute::concat_batches(&b.schema(), [&b, &b.slice(1, 1)]).unwrap()
+    });
+    edit_info(&dir, |v| {
+        v["total_episodes"] = 4.into();
+        v["total_frames"] = 40.into();
+    });
+    assert_refused(
+        &dir,
+        &[
+            "meta/episodes",
+            "episode_index 1",
+            "listed twice",
+            "row 1",
+            "row 3",
+        ],
+    );
+}
+
+#[test]
+fn totals_that_the_metadata_contradicts_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = copy_of("v3_image", tmp.path());
+    let episodes = dir.join("meta/episodes/chunk-000/file-000.parquet");
+    edit_parquet(&episodes, |b| b.slice(0, 2));
+    assert_refused(
+        &dir,
+        &[
+            "meta/info.json",
+            "total_episodes",
+            "says 3 episodes",
+            "lists 2",
+        ],
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = copy_of("v21_video", tmp.path());
+    let jsonl = dir.join("meta/episodes.jsonl");
+    let text = std::fs::read_to_string(&jsonl).unwrap();
+    let kept: Vec<&str> = text.lines().take(2).collect();
+    std::fs::write(&jsonl, kept.join("\n") + "\n").unwrap();
+    assert_refused(&dir, &["total_episodes", "says 3 episodes", "lists 2"]);
+}
+
+#[test]
+fn templates_that_leave_the_dataset_or_pad_past_a_file_name_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (template, says) in [
+        ("../elsewhere/stolen.parquet", "leaves the source's folder"),
+        ("/etc/stolen.parquet", "is absolute"),
+        ("data/file-{file_index:0100000d}.parquet", "100000 digits"),
+    ] {
+        let dir = copy_of("v3_image", &tmp.path().join(says.replace(' ', "_")));
+        edit_info(&dir, |v| v["data_path"] = template.into());
+        assert_refused(&dir, &["meta/info.json", "data_path", says]);
+        let err = LerobotReader::default()
+            .source_files(&dir)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(says), "the identity refuses it too: {err}");
+    }
+}
+
+#[test]
+fn sizes_no_dataset_has_are_refused_by_field_not_allocated() {
+    let tmp = tempfile::tempdir().unwrap();
+    for shape in [
+        serde_json::json!([100000, 100000, 3]),
+        serde_json::json!([4_611_686_018_427_387_904u64, 1, 3]),
+    ] {
+        let dir = copy_of("v3_video", &tmp.path().join(shape[0].to_string()));
+        edit_info(&dir, |v| {
+            v["features"]["observation.images.image"]["shape"] = shape.clone()
+        });
+        assert_refused(
+            &dir,
+            &[
+                "meta/info.json",
+                "features.observation.images.image.shape",
+                "each side must be",
+            ],
+        );
+    }
+}
+
+#[test]
+fn nan_timestamps_are_refused_as_nan() {
+    let tmp = tempfile::tempdir().unwrap();
+    for name in ["v3_image", "v3_video"] {
+        let dir = copy_of(name, tmp.path());
+        edit_parquet(&dir.join(DATA), |b| {
+            let mut t: Vec<f32> = (0..b.num_rows()).map(|i| (i % 10) as f32 / 20.0).collect();
+            t[12] = f32::NAN;
+            with_column(b, "timestamp", Arc::new(Float32Array::from(t)))
+        });
+        assert_refused(
+            &dir,
+            &[DATA, "episode 1, frame 2, timestamp", "NaN is not a time"],
+        );
+    }
+}
+
+#[test]
+fn the_identity_covers_the_files_the_reader_reads_and_nothing_beside_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = copy_of("v3_video", tmp.path());
+    let reader = LerobotReader::default();
+    let files = reader.source_files(&dir).unwrap();
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| f.strip_prefix(&dir).unwrap().display().to_string())
+        .collect();
+    assert!(names.contains(&DATA.to_string()) && names.contains(&VIDEO.to_string()));
+    assert!(names.contains(&"meta/info.json".to_string()), "{names:?}");
+    // A note, a store and a FIFO beside the data are not the dataset's.
+    std::fs::write(dir.join("README.md"), "# notes").unwrap();
+    std::fs::create_dir_all(dir.join("raidstore-data/tables")).unwrap();
+    std::fs::write(dir.join("raidstore-data/tables/x.json"), "{}").unwrap();
+    let fifo = dir.join("meta/pipe");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    assert_eq!(reader.source_files(&dir).unwrap(), files);
+    // A FIFO where the metadata names a file is refused by name, never opened.
+    std::fs::remove_file(dir.join(DATA)).unwrap();
+    assert!(std::process::Command::new("mkfifo")
+        .arg(dir.join(DATA))
+        .status()
+        .unwrap()
+        .success());
+    let err = reader.source_files(&dir).unwrap_err().to_string();
+    assert!(
+        err.contains(DATA) && err.contains("not a regular file"),
         "{err}"
     );
 }

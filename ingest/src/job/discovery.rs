@@ -2,6 +2,7 @@
 
 use crate::error::IngestError;
 use crate::source::{SourceLayout, SourceReader};
+use crate::source_path::walk;
 use sha2::{Digest, Sha256};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -22,7 +23,7 @@ const HASH_WINDOW: u64 = 64 << 20;
 /// decoder, a file behind, finds them again) without a copy into a buffer, and
 /// resident memory stays at one window however large the file.
 pub(super) fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
-    let f = std::fs::File::open(path)?;
+    let f = crate::source_path::open_regular(path)?;
     let len = f.metadata()?.len();
     let mut h = Sha256::new();
     let mut offset = 0;
@@ -44,16 +45,24 @@ pub(super) fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
     Ok((hex::encode(h.finalize()), len))
 }
 
-/// sha256 and length of a source: a file's own, or for a directory the sha256
-/// over each of its files' relative path, length and sha256, in path order (the
-/// length is then the sum of its files').
-pub(super) fn hash_source(path: &Path) -> std::io::Result<(String, u64)> {
+/// sha256 and length of the source at `path` that `reader` reads: a file's own,
+/// or for a directory the sha256 over each of the files its reader names
+/// ([`SourceReader::source_files`]: never a store inside it, nor a note beside
+/// the data) by relative path, length and sha256, in path order (the length is
+/// then the sum of its files').
+pub(super) fn hash_source(
+    reader: &dyn SourceReader,
+    path: &Path,
+) -> Result<(String, u64), IngestError> {
+    let unreadable = |file: &Path, e: std::io::Error| IngestError::Unreadable {
+        file: file.display().to_string(),
+        message: unreadable_reason(file, &e),
+    };
     if !path.is_dir() {
-        return hash_file(path);
+        return hash_file(path).map_err(|e| unreadable(path, e));
     }
-    let mut files = Vec::new();
-    walk(path, None, &mut files)?;
-    let mut named: Vec<(String, PathBuf)> = files
+    let mut named: Vec<(String, PathBuf)> = reader
+        .source_files(path)?
         .into_iter()
         .map(|f| {
             let rel = f
@@ -65,10 +74,11 @@ pub(super) fn hash_source(path: &Path) -> std::io::Result<(String, u64)> {
         })
         .collect();
     named.sort();
+    named.dedup();
     let mut h = Sha256::new();
     let mut total = 0;
     for (rel, f) in named {
-        let (sha, len) = hash_file(&f)?;
+        let (sha, len) = hash_file(&f).map_err(|e| unreadable(&f, e))?;
         h.update(rel.as_bytes());
         h.update([0]);
         h.update(len.to_le_bytes());
@@ -183,34 +193,6 @@ pub fn expand(paths: &[PathBuf], extensions: &[&str]) -> Result<Vec<PathBuf>, In
     Ok(out)
 }
 
-/// Collects the files under `dir` with one of `extensions` (every file for
-/// `None`), entering each real directory once (so symlink loops end) and listing
-/// each real file once, however many links reach it.
-fn walk(dir: &Path, extensions: Option<&[&str]>, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
-    let mut dirs_seen = HashSet::new();
-    let mut files_seen = HashSet::new();
-    let mut pending = vec![dir.to_path_buf()];
-    while let Some(d) = pending.pop() {
-        if !dirs_seen.insert(std::fs::canonicalize(&d)?) {
-            continue;
-        }
-        for entry in std::fs::read_dir(&d)? {
-            let path = entry?.path();
-            if path.is_dir() {
-                pending.push(path);
-            } else if extensions.is_none_or(|x| has_extension(&path, x)) {
-                // A link that leads nowhere has no canonical path: it is listed as
-                // itself, and fails alone when it is read.
-                let real = std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone());
-                if files_seen.insert(real) {
-                    out.push(path);
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
 /// Whether `path` is a symbolic link (dangling or not).
 fn is_symlink(path: &Path) -> bool {
     path.symlink_metadata()
@@ -229,14 +211,6 @@ pub(super) fn unreadable_reason(path: &Path, e: &std::io::Error) -> String {
         }
         _ => e.to_string(),
     }
-}
-
-/// Whether `path` ends in one of `extensions` (case-insensitive), as the readers'
-/// folder search counts a file as theirs.
-pub fn has_extension(path: &Path, extensions: &[&str]) -> bool {
-    path.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| extensions.contains(&e.to_ascii_lowercase().as_str()))
 }
 
 #[cfg(test)]

@@ -6,10 +6,14 @@ use super::data::{images, in_episode};
 use super::info::{Info, Kind};
 use super::meta::Episode;
 use super::paths::video_file;
-use super::video::VideoFrames;
+use super::video::{probe, VideoFrames};
+use crate::encoded_image::{decode_rgb, header_size, DecodeError};
 use crate::error::IngestError;
 use deltalake::arrow::array::RecordBatch;
 use std::path::{Path, PathBuf};
+
+/// How far a video's frame rate may be from the dataset's, as a fraction of it.
+const FPS_TOLERANCE: f64 = 1e-3;
 
 /// A camera feature being read: its key, its frame size, and the video file open
 /// at the last episode's end.
@@ -18,6 +22,7 @@ pub struct Camera {
     kind: Kind,
     height: usize,
     width: usize,
+    pix_fmt: Option<String>,
     open: Option<(PathBuf, VideoFrames)>,
 }
 
@@ -30,6 +35,7 @@ impl Camera {
             kind: f.kind.clone(),
             height: f.shape[0],
             width: f.shape[1],
+            pix_fmt: f.pix_fmt.clone(),
             open: None,
         }
     }
@@ -78,7 +84,8 @@ impl Camera {
                     "the video file is missing",
                 ));
             }
-            let frames = VideoFrames::open(&path, self.width, self.height)?;
+            self.check_stream(&path, episode, info.fps)?;
+            let frames = VideoFrames::open(&path, self.width as u64, self.height as u64)?;
             self.open = Some((path.clone(), frames));
         }
         let (_, video) = self.open.as_mut().expect("opened above");
@@ -126,6 +133,40 @@ impl Camera {
         Ok(out)
     }
 
+    /// Checks the header of the video at `path` (of `episode`) against what
+    /// `info.json` declares of this feature: its frame size, its pixel format
+    /// (where declared) and the dataset's `fps`. A stream of another size would
+    /// be cut into frames at the wrong places, one at another rate would pair
+    /// frames with the wrong rows.
+    fn check_stream(&self, path: &Path, episode: &Episode, fps: f64) -> Result<(), IngestError> {
+        let stream = probe(path)?;
+        let mismatch = |what: &str, declared: String, found: String| {
+            IngestError::invalid(
+                &path.display().to_string(),
+                format!("episode {}, {}", episode.index, self.key),
+                format!("info.json declares {what} {declared}, the video stream is {found}"),
+            )
+        };
+        if (stream.height, stream.width) != (self.height as u64, self.width as u64) {
+            return Err(mismatch(
+                "frames of",
+                format!("{}x{} (height x width)", self.height, self.width),
+                format!("{}x{}", stream.height, stream.width),
+            ));
+        }
+        if let Some(declared) = self.pix_fmt.as_deref().filter(|p| *p != stream.pix_fmt) {
+            return Err(mismatch("pixel format", declared.into(), stream.pix_fmt));
+        }
+        if (stream.fps - fps).abs() > FPS_TOLERANCE * fps {
+            return Err(mismatch(
+                "a frame rate of",
+                format!("{fps} fps"),
+                format!("{} fps", stream.fps),
+            ));
+        }
+        Ok(())
+    }
+
     /// Frames decoded from the PNG/JPEG bytes of the episode's data rows.
     fn image_frames(
         &self,
@@ -138,25 +179,22 @@ impl Camera {
         let mut out = Vec::with_capacity(encoded.len() * self.height * self.width * 3);
         for (i, bytes) in encoded.iter().enumerate() {
             let at = || format!("episode {}, frame {i}, {}", episode.index, self.key);
-            let img = image::load_from_memory(bytes)
-                .map_err(|e| {
-                    IngestError::invalid(data_file, at(), format!("not a PNG or JPEG image: {e}"))
-                })?
-                .into_rgb8();
-            if (img.height() as usize, img.width() as usize) != (self.height, self.width) {
+            let bad = |e: DecodeError| {
+                IngestError::invalid(data_file, at(), format!("not a PNG or JPEG image: {e}"))
+            };
+            // The header's size first: nothing is decoded into a buffer it sized.
+            let (height, width) = header_size(bytes, None).map_err(bad)?;
+            if (height, width) != (self.height, self.width) {
                 return Err(IngestError::invalid(
                     data_file,
                     at(),
                     format!(
-                        "the image is {}x{}; info.json says {}x{}",
-                        img.height(),
-                        img.width(),
-                        self.height,
-                        self.width
+                        "the image is {height}x{width}; info.json says {}x{}",
+                        self.height, self.width
                     ),
                 ));
             }
-            out.extend_from_slice(img.as_raw());
+            out.extend_from_slice(&decode_rgb(bytes, None).map_err(bad)?.rgb);
         }
         Ok(out)
     }

@@ -51,6 +51,13 @@ impl Frames {
             .zip(&self.frame_index)
             .zip(&self.timestamp);
         for ((episode, frame), t) in rows {
+            if !t.is_finite() {
+                return Err(IngestError::invalid(
+                    file,
+                    format!("episode {episode}, frame {frame}, timestamp"),
+                    format!("{t} is not a time"),
+                ));
+            }
             let expected = *frame as f64 / fps;
             if (t - expected).abs() > tolerance_s {
                 return Err(IngestError::invalid(
@@ -223,6 +230,15 @@ mod tests {
                 "d.parquet: episode 3, frame 1, timestamp: 0.070000 s is off the 1/fps grid"
             ),
             "{err}"
+        );
+        f.timestamp[1] = f64::NAN;
+        let err = f
+            .check_grid("d.parquet", 20.0, 1e-4)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            err,
+            "d.parquet: episode 3, frame 1, timestamp: NaN is not a time"
         );
     }
 

@@ -1,10 +1,17 @@
 //! `meta/info.json` of a LeRobot dataset: its version, frame rate, features and the
 //! templates of its file paths. Every error names the file and the field.
 
+use crate::bounds::{rgb_frame_bytes, vector_width, SizeError};
 use crate::error::IngestError;
+use crate::source_path::read_regular;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
+
+/// The slowest frame rate read, frames a second.
+const MIN_FPS: f64 = 1e-3;
+/// The fastest frame rate read, frames a second.
+const MAX_FPS: f64 = 1e4;
 
 /// The `codebase_version`s read: v2.1 (a parquet file and an MP4 per episode, JSONL
 /// metadata) and v3.0 (many episodes per file, parquet metadata).
@@ -47,6 +54,8 @@ pub struct Feature {
     /// A name per element of a vector, where the dataset gives them (a list, or the
     /// one list of a `{"motors": [...]}` map that older conversions wrote).
     pub names: Option<Vec<String>>,
+    /// A video feature's pixel format, where its `info` gives one (`video.pix_fmt`).
+    pub pix_fmt: Option<String>,
 }
 
 /// A parsed `meta/info.json`.
@@ -85,7 +94,7 @@ impl Info {
 pub fn read_info(dir: &Path) -> Result<Info, IngestError> {
     let path = dir.join("meta/info.json");
     let file = path.display().to_string();
-    let text = std::fs::read(&path).map_err(|error| match error.kind() {
+    let text = read_regular(&path).map_err(|error| match error.kind() {
         std::io::ErrorKind::NotFound => IngestError::invalid(
             &file,
             "(the file)",
@@ -118,8 +127,17 @@ pub fn parse_info(file: &str, json: &Value) -> Result<Info, IngestError> {
     let fps = json
         .get("fps")
         .and_then(Value::as_f64)
-        .filter(|f| f.is_finite() && *f > 0.0)
-        .ok_or_else(|| bad("fps", "missing, or not a positive number".into()))?;
+        .ok_or_else(|| bad("fps", "missing, or not a number".into()))?;
+    if !(MIN_FPS..=MAX_FPS).contains(&fps) {
+        // As the file writes it (`1e-300`), not as 300 digits.
+        return Err(bad(
+            "fps",
+            format!(
+                "{} is not a frame rate ({MIN_FPS} to {MAX_FPS} frames a second)",
+                json["fps"]
+            ),
+        ));
+    }
     let string = |key: &str| json.get(key).and_then(Value::as_str).map(str::to_string);
     let data_path =
         string("data_path").ok_or_else(|| bad("data_path", "missing, or not a string".into()))?;
@@ -175,8 +193,21 @@ fn parse_feature(file: &str, key: &str, f: &Value) -> Result<Feature, IngestErro
                 .collect::<Option<Vec<_>>>()
         })
         .ok_or_else(|| bad("shape", "missing, or not a list of sizes"))?;
-    if matches!(kind, Kind::Video | Kind::Image) && (shape.len() != 3 || shape[2] != 3) {
-        return Err(bad("shape", "a frame's shape must be [height, width, 3]"));
+    let sized = |e: SizeError| {
+        IngestError::invalid(
+            file,
+            format!("features.{key}.shape"),
+            format!("{shape:?}: {e}"),
+        )
+    };
+    if matches!(kind, Kind::Video | Kind::Image) {
+        if shape.len() != 3 || shape[2] != 3 {
+            return Err(bad("shape", "a frame's shape must be [height, width, 3]"));
+        }
+        rgb_frame_bytes(shape[0] as u64, shape[1] as u64).map_err(sized)?;
+    } else {
+        let values = shape.iter().fold(1u64, |n, d| n.saturating_mul(*d as u64));
+        vector_width(values).map_err(sized)?;
     }
     let names = match f.get("names") {
         None | Some(Value::Null) => None,
@@ -192,7 +223,16 @@ fn parse_feature(file: &str, key: &str, f: &Value) -> Result<Feature, IngestErro
         }
         Some(_) => return Err(bad("names", "not a list of strings, nor a map to one")),
     };
-    Ok(Feature { kind, shape, names })
+    let pix_fmt = f
+        .pointer("/info/video.pix_fmt")
+        .and_then(Value::as_str)
+        .map(str::to_string);
+    Ok(Feature {
+        kind,
+        shape,
+        names,
+        pix_fmt,
+    })
 }
 
 /// The strings of `list`, if every item is one.
@@ -268,6 +308,38 @@ mod tests {
         v.as_object_mut().unwrap().remove("fps");
         let err = parse_info("ds/meta/info.json", &v).unwrap_err().to_string();
         assert!(err.contains(": fps: missing"), "{err}");
+        for fps in [0.0, -20.0, 1e-300, 1e300] {
+            let mut v = written();
+            v["fps"] = json!(fps);
+            let err = parse_info("ds/meta/info.json", &v).unwrap_err().to_string();
+            assert!(
+                err.contains(": fps: ") && err.contains("is not a frame rate"),
+                "{err}"
+            );
+            assert!(err.len() < 200, "no 300-digit numbers: {err}");
+        }
+    }
+
+    #[test]
+    fn sizes_no_source_has_are_refused_before_anything_is_allocated() {
+        for shape in [
+            json!([100000, 100000, 3]),
+            json!([4_611_686_018_427_387_904u64, 1, 3]),
+            json!([0, 32, 3]),
+        ] {
+            let mut v = written();
+            v["features"]["observation.images.image"]["shape"] = shape.clone();
+            let err = parse_info("ds/meta/info.json", &v).unwrap_err().to_string();
+            assert!(
+                err.contains("features.observation.images.image.shape")
+                    && err.contains("each side must be 1 to 16384"),
+                "{shape}: {err}"
+            );
+        }
+        let mut v = written();
+        v["features"]["observation.state"]["shape"] = json!([1u64 << 62]);
+        let err = parse_info("ds/meta/info.json", &v).unwrap_err().to_string();
+        assert!(err.contains("features.observation.state.shape"), "{err}");
     }
 
     #[test]

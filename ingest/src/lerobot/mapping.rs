@@ -67,15 +67,47 @@ impl Default for LerobotMapping {
 }
 
 impl LerobotMapping {
-    /// Reads a mapping file (keys it omits keep their defaults).
+    /// Reads a mapping file (keys it omits keep their defaults; `state = ""`
+    /// without `state_slices` means no state at all), each value checked.
     pub fn from_toml_file(path: &Path) -> Result<LerobotMapping, IngestError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|error| IngestError::Io {
             file: file.clone(),
             error,
         })?;
-        toml::from_str(&text)
-            .map_err(|e| IngestError::invalid(&file, "(the mapping)", e.to_string()))
+        let unreadable =
+            |e: toml::de::Error| IngestError::invalid(&file, "(the mapping)", e.to_string());
+        let mut mapping: LerobotMapping = toml::from_str(&text).map_err(unreadable)?;
+        let keys: toml::Table = toml::from_str(&text).map_err(unreadable)?;
+        if mapping.state.is_none() && !keys.contains_key("state_slices") {
+            mapping.state_slices.clear();
+        }
+        mapping.validate(&file)?;
+        Ok(mapping)
+    }
+
+    /// Checks the values that need no dataset to be judged, naming the key.
+    pub fn validate(&self, file: &str) -> Result<(), IngestError> {
+        if !(self.tolerance_s.is_finite() && self.tolerance_s >= 0.0) {
+            return Err(IngestError::invalid(
+                file,
+                "tolerance_s",
+                format!(
+                    "{} is not a tolerance (seconds, 0 or more)",
+                    self.tolerance_s
+                ),
+            ));
+        }
+        if let Some(c) = self.image_convention.as_deref() {
+            if !CONVENTIONS.contains(&c) {
+                return Err(IngestError::invalid(
+                    file,
+                    "image_convention",
+                    format!("`{c}` (expected upright or opengl)"),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Checks the mapping against the dataset `info` (of `info_file`): every feature
@@ -108,14 +140,7 @@ impl LerobotMapping {
                 ),
             ));
         }
-        if let Some(c) = self.image_convention.as_deref() {
-            if !CONVENTIONS.contains(&c) {
-                return Err(bad(
-                    "image_convention",
-                    format!("`{c}` (expected upright or opengl)"),
-                ));
-            }
-        }
+        self.validate(&format!("{info_file}: mapping"))?;
         self.check_state(info_file, info)
     }
 
@@ -268,5 +293,33 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("m.toml") && err.contains("camera"), "{err}");
+    }
+
+    #[test]
+    fn each_value_is_checked_at_load_by_its_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.toml");
+        // The README's "none" for the state: no slices of it either.
+        std::fs::write(&path, "state = \"\"\n").unwrap();
+        let m = LerobotMapping::from_toml_file(&path).unwrap();
+        assert!(m.state.is_none() && m.state_slices.is_empty());
+        m.check("ds/meta/info.json", &libero_info()).unwrap();
+        for (text, key) in [
+            ("tolerance_s = nan\n", "tolerance_s: NaN is not a tolerance"),
+            ("tolerance_s = -1.0\n", "tolerance_s: -1 is not a tolerance"),
+            (
+                "image_convention = \"sideways\"\n",
+                "image_convention: `sideways`",
+            ),
+        ] {
+            std::fs::write(&path, text).unwrap();
+            let err = LerobotMapping::from_toml_file(&path)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.starts_with(&format!("{}: {key}", path.display())),
+                "{err}"
+            );
+        }
     }
 }

@@ -4,6 +4,7 @@
 
 use super::info::{Info, Kind, Version};
 use crate::error::IngestError;
+use crate::source_path::{open_regular, read_regular};
 use deltalake::arrow::array::{AsArray, RecordBatch};
 use deltalake::arrow::datatypes::DataType;
 use deltalake::parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -38,6 +39,9 @@ pub struct Episode {
     pub data: Option<((i64, i64), (i64, i64))>,
     /// v3.0: each video feature's file and span.
     pub videos: BTreeMap<String, VideoSpan>,
+    /// Where the metadata lists it (`meta/episodes/chunk-000/file-000.parquet, row
+    /// 3`, `meta/episodes.jsonl, line 4`), for messages.
+    pub listed_at: String,
 }
 
 /// The tasks of the dataset at `dir`: `task_index` → its text.
@@ -83,23 +87,68 @@ pub fn read_tasks(dir: &Path, info: &Info) -> Result<BTreeMap<i64, String>, Inge
     }
 }
 
-/// The episodes of the dataset at `dir`, in `episode_index` order.
+/// The episodes of the dataset at `dir`, in `episode_index` order, each listed
+/// once, as many as `info.json`'s `total_episodes` and `total_frames` say.
 pub fn read_episodes(dir: &Path, info: &Info) -> Result<Vec<Episode>, IngestError> {
     let mut out = match info.version {
         Version::V3_0 => {
             let mut out = Vec::new();
             for path in episode_files(dir)? {
                 let file = path.display().to_string();
+                let mut row = 0;
                 for b in read_parquet(&path)? {
-                    out.extend(v3_episodes(&file, &b, info)?);
+                    out.extend(v3_episodes((&file, row), &b, info)?);
+                    row += b.num_rows();
                 }
             }
             out
         }
         Version::V2_1 => v2_episodes(&dir.join("meta/episodes.jsonl"))?,
     };
+    // Stable: two rows of one index stay in the order they are listed.
     out.sort_by_key(|e| e.index);
+    let listing = match info.version {
+        Version::V3_0 => dir.join("meta/episodes"),
+        Version::V2_1 => dir.join("meta/episodes.jsonl"),
+    };
+    if let Some(w) = out.windows(2).find(|w| w[0].index == w[1].index) {
+        return Err(IngestError::invalid(
+            &listing.display().to_string(),
+            format!("episode_index {}", w[0].index),
+            format!(
+                "listed twice ({}; {}): an episode is listed once",
+                w[0].listed_at, w[1].listed_at
+            ),
+        ));
+    }
+    check_totals(dir, info, &out)?;
     Ok(out)
+}
+
+/// Checks `info.json`'s `total_episodes` and `total_frames` against `episodes`,
+/// the episodes the metadata lists: a dataset that lost an episode's row is
+/// refused, not read short.
+fn check_totals(dir: &Path, info: &Info, episodes: &[Episode]) -> Result<(), IngestError> {
+    let frames: i64 = episodes.iter().map(|e| e.length).sum();
+    let listed = [
+        (
+            "total_episodes",
+            info.total_episodes,
+            episodes.len() as i64,
+            "episodes",
+        ),
+        ("total_frames", info.total_frames, frames, "frames"),
+    ];
+    for (field, declared, found, what) in listed {
+        if i64::try_from(declared) != Ok(found) {
+            return Err(IngestError::invalid(
+                &dir.join("meta/info.json").display().to_string(),
+                field,
+                format!("says {declared} {what}, but the episodes metadata lists {found}"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// `meta/episodes/chunk-*/file-*.parquet`, sorted.
@@ -132,8 +181,13 @@ fn episode_files(dir: &Path) -> Result<Vec<PathBuf>, IngestError> {
     Ok(files)
 }
 
-/// The episodes of one v3.0 episodes batch.
-fn v3_episodes(file: &str, b: &RecordBatch, info: &Info) -> Result<Vec<Episode>, IngestError> {
+/// The episodes of one v3.0 episodes batch, whose first row is row `first_row`
+/// of its file.
+fn v3_episodes(
+    (file, first_row): (&str, usize),
+    b: &RecordBatch,
+    info: &Info,
+) -> Result<Vec<Episode>, IngestError> {
     let int = |name: &str| i64s(b, name).map_err(|e| store_field(file, name, e));
     let float = |name: &str| {
         let col = b
@@ -171,6 +225,7 @@ fn v3_episodes(file: &str, b: &RecordBatch, info: &Info) -> Result<Vec<Episode>,
     }
     let mut out = Vec::with_capacity(b.num_rows());
     for i in 0..b.num_rows() {
+        let listed_at = format!("{file}, row {}", first_row + i);
         let texts = tasks.value(i);
         let texts = texts
             .as_string_opt::<i32>()
@@ -195,6 +250,7 @@ fn v3_episodes(file: &str, b: &RecordBatch, info: &Info) -> Result<Vec<Episode>,
                     (k.clone(), span)
                 })
                 .collect(),
+            listed_at,
         });
     }
     Ok(out)
@@ -227,6 +283,7 @@ fn v2_episodes(path: &Path) -> Result<Vec<Episode>, IngestError> {
             length: int("length")?,
             data: None,
             videos: BTreeMap::new(),
+            listed_at: format!("{file}, line {line}"),
         });
     }
     Ok(out)
@@ -235,7 +292,7 @@ fn v2_episodes(path: &Path) -> Result<Vec<Episode>, IngestError> {
 /// Every batch of the parquet file at `path`.
 pub(super) fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>, IngestError> {
     let file = path.display().to_string();
-    let f = std::fs::File::open(path).map_err(|error| IngestError::Io {
+    let f = open_regular(path).map_err(|error| IngestError::Io {
         file: file.clone(),
         error,
     })?;
@@ -256,10 +313,13 @@ pub(super) fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>, IngestError>
 /// Every line of the JSONL file at `path`, numbered from 1, parsed.
 fn read_jsonl(path: &Path) -> Result<Vec<(usize, serde_json::Value)>, IngestError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|error| IngestError::Io {
+    let io = |error| IngestError::Io {
         file: file.clone(),
         error,
-    })?;
+    };
+    let bytes = read_regular(path).map_err(io)?;
+    let text = String::from_utf8(bytes)
+        .map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
@@ -379,7 +439,7 @@ mod tests {
         .unwrap();
         std::fs::write(
             dir.path().join("meta/episodes.jsonl"),
-            "{\"episode_index\": 1, \"tasks\": [\"pick a\"], \"length\": 7}\n{\"episode_index\": 0, \"tasks\": [\"pick a\"], \"length\": 5}\n",
+            "{\"episode_index\": 1, \"tasks\": [\"pick a\"], \"length\": 12}\n{\"episode_index\": 0, \"tasks\": [\"pick a\"], \"length\": 8}\n",
         )
         .unwrap();
         let info = info("v2.1");
@@ -387,7 +447,18 @@ mod tests {
         let eps = read_episodes(dir.path(), &info).unwrap();
         assert_eq!(
             eps.iter().map(|e| (e.index, e.length)).collect::<Vec<_>>(),
-            vec![(0, 5), (1, 7)]
+            vec![(0, 8), (1, 12)]
+        );
+        // A line cut off the listing: fewer episodes than info.json says.
+        std::fs::write(
+            dir.path().join("meta/episodes.jsonl"),
+            "{\"episode_index\": 0, \"tasks\": [\"pick a\"], \"length\": 8}\n",
+        )
+        .unwrap();
+        let err = read_episodes(dir.path(), &info).unwrap_err().to_string();
+        assert!(
+            err.contains("meta/info.json: total_episodes: says 2 episodes, but the episodes metadata lists 1"),
+            "{err}"
         );
         std::fs::write(
             dir.path().join("meta/episodes.jsonl"),
@@ -397,6 +468,26 @@ mod tests {
         let err = read_episodes(dir.path(), &info).unwrap_err().to_string();
         assert!(
             err.contains("episodes.jsonl: line 1: tasks: missing"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn an_episode_listed_twice_is_refused_naming_both_rows() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("meta")).unwrap();
+        std::fs::write(
+            dir.path().join("meta/episodes.jsonl"),
+            "{\"episode_index\": 1, \"tasks\": [\"a\"], \"length\": 10}\n{\"episode_index\": 1, \"tasks\": [\"a\"], \"length\": 10}\n",
+        )
+        .unwrap();
+        let err = read_episodes(dir.path(), &info("v2.1"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("episodes.jsonl: episode_index 1: listed twice (")
+                && err.contains("line 1;")
+                && err.contains("line 2)"),
             "{err}"
         );
     }

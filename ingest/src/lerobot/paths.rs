@@ -5,6 +5,7 @@
 use super::info::{Info, Version};
 use super::meta::Episode;
 use crate::error::IngestError;
+use crate::source_path::inside;
 use std::path::{Path, PathBuf};
 
 /// `template` with each `{name}` or `{name:0Nd}` replaced by its value in `values`;
@@ -41,7 +42,13 @@ pub enum TemplateError {
     /// A format spec other than empty, `d` or `0Nd`.
     #[error("has the format spec `{0}`, which is not read (only `d` and `0Nd` are)")]
     Spec(String),
+    /// A `0Nd` spec wider than a file name can be.
+    #[error("pads to {0} digits, more than the {MAX_WIDTH} of a file name")]
+    Width(usize),
 }
+
+/// The widest `0Nd` spec filled: a file name's longest (`NAME_MAX`).
+const MAX_WIDTH: usize = 255;
 
 /// A value a template may hold.
 #[derive(Debug, Clone, Copy)]
@@ -62,6 +69,9 @@ impl Value<'_> {
                 let width: usize = s[1..s.len() - 1]
                     .parse()
                     .map_err(|_| TemplateError::Spec(s.to_string()))?;
+                if width > MAX_WIDTH {
+                    return Err(TemplateError::Width(width));
+                }
                 Ok(format!("{i:0width$}"))
             }
             (_, s) => Err(TemplateError::Spec(s.to_string())),
@@ -118,7 +128,8 @@ fn v2_values<'a>(info: &Info, episode: &Episode) -> Vec<(&'a str, Value<'a>)> {
     ]
 }
 
-/// `template` (`info.json`'s `field`) filled, under `dir`.
+/// `template` (`info.json`'s `field`) filled, under `dir`: a path that would
+/// leave `dir` (absolute, or climbing out with `..`) is refused.
 fn filled(
     dir: &Path,
     field: &str,
@@ -126,9 +137,9 @@ fn filled(
     values: &[(&str, Value<'_>)],
 ) -> Result<PathBuf, IngestError> {
     let info_file = dir.join("meta/info.json").display().to_string();
-    fill(template, values)
-        .map(|p| dir.join(p))
-        .map_err(|why| IngestError::invalid(&info_file, field, format!("`{template}` {why}")))
+    let bad = |why: String| IngestError::invalid(&info_file, field, why);
+    let relative = fill(template, values).map_err(|why| bad(format!("`{template}` {why}")))?;
+    inside(dir, &relative).map_err(|why| bad(format!("`{template}` gives {why}")))
 }
 
 #[cfg(test)]
@@ -159,5 +170,7 @@ mod tests {
         let err = fill("data/{shard}.parquet", &values).unwrap_err();
         assert!(err.to_string().contains("`shard`"), "{err}");
         assert!(fill("data/{episode_index:x}", &values).is_err());
+        let err = fill("file-{episode_index:0100000d}", &values).unwrap_err();
+        assert!(err.to_string().contains("100000 digits"), "{err}");
     }
 }

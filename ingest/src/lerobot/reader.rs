@@ -4,20 +4,23 @@
 
 use super::cameras::Camera;
 use super::data::{frames, in_episode, vectors};
+use super::files::dataset_files;
 use super::info::{read_info, Info};
 use super::mapping::{LerobotMapping, CONVENTIONS};
 use super::meta::{read_episodes, read_tasks, Episode};
 use super::rows::DataRows;
 use crate::error::IngestError;
+use crate::init_states;
 use crate::source::{
     EpisodeMeta, EpisodeSummary, Matrix, SourceLayout, SourceMeta, SourceReader, StepChunk,
     StepData, StepSink,
 };
+use crate::source_path::read_regular;
 use crate::validate::validate_steps;
 use deltalake::arrow::array::RecordBatch;
 use serde_json::{json, Value};
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Name recorded in `episodes.source_format`.
 pub const FORMAT: &str = "lerobot";
@@ -51,6 +54,10 @@ impl SourceReader for LerobotReader {
         SourceLayout::Directory { marker: MARKER }
     }
 
+    fn source_files(&self, dir: &Path) -> Result<Vec<PathBuf>, IngestError> {
+        dataset_files(dir)
+    }
+
     fn read_into(
         &self,
         path: &Path,
@@ -68,6 +75,7 @@ impl SourceReader for LerobotReader {
         let dataset = dataset.map_or_else(|| dataset_name(path), str::to_string);
         let attrs = file_attrs(&info_file, &self.mapping)?;
         let convention = self.convention(&info_file, &attrs["lerobot_info"])?;
+        let starts = exported_starts(&info_file, &attrs["lerobot_info"], &episodes)?;
         let mut read = Episodes::new(path, &info, &self.mapping, &episodes);
         let mut summaries = Vec::with_capacity(episodes.len());
         for episode in &episodes {
@@ -79,10 +87,12 @@ impl SourceReader for LerobotReader {
                 total: len,
                 steps,
             })?;
-            summaries.push(EpisodeSummary {
-                meta: self.episode_meta((&info, &tasks, &convention), episode, demo_key, &dataset),
-                len,
-            });
+            let mut meta =
+                self.episode_meta((&info, &tasks, &convention), episode, demo_key, &dataset);
+            if let Some(started) = starts.get(&episode.index) {
+                meta.attrs[init_states::ATTR] = started.clone();
+            }
+            summaries.push(EpisodeSummary { meta, len });
         }
         Ok(SourceMeta {
             attrs,
@@ -132,6 +142,42 @@ impl LerobotReader {
     }
 }
 
+/// The LIBERO init states each episode started from, by episode index, as a
+/// raidstore export recorded them in `info.json`
+/// (`raidstore.benchmark_init_states`, in episode-index order): the demos keep
+/// them through a round trip, and `eval` still refuses those states.
+fn exported_starts(
+    info_file: &str,
+    info: &Value,
+    episodes: &[Episode],
+) -> Result<BTreeMap<i64, Value>, IngestError> {
+    let Some(list) = info.pointer("/raidstore/benchmark_init_states") else {
+        return Ok(BTreeMap::new());
+    };
+    let field = "raidstore.benchmark_init_states";
+    let list = list
+        .as_array()
+        .ok_or_else(|| IngestError::invalid(info_file, field, "not a list"))?;
+    let mut out = BTreeMap::new();
+    for e in episodes {
+        let Some(started) = usize::try_from(e.index).ok().and_then(|i| list.get(i)) else {
+            continue;
+        };
+        if started.is_null() {
+            continue;
+        }
+        if init_states::recorded(&json!({ init_states::ATTR: started })).is_none() {
+            return Err(IngestError::invalid(
+                info_file,
+                format!("{field}[{}]", e.index),
+                "not a list of {suite, task, index, by}",
+            ));
+        }
+        out.insert(e.index, started.clone());
+    }
+    Ok(out)
+}
+
 /// The name a dataset gets without `--dataset`: its directory's.
 fn dataset_name(path: &Path) -> String {
     std::fs::canonicalize(path)
@@ -142,7 +188,7 @@ fn dataset_name(path: &Path) -> String {
 
 /// The source's attributes: its `info.json` as written, and the mapping it was read by.
 fn file_attrs(info_file: &str, mapping: &LerobotMapping) -> Result<Value, IngestError> {
-    let text = std::fs::read(info_file).map_err(|error| IngestError::Io {
+    let text = read_regular(Path::new(info_file)).map_err(|error| IngestError::Io {
         file: info_file.to_string(),
         error,
     })?;

@@ -3,6 +3,7 @@
 //! (swscale) makes the RGB, so frames come out as lerobot's `pyav` backend gives
 //! them (both convert with FFmpeg's defaults for the stream's colour tags).
 
+use crate::bounds::rgb_frame_bytes;
 use crate::error::IngestError;
 use std::io::Read;
 use std::path::Path;
@@ -12,6 +13,96 @@ use std::process::{Child, ChildStdout, Command, Stdio};
 /// another (`make setup` installs Debian's).
 pub fn ffmpeg_program() -> String {
     std::env::var("RAIDSTORE_FFMPEG").unwrap_or_else(|_| "ffmpeg".into())
+}
+
+/// The program that reads a video's header: `RAIDSTORE_FFPROBE`, else the
+/// `ffprobe` beside the decoding program when `RAIDSTORE_FFMPEG` names one by
+/// path, else `ffprobe` on the `PATH` (Debian's `ffmpeg` package has both).
+pub fn ffprobe_program() -> String {
+    if let Ok(p) = std::env::var("RAIDSTORE_FFPROBE") {
+        return p;
+    }
+    match std::env::var("RAIDSTORE_FFMPEG") {
+        Ok(ffmpeg)
+            if Path::new(&ffmpeg)
+                .parent()
+                .is_some_and(|d| !d.as_os_str().is_empty()) =>
+        {
+            Path::new(&ffmpeg)
+                .with_file_name("ffprobe")
+                .display()
+                .to_string()
+        }
+        _ => "ffprobe".into(),
+    }
+}
+
+/// What a video's first stream says of itself, read from its header before any
+/// frame is decoded or any buffer sized.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamInfo {
+    /// Frame width in pixels.
+    pub width: u64,
+    /// Frame height in pixels.
+    pub height: u64,
+    /// Pixel format, e.g. `yuv420p`.
+    pub pix_fmt: String,
+    /// Frames per second (its average rate; its base rate where none is given).
+    pub fps: f64,
+}
+
+/// Reads the header of the video at `path` with [`ffprobe_program`].
+pub fn probe(path: &Path) -> Result<StreamInfo, IngestError> {
+    let file = path.display().to_string();
+    let program = ffprobe_program();
+    let out = Command::new(&program)
+        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .arg("stream=width,height,pix_fmt,avg_frame_rate,r_frame_rate")
+        .args(["-of", "json"])
+        .arg(path)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|error| IngestError::Unreadable {
+            file: file.clone(),
+            message: format!(
+                "cannot run {program} to read its header ({error}); `make setup` installs FFmpeg"
+            ),
+        })?;
+    let unreadable = |why: String| IngestError::invalid(&file, "(the video stream)", why);
+    if !out.status.success() {
+        let words = ffmpeg_words(&String::from_utf8_lossy(&out.stderr));
+        return Err(unreadable(format!(
+            "FFmpeg cannot read its header: {words}"
+        )));
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .map_err(|e| unreadable(format!("{program} printed no JSON: {e}")))?;
+    let stream = v
+        .pointer("/streams/0")
+        .ok_or_else(|| unreadable("the file has no video stream".into()))?;
+    let int = |k: &str| {
+        stream[k]
+            .as_u64()
+            .ok_or_else(|| unreadable(format!("its header gives no {k}")))
+    };
+    let fps = [&stream["avg_frame_rate"], &stream["r_frame_rate"]]
+        .into_iter()
+        .filter_map(|r| rate(r.as_str()?))
+        .next()
+        .ok_or_else(|| unreadable("its header gives no frame rate".into()))?;
+    Ok(StreamInfo {
+        width: int("width")?,
+        height: int("height")?,
+        pix_fmt: stream["pix_fmt"].as_str().unwrap_or_default().to_string(),
+        fps,
+    })
+}
+
+/// A rate as FFmpeg writes it (`20/1`, `30000/1001`); `None` for `0/0`.
+fn rate(text: &str) -> Option<f64> {
+    let (num, den) = text.split_once('/')?;
+    let (num, den): (f64, f64) = (num.parse().ok()?, den.parse().ok()?);
+    Some(num / den).filter(|r| r.is_finite() && *r > 0.0)
 }
 
 /// An MP4 being decoded: its frames, `width` x `height` RGB, read one at a time.
@@ -24,12 +115,12 @@ pub struct VideoFrames {
 }
 
 impl VideoFrames {
-    /// Starts decoding `path`, whose frames are `width` x `height` as `info.json`
-    /// says. Frames are not rescaled: a stream of another size reads as frames cut
-    /// at the wrong places, which the caller's frame count against the episode
-    /// lengths catches (or "the stream ends inside a frame").
-    pub fn open(path: &Path, width: usize, height: usize) -> Result<VideoFrames, IngestError> {
+    /// Starts decoding `path`, whose frames are `width` x `height` (as its header
+    /// says: [`probe`] first; frames are not rescaled).
+    pub fn open(path: &Path, width: u64, height: u64) -> Result<VideoFrames, IngestError> {
         let file = path.display().to_string();
+        let frame_bytes = rgb_frame_bytes(height, width)
+            .map_err(|e| IngestError::invalid(&file, "(the video stream)", e.to_string()))?;
         let mut child = Command::new(ffmpeg_program())
             .args(["-nostdin", "-v", "error", "-i"])
             .arg(path)
@@ -60,7 +151,7 @@ impl VideoFrames {
             file,
             child,
             stdout,
-            frame_bytes: width * height * 3,
+            frame_bytes,
             decoded: 0,
         })
     }
@@ -165,6 +256,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("v.mp4");
         encode_test_pattern(&path, 12, 32);
+        let header = probe(&path).unwrap();
+        assert_eq!((header.width, header.height, header.fps), (32, 32, 20.0));
+        assert_eq!(header.pix_fmt, "gbrp");
         let mut frames = VideoFrames::open(&path, 32, 32).unwrap();
         let mut all = Vec::new();
         while let Some(f) = frames.next_frame().unwrap() {

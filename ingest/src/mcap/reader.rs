@@ -11,8 +11,43 @@ use crate::mapping::{MappingError, TopicMapping};
 use crate::resample::{split_on_gap, Matching};
 use crate::source::{EpisodeMeta, EpisodeSummary, SourceMeta, SourceReader, StepSink};
 use serde_json::json;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
+
+/// The messages of each topic, as the summary's statistics declare them (`None`:
+/// the log has no statistics record).
+fn declared_counts(summary: &mcap::read::Summary) -> Option<BTreeMap<String, u64>> {
+    let stats = summary.stats.as_ref()?;
+    let mut by_topic: BTreeMap<String, u64> = BTreeMap::new();
+    for (id, n) in &stats.channel_message_counts {
+        if let Some(ch) = summary.channels.get(id) {
+            *by_topic.entry(ch.topic.clone()).or_default() += n;
+        }
+    }
+    Some(by_topic)
+}
+
+/// Checks the messages read of each mapped topic (`roles`) against what the
+/// summary `declared`: a log whose index leaves messages out is refused, not read
+/// short.
+fn check_counts(
+    file: &str,
+    declared: &BTreeMap<String, u64>,
+    roles: &BTreeMap<String, Vec<Role>>,
+    read: &BTreeMap<String, u64>,
+) -> Result<(), IngestError> {
+    for topic in roles.keys() {
+        let (want, got) = (declared.get(topic), read.get(topic).copied().unwrap_or(0));
+        if let Some(&want) = want.filter(|w| **w != got) {
+            return Err(IngestError::invalid(
+                file,
+                format!("topic {topic}"),
+                format!("the summary's statistics declare {want} messages; {got} were read"),
+            ));
+        }
+    }
+    Ok(())
+}
 
 /// `source_format` of episodes read by [`McapReader`].
 pub const FORMAT: &str = "ros2_mcap";
@@ -142,6 +177,12 @@ impl SourceReader for McapReader {
             salvage: salvage.into_inner(),
             ..decoded
         };
+        // A salvaged log was read short on purpose; a whole one must hold what it declares.
+        if let Some(declared) = summary.as_ref().and_then(declared_counts) {
+            if decoded.salvage.is_none() {
+                check_counts(&file, &declared, &roles, &decoded.counts)?;
+            }
+        }
         let (episodes, plan) =
             self.assemble(&file, path, dataset, &mut decoded, summary.is_some())?;
         let mut emitter = Emitter::new(&file, plan);
@@ -299,5 +340,26 @@ impl McapReader {
                 "lost": format!("every record from the first damaged one on ({})", s.damage),
             })),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_topic_read_short_of_its_declared_count_is_refused() {
+        let roles = BTreeMap::from([("/cam".to_string(), vec![Role::Image])]);
+        let declared = BTreeMap::from([("/cam".to_string(), 10), ("/other".to_string(), 3)]);
+        let read = BTreeMap::from([("/cam".to_string(), 10)]);
+        check_counts("log.mcap", &declared, &roles, &read).unwrap();
+        let short = BTreeMap::from([("/cam".to_string(), 7)]);
+        let err = check_counts("log.mcap", &declared, &roles, &short)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            err,
+            "log.mcap: topic /cam: the summary's statistics declare 10 messages; 7 were read"
+        );
     }
 }
