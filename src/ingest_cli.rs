@@ -12,6 +12,7 @@ use raid_ingest::resample::Matching;
 use raid_ingest::{CommitLimits, FileOutcome, IngestOptions, IngestReport, TopicMapping};
 use raid_store::session::ByteSize;
 use raid_store::Store;
+use std::collections::HashMap;
 use std::path::PathBuf;
 
 /// `raidstore ingest`.
@@ -25,7 +26,7 @@ pub struct IngestArgs {
     paths: Vec<PathBuf>,
     /// Dataset name (default: what each file says: the LIBERO suite of its bddl path,
     /// `mcap` for a log).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::flags::name)]
     dataset: Option<String>,
     #[command(flatten)]
     batch: CommitArgs,
@@ -35,6 +36,12 @@ pub struct IngestArgs {
     /// damaged record instead of refusing it; its episodes' attrs record the salvage.
     #[arg(long)]
     salvage: bool,
+    /// Let a source whose content changed since it was ingested from the same path
+    /// replace the old version (its episodes, steps, features and statistics are
+    /// removed as the new ones land). Without it a changed source is refused: added
+    /// beside the old one, each episode would be in the store twice.
+    #[arg(long)]
+    replace: bool,
     /// Most memory a file's decoded frames may take at once: a log with more is read
     /// in two passes, its frames decoded again chunk by chunk (e.g. 256MiB, the
     /// default; 1 reads every log in two passes).
@@ -205,6 +212,7 @@ impl IngestArgs {
                 files: self.batch.commit_files,
             },
             shard: self.batch.shard.resolve()?,
+            replace: self.replace,
             ..IngestOptions::default()
         })
     }
@@ -232,18 +240,59 @@ pub async fn ingest(store: &Store, a: IngestArgs) -> Result<()> {
         .with_context(|| format!("ingest {}", format.name))?;
     let done =
         raid_service::workflows::ingest_with_stats(store, reader, &a.paths, &a.options()?).await?;
-    print_ingested(&done.report, done.stats_added)
+    let notes = stored_notes(store, &done.report, &a).await?;
+    print_ingested(&done.report, done.stats_added, &notes)
 }
 
-/// Prints what an ingest did (each file already in the store, or failed, then the
-/// summary and the statistics filled) and fails when a file failed.
-pub fn print_ingested(report: &IngestReport, stats_added: usize) -> Result<()> {
+/// For each source already in the store (by sha256), where it is: its dataset,
+/// the mapping it was read with, and when `--dataset` or `--mapping` asked for
+/// another reading, why none is added.
+async fn stored_notes(
+    store: &Store,
+    report: &IngestReport,
+    a: &IngestArgs,
+) -> Result<HashMap<String, String>> {
+    let known: Vec<String> = report
+        .files
+        .iter()
+        .filter_map(|(_, o)| match o {
+            FileOutcome::AlreadyIngested { sha256 } => Some(sha256.clone()),
+            _ => None,
+        })
+        .collect();
+    let stored = raid_ingest::stored_as(store, &known).await?;
+    let asked_other = a.dataset.is_some() || a.mapping.file.is_some();
+    let why = match asked_other {
+        true => "; a source is in a store once, under the dataset and mapping it was first read with (its episode ids come from its content): to read it under another, ingest it into another --store",
+        false => "",
+    };
+    Ok(stored
+        .into_iter()
+        .map(|(sha, s)| {
+            let mapping = match &s.mapping {
+                Some(m) => format!(", read with the mapping {m}"),
+                None => String::new(),
+            };
+            (sha, format!(" as dataset `{}`{mapping}{why}", s.dataset))
+        })
+        .collect())
+}
+
+/// Prints what an ingest did (each file already in the store, with `notes` on
+/// where by its sha256, or failed, then the summary and the statistics filled)
+/// and fails when a file failed.
+pub fn print_ingested(
+    report: &IngestReport,
+    stats_added: usize,
+    notes: &HashMap<String, String>,
+) -> Result<()> {
     for (path, outcome) in &report.files {
         match outcome {
             FileOutcome::AlreadyIngested { sha256 } => outln!(
-                "{}: already ingested (sha256 {}), nothing added",
+                "{}: already ingested (sha256 {}){}, nothing added",
                 path.display(),
-                raid_schemas::short_id(sha256)
+                raid_schemas::short_id(sha256),
+                notes.get(sha256).map_or("", String::as_str)
             )?,
             FileOutcome::Failed(err) => note!("error: {err}"),
             FileOutcome::Ingested { .. } => {}

@@ -52,6 +52,20 @@ pub enum IngestError {
         /// The batch's error, shared by every source of the batch.
         error: std::sync::Arc<IngestError>,
     },
+    /// A source at a URI the store knows, whose bytes changed since it was
+    /// ingested: added beside its old version, each episode would be in the store
+    /// twice (and a bank could put one copy in training, the other in validation).
+    #[error("{file}: changed since it was ingested (sha256 {} then, {} now; dataset `{dataset}`): a changed source is not added beside its old version; ingest it with --replace to supersede the old version's episodes with the new ones", raid_schemas::short_id(old), raid_schemas::short_id(new))]
+    Changed {
+        /// The source.
+        file: String,
+        /// sha256 of the version in the store.
+        old: String,
+        /// sha256 of the bytes found now.
+        new: String,
+        /// The dataset of the version in the store.
+        dataset: String,
+    },
     /// The store refused a read or a commit.
     #[error(transparent)]
     Store(#[from] StoreError),

@@ -1,7 +1,8 @@
 //! Supersession of salvaged sources. A log salvaged while it was still being
 //! recorded (`salvage`: its complete part) is replaced by the file found later at
 //! the same URI, the finished recording: the store keeps one version of a
-//! recording, never both. The new source's `episodes` commit removes the salvaged
+//! recording, never both. An ingest with `replace` supersedes any other version
+//! at the source's URI the same way (a dataset whose files were changed). The new source's `episodes` commit removes the salvaged
 //! source's episodes in the same atomic commit that adds its own, so a reader sees
 //! one version or the other. The salvaged source's other rows (steps, its sources
 //! row, features, statistics) belong to no committed episode from then on, and are
@@ -61,12 +62,13 @@ fn is_salvaged(attrs: &str) -> bool {
     serde_json::from_str::<Value>(attrs).is_ok_and(|a| a["salvage"]["salvaged"] == true)
 }
 
-/// The salvaged sources committed at each of `uris`, other than the sources
-/// `shas` themselves: what a new source at that URI supersedes.
-pub(crate) async fn salvaged_at(
+/// The salvaged sources committed at each of `uris` (every source there, with
+/// `all`), other than the sources `shas` themselves: what a new source at that URI
+/// supersedes.
+pub(crate) async fn superseded_at(
     store: &Store,
-    uris: &[&str],
-    shas: &[&str],
+    (uris, shas): (&[&str], &[&str]),
+    all: bool,
 ) -> Result<HashMap<String, Vec<Superseded>>, StoreError> {
     // The `episodes` table alone, at its latest version: a batch asks this before
     // its commits, so a whole session (every table, the views) would cost more.
@@ -103,7 +105,7 @@ pub(crate) async fn salvaged_at(
     }
     let mut out: HashMap<String, Vec<Superseded>> = HashMap::new();
     for ((uri, sha256), (episode_ids, salvaged)) in found {
-        if salvaged {
+        if salvaged || all {
             out.entry(uri).or_default().push(Superseded {
                 sha256,
                 episode_ids,

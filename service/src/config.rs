@@ -10,6 +10,7 @@
 //!                                   # and key globs ("s3://bucket/demos/**/*.hdf5")
 //! dataset = "libero_spatial"        # optional: else each file's own
 //! # salvage = true                  # mcap only: read crashed recordings' complete part
+//! # replace = true                  # a source changed in place supersedes its old version
 //!
 //! [[encoder]]
 //! encoder = "builtin"               # builtin, a spec file, or a registered name
@@ -79,6 +80,11 @@ pub struct SourceSpec {
     /// instead of refusing them (`ingest mcap --salvage`).
     #[serde(default)]
     pub salvage: bool,
+    /// Let a source whose content changed at a path (or URL) it was ingested from
+    /// supersede the old version (`ingest --replace`); without it such a source
+    /// is refused as changed.
+    #[serde(default)]
+    pub replace: bool,
 }
 
 /// One encoder to keep featurised.

@@ -96,6 +96,7 @@ pub(crate) async fn ingest_planned(
         store,
         reader: &planned.reader,
         dataset: planned.source.dataset.as_deref(),
+        replace: planned.source.replace,
         progress,
     };
     ingest.files(planned.local, record).await?;
@@ -152,6 +153,7 @@ struct Ingest<'a> {
     store: &'a Store,
     reader: &'a Arc<dyn SourceReader>,
     dataset: Option<&'a str>,
+    replace: bool,
     progress: bool,
 }
 
@@ -174,6 +176,7 @@ impl Ingest<'_> {
             dataset: self.dataset.map(str::to_string),
             progress: self.progress,
             uris,
+            replace: self.replace,
             ..Default::default()
         };
         let report = ingest_paths(self.store, self.reader.clone(), &paths, &opts).await?;

@@ -24,17 +24,20 @@ type BatchOutcomes = Vec<(usize, String, FileOutcome)>;
 /// a time, so batches land in the order they were staged.
 pub(super) struct BatchCommitter {
     store: Store,
-    orphans_possible: bool,
+    mode: BatchMode,
     staged: Vec<StagedSource>,
     staged_bytes: u64,
     in_flight: Option<(HashSet<String>, tokio::task::JoinHandle<BatchOutcomes>)>,
 }
 
 impl BatchCommitter {
-    pub(super) fn new(store: &Store, orphans_possible: bool) -> Self {
+    pub(super) fn new(store: &Store, orphans_possible: bool, replace: bool) -> Self {
         BatchCommitter {
             store: store.clone(),
-            orphans_possible,
+            mode: BatchMode {
+                orphans_possible,
+                replace,
+            },
             staged: Vec::new(),
             staged_bytes: 0,
             in_flight: None,
@@ -78,9 +81,8 @@ impl BatchCommitter {
         self.staged_bytes = 0;
         let shas = staged.iter().map(|s| s.sha256.clone()).collect();
         let store = self.store.clone();
-        let orphans_possible = self.orphans_possible;
-        let task =
-            tokio::spawn(async move { commit_batch(&store, staged, orphans_possible).await });
+        let mode = self.mode;
+        let task = tokio::spawn(async move { commit_batch(&store, staged, mode).await });
         self.in_flight = Some((shas, task));
     }
 
@@ -127,14 +129,10 @@ fn source_claim(sha256: &str) -> Claim {
 /// writer still running, or one that died between the commits) commits the rest
 /// over them, rolling the source forward. A failed commit fails every source of the
 /// batch, and the next run commits them anew.
-async fn commit_batch(
-    store: &Store,
-    staged: Vec<StagedSource>,
-    orphans_possible: bool,
-) -> BatchOutcomes {
+async fn commit_batch(store: &Store, staged: Vec<StagedSource>, mode: BatchMode) -> BatchOutcomes {
     fault::pause_at(fault::INGEST_BEFORE_COMMIT);
     fault::abort_at(fault::INGEST_BEFORE_COMMIT);
-    match commit_tables(store, &staged, orphans_possible).await {
+    match commit_tables(store, &staged, mode).await {
         Ok(outcomes) => staged
             .into_iter()
             .zip(outcomes)
@@ -156,26 +154,37 @@ async fn commit_batch(
     }
 }
 
+/// How a run commits its batches.
+#[derive(Debug, Clone, Copy)]
+struct BatchMode {
+    /// Whether the store may hold steps of uncommitted episodes (an ingest that died).
+    orphans_possible: bool,
+    /// Whether a source supersedes every other version at its URI, not only the
+    /// salvaged ones (`IngestOptions::replace`).
+    replace: bool,
+}
+
 /// The three commits of [`commit_batch`]; the outcome of each source, in order. A
-/// source at the URI of a salvaged source supersedes it: its `episodes` commit
-/// removes the salvaged source's episodes, and the rest of it goes right after.
+/// source at the URI of a salvaged source (or of any other version, when
+/// replacing) supersedes it: its `episodes` commit removes the old version's
+/// episodes, and the rest of it goes right after.
 async fn commit_tables(
     store: &Store,
     staged: &[StagedSource],
-    orphans_possible: bool,
+    mode: BatchMode,
 ) -> Result<Vec<FileOutcome>, IngestError> {
     let shas: Vec<&str> = staged.iter().map(|s| s.sha256.as_str()).collect();
     let uris: Vec<&str> = staged.iter().map(|s| s.batches.uri.as_str()).collect();
     let mut meta = commit_meta(&shas, &uris);
     // Decided against the episodes committed now; the removal itself is decided
     // again against the version the `episodes` commit lands on.
-    let salvaged = supersede::salvaged_at(store, &uris, &shas).await?;
+    let salvaged = supersede::superseded_at(store, (&uris, &shas), mode.replace).await?;
     let old: Vec<&[Superseded]> = staged
         .iter()
         .map(|s| salvaged.get(&s.batches.uri).map_or(&[][..], Vec::as_slice))
         .collect();
     let (sources, episodes) = lineage_rows(staged, &old)?;
-    if orphans_possible {
+    if mode.orphans_possible {
         for s in staged {
             // Steps of this source left without a claim were written by a version
             // before claims and are an interrupted ingest's: remove them first.
@@ -366,7 +375,11 @@ mod tests {
                 batches: source(store, sha).await,
             });
         }
-        let outcomes = commit_batch(store, staged, orphans_possible).await;
+        let mode = BatchMode {
+            orphans_possible,
+            replace: false,
+        };
+        let outcomes = commit_batch(store, staged, mode).await;
         outcomes.into_iter().map(|(_, _, o)| o).collect()
     }
 

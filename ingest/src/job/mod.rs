@@ -6,6 +6,7 @@
 
 mod commit;
 mod discovery;
+mod known;
 mod options;
 mod report;
 mod stage;
@@ -13,7 +14,9 @@ mod staged;
 #[cfg(test)]
 mod testing;
 
-pub use discovery::{expand, expand_sources, has_extension};
+pub use crate::source_path::has_extension;
+pub use discovery::{expand, expand_sources};
+pub use known::{stored_as, StoredAs};
 pub use options::{CommitLimits, IngestOptions, DEFAULT_COMMIT_BYTES, DEFAULT_COMMIT_FILES};
 pub use report::{FileOutcome, IngestReport};
 
@@ -23,13 +26,9 @@ use crate::supersede;
 use commit::BatchCommitter;
 use discovery::{canonical_uri, hash_source, source_len};
 use indicatif::{ProgressBar, ProgressStyle};
-use raid_schemas::columns::episodes as e;
-use raid_schemas::layout::{EPISODES, STEPS};
-use raid_store::columns::strings;
-use raid_store::datafusion::prelude::SessionContext;
-use raid_store::output::query_read_only;
+use raid_schemas::layout::STEPS;
 use raid_store::session::has_uncommitted_steps;
-use raid_store::{SessionOptions, Store, StoreError};
+use raid_store::{SessionOptions, Store};
 use stage::{Stager, HASH_AHEAD};
 use staged::Prepared;
 use std::collections::HashSet;
@@ -50,7 +49,8 @@ pub async fn ingest_paths(
     let started = Instant::now();
     let files = expand_sources(paths, reader.as_ref())?;
     let ctx = store.session(SessionOptions::default()).await?;
-    let mut known = ingested_sources(&ctx).await?;
+    let sources = known::known_sources(&ctx).await?;
+    let mut known = sources.shas.clone();
     let orphans_possible = has_uncommitted_steps(&ctx).await?;
     if orphans_possible {
         // Rows of uncommitted episodes: perhaps a supersession a run did not finish.
@@ -64,11 +64,11 @@ pub async fn ingest_paths(
     // it comes, and each full batch of staged sources is committed on a task of its
     // own while the next one is staged. So hashing, decoding and encoding overlap,
     // and no source is ever held in memory whole.
-    let (hashed, hasher) = spawn_hasher(files, opts.shard);
-    let (mut decoded, decoder) = spawn_decoder(store, reader, hashed, opts, known.clone());
+    let (hashed, hasher) = spawn_hasher(reader.clone(), files, opts.shard);
+    let (mut decoded, decoder) = spawn_decoder(store, reader, hashed, opts, sources);
     let mut run = Run {
         files: Vec::new(),
-        batches: BatchCommitter::new(store, orphans_possible),
+        batches: BatchCommitter::new(store, orphans_possible, opts.replace),
         bytes: 0,
     };
     while let Some(p) = decoded.recv().await {
@@ -108,13 +108,14 @@ fn progress_bar(show: bool, files: &[PathBuf]) -> ProgressBar {
     b
 }
 
-/// A hashed file: its path, and its sha256 and length (or why it cannot be read).
-type Hashed = (PathBuf, std::io::Result<(String, u64)>);
+/// A hashed source: its path, and its sha256 and length (or why it cannot be read).
+type Hashed = (PathBuf, Result<(String, u64), IngestError>);
 
-/// The hashing stage: a thread that hashes `files` in order and hands on those
-/// `shard` owns, [`HASH_AHEAD`] at most ahead; it returns how many it left to
-/// other shards.
+/// The hashing stage: a thread that hashes `files` (the sources `reader` reads)
+/// in order and hands on those `shard` owns, [`HASH_AHEAD`] at most ahead; it
+/// returns how many it left to other shards.
 fn spawn_hasher(
+    reader: Arc<dyn SourceReader>,
     files: Vec<PathBuf>,
     shard: raid_schemas::Shard,
 ) -> (
@@ -125,7 +126,7 @@ fn spawn_hasher(
     let hasher = std::thread::spawn(move || {
         let mut others = 0;
         for path in files {
-            let hashed = hash_source(&path);
+            let hashed = hash_source(reader.as_ref(), &path);
             // A file that cannot be read has no sha256: every shard reports it.
             if matches!(&hashed, Ok((sha, _)) if !shard.owns(sha)) {
                 others += 1;
@@ -147,7 +148,7 @@ fn spawn_decoder(
     reader: Arc<dyn SourceReader>,
     hashed: std::sync::mpsc::Receiver<Hashed>,
     opts: &IngestOptions,
-    known: HashSet<String>,
+    known: known::Known,
 ) -> (
     tokio::sync::mpsc::Receiver<Prepared>,
     std::thread::JoinHandle<()>,
@@ -155,6 +156,7 @@ fn spawn_decoder(
     let (tx, rx) = tokio::sync::mpsc::channel::<Prepared>(1);
     let dataset = opts.dataset.clone();
     let uris = opts.uris.clone();
+    let replace = opts.replace;
     let stager = Stager {
         store: store.clone(),
         runtime: tokio::runtime::Handle::current(),
@@ -171,7 +173,7 @@ fn spawn_decoder(
                 (&path, hashed),
                 &uri,
                 dataset.as_deref(),
-                &known,
+                (&known, replace),
             );
             if tx.blocking_send(p).is_err() {
                 break;
@@ -246,21 +248,6 @@ impl Run {
     }
 }
 
-/// sha256 of every source already in the store.
-async fn ingested_sources(ctx: &SessionContext) -> Result<HashSet<String>, StoreError> {
-    let q = format!("SELECT DISTINCT {} FROM {EPISODES}", e::SOURCE_SHA256);
-    let mut known = HashSet::new();
-    for b in query_read_only(ctx, &q).await? {
-        known.extend(
-            strings(&b, e::SOURCE_SHA256)?
-                .iter()
-                .flatten()
-                .map(str::to_string),
-        );
-    }
-    Ok(known)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -268,7 +255,10 @@ mod tests {
     use crate::job::testing::{count, episode};
     use crate::source::{EpisodeSummary, SourceMeta, StepChunk, StepData};
     use deltalake::arrow::array::RecordBatch;
+    use raid_schemas::layout::EPISODES;
     use raid_schemas::EpisodeId;
+    use raid_store::columns::strings;
+    use raid_store::output::query_read_only;
     use raid_store::session::{RAW_SOURCES, RAW_STEPS};
     use serde_json::{json, Value};
     use std::collections::HashMap;
@@ -329,9 +319,18 @@ mod tests {
 
     /// Writes `text` to `path` and ingests it; its outcome.
     async fn ingest_log(store: &Store, path: &Path, text: &str) -> FileOutcome {
+        ingest_log_with(store, path, text, IngestOptions::default()).await
+    }
+
+    /// [`ingest_log`] with `opts`.
+    async fn ingest_log_with(
+        store: &Store,
+        path: &Path,
+        text: &str,
+        opts: IngestOptions,
+    ) -> FileOutcome {
         std::fs::write(path, text).unwrap();
         let paths = [path.to_path_buf()];
-        let opts = IngestOptions::default();
         let mut report = ingest_paths(store, Arc::new(GrowingLog), &paths, &opts)
             .await
             .unwrap();
@@ -490,21 +489,41 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn a_finished_source_is_never_superseded() {
+    async fn a_changed_source_is_refused_unless_it_replaces_its_old_version() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path().join("store").to_str().unwrap()).unwrap();
         let log = dir.path().join("robot.log");
         ingest_log(&store, &log, "15").await;
+        let old = strings_of(&store, "SELECT source_sha256 FROM episodes")
+            .await
+            .remove(0);
+        // Rewritten at the same path: never added beside its old version.
         let second = ingest_log(&store, &log, "25").await;
+        let FileOutcome::Failed(err) = &second else {
+            panic!("{second:?}")
+        };
+        let err = err.to_string();
         assert!(
-            matches!(&second, FileOutcome::Ingested { superseded, .. } if superseded.is_empty()),
-            "{second:?}"
+            err.contains("robot.log: changed since it was ingested") && err.contains("--replace"),
+            "{err}"
         );
         assert_eq!(
             count(&store, EPISODES).await,
-            2,
-            "a rewritten file is a new source"
+            1,
+            "the changed file added nothing"
         );
+        // With `replace` it supersedes the old version, as a finished log its salvage.
+        let opts = IngestOptions {
+            replace: true,
+            ..IngestOptions::default()
+        };
+        let third = ingest_log_with(&store, &log, "25", opts).await;
+        assert!(
+            matches!(&third, FileOutcome::Ingested { superseded, .. } if superseded == std::slice::from_ref(&old)),
+            "{third:?}"
+        );
+        assert_eq!(count(&store, EPISODES).await, 1, "never both");
+        assert_eq!(count(&store, RAW_STEPS).await, 25);
     }
 
     #[tokio::test]

@@ -18,6 +18,10 @@ pub struct IngestOptions {
     pub batch: CommitLimits,
     /// The part of the sources this run ingests: those whose sha256 it owns.
     pub shard: Shard,
+    /// Let a source whose bytes changed since it was ingested at its URI supersede
+    /// the old version (its episodes and all that derives from them are removed in
+    /// the commit that adds the new ones); without it such a source is refused.
+    pub replace: bool,
 }
 
 /// When a batch of staged sources is committed: once it holds `bytes` of staged data

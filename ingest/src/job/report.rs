@@ -15,8 +15,8 @@ pub enum FileOutcome {
         steps: usize,
         /// Version of `episodes` after the commit.
         version: u64,
-        /// sha256 of the salvaged sources at its URI that it superseded (their
-        /// rows removed).
+        /// sha256 of the earlier versions at its URI it superseded (salvaged, or
+        /// replaced), their rows removed.
         superseded: Vec<String>,
     },
     /// Its bytes (same sha256) are already in the store; nothing was written.
@@ -78,7 +78,7 @@ impl IngestReport {
             self.failed(),
             match superseding {
                 0 => String::new(),
-                n => format!("; {n} salvaged source(s) superseded by the finished file"),
+                n => format!("; {n} earlier version(s) superseded at their URI"),
             },
             match self.other_shards {
                 0 => String::new(),

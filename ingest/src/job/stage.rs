@@ -1,7 +1,7 @@
 //! The decoding step: a hashed file read with its steps going straight into
 //! uncommitted data files.
 
-use super::discovery::unreadable_reason;
+use super::known::Known;
 use super::staged::{Batches, Prepared, Staging};
 use crate::batches::{episodes_batch, sources_batch, SourceInfo};
 use crate::error::{arrow_error, IngestError};
@@ -10,7 +10,6 @@ use crate::step_files::StepFiles;
 use raid_schemas::layout::STEPS;
 use raid_schemas::EpisodeId;
 use raid_store::{StagedFiles, Store};
-use std::collections::HashSet;
 use std::path::Path;
 
 /// Files hashed ahead of the decoder: enough to keep it fed, few enough that a
@@ -27,14 +26,16 @@ pub(super) struct Stager {
 }
 
 impl Stager {
-    /// Decodes and stages one hashed file, unless its bytes are `known`.
+    /// Decodes and stages one hashed file, unless its bytes are `known`; a source
+    /// at a known URI whose bytes changed is refused unless `replace` (then it
+    /// supersedes the old version when it commits).
     pub(super) fn prepare(
         &self,
         reader: &dyn SourceReader,
-        (path, hashed): (&Path, std::io::Result<(String, u64)>),
+        (path, hashed): (&Path, Result<(String, u64), IngestError>),
         uri: &str,
         dataset: Option<&str>,
-        known: &HashSet<String>,
+        (known, replace): (&Known, bool),
     ) -> Prepared {
         let file = path.display().to_string();
         let (sha256, bytes) = match hashed {
@@ -44,15 +45,20 @@ impl Stager {
                     path: path.to_path_buf(),
                     sha256: String::new(),
                     bytes: 0,
-                    content: Err(IngestError::Unreadable {
-                        file,
-                        message: unreadable_reason(path, &e),
-                    }),
+                    content: Err(e),
                 }
             }
         };
-        let content = if known.contains(&sha256) {
+        let changed = known.changed_from(uri, &sha256).filter(|_| !replace);
+        let content = if known.shas.contains(&sha256) {
             Ok(None)
+        } else if let Some(old) = changed {
+            Err(IngestError::Changed {
+                file,
+                old: old.sha256.clone(),
+                new: sha256.clone(),
+                dataset: old.dataset.clone(),
+            })
         } else {
             let src = SourceInfo {
                 uri: uri.to_string(),
