@@ -17,7 +17,7 @@ use std::collections::HashMap;
 use std::sync::OnceLock;
 
 /// Episode attribute recording the match: a list of [`InitStateRef`].
-pub const ATTR: &str = "benchmark_init_states";
+pub const ATTR: &str = raid_schemas::columns::episodes::ATTRS_INIT_STATES;
 /// Demo attribute of a simulator recording: the init state it was reset to.
 pub const INDEX_ATTR: &str = "init_state_index";
 /// Demo attribute holding the demo's first simulator state.

@@ -27,8 +27,10 @@ pub enum InteropError {
         /// The store's error (it holds the SQL engine's words).
         error: StoreError,
     },
-    /// The output folder may not be written (it lies inside the store).
-    #[error("{error}")]
+    /// The output folder may not be written (it lies inside the store, is a file,
+    /// or holds something: an export never overwrites), or could not be renamed
+    /// into place.
+    #[error("--out {error}")]
     Out {
         /// The store's refusal, naming the path and the store.
         error: StoreError,
@@ -49,12 +51,6 @@ pub enum InteropError {
     Bank {
         /// The bank stage's error (it names the reference).
         error: BankError,
-    },
-    /// The output folder exists and holds something: an export never overwrites.
-    #[error("--out {}: exists and is not empty; an export writes a new folder", path.display())]
-    OutNotEmpty {
-        /// The folder asked for.
-        path: PathBuf,
     },
     /// A file or folder of the export could not be written (or read back).
     #[error("{}: {error}", path.display())]
@@ -101,6 +97,16 @@ pub enum InteropError {
         camera: String,
         /// The encoder's error.
         error: image::ImageError,
+    },
+    /// A rate factor the chosen video encoder does not honour.
+    #[error("--crf {crf}: {codec} takes {} to {}", range.start(), range.end())]
+    Crf {
+        /// The codec asked for.
+        codec: &'static str,
+        /// The rate factor asked for.
+        crf: u8,
+        /// What the codec takes.
+        range: std::ops::RangeInclusive<u8>,
     },
     /// The selection holds no episode.
     #[error("nothing to export: {selection} selects no episode")]
@@ -221,6 +227,31 @@ impl From<deltalake::datafusion::error::DataFusionError> for InteropError {
 }
 
 impl InteropError {
+    /// The error with each file path it names mapped through `shown` (a path in
+    /// the staging folder becomes the path it has under `--out`).
+    pub fn relocated(self, shown: impl Fn(&std::path::Path) -> PathBuf) -> Self {
+        match self {
+            InteropError::Io { path, error } => InteropError::Io {
+                path: shown(&path),
+                error,
+            },
+            InteropError::Parquet { path, error } => InteropError::Parquet {
+                path: shown(&path),
+                error,
+            },
+            InteropError::Ffmpeg {
+                path,
+                program,
+                message,
+            } => InteropError::Ffmpeg {
+                path: shown(&path),
+                program,
+                message,
+            },
+            other => other,
+        }
+    }
+
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, error: std::io::Error) -> Self {
         InteropError::Io {

@@ -30,6 +30,9 @@ pub mod episodes {
     /// Raw demo attributes as a JSON object (the file's are in `sources.attrs`;
     /// stores ingested before the `sources` table keep them here under `file`).
     pub const ATTRS: &str = "attrs";
+    /// The key in `attrs` of the LIBERO benchmark init states the episode started
+    /// from (a list of `{suite, task, index, by}`), as ingest matched them.
+    pub const ATTRS_INIT_STATES: &str = "benchmark_init_states";
 }
 
 /// Columns of the `sources` table (one row per ingested source file).

@@ -226,6 +226,7 @@ mod tests {
                 task_index: Some(0),
                 source_uri: "f".into(),
                 demo_key: "demo_0".into(),
+                init_states: serde_json::Value::Null,
             },
             n,
             action: (0..n * 7).map(|v| v as f32).collect(),

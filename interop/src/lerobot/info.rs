@@ -11,6 +11,7 @@ use super::layout::{
 };
 use super::select::Provenance;
 use super::video::codec_name;
+use raid_schemas::columns::episodes::ATTRS_INIT_STATES as INIT_STATES_KEY;
 use serde_json::{json, Value};
 
 /// The counts `info.json` records.
@@ -61,8 +62,20 @@ fn features(layout: &Layout) -> Ordered {
     f
 }
 
-/// The `raidstore` object: provenance, episode ids, conventions, column sources.
-fn raidstore(layout: &Layout, provenance: &Provenance, episode_ids: &[String]) -> Value {
+/// The exported episodes, in episode-index order.
+#[derive(Debug, Clone, Copy)]
+pub struct Exported<'a> {
+    /// Their ids in the store.
+    pub ids: &'a [String],
+    /// The LIBERO benchmark init states each started from, as the store recorded
+    /// them (null where it recorded none): `ingest lerobot` reads them back, so
+    /// `eval` still refuses the init states the demos started from.
+    pub init_states: &'a [Value],
+}
+
+/// The `raidstore` object: provenance, episode ids and init states, conventions,
+/// column sources.
+fn raidstore(layout: &Layout, provenance: &Provenance, episodes: Exported<'_>) -> Value {
     let cameras: serde_json::Map<String, Value> = layout
         .cameras
         .iter()
@@ -87,7 +100,8 @@ fn raidstore(layout: &Layout, provenance: &Provenance, episode_ids: &[String]) -
     json!({
         "exported_by": format!("raidstore {}", env!("CARGO_PKG_VERSION")),
         "provenance": provenance,
-        "episode_ids": episode_ids,
+        "episode_ids": episodes.ids,
+        INIT_STATES_KEY: episodes.init_states,
         "image_convention": layout.image_convention,
         "columns": {
             "cameras": cameras,
@@ -104,7 +118,7 @@ pub fn info_json(
     totals: Totals,
     robot_type: Option<&str>,
     provenance: &Provenance,
-    episode_ids: &[String],
+    episodes: Exported<'_>,
 ) -> String {
     let mut info = Ordered::default();
     info.push("codebase_version", CODEBASE_VERSION)
@@ -127,6 +141,6 @@ pub fn info_json(
             },
         )
         .push_object("features", features(layout))
-        .push("raidstore", raidstore(layout, provenance, episode_ids));
+        .push("raidstore", raidstore(layout, provenance, episodes));
     info.to_pretty()
 }

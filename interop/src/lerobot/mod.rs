@@ -22,7 +22,6 @@ mod info;
 mod json;
 pub mod layout;
 pub mod options;
-mod out;
 mod png;
 pub mod read;
 mod select;
@@ -45,6 +44,7 @@ use raid_schemas::short_id;
 use raid_store::columns::strings;
 use raid_store::output::query_read_only;
 use raid_store::session::sql_in_list;
+use raid_store::user_dir::StagedDir;
 use raid_store::{SessionOptions, Store};
 use read::{read_episode, EpisodeData};
 use sink::{layout_of, Sink, Written};
@@ -119,20 +119,52 @@ pub async fn export_lerobot(
     opts: &ExportOptions,
 ) -> Result<ExportReport, InteropError> {
     let started = Instant::now();
-    raid_store::user_file::check_output_path(store, &opts.out)
+    if let Some(range) = opts.video.crf_range().filter(|r| !r.contains(&opts.crf)) {
+        return Err(InteropError::Crf {
+            codec: opts.video.as_str(),
+            crf: opts.crf,
+            range,
+        });
+    }
+    let staging =
+        StagedDir::begin(store, &opts.out).map_err(|error| InteropError::Out { error })?;
+    // Messages name the files as they will be under --out, not the staging folder.
+    let written = write_dataset(store, &selection, opts, staging.dir())
+        .await
+        .map_err(|e| e.relocated(|p| staging.shown(p)))?;
+    let out = staging
+        .commit()
         .map_err(|error| InteropError::Out { error })?;
-    let staging = out::Staging::begin(&opts.out)?;
+    Ok(ExportReport {
+        out,
+        seconds: started.elapsed().as_secs_f64(),
+        ..written
+    })
+}
+
+/// Writes the export of `selection` into `root`; the report's `out` is `root`.
+async fn write_dataset(
+    store: &Store,
+    selection: &Selection,
+    opts: &ExportOptions,
+    root: &Path,
+) -> Result<ExportReport, InteropError> {
     let ctx = store
         .session(SessionOptions {
             batch_size: Some(256),
             ..Default::default()
         })
         .await?;
-    let chosen = select::choose(store, &ctx, &selection).await?;
+    let chosen = select::choose(store, &ctx, selection).await?;
     let ids: Vec<String> = chosen
         .episodes
         .iter()
         .map(|m| m.episode_id.clone())
+        .collect();
+    let init_states: Vec<serde_json::Value> = chosen
+        .episodes
+        .iter()
+        .map(|m| m.init_states.clone())
         .collect();
     let feats = match opts.with_features {
         true => match feature_specs(store, &ctx, &ids).await? {
@@ -142,10 +174,9 @@ pub async fn export_lerobot(
         false => Vec::new(),
     };
     let (layout, mut written) =
-        write_episodes(ctx.clone(), chosen.episodes, feats, staging.dir(), opts).await?;
+        write_episodes(ctx.clone(), chosen.episodes, feats, root, opts).await?;
     let frames = written.frames;
     let from_table = action_from_table(&ctx, &ids, &layout, frames, &mut written.stats).await?;
-    let root = staging.dir();
     written.tasks.write(&root.join(TASKS_FILE))?;
     episodes::write_episodes(&root.join(EPISODES_FILE), &layout, &written.records)?;
     let stats = stats::stats_json(&layout.stat_keys(), &written.stats);
@@ -163,13 +194,14 @@ pub async fn export_lerobot(
         totals,
         opts.robot_type.as_deref(),
         &chosen.provenance,
-        &ids,
+        info::Exported {
+            ids: &ids,
+            init_states: &init_states,
+        },
     );
     write_text(&root.join(INFO_FILE), &info)?;
-    let bytes = dir_size(root);
-    let out = staging.commit()?;
     Ok(ExportReport {
-        out,
+        out: root.to_path_buf(),
         episodes: totals.episodes,
         frames: totals.frames,
         tasks: totals.tasks,
@@ -178,8 +210,8 @@ pub async fn export_lerobot(
         video: opts.video,
         provenance: chosen.provenance,
         action_stats_from_table: from_table,
-        bytes,
-        seconds: started.elapsed().as_secs_f64(),
+        bytes: dir_size(root),
+        seconds: 0.0,
     })
 }
 

@@ -95,13 +95,24 @@ pub enum VideoCodec {
     /// AV1 MP4 through libsvtav1, with lerobot's own writer's settings.
     #[default]
     Av1,
-    /// H.264 MP4 through libx264 (g=2, crf=30, yuv420p, as lerobot's `h264`).
+    /// H.264 MP4 through libx264 (g=2, yuv420p, as lerobot's `h264`, at `--crf`).
     H264,
     /// No video: `image` features, one PNG per frame inside the data Parquet.
     None,
 }
 
 impl VideoCodec {
+    /// The rate factors the encoder honours: libx264 takes 0 (lossless) to 51;
+    /// FFmpeg's libsvtav1 wrapper reads 0 as "unset" (its default quality, lower
+    /// than crf 20's), so AV1 takes 1 to 63; PNG frames have none.
+    pub fn crf_range(self) -> Option<std::ops::RangeInclusive<u8>> {
+        match self {
+            VideoCodec::Av1 => Some(1..=63),
+            VideoCodec::H264 => Some(0..=51),
+            VideoCodec::None => None,
+        }
+    }
+
     /// The name on the command line.
     pub fn as_str(self) -> &'static str {
         match self {

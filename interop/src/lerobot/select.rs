@@ -15,6 +15,7 @@ use raid_store::output::query_read_only;
 use raid_store::session::{sql_in_list, sql_literal};
 use raid_store::{Store, StoreError};
 use serde::Serialize;
+use serde_json::Value;
 use std::collections::HashMap;
 
 /// One episode to export, as its `episodes` row describes it.
@@ -36,6 +37,9 @@ pub struct EpisodeMeta {
     pub source_uri: String,
     /// Demo key inside the source.
     pub demo_key: String,
+    /// The LIBERO benchmark init states it started from, as ingest recorded them
+    /// (`attrs.benchmark_init_states`; null when none were).
+    pub init_states: Value,
 }
 
 /// Where the exported episodes came from, as `info.json` records it.
@@ -180,7 +184,7 @@ async fn bank_episodes(
 /// The `episodes` rows matching the SQL condition `cond`.
 async fn episode_rows(ctx: &SessionContext, cond: &str) -> Result<Vec<EpisodeMeta>, InteropError> {
     let q = format!(
-        "SELECT {id}, {lang}, {fps}, {n}, {conv}, {task}, {uri}, {demo} FROM {EPISODES} WHERE {cond}",
+        "SELECT {id}, {lang}, {fps}, {n}, {conv}, {task}, {uri}, {demo}, {attrs} FROM {EPISODES} WHERE {cond}",
         id = e::EPISODE_ID,
         lang = e::LANGUAGE,
         fps = e::FPS,
@@ -189,6 +193,7 @@ async fn episode_rows(ctx: &SessionContext, cond: &str) -> Result<Vec<EpisodeMet
         task = e::TASK_INDEX,
         uri = e::SOURCE_URI,
         demo = e::DEMO_KEY,
+        attrs = e::ATTRS,
     );
     let mut out = Vec::new();
     for b in query_read_only(ctx, &q).await? {
@@ -205,6 +210,13 @@ fn rows_of(b: &RecordBatch) -> Result<Vec<EpisodeMeta>, StoreError> {
         strings(b, e::IMAGE_CONVENTION)?,
     );
     let (uri, demo) = (strings(b, e::SOURCE_URI)?, strings(b, e::DEMO_KEY)?);
+    let attrs = strings(b, e::ATTRS)?;
+    let init_states = |i: usize| {
+        serde_json::from_str::<Value>(attrs.value(i))
+            .ok()
+            .and_then(|a| a.get(e::ATTRS_INIT_STATES).cloned())
+            .unwrap_or(Value::Null)
+    };
     let (n, task) = (i64s(b, e::N_STEPS)?, i64s(b, e::TASK_INDEX)?);
     let fps_col = b
         .column_by_name(e::FPS)
@@ -226,6 +238,7 @@ fn rows_of(b: &RecordBatch) -> Result<Vec<EpisodeMeta>, StoreError> {
             task_index: (!task.is_null(i)).then(|| task.value(i)),
             source_uri: uri.value(i).to_string(),
             demo_key: demo.value(i).to_string(),
+            init_states: init_states(i),
         })
         .collect())
 }
@@ -262,6 +275,7 @@ mod tests {
             task_index: task,
             source_uri: uri.into(),
             demo_key: demo.into(),
+            init_states: Value::Null,
         }
     }
 

@@ -9,7 +9,7 @@ use raid_ingest::synth::{SynthOptions, DATASET};
 use raid_ingest::{ingest_paths, IngestOptions, LiberoReader};
 use raid_interop::{export_lerobot, ExportOptions, InteropError, Selection, Split, VideoCodec};
 use raid_store::columns::{f32_matrix, i64s};
-use raid_store::Store;
+use raid_store::{Store, StoreError};
 use raid_testkit::{featurised_store, small_synth, store_with_bank};
 use serde_json::Value;
 use std::path::Path;
@@ -485,7 +485,23 @@ async fn bad_requests_are_refused_and_leave_nothing() {
     let err = export_lerobot(&store, sel(None), &ExportOptions::new(&full))
         .await
         .unwrap_err();
-    assert!(matches!(err, InteropError::OutNotEmpty { .. }), "{err}");
+    assert!(
+        matches!(
+            &err,
+            InteropError::Out {
+                error: StoreError::OutputNotEmpty { .. }
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().starts_with("--out "), "{err}");
+    assert!(err.to_string().contains("exists and is not empty"), "{err}");
+    // A file as --out is told as a file.
+    let err = export_lerobot(&store, sel(None), &ExportOptions::new(full.join("x")))
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("is a file, not a folder"), "{err}");
     // A selection of nothing, and bad SQL: no folder appears, nothing is left beside.
     let out = root.path().join("none");
     let err = export_lerobot(
@@ -523,10 +539,14 @@ async fn bad_requests_are_refused_and_leave_nothing() {
     let err = export_lerobot(&store, sel(None), &ExportOptions::new(&inside))
         .await
         .unwrap_err();
-    assert!(
-        err.to_string().contains("inside") || err.to_string().contains("store"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("it is inside the store"), "{err}");
+    // A missing folder followed by `..` does not get around that.
+    let sneaky = root.path().join("nosuch/../store/tables/evil");
+    let err = export_lerobot(&store, sel(None), &ExportOptions::new(&sneaky))
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("it is inside the store"), "{err}");
+    assert!(!root.path().join("nosuch").exists());
     // FFmpeg failing mid-export: the error names the program and the video.
     let mut opts = ExportOptions::new(&out);
     opts.ffmpeg = Some("false".into());
@@ -534,6 +554,8 @@ async fn bad_requests_are_refused_and_leave_nothing() {
         .await
         .unwrap_err();
     assert!(err.to_string().contains("encoding with `false`"), "{err}");
+    let named = format!("{}/videos/", out.display());
+    assert!(err.to_string().contains(&named), "names --out: {err}");
     assert!(!out.exists());
     let mut left: Vec<String> = std::fs::read_dir(root.path())
         .unwrap()
