@@ -38,9 +38,9 @@ pub struct LerobotArgs {
     /// none (PNG images in the data files).
     #[arg(long, default_value = "av1")]
     video: VideoCodec,
-    /// Video quality: the encoder's constant rate factor, lower keeps more (20 keeps
-    /// every frame of the LIBERO fixture above 35 dB PSNR; lerobot's own 30 takes
-    /// 0.7x the bytes, 32-34 dB on the worst frame).
+    /// Video quality: the encoder's constant rate factor, lower keeps more: av1 takes
+    /// 1-63, h264 0-51 (0 lossless). 20 keeps every frame of the LIBERO fixture above
+    /// 35 dB PSNR; lerobot's own 30 takes 0.7x the bytes, 32-34 dB on the worst frame.
     #[arg(long, default_value_t = raid_interop::DEFAULT_CRF, value_parser = clap::value_parser!(u8).range(0..=63))]
     crf: u8,
     /// Also write the feature columns (`feat_<encoder>_<camera>`).

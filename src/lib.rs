@@ -8,6 +8,7 @@ pub mod cli;
 pub mod cluster_cli;
 pub mod export_cli;
 pub mod features_cli;
+pub mod flags;
 pub mod forward;
 pub mod ingest_cli;
 pub mod limits_cli;

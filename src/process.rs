@@ -48,12 +48,15 @@ pub fn block_on<T>(future: impl std::future::Future<Output = Result<T>>) -> Resu
 /// Logs to standard error. The Delta kernel logs each error it returns (with a
 /// backtrace under RUST_BACKTRACE), and delta-rs's writer warns beside the error it
 /// returns when it cannot abort a failed upload (a read-only store): the error,
-/// printed in one line, says it all unless RAIDSTORE_LOG asks for more.
+/// printed in one line, says it all unless RAIDSTORE_LOG asks for more. delta-rs
+/// logs every lost commit race as an error; the store retries it (and says so at
+/// info level), and only a race it cannot win reaches the user, as its error.
 fn init_logging() {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("RAIDSTORE_LOG").unwrap_or_else(|_| {
-                "warn,raid_service=info,buoyant_kernel=off,deltalake_core::datafile::writer=error"
+                "warn,raid_service=info,buoyant_kernel=off,deltalake_core::datafile::writer=error,\
+                 deltalake_core::kernel::transaction=off"
                     .into()
             }),
         )

@@ -113,9 +113,19 @@ pub enum GrpoError {
     /// A checkpoint could not be read or run.
     #[error(transparent)]
     Train(#[from] TrainError),
-    /// `--resume` cannot continue that run.
-    #[error("cannot resume: {0}")]
-    Resume(#[from] ResumeError),
+    /// `--resume` cannot continue that run (the reason in the message, not as
+    /// `source()`, so the printed chain says it once).
+    #[error("cannot resume: {error}")]
+    Resume {
+        /// Why.
+        error: ResumeError,
+    },
+}
+
+impl From<ResumeError> for GrpoError {
+    fn from(error: ResumeError) -> Self {
+        GrpoError::Resume { error }
+    }
 }
 
 /// Why `--resume` cannot continue a GRPO run.
@@ -135,12 +145,12 @@ pub enum ResumeError {
         now: String,
     },
     /// The run's manifest holds no readable GRPO configuration.
-    #[error("run {run}: config: {source}")]
+    #[error("run {run}: config: {error}")]
     Config {
         /// Id of the run it concerns.
         run: String,
         /// Why the manifest's `config` is no [`crate::grpo::GrpoConfig`].
-        source: serde_json::Error,
+        error: serde_json::Error,
     },
     /// The flags differ from those the run was made with.
     #[error("run {run} was made with another configuration: {}", .differences.join("; "))]
@@ -151,12 +161,12 @@ pub enum ResumeError {
         differences: Vec<String>,
     },
     /// The manifest lists no single checkpoint generation.
-    #[error("run {run}: {source}")]
+    #[error("run {run}: {error}")]
     Generation {
         /// Id of the run it concerns.
         run: String,
         /// How the manifest's files are spread.
-        source: GenerationError,
+        error: GenerationError,
     },
     /// A file the manifest lists is not in the run folder.
     #[error("{0} is missing")]
@@ -165,18 +175,18 @@ pub enum ResumeError {
     #[error("{0} does not hash to what the manifest lists")]
     Hash(String),
     /// The per-update log does not parse.
-    #[error("{}: {source}", crate::grpo::files::LOG)]
+    #[error("{}: {error}", crate::grpo::files::LOG)]
     Log {
         /// serde's reason.
-        source: serde_json::Error,
+        error: serde_json::Error,
     },
     /// The optimizer file is no safetensors file.
-    #[error("{path}: {source:?}")]
+    #[error("{path}: {error:?}")]
     Safetensors {
         /// The file's path in the store.
         path: String,
         /// What safetensors says.
-        source: safetensors::SafeTensorError,
+        error: safetensors::SafeTensorError,
     },
     /// A tensor of the optimizer file is not f32.
     #[error("{path}: `{name}` is not F32")]

@@ -1,7 +1,8 @@
 //! Where the workers come from: their Python sources are compiled into the binary
 //! and unpacked into a private folder at start-up, so an installed `raidstore`
 //! needs no checkout; the interpreter is `RAIDSTORE_SIM_PYTHON`, else the project's
-//! `.venv-sim`, else `python3`.
+//! `.venv-sim` (in the working directory, or in a folder above the binary, as
+//! `target/release/raidstore` lies in the checkout that made it), else `python3`.
 
 use crate::worker::WorkerSpec;
 use std::io;
@@ -121,7 +122,7 @@ fn render_threads(cores: usize, workers: usize) -> usize {
 }
 
 /// The interpreter to run workers with: `explicit`, else `RAIDSTORE_SIM_PYTHON`, else
-/// `.venv-sim/bin/python` if it exists, else `python3`.
+/// the first `.venv-sim/bin/python` of [`venv_places`] that exists, else `python3`.
 pub fn python(explicit: Option<&Path>) -> PathBuf {
     if let Some(p) = explicit {
         return p.to_path_buf();
@@ -129,11 +130,28 @@ pub fn python(explicit: Option<&Path>) -> PathBuf {
     if let Some(p) = std::env::var_os(PYTHON_ENV) {
         return PathBuf::from(p);
     }
-    let venv = Path::new(DEFAULT_VENV_PYTHON);
-    if venv.exists() {
-        return venv.to_path_buf();
+    venv_places()
+        .into_iter()
+        .find(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from("python3"))
+}
+
+/// Where the simulator's venv is looked for: `.venv-sim/bin/python` in the
+/// working directory, then in each folder above the running binary.
+pub fn venv_places() -> Vec<PathBuf> {
+    let mut places = vec![PathBuf::from(DEFAULT_VENV_PYTHON)];
+    if let Ok(exe) = std::env::current_exe() {
+        places.extend(exe.ancestors().skip(1).map(|d| d.join(DEFAULT_VENV_PYTHON)));
     }
-    PathBuf::from("python3")
+    places
+}
+
+/// [`venv_places`] as a message says them (the working directory's, and the
+/// folders above the binary).
+pub fn venv_places_text() -> String {
+    let exe =
+        std::env::current_exe().map_or_else(|_| "the binary".into(), |e| e.display().to_string());
+    format!("{DEFAULT_VENV_PYTHON} in the working directory or in a folder above {exe}")
 }
 
 #[cfg(test)]

@@ -77,9 +77,9 @@ pub(crate) async fn resume(
         .into());
     }
     let saved: GrpoConfig =
-        serde_json::from_value(m.config.clone()).map_err(|source| ResumeError::Config {
+        serde_json::from_value(m.config.clone()).map_err(|error| ResumeError::Config {
             run: id.into(),
-            source,
+            error,
         })?;
     let differences = saved.differences(c);
     if !differences.is_empty() {
@@ -172,9 +172,9 @@ fn curves(id: &str, log: &[UpdateRecord]) -> Result<Vec<(&'static str, Vec<u8>)>
 /// file against the manifest's sha256.
 async fn read_state(store: &Store, id: &str, m: &RunManifest) -> Result<SavedState, GrpoError> {
     let dir = run_dir(id);
-    let generation = generation(m).map_err(|source| ResumeError::Generation {
+    let generation = generation(m).map_err(|error| ResumeError::Generation {
         run: id.into(),
-        source,
+        error,
     })?;
     let read = |name: &'static str| {
         let dir = dir.clone();
@@ -201,15 +201,15 @@ async fn read_state(store: &Store, id: &str, m: &RunManifest) -> Result<SavedSta
         best_reward: weights(read(BEST_REWARD).await?)?,
         best_success: weights(read(BEST_SUCCESS).await?)?,
         optimizer: f32_tensors(&opt, &opt_path)?,
-        log: serde_json::from_slice(&log).map_err(|source| ResumeError::Log { source })?,
+        log: serde_json::from_slice(&log).map_err(|error| ResumeError::Log { error })?,
     })
 }
 
 /// Every f32 tensor of a safetensors file.
 fn f32_tensors(bytes: &[u8], path: &str) -> Result<Tensors, ResumeError> {
-    let st = SafeTensors::deserialize(bytes).map_err(|source| ResumeError::Safetensors {
+    let st = SafeTensors::deserialize(bytes).map_err(|error| ResumeError::Safetensors {
         path: path.into(),
-        source,
+        error,
     })?;
     let mut out = BTreeMap::new();
     for (name, view) in st.tensors() {

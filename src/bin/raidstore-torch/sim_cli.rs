@@ -116,10 +116,10 @@ pub struct CollectArgs {
     #[arg(long)]
     hdf5_out: Option<PathBuf>,
     /// Step limit of one episode.
-    #[arg(long, default_value_t = DEFAULT_STEP_LIMIT)]
+    #[arg(long, default_value_t = DEFAULT_STEP_LIMIT, value_parser = raidstore::flags::positive)]
     step_limit: usize,
     /// Dataset name in the store.
-    #[arg(long, default_value = SCRIPTED_DATASET)]
+    #[arg(long, default_value = SCRIPTED_DATASET, value_parser = raidstore::flags::name)]
     dataset: String,
     #[command(flatten)]
     shard: ShardArgs,
@@ -137,7 +137,7 @@ pub struct EvalArgs {
     #[command(flatten)]
     sim: SimArgs,
     /// Step limit after the warm-up (default: 220 spatial, 280 object, 300 goal, 520 libero_10).
-    #[arg(long)]
+    #[arg(long, value_parser = raidstore::flags::positive)]
     max_steps: Option<usize>,
     /// World model of f_{t+1}: knn, forward:RUN or onnx:SPEC.
     #[arg(long, default_value = "knn")]
@@ -350,7 +350,7 @@ fn print_ingested(ingested: Option<&Ingested>) -> Result<()> {
         note!("nothing to ingest");
         return Ok(());
     };
-    raidstore::ingest_cli::print_ingested(report, *stats_added)
+    raidstore::ingest_cli::print_ingested(report, *stats_added, &Default::default())
 }
 
 /// Runs `raidstore eval`.
