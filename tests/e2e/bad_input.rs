@@ -223,3 +223,29 @@ fn nan_or_inf_in_proprio_is_refused() {
         refused(d.path(), &p, &[&expected, "at step 3, dim 1"]);
     }
 }
+
+#[test]
+fn an_external_link_into_another_file_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    // The actions live in another file; the demo group links to them.
+    let other = d.path().join("elsewhere.h5");
+    let f = h5_for_editing().create(&other).unwrap();
+    f.new_dataset::<f64>()
+        .shape(vec![25, 7])
+        .create("actions")
+        .unwrap()
+        .write_raw(&vec![0.0f64; 25 * 7])
+        .unwrap();
+    drop(f);
+    let p = edit(d.path(), "linked_demo.hdf5", |f| {
+        let g = f.group("data/demo_0").unwrap();
+        g.unlink("actions").unwrap();
+        g.link_external(other.to_str().unwrap(), "/actions", "actions")
+            .unwrap();
+    });
+    refused(
+        d.path(),
+        &p,
+        &["data/demo_0/actions", "an external link into another file"],
+    );
+}

@@ -133,7 +133,7 @@ fn two_copies_in_one_run_land_once_and_leave_no_stray_file() {
 }
 
 #[test]
-fn changed_file_with_same_name_is_a_new_source() {
+fn a_changed_file_at_a_known_path_is_refused_until_it_replaces_the_old() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store").display().to_string();
     let (path, f) = fixture_copy(dir.path(), "task0_demo.hdf5");
@@ -147,16 +147,35 @@ fn changed_file_with_same_name_is_a_new_source() {
         r[0] = 1;
         ds.write_raw(&r).unwrap();
     }
-    ok(&store, &["ingest", "libero", &p]);
+    // Added beside the old version, each demo would be in the store twice.
+    assert_refused(
+        &store,
+        &["ingest", "libero", &p],
+        &path,
+        &["changed since it was ingested", "--replace"],
+    );
+    let old = sql_json(
+        &store,
+        "SELECT DISTINCT source_sha256 AS s FROM episodes",
+        &[],
+    );
+    let said = ok(&store, &["ingest", "libero", &p, "--replace"]);
+    assert!(said.contains("superseded"), "{said}");
     let rows = sql_json(
         &store,
-        "SELECT count(DISTINCT source_sha256) AS n, count(*) AS e FROM episodes",
+        "SELECT count(DISTINCT source_sha256) AS n, count(*) AS e, min(source_sha256) AS s FROM episodes",
         &[],
     );
     assert_eq!(
         (rows[0]["n"].as_i64(), rows[0]["e"].as_i64()),
-        (Some(2), Some(4))
+        (Some(1), Some(2))
     );
+    assert_ne!(
+        rows[0]["s"], old[0]["s"],
+        "the new version replaced the old"
+    );
+    let n = sql_json(&store, "SELECT count(*) AS n FROM steps", &[]);
+    assert_eq!(n[0]["n"], 50, "the old version's steps went with it");
 }
 
 #[test]

@@ -20,6 +20,7 @@ mod ingest_libero;
 mod ingest_mcap;
 mod previous_store;
 mod rebuild;
+mod refusals;
 mod s3_store;
 mod seen_init_states;
 mod serve;

@@ -33,15 +33,11 @@ fn fixture_with_known_starts(dir: &std::path::Path) -> PathBuf {
     path
 }
 
-#[test]
-fn eval_refuses_the_init_states_the_banks_demos_started_from() {
-    let dir = tempfile::tempdir().unwrap();
-    let file = fixture_with_known_starts(dir.path());
-    let store = dir.path().join("store").display().to_string();
-    ok(&store, &["ingest", "libero", &file.display().to_string()]);
-    // Ingest recorded where each demo started.
+/// Checks that `store`'s two episodes (of [`fixture_with_known_starts`]) record
+/// where they started: init state 7 by its state, 3 by its index.
+fn assert_starts_recorded(store: &str) {
     let rows = sql_json(
-        &store,
+        store,
         "SELECT demo_key, attrs FROM episodes ORDER BY demo_key",
         &[],
     );
@@ -53,6 +49,16 @@ fn eval_refuses_the_init_states_the_banks_demos_started_from() {
     let at = |index: usize, by: &str| serde_json::json!([{ "suite": "libero_spatial", "task": 0, "index": index, "by": by }]);
     assert_eq!(started(0), at(7, "init_state"));
     assert_eq!(started(1), at(3, "init_state_index"));
+}
+
+#[test]
+fn eval_refuses_the_init_states_the_banks_demos_started_from() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = fixture_with_known_starts(dir.path());
+    let store = dir.path().join("store").display().to_string();
+    ok(&store, &["ingest", "libero", &file.display().to_string()]);
+    // Ingest recorded where each demo started.
+    assert_starts_recorded(&store);
 
     ok(&store, &["features"]);
     ok(
@@ -113,4 +119,68 @@ fn eval_refuses_the_init_states_the_banks_demos_started_from() {
         "--allow-seen-init-states",
     ]));
     assert!(!err.contains(refused), "{err}");
+}
+
+#[test]
+fn a_round_trip_through_lerobot_keeps_the_init_states_the_demos_started_from() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = fixture_with_known_starts(dir.path());
+    let store = dir.path().join("store").display().to_string();
+    ok(&store, &["ingest", "libero", &file.display().to_string()]);
+    let exported = dir.path().join("exported").display().to_string();
+    ok(
+        &store,
+        &[
+            "export",
+            "lerobot",
+            "--dataset",
+            "libero_spatial",
+            "--video",
+            "none",
+            "--out",
+            &exported,
+        ],
+    );
+    let back = dir.path().join("back").display().to_string();
+    ok(
+        &back,
+        &["ingest", "lerobot", &exported, "--dataset", "roundtrip"],
+    );
+    assert_starts_recorded(&back);
+    // A bank and a run on the imported demos: eval still refuses their init states.
+    ok(&back, &["features"]);
+    ok(&back, &["bank", "build", "rt", "--dataset", "roundtrip"]);
+    let trained: serde_json::Value = serde_json::from_str(&ok(
+        &back,
+        &["train", "--bank", "rt", "--epochs", "1", "--json"],
+    ))
+    .unwrap();
+    let run_id = trained["id"].as_str().unwrap();
+    let out = run(
+        &back,
+        &[
+            "eval",
+            "--run",
+            run_id,
+            "--tasks",
+            "0",
+            "--workers",
+            "1",
+            "--max-steps",
+            "1",
+            "--python",
+            "/nonexistent/python",
+            "--init-states",
+            "0-9",
+        ],
+    );
+    let err = stderr(&out);
+    assert!(!out.status.success(), "{err}");
+    for want in [
+        "would be evaluated from",
+        "libero_spatial task 0, init state 3: bank rt@",
+        "libero_spatial task 0, init state 7: bank rt@",
+    ] {
+        assert!(err.contains(want), "lacks `{want}`:\n{err}");
+    }
 }
