@@ -240,7 +240,13 @@ pub async fn ingest(store: &Store, a: IngestArgs) -> Result<()> {
         .with_context(|| format!("ingest {}", format.name))?;
     let done =
         raid_service::workflows::ingest_with_stats(store, reader, &a.paths, &a.options()?).await?;
-    let notes = stored_notes(store, &done.report, &a).await?;
+    // Notes only: a store that cannot say where a known source is fails nothing.
+    let notes = stored_notes(store, &done.report, &a)
+        .await
+        .unwrap_or_else(|e| {
+            tracing::debug!("where the known sources are: {e}");
+            HashMap::new()
+        });
     print_ingested(&done.report, done.stats_added, &notes)
 }
 
@@ -261,11 +267,7 @@ async fn stored_notes(
         })
         .collect();
     let stored = raid_ingest::stored_as(store, &known).await?;
-    let asked_other = a.dataset.is_some() || a.mapping.file.is_some();
-    let why = match asked_other {
-        true => "; a source is in a store once, under the dataset and mapping it was first read with (its episode ids come from its content): to read it under another, ingest it into another --store",
-        false => "",
-    };
+    let why = "; a source is in a store once, under the dataset and mapping it was first read with (its episode ids come from its content): to read it under another, ingest it into another --store";
     Ok(stored
         .into_iter()
         .map(|(sha, s)| {
@@ -273,6 +275,9 @@ async fn stored_notes(
                 Some(m) => format!(", read with the mapping {m}"),
                 None => String::new(),
             };
+            let other_dataset = a.dataset.as_ref().is_some_and(|d| *d != s.dataset);
+            let asked_other = other_dataset || a.mapping.file.is_some();
+            let why = if asked_other { why } else { "" };
             (sha, format!(" as dataset `{}`{mapping}{why}", s.dataset))
         })
         .collect())

@@ -1,7 +1,7 @@
 //! Reader for LIBERO demonstration files (robomimic HDF5 layout): `data/demo_<i>`
 //! groups with `actions`, `states`, `robot_states`, `rewards`, `dones` and `obs/*`.
 
-use crate::bounds::{declared_bytes, rgb_frame_bytes};
+use crate::bounds::{declared_bytes, rgb_frame_bytes, vector_width};
 use crate::error::IngestError;
 use crate::hdf5_attrs::attrs_to_json;
 use crate::init_states::{self, InitStateRef};
@@ -10,8 +10,8 @@ use crate::source::{
 };
 use crate::validate::validate_steps;
 use hdf5::types::{IntSize, TypeDescriptor};
-use hdf5::LinkType;
 use hdf5::{Dataset, Group};
+use hdf5::{LinkType, LocationToken};
 use raid_schemas::schema::ACTION_DIM;
 use raid_schemas::tasks;
 use serde_json::{json, Map, Value};
@@ -61,6 +61,7 @@ impl SourceReader for LiberoReader {
         let h5err = |loc: &str, e: hdf5::Error| {
             IngestError::invalid(&file, loc, format!("cannot read: {e}"))
         };
+        refuse_links(&h5, &file)?;
         let file_attrs = attrs_to_json(&data).map_err(|e| h5err("data (attributes)", e))?;
         let info = FileInfo::from_attrs(path, &file_attrs, dataset);
 
@@ -79,7 +80,6 @@ impl SourceReader for LiberoReader {
             let g = data
                 .group(&key)
                 .map_err(|e| h5err(&format!("data/{key}"), e))?;
-            refuse_external_links(&g, &file, &format!("data/{key}"))?;
             let steps = read_steps(&g, &file, &key, file_len)?;
             check_declared(&file, &format!("data/{key}"), &g, "num_samples", steps.len)?;
             validate_steps(&steps, &file, &|f| format!("data/{key}/{f}"))?;
@@ -117,31 +117,44 @@ impl SourceReader for LiberoReader {
     }
 }
 
-/// Refuses an external link in group `g` (at `loc` of `file`) or its subgroups:
-/// HDF5 would follow it into another file, and a source is read from its own
-/// bytes only (they are its identity).
-fn refuse_external_links(g: &Group, file: &str, loc: &str) -> Result<(), IngestError> {
-    let mut external = None;
-    let mut groups = Vec::new();
-    g.iter_visit_default(|name, info| {
-        match info.link_type {
-            LinkType::External => external = external.take().or(Some(name.to_string())),
-            LinkType::Hard => groups.push(name.to_string()),
-            LinkType::Soft => {}
+/// Refuses a link other than a hard one anywhere in the file `h5` (of `file`): an
+/// external link would be followed into another file, a soft one may lead to
+/// one, and a source is read from its own bytes only (they are its identity).
+/// Every group is visited once, so a group linked into itself ends the walk.
+fn refuse_links(h5: &hdf5::File, file: &str) -> Result<(), IngestError> {
+    let unlisted =
+        |loc: &str, e: hdf5::Error| IngestError::invalid(file, loc, format!("cannot list: {e}"));
+    let mut visited: Vec<LocationToken> = Vec::new();
+    let mut pending = vec![(h5.group("/").map_err(|e| unlisted("/", e))?, String::new())];
+    while let Some((g, loc)) = pending.pop() {
+        let token = g.loc_info().map_err(|e| unlisted(&loc, e))?.token;
+        if visited.contains(&token) {
+            continue;
         }
-        Ok(())
-    })
-    .map_err(|e| IngestError::invalid(file, loc, format!("cannot list: {e}")))?;
-    if let Some(name) = external {
-        return Err(IngestError::invalid(
-            file,
-            format!("{loc}/{name}"),
-            "an external link into another file; a source is read from its own file only",
-        ));
-    }
-    for name in groups {
-        if let Ok(sub) = g.group(&name) {
-            refuse_external_links(&sub, file, &format!("{loc}/{name}"))?;
+        visited.push(token);
+        let mut links = Vec::new();
+        g.iter_visit_default(|name, info| {
+            links.push((name.to_string(), info.link_type));
+            Ok(())
+        })
+        .map_err(|e| unlisted(&loc, e))?;
+        for (name, kind) in links {
+            let at = format!("{loc}/{name}").trim_start_matches('/').to_string();
+            let why = match kind {
+                LinkType::Hard => {
+                    if let Ok(sub) = g.group(&name) {
+                        pending.push((sub, at));
+                    }
+                    continue;
+                }
+                LinkType::External => "an external link into another file",
+                LinkType::Soft => "a soft link (it may lead into another file)",
+            };
+            return Err(IngestError::invalid(
+                file,
+                at,
+                format!("{why}; a source is read from its own file only"),
+            ));
         }
     }
     Ok(())
@@ -365,7 +378,7 @@ fn read_steps(g: &Group, file: &str, key: &str, file_len: u64) -> Result<StepDat
         let shape = ds.shape();
         let width = match shape.as_slice() {
             [t] if *t == n => 1,
-            [t, w] if *t == n => *w,
+            [t, w] if *t == n => vector_width(*w as u64).map_err(|e| bad(f, e.to_string()))?,
             _ => {
                 return Err(bad(
                     f,

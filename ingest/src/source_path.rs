@@ -14,23 +14,19 @@ pub enum Escape {
     /// An absolute path.
     #[error("`{0}` is absolute; a source names its files relative to its own folder")]
     Absolute(String),
-    /// A path whose `..` climbs out of the folder.
-    #[error("`{0}` leaves the source's folder (`..` above it)")]
+    /// A path with a `..`: after a linked folder it leads out of it, so none is
+    /// taken.
+    #[error("`{0}` climbs with `..`; a source names its files below its own folder")]
     Climbs(String),
 }
 
-/// `relative` under `dir`, refused when it is absolute or climbs out of `dir`.
+/// `relative` under `dir`, refused when it is absolute or holds a `..` (which,
+/// after a folder that is a link, would climb out of the link's target).
 pub fn inside(dir: &Path, relative: &str) -> Result<PathBuf, Escape> {
-    let mut depth = 0usize;
     for c in Path::new(relative).components() {
         match c {
-            Component::Normal(_) => depth += 1,
-            Component::CurDir => {}
-            Component::ParentDir => {
-                depth = depth
-                    .checked_sub(1)
-                    .ok_or_else(|| Escape::Climbs(relative.to_string()))?;
-            }
+            Component::Normal(_) | Component::CurDir => {}
+            Component::ParentDir => return Err(Escape::Climbs(relative.to_string())),
             Component::RootDir | Component::Prefix(_) => {
                 return Err(Escape::Absolute(relative.to_string()))
             }
@@ -68,12 +64,24 @@ pub fn read_regular(path: &Path) -> std::io::Result<Vec<u8>> {
     Ok(bytes)
 }
 
-/// Every regular file under `dir`, each real file once, sorted (what a directory
-/// source holds when its reader names no narrower set).
+/// Every regular file under `dir`, sorted (what a directory source holds when its
+/// reader names no narrower set). A link to a file is followed (the Hugging Face
+/// cache links each file to its blob); a link to a folder is not, so the listing
+/// stays inside `dir` (a `meta/x -> /` would otherwise take in the whole disk).
 pub fn regular_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut files = Vec::new();
-    walk(dir, None, &mut files)?;
-    files.retain(|f| is_regular_file(f));
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        for entry in std::fs::read_dir(&d)? {
+            let path = entry?.path();
+            let own = path.symlink_metadata()?;
+            if own.is_dir() {
+                pending.push(path);
+            } else if is_regular_file(&path) {
+                files.push(path);
+            }
+        }
+    }
     files.sort();
     Ok(files)
 }
@@ -146,8 +154,12 @@ mod tests {
             inside(dir, "data/chunk-000/file-000.parquet").unwrap(),
             dir.join("data/chunk-000/file-000.parquet")
         );
-        assert!(inside(dir, "data/../meta/x.parquet").is_ok());
-        for bad in ["../elsewhere/stolen.parquet", "data/../../x", "/etc/passwd"] {
+        for bad in [
+            "../elsewhere/stolen.parquet",
+            "data/../../x",
+            "link/../x",
+            "/etc/passwd",
+        ] {
             let e = inside(dir, bad).unwrap_err().to_string();
             assert!(e.contains(bad), "{e}");
         }

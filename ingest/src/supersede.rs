@@ -58,7 +58,7 @@ impl Superseded {
 }
 
 /// Whether an episode's `attrs` say it was salvaged from a damaged log.
-fn is_salvaged(attrs: &str) -> bool {
+pub(crate) fn is_salvaged(attrs: &str) -> bool {
     serde_json::from_str::<Value>(attrs).is_ok_and(|a| a["salvage"]["salvaged"] == true)
 }
 

@@ -499,7 +499,7 @@ fn totals_that_the_metadata_contradicts_are_refused() {
 fn templates_that_leave_the_dataset_or_pad_past_a_file_name_are_refused() {
     let tmp = tempfile::tempdir().unwrap();
     for (template, says) in [
-        ("../elsewhere/stolen.parquet", "leaves the source's folder"),
+        ("../elsewhere/stolen.parquet", "climbs with `..`"),
         ("/etc/stolen.parquet", "is absolute"),
         ("data/file-{file_index:0100000d}.parquet", "100000 digits"),
     ] {
@@ -642,4 +642,63 @@ async fn versions(store: &Store) -> Vec<(String, Option<u64>, u64)> {
         .into_iter()
         .map(|t| (t.name, t.version, t.rows))
         .collect()
+}
+
+/// The LeRobot reader as an earlier release had it: a dataset known by every file
+/// under its folder.
+struct EveryFileReader(LerobotReader);
+
+impl SourceReader for EveryFileReader {
+    fn format(&self) -> &'static str {
+        self.0.format()
+    }
+    fn extensions(&self) -> &'static [&'static str] {
+        self.0.extensions()
+    }
+    fn layout(&self) -> raid_ingest::SourceLayout {
+        self.0.layout()
+    }
+    fn read_into(
+        &self,
+        path: &Path,
+        dataset: Option<&str>,
+        sink: &mut dyn raid_ingest::StepSink,
+    ) -> Result<raid_ingest::SourceMeta, raid_ingest::IngestError> {
+        self.0.read_into(path, dataset, sink)
+    }
+}
+
+#[tokio::test]
+async fn a_dataset_a_store_knows_by_its_earlier_identity_is_not_taken_for_changed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = Store::open(tmp.path().join("store").to_str().unwrap()).unwrap();
+    let dir = copy_of("v3_image", tmp.path());
+    std::fs::write(dir.join("README.md"), "# notes").unwrap();
+    let paths = [dir.clone()];
+    let opts = IngestOptions::default();
+    let old: Arc<dyn SourceReader> = Arc::new(EveryFileReader(LerobotReader::default()));
+    let first = ingest_paths(&store, old, &paths, &opts).await.unwrap();
+    assert!(matches!(first.files[0].1, FileOutcome::Ingested { .. }));
+    let before = versions(&store).await;
+    let reader: Arc<dyn SourceReader> = Arc::new(LerobotReader::default());
+    let again = ingest_paths(&store, reader.clone(), &paths, &opts)
+        .await
+        .unwrap();
+    assert!(
+        matches!(again.files[0].1, FileOutcome::AlreadyIngested { .. }),
+        "{:?}",
+        again.files
+    );
+    assert_eq!(versions(&store).await, before);
+    // Changed for real since: refused as changed, not added beside the old one.
+    edit_info(&dir, |v| v["robot_type"] = "franka".into());
+    let changed = ingest_paths(&store, reader, &paths, &opts).await.unwrap();
+    let FileOutcome::Failed(e) = &changed.files[0].1 else {
+        panic!("{:?}", changed.files)
+    };
+    assert!(
+        e.to_string().contains("changed since it was ingested"),
+        "{e}"
+    );
+    assert_eq!(versions(&store).await, before);
 }

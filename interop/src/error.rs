@@ -30,7 +30,7 @@ pub enum InteropError {
     /// The output folder may not be written (it lies inside the store, is a file,
     /// or holds something: an export never overwrites), or could not be renamed
     /// into place.
-    #[error("--out {error}")]
+    #[error("{}", out_error(error))]
     Out {
         /// The store's refusal, naming the path and the store.
         error: StoreError,
@@ -199,6 +199,16 @@ pub enum InteropError {
         /// The runtime's error.
         error: tokio::task::JoinError,
     },
+}
+
+/// An `--out` refusal, naming the flag where the store's words name only the path.
+fn out_error(e: &StoreError) -> String {
+    match e {
+        StoreError::OutputNotEmpty { .. } | StoreError::OutputNotAFolder { .. } => {
+            format!("--out {e}")
+        }
+        other => other.to_string(),
+    }
 }
 
 impl From<StoreError> for InteropError {

@@ -67,9 +67,11 @@ impl StagedDir {
         let name = target.file_name().unwrap_or_default().to_string_lossy();
         let prefix = format!(".{name}{STAGING}");
         remove_abandoned(&parent, &prefix);
+        // Locked under a name the search for abandoned folders passes over, then
+        // renamed: a search between the two would take a new lock for a dead one's.
         let lock = tempfile::Builder::new()
             .prefix(&prefix)
-            .suffix(LOCK)
+            .suffix(&format!("{LOCK}.new"))
             .make_in(&parent, |p| {
                 let f = std::fs::OpenOptions::new()
                     .read(true)
@@ -80,8 +82,13 @@ impl StagedDir {
                 Ok(f)
             })
             .map_err(|e| io(out, e))?;
-        let (file, lock_path) = lock.into_parts();
-        let lock_path = lock_path.keep().map_err(|e| io(out, e.error))?;
+        let (file, new_lock) = lock.into_parts();
+        let new_lock = new_lock.keep().map_err(|e| io(out, e.error))?;
+        let lock_path = new_lock.with_extension("");
+        if let Err(e) = std::fs::rename(&new_lock, &lock_path) {
+            let _ = std::fs::remove_file(&new_lock);
+            return Err(io(out, e));
+        }
         let tmp = staging_of(&lock_path);
         let pending = [Pending::register(&tmp), Pending::register(&lock_path)];
         if let Err(e) = std::fs::create_dir(&tmp) {

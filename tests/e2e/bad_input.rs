@@ -248,4 +248,19 @@ fn an_external_link_into_another_file_is_refused() {
         &p,
         &["data/demo_0/actions", "an external link into another file"],
     );
+    // The same link one level up, where reading a demo would follow it.
+    let p = edit(d.path(), "linked_group_demo.hdf5", |f| {
+        let data = f.group("data").unwrap();
+        data.unlink("demo_1").unwrap();
+        data.link_external(other.to_str().unwrap(), "/", "demo_1")
+            .unwrap();
+    });
+    refused(d.path(), &p, &["data/demo_1", "an external link"]);
+    // A group linked into itself ends the walk; a soft link is refused by name.
+    let p = edit(d.path(), "looped_demo.hdf5", |f| {
+        let g = f.group("data/demo_0").unwrap();
+        g.link_hard("/data/demo_0", "again").unwrap();
+        g.link_soft("/data/demo_1/actions", "alias").unwrap();
+    });
+    refused(d.path(), &p, &["data/demo_0/alias", "a soft link"]);
 }

@@ -54,19 +54,36 @@ pub(super) fn hash_source(
     reader: &dyn SourceReader,
     path: &Path,
 ) -> Result<(String, u64), IngestError> {
-    let unreadable = |file: &Path, e: std::io::Error| IngestError::Unreadable {
-        file: file.display().to_string(),
-        message: unreadable_reason(file, &e),
-    };
     if !path.is_dir() {
-        return hash_file(path).map_err(|e| unreadable(path, e));
+        return hash_file(path).map_err(|e| unreadable(path, &e));
     }
-    let mut named: Vec<(String, PathBuf)> = reader
-        .source_files(path)?
+    hash_listed(path, reader.source_files(path)?)
+}
+
+/// The error of the file at `path` that could not be read (`e`).
+fn unreadable(path: &Path, e: &std::io::Error) -> IngestError {
+    IngestError::Unreadable {
+        file: path.display().to_string(),
+        message: unreadable_reason(path, e),
+    }
+}
+
+/// The identity a directory source had before its reader named its files: the
+/// sha256 over every regular file under it. A store ingested then holds it, and
+/// the source unchanged since is found by it (`None`: a file cannot be read).
+pub(super) fn legacy_identity(dir: &Path) -> Option<String> {
+    let files = crate::source_path::regular_files(dir).ok()?;
+    hash_listed(dir, files).ok().map(|(sha, _)| sha)
+}
+
+/// The sha256 over `files` (under `dir`) by relative path, length and sha256, in
+/// path order, and their total length.
+fn hash_listed(dir: &Path, files: Vec<PathBuf>) -> Result<(String, u64), IngestError> {
+    let mut named: Vec<(String, PathBuf)> = files
         .into_iter()
         .map(|f| {
             let rel = f
-                .strip_prefix(path)
+                .strip_prefix(dir)
                 .unwrap_or(&f)
                 .to_string_lossy()
                 .into_owned();
@@ -74,11 +91,10 @@ pub(super) fn hash_source(
         })
         .collect();
     named.sort();
-    named.dedup();
     let mut h = Sha256::new();
     let mut total = 0;
     for (rel, f) in named {
-        let (sha, len) = hash_file(&f).map_err(|e| unreadable(&f, e))?;
+        let (sha, len) = hash_file(&f).map_err(|e| unreadable(&f, &e))?;
         h.update(rel.as_bytes());
         h.update([0]);
         h.update(len.to_le_bytes());
@@ -201,7 +217,7 @@ fn is_symlink(path: &Path) -> bool {
 
 /// Why the file at `path` could not be opened: `e`, or for a link that leads
 /// nowhere, where it leads.
-pub(super) fn unreadable_reason(path: &Path, e: &std::io::Error) -> String {
+fn unreadable_reason(path: &Path, e: &std::io::Error) -> String {
     match std::fs::read_link(path) {
         Ok(target) if !path.exists() => {
             format!(

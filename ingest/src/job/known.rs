@@ -4,6 +4,7 @@
 //! old version: each episode would then be in the store twice, and a bank could
 //! put one copy in its training split and the other in its validation split).
 
+use crate::supersede;
 use raid_schemas::columns::episodes as e;
 use raid_schemas::layout::EPISODES;
 use raid_store::columns::strings;
@@ -46,19 +47,17 @@ impl Known {
 
 /// The sources committed in `ctx`'s `episodes`.
 pub(crate) async fn known_sources(ctx: &SessionContext) -> Result<Known, StoreError> {
+    let salvaged = salvaged_sources(ctx).await?;
     let q = format!(
-        "SELECT {sha}, {uri}, min({ds}) AS {ds}, \
-         CAST(bool_or({attrs} LIKE '%\"salvaged\":true%') AS VARCHAR) AS salvaged \
-         FROM {EPISODES} GROUP BY {sha}, {uri}",
+        "SELECT {sha}, {uri}, min({ds}) AS {ds} FROM {EPISODES} GROUP BY {sha}, {uri}",
         sha = e::SOURCE_SHA256,
         uri = e::SOURCE_URI,
         ds = e::DATASET,
-        attrs = e::ATTRS,
     );
     let mut known = Known::default();
     for b in query_read_only(ctx, &q).await? {
         let (sha, uri) = (strings(&b, e::SOURCE_SHA256)?, strings(&b, e::SOURCE_URI)?);
-        let (dataset, salvaged) = (strings(&b, e::DATASET)?, strings(&b, "salvaged")?);
+        let dataset = strings(&b, e::DATASET)?;
         for i in 0..b.num_rows() {
             known.shas.insert(sha.value(i).to_string());
             known
@@ -68,11 +67,29 @@ pub(crate) async fn known_sources(ctx: &SessionContext) -> Result<Known, StoreEr
                 .push(AtUri {
                     sha256: sha.value(i).to_string(),
                     dataset: dataset.value(i).to_string(),
-                    salvaged: salvaged.value(i) == "true",
+                    salvaged: salvaged.contains(sha.value(i)),
                 });
         }
     }
     Ok(known)
+}
+
+/// The sources with a salvaged episode, as [`supersede::is_salvaged`] reads an
+/// episode's `attrs` (the SQL only narrows the rows it reads).
+async fn salvaged_sources(ctx: &SessionContext) -> Result<HashSet<String>, StoreError> {
+    let q = format!(
+        "SELECT DISTINCT {sha}, {attrs} FROM {EPISODES} WHERE {attrs} LIKE '%\"salvaged\"%'",
+        sha = e::SOURCE_SHA256,
+        attrs = e::ATTRS,
+    );
+    let mut out = HashSet::new();
+    for b in query_read_only(ctx, &q).await? {
+        let (sha, attrs) = (strings(&b, e::SOURCE_SHA256)?, strings(&b, e::ATTRS)?);
+        for i in (0..b.num_rows()).filter(|&i| supersede::is_salvaged(attrs.value(i))) {
+            out.insert(sha.value(i).to_string());
+        }
+    }
+    Ok(out)
 }
 
 /// Where a source the store holds already is: the dataset its episodes are in,
@@ -124,7 +141,11 @@ pub async fn stored_as(
         let (sha, attrs) = (strings(&b, src::SOURCE_SHA256)?, strings(&b, src::ATTRS)?);
         for i in 0..b.num_rows() {
             let attrs: serde_json::Value = serde_json::from_str(attrs.value(i)).unwrap_or_default();
-            let mapping = ["lerobot_mapping", "mapping"]
+            let keys = [
+                crate::lerobot::reader::MAPPING_ATTR,
+                crate::mcap::MAPPING_ATTR,
+            ];
+            let mapping = keys
                 .iter()
                 .find_map(|k| attrs.get(k).filter(|m| !m.is_null()).cloned());
             if let Some(stored) = out.get_mut(sha.value(i)) {

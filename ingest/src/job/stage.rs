@@ -1,6 +1,7 @@
 //! The decoding step: a hashed file read with its steps going straight into
 //! uncommitted data files.
 
+use super::discovery::legacy_identity;
 use super::known::Known;
 use super::staged::{Batches, Prepared, Staging};
 use crate::batches::{episodes_batch, sources_batch, SourceInfo};
@@ -50,6 +51,13 @@ impl Stager {
             }
         };
         let changed = known.changed_from(uri, &sha256).filter(|_| !replace);
+        // A folder ingested by an earlier release is known by its identity then.
+        let (sha256, changed) = match changed {
+            Some(old) if path.is_dir() && legacy_identity(path).as_ref() == Some(&old.sha256) => {
+                (old.sha256.clone(), None)
+            }
+            other => (sha256, other),
+        };
         let content = if known.shas.contains(&sha256) {
             Ok(None)
         } else if let Some(old) = changed {

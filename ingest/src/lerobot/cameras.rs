@@ -176,7 +176,7 @@ impl Camera {
     ) -> Result<Vec<u8>, IngestError> {
         let encoded =
             images(data_file, rows, &self.key).map_err(|e| in_episode(e, episode.index))?;
-        let mut out = Vec::with_capacity(encoded.len() * self.height * self.width * 3);
+        let mut out = Vec::new();
         for (i, bytes) in encoded.iter().enumerate() {
             let at = || format!("episode {}, frame {i}, {}", episode.index, self.key);
             let bad = |e: DecodeError| {
@@ -194,7 +194,12 @@ impl Camera {
                     ),
                 ));
             }
-            out.extend_from_slice(&decode_rgb(bytes, None).map_err(bad)?.rgb);
+            let rgb = decode_rgb(bytes, None).map_err(bad)?.rgb;
+            if i == 0 {
+                // Sized by a frame that is there, not by what info.json declares.
+                out.reserve(encoded.len() * rgb.len());
+            }
+            out.extend_from_slice(&rgb);
         }
         Ok(out)
     }

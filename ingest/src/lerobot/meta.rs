@@ -129,7 +129,9 @@ pub fn read_episodes(dir: &Path, info: &Info) -> Result<Vec<Episode>, IngestErro
 /// the episodes the metadata lists: a dataset that lost an episode's row is
 /// refused, not read short.
 fn check_totals(dir: &Path, info: &Info, episodes: &[Episode]) -> Result<(), IngestError> {
-    let frames: i64 = episodes.iter().map(|e| e.length).sum();
+    let frames = episodes
+        .iter()
+        .fold(0i64, |n, e| n.saturating_add(e.length));
     let listed = [
         (
             "total_episodes",

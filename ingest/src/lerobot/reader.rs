@@ -25,6 +25,9 @@ use std::path::{Path, PathBuf};
 /// Name recorded in `episodes.source_format`.
 pub const FORMAT: &str = "lerobot";
 
+/// The key of the mapping in a LeRobot source's `attrs`.
+pub const MAPPING_ATTR: &str = "lerobot_mapping";
+
 /// The file whose presence makes a directory a LeRobot dataset.
 pub const MARKER: &str = "meta/info.json";
 
@@ -166,7 +169,7 @@ fn exported_starts(
         if started.is_null() {
             continue;
         }
-        if init_states::recorded(&json!({ init_states::ATTR: started })).is_none() {
+        if serde_json::from_value::<Vec<init_states::InitStateRef>>(started.clone()).is_err() {
             return Err(IngestError::invalid(
                 info_file,
                 format!("{field}[{}]", e.index),
@@ -194,7 +197,7 @@ fn file_attrs(info_file: &str, mapping: &LerobotMapping) -> Result<Value, Ingest
     })?;
     let info: Value = serde_json::from_slice(&text)
         .map_err(|e| IngestError::invalid(info_file, "(the file)", e.to_string()))?;
-    Ok(json!({ "lerobot_info": info, "lerobot_mapping": mapping }))
+    Ok(json!({ "lerobot_info": info, MAPPING_ATTR: mapping }))
 }
 
 /// A dataset being read episode after episode: the data file and the video files

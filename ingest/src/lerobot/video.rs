@@ -47,7 +47,7 @@ pub struct StreamInfo {
     pub height: u64,
     /// Pixel format, e.g. `yuv420p`.
     pub pix_fmt: String,
-    /// Frames per second (its average rate; its base rate where none is given).
+    /// Frames per second (its base rate; its average where none is given).
     pub fps: f64,
 }
 
@@ -85,7 +85,8 @@ pub fn probe(path: &Path) -> Result<StreamInfo, IngestError> {
             .as_u64()
             .ok_or_else(|| unreadable(format!("its header gives no {k}")))
     };
-    let fps = [&stream["avg_frame_rate"], &stream["r_frame_rate"]]
+    // The base rate first: an edit list can pull the average off a constant rate.
+    let fps = [&stream["r_frame_rate"], &stream["avg_frame_rate"]]
         .into_iter()
         .filter_map(|r| rate(r.as_str()?))
         .next()

@@ -12,4 +12,4 @@ mod reader;
 mod steps;
 
 pub use decode::KEPT_FRAME_BYTES;
-pub use reader::{McapReader, FORMAT};
+pub use reader::{McapReader, FORMAT, MAPPING_ATTR};

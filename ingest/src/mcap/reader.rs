@@ -49,6 +49,9 @@ fn check_counts(
     Ok(())
 }
 
+/// The key of the topic mapping in an MCAP source's `attrs`.
+pub const MAPPING_ATTR: &str = "mapping";
+
 /// `source_format` of episodes read by [`McapReader`].
 pub const FORMAT: &str = "ros2_mcap";
 
@@ -197,7 +200,7 @@ impl SourceReader for McapReader {
             decode_frames(&log, &mut decoded.sizes, &mut emitter, sink)?;
         }
         Ok(SourceMeta {
-            attrs: json!({ "mapping": &self.mapping, "indexed": summary.is_some() }),
+            attrs: json!({ MAPPING_ATTR: &self.mapping, "indexed": summary.is_some() }),
             episodes,
         })
     }
